@@ -1,0 +1,3 @@
+"""cmpc: Contingency Model Predictive Control for automated vehicles."""
+
+__version__ = "0.1.0"

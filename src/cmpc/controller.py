@@ -1,0 +1,415 @@
+"""Receding-horizon CMPC/DMPC controller: one measured state in, one steer command out.
+
+Each step (SPEC §3-§5): shift the previous plan of every trajectory by the elapsed time
+(interpolating in time, not by index), linearize each stage about the shifted plan's state at
+the END of the stage with the stage's end input, discretize (batched ZOH/FOH), update the QP's
+numbers and solve. ``delta^0`` is shared by all trajectories; it is the command.
+
+A failed solve never applies garbage: the controller falls back to the previous plan's input at
+this time (rate limited), counts the failure, and after ``max_consecutive_failures`` in a row
+drops its plans and starts again from a fresh guess.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from cmpc.model import Horizon, OperatingPoint, discretize, linearize
+from cmpc.qp import ContingencyQP, Role, StageData, TrajectorySolution, Weights
+from cmpc.road import Road, RoadEdges
+from cmpc.solvers import DEFAULT_BACKEND, BackendSettings, SolveStatus, make_backend
+from cmpc.speed import SpeedProfile
+from cmpc.vehicle import VehicleParams, progress_rate
+
+__all__ = [
+    "Contingency",
+    "ControllerConfig",
+    "Linearization",
+    "Plan",
+    "ControlOutput",
+    "CMPCController",
+]
+
+
+class Linearization(Enum):
+    """Where in each stage the model is linearized (SPEC §3: END or MID; START diverges)."""
+
+    END = "end"
+    MID = "mid"
+    START = "start"
+
+
+@dataclass(frozen=True)
+class Contingency:
+    """One contingency trajectory: the friction it assumes and, optionally, its own road edges.
+
+    ``edges`` replaces the road's edges for this trajectory only (an obstacle that may enter the
+    road narrows it over an s-range).
+    """
+
+    mu: float
+    edges: RoadEdges | None = None
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.mu, (int, float)) or not math.isfinite(self.mu) or not 0 < self.mu <= 2:
+            raise ValueError(f"Contingency.mu must be in (0, 2], got {self.mu!r}")
+        if self.edges is not None and not isinstance(self.edges, RoadEdges):
+            raise ValueError(f"Contingency.edges must be a RoadEdges or None, got {type(self.edges).__name__}")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything the controller is built from, apart from the vehicle, road and speed."""
+
+    nominal_mu: float = 0.25
+    contingencies: tuple[Contingency, ...] = ()
+    horizon: Horizon = field(default_factory=Horizon.two_rate)
+    weights: Weights = field(default_factory=Weights)
+    control_period: float = 0.02  # [s]
+    backend: str = DEFAULT_BACKEND
+    backend_settings: BackendSettings = field(default_factory=BackendSettings)
+    band_fraction: float = 0.95  # front slip kept where Fiala reaches this share of its peak
+    linearization: Linearization = Linearization.END
+    init_iterations: int = 5  # successive linearizations on the first step
+    max_consecutive_failures: int = 5
+    friction_circle: bool = False
+    small_angle_kinematics: bool = False
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "contingencies", tuple(self.contingencies))
+        object.__setattr__(self, "linearization", Linearization(self.linearization))
+        mu = self.nominal_mu
+        if not isinstance(mu, (int, float)) or not math.isfinite(mu) or not 0 < mu <= 2:
+            raise ValueError(f"ControllerConfig.nominal_mu must be in (0, 2], got {mu!r}")
+        for c in self.contingencies:
+            if not isinstance(c, Contingency):
+                raise ValueError(f"ControllerConfig.contingencies must hold Contingency objects, got {c!r}")
+        cp = self.control_period
+        if not isinstance(cp, (int, float)) or not math.isfinite(cp) or cp <= 0:
+            raise ValueError(f"ControllerConfig.control_period must be > 0 s, got {cp!r}")
+        if not 0 < self.band_fraction < 1:
+            raise ValueError(f"ControllerConfig.band_fraction must be in (0, 1), got {self.band_fraction}")
+        for name in ("init_iterations", "max_consecutive_failures"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"ControllerConfig.{name} must be an integer >= 1, got {v!r}")
+
+    @property
+    def kind(self) -> str:
+        """``"dmpc"`` without contingencies, else ``"cmpc"``."""
+        return "cmpc" if self.contingencies else "dmpc"
+
+
+@dataclass(frozen=True)
+class Plan:
+    """One trajectory's plan, relative to the time it was made.
+
+    Attributes
+    ----------
+    t : ndarray, shape (N+1,)
+        Node times after ``t0`` [s].
+    x : ndarray, shape (N+1, 4)
+        MPC states ``[uy, r, dpsi, e]``.
+    delta : ndarray, shape (N,)
+        Steer node values [rad].
+    s : ndarray, shape (N+1,)
+        Predicted progress [m].
+    slack_stab, slack_env, slack_steer : ndarray, shape (N,)
+    mu : float
+        Friction this trajectory assumes.
+    """
+
+    t0: float
+    t: np.ndarray
+    x: np.ndarray
+    delta: np.ndarray
+    s: np.ndarray
+    slack_stab: np.ndarray
+    slack_env: np.ndarray
+    slack_steer: np.ndarray
+    mu: float
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """What one controller step returns."""
+
+    delta: float  # command [rad]
+    status: SolveStatus
+    plans: tuple[Plan, ...]  # nominal first, then the contingencies (empty before a first solve)
+    fallback: bool  # True when the command came from the previous plan, not a new solution
+    iterations: int
+    solve_time: float  # [s] backend solve
+    step_time: float  # [s] whole step: shift, linearize, discretize, assemble, solve
+    timings: dict[str, float]  # [s] per phase
+
+
+class CMPCController:
+    """Contingency MPC (K >= 1 contingencies) or deterministic MPC (K = 0).
+
+    Parameters
+    ----------
+    config : ControllerConfig
+    road : Road
+        Path (curvature) and edges the controller knows. It does not know the surface map.
+    speed : SpeedProfile
+        The a-priori speed profile ``ux_des(s)``.
+    params : VehicleParams
+    """
+
+    def __init__(self, config: ControllerConfig, road: Road, speed: SpeedProfile, params: VehicleParams):
+        self.config = config
+        self.road = road
+        self.speed = speed
+        self.params = params
+        roles = (Role.NOMINAL,) + (Role.CONTINGENCY,) * len(config.contingencies)
+        self.qp = ContingencyQP(config.horizon, roles, config.weights, params, config.control_period)
+        self.mus = (config.nominal_mu,) + tuple(c.mu for c in config.contingencies)
+        self.edges = (road.edges,) + tuple(c.edges or road.edges for c in config.contingencies)
+        self._t_nodes = config.horizon.node_times
+        self._end_input = self.qp.end_input
+        self.failures = 0
+        self.consecutive_failures = 0
+        self.resets = 0
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget the plans and the backend; the next step starts from a fresh guess."""
+        self._plans: tuple[Plan, ...] | None = None
+        self._backend = make_backend(self.config.backend, settings=self.config.backend_settings)
+        self._backend_ready = False
+        self._delta_prev: float | None = None
+
+    @property
+    def plans(self) -> tuple[Plan, ...] | None:
+        return self._plans
+
+    @property
+    def n_trajectories(self) -> int:
+        return len(self.mus)
+
+    # ------------------------------------------------------------------ guesses and shifts
+    def _initial_plans(self, state: np.ndarray, t: float, delta_now: float) -> tuple[Plan, ...]:
+        """Steady-state cornering along the path at the target speed: a first operating point."""
+        s0 = float(state[0])
+        ux = max(float(state[3]), 0.5)
+        s = s0 + ux * self._t_nodes
+        kappa = self.road.path.curvature(s)
+        p = self.params
+        ux_des = self.speed.ux_des(s)
+        delta_ss = p.wheelbase * kappa + p.understeer_gradient * ux_des**2 * kappa
+        delta_ss = np.clip(delta_ss, -p.delta_max, p.delta_max)
+        # Steady-state cornering of the linear bicycle model on the path (e = 0).
+        r_ss = kappa * ux_des
+        fyr = p.mass * kappa * ux_des**2 * p.a / p.wheelbase
+        uy_ss = p.b * r_ss - ux_des * fyr / p.cr
+        x = np.zeros((s.size, 4))
+        x[:, 0] = uy_ss
+        x[:, 1] = r_ss
+        x[:, 2] = -np.arctan(uy_ss / ux_des)
+        x[0] = _mpc_state(state)
+        delta = delta_ss[:-1].copy()
+        delta[0] = delta_now
+        n = self.config.horizon.n
+        return tuple(
+            Plan(t, self._t_nodes, x, delta, s, np.zeros(n), np.zeros(n), np.zeros(n), mu)
+            for mu in self.mus
+        )
+
+    def _shift(self, plan: Plan, t: float, state: np.ndarray) -> Plan:
+        """The plan re-sampled on the horizon's nodes starting at ``t`` (hold past its end)."""
+        tau = (t - plan.t0) + self._t_nodes
+        x = np.column_stack([np.interp(tau, plan.t, plan.x[:, i]) for i in range(4)])
+        x[0] = _mpc_state(state)
+        delta = np.interp(tau[:-1], plan.t[:-1], plan.delta)
+        s = np.interp(tau, plan.t, plan.s)
+        beyond = tau > plan.t[-1]
+        if np.any(beyond):
+            s[beyond] = plan.s[-1] + (tau[beyond] - plan.t[-1]) * self.speed.ux_des(plan.s[-1])
+        s = s + (float(state[0]) - s[0])  # anchor at the measured progress
+        return Plan(
+            t, self._t_nodes, x, delta, s, plan.slack_stab, plan.slack_env, plan.slack_steer, plan.mu
+        )
+
+    # ------------------------------------------------------------------ model
+    def _stage_data(self, plan: Plan, edges: RoadEdges, ux0: float) -> StageData:
+        cfg = self.config
+        n = cfg.horizon.n
+        if cfg.linearization is Linearization.END:
+            x_op, s_op = plan.x[1:], plan.s[1:]
+        elif cfg.linearization is Linearization.MID:
+            x_op, s_op = 0.5 * (plan.x[1:] + plan.x[:-1]), 0.5 * (plan.s[1:] + plan.s[:-1])
+        else:
+            x_op, s_op = plan.x[:-1], plan.s[:-1]
+        d_op = plan.delta[self._end_input] if cfg.linearization is not Linearization.START else plan.delta
+        ux_op = self.speed.ux_des(s_op)
+        op = OperatingPoint(
+            x=x_op,
+            delta=d_op,
+            ux=ux_op,
+            kappa=self._stage_curvature(plan.s),
+            fx=np.zeros(n),
+            mu=np.full(n, plan.mu),
+        )
+        lin = linearize(
+            op,
+            self.params,
+            band_fraction=cfg.band_fraction,
+            friction_circle=cfg.friction_circle,
+            small_angle_kinematics=cfg.small_angle_kinematics,
+        )
+        disc = discretize(lin, cfg.horizon)
+        s_nodes = plan.s[1:]
+        half = 0.5 * self.params.width
+        return StageData(
+            disc=disc,
+            lin=lin,
+            ux=self.speed.ux_des(s_nodes),
+            mu=np.full(n, plan.mu),
+            e_lo=edges.right_at(s_nodes) + half,
+            e_hi=edges.left_at(s_nodes) - half,
+        )
+
+    def _stage_curvature(self, s: np.ndarray) -> np.ndarray:
+        """Mean path curvature over each stage, ``(psi(s[k+1]) - psi(s[k])) / (s[k+1] - s[k])``.
+
+        A 300 ms stage covers 1.5 m at 5 m/s; where the curvature jumps inside a stage (the
+        start of an arc), its value at one point would turn the predicted heading by the wrong
+        amount. The mean makes the stage's path heading change exact.
+        """
+        path = self.road.path
+        psi = path.heading(s)
+        ds = np.diff(s)
+        tiny = np.abs(ds) < 1e-6
+        mid = path.curvature(0.5 * (s[1:] + s[:-1]))
+        return np.where(tiny, mid, np.diff(psi) / np.where(tiny, 1.0, ds))
+
+    def _integrate_progress(self, x: np.ndarray, s_guess: np.ndarray, s0: float) -> np.ndarray:
+        """Progress along a solved plan (trapezoidal, curvature at the guessed progress)."""
+        ux = self.speed.ux_des(s_guess)
+        kappa = self.road.path.curvature(s_guess)
+        sdot = progress_rate(x[:, 3], x[:, 2], ux, x[:, 0], kappa)
+        ds = 0.5 * (sdot[1:] + sdot[:-1]) * self.config.horizon.dt
+        return s0 + np.concatenate(([0.0], np.cumsum(ds)))
+
+    # ------------------------------------------------------------------ step
+    def _solve_once(self, plans, state, t, delta_prev):
+        timings = {}
+        t0 = time.perf_counter()
+        stages = [
+            self._stage_data(p, e, float(state[3])) for p, e in zip(plans, self.edges)
+        ]
+        t1 = time.perf_counter()
+        qp = self.qp.update(_mpc_state(state), delta_prev, stages)
+        if self._backend_ready:
+            self._backend.update(qp)
+        else:
+            self._backend.setup(qp)
+            self._backend_ready = True
+        t2 = time.perf_counter()
+        res = self._backend.solve()
+        t3 = time.perf_counter()
+        timings["model"] = t1 - t0
+        timings["assemble"] = t2 - t1
+        timings["solve"] = t3 - t2
+        return res, timings
+
+    def _plans_from(self, res, plans, state, t) -> tuple[Plan, ...]:
+        trajs = self.qp.unpack(res.z, _mpc_state(state))
+        out = []
+        for tr, p in zip(trajs, plans):
+            s = self._integrate_progress(tr.x, p.s, float(state[0]))
+            out.append(
+                Plan(
+                    t, self._t_nodes, tr.x, tr.delta, s,
+                    tr.slack_stab, tr.slack_env, tr.slack_steer, p.mu,
+                )
+            )
+        return tuple(out)
+
+    def step(self, state: np.ndarray, t: float, delta_applied: float | None = None) -> ControlOutput:
+        """One control step.
+
+        Parameters
+        ----------
+        state : ndarray, shape (6,)
+            Measured plant state ``[s, e, dpsi, ux, uy, r]``.
+        t : float
+            Time [s].
+        delta_applied : float, optional
+            The steer angle currently applied (slew reference); defaults to the last command.
+        """
+        t_start = time.perf_counter()
+        state = np.asarray(state, dtype=float)
+        if state.shape != (6,):
+            raise ValueError(f"state must have shape (6,), got {state.shape}")
+        p = self.params
+        if delta_applied is None:
+            delta_applied = self._delta_prev if self._delta_prev is not None else 0.0
+        delta_prev = float(np.clip(delta_applied, -p.delta_max, p.delta_max))
+
+        if self._plans is None:
+            plans = self._initial_plans(state, t, delta_prev)
+            iterations = self.config.init_iterations
+        else:
+            plans = tuple(self._shift(pl, t, state) for pl in self._plans)
+            iterations = 1
+        shifted = plans
+
+        res = None
+        timings = {"model": 0.0, "assemble": 0.0, "solve": 0.0}
+        total_iters = 0
+        for _ in range(iterations):
+            res, tm = self._solve_once(plans, state, t, delta_prev)
+            for k in timings:
+                timings[k] += tm[k]
+            total_iters += res.iterations
+            if not res.status.ok:
+                break
+            plans = self._plans_from(res, plans, state, t)
+
+        if res is not None and res.status.ok:
+            self._plans = plans
+            self.consecutive_failures = 0
+            command = float(plans[0].delta[0])
+            fallback = False
+        else:
+            self.failures += 1
+            self.consecutive_failures += 1
+            fallback = True
+            if self._plans is not None:
+                command = float(shifted[0].delta[0])
+                self._plans = shifted
+            else:
+                command = delta_prev
+            if self.consecutive_failures >= self.config.max_consecutive_failures:
+                self.resets += 1
+                self.consecutive_failures = 0
+                self.reset()
+        step_lim = p.delta_rate_max * self.config.control_period
+        command = float(np.clip(command, delta_prev - step_lim, delta_prev + step_lim))
+        command = float(np.clip(command, -p.delta_max, p.delta_max))
+        self._delta_prev = command
+        step_time = time.perf_counter() - t_start
+        return ControlOutput(
+            delta=command,
+            status=res.status if res is not None else SolveStatus.FAILED,
+            plans=self._plans or (),
+            fallback=fallback,
+            iterations=total_iters,
+            solve_time=timings["solve"],
+            step_time=step_time,
+            timings=timings,
+        )
+
+
+def _mpc_state(state: np.ndarray) -> np.ndarray:
+    """``[uy, r, dpsi, e]`` from the plant state ``[s, e, dpsi, ux, uy, r]``."""
+    return np.array([state[4], state[5], state[2], state[1]], dtype=float)

@@ -1,0 +1,347 @@
+"""Linear time-varying prediction model of the MPC (paper §III, SPEC §3).
+
+MPC state ``x = [uy, r, dpsi, e]`` and input ``delta``; speed ``ux``, longitudinal force ``fx``
+and progress ``s`` along the horizon are a known profile. The tire forces and the exact path
+kinematics of SPEC §2 are linearized about an operating point per stage, batched over all
+stages, then discretized with a zero- or first-order hold on each stage's own step length.
+
+Array conventions: stage quantities are ``(N, ...)``; node quantities ``(N+1, ...)``.
+Continuous model ``dx/dt = A x + B delta + c`` with ``A (N, 4, 4)``, ``B (N, 4)``, ``c (N, 4)``.
+Discrete stage ``x[k+1] = Phi[k] x[k] + Bu[k] delta[k] + Bn[k] delta[k+1] + cd[k]``: a ZOH stage
+has ``Bn = 0``; a FOH stage ramps the input linearly from ``delta[k]`` to ``delta[k+1]``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+import scipy.linalg
+
+from cmpc.tire import fiala, fiala_slope, useful_slip
+from cmpc.vehicle import (
+    KINEMATIC_MIN_DENOM,
+    SLIP_MIN_SPEED,
+    VehicleParams,
+    axle_forces,
+    normal_loads,
+    progress_rate,
+)
+
+__all__ = [
+    "NX",
+    "STATE_INDEX",
+    "Hold",
+    "Horizon",
+    "LinearModel",
+    "DiscreteModel",
+    "OperatingPoint",
+    "linearize",
+    "discretize",
+    "mpc_dynamics",
+]
+
+NX = 4
+STATE_INDEX = {"uy": 0, "r": 1, "dpsi": 2, "e": 3}
+
+
+class Hold(Enum):
+    """How the input varies over one horizon stage."""
+
+    ZOH = "zoh"  # constant delta[k] over the stage
+    FOH = "foh"  # linear ramp from delta[k] to delta[k+1]
+
+
+@dataclass(frozen=True)
+class Horizon:
+    """Variable-step prediction horizon.
+
+    Parameters
+    ----------
+    dts : tuple of float, length N
+        Stage lengths [s].
+    holds : tuple of Hold, length N
+        Input hold of each stage.
+    """
+
+    dts: tuple[float, ...]
+    holds: tuple[Hold, ...]
+
+    def __post_init__(self) -> None:
+        dts = tuple(float(d) for d in self.dts)
+        holds = tuple(Hold(h) for h in self.holds)
+        object.__setattr__(self, "dts", dts)
+        object.__setattr__(self, "holds", holds)
+        if len(dts) == 0:
+            raise ValueError("Horizon.dts must have at least one stage, got none")
+        if len(holds) != len(dts):
+            raise ValueError(
+                f"Horizon.holds must have one entry per stage ({len(dts)}), got {len(holds)}"
+            )
+        bad = [d for d in dts if not math.isfinite(d) or d <= 0]
+        if bad:
+            raise ValueError(f"Horizon.dts must all be finite and > 0, got {bad[0]}")
+
+    @classmethod
+    def two_rate(
+        cls,
+        n_short: int = 10,
+        dt_short: float = 0.02,
+        n_long: int = 40,
+        dt_long: float = 0.3,
+        long_hold: Hold = Hold.FOH,
+    ) -> "Horizon":
+        """Short ZOH stages followed by long stages (default: the paper's 10 x 20 ms + 40 x 300 ms)."""
+        for name, n in (("n_short", n_short), ("n_long", n_long)):
+            if not isinstance(n, int) or n < 0:
+                raise ValueError(f"Horizon.{name} must be an integer >= 0, got {n!r}")
+        if n_short + n_long == 0:
+            raise ValueError("Horizon needs n_short + n_long >= 1, got 0 stages")
+        return cls(
+            dts=(dt_short,) * n_short + (dt_long,) * n_long,
+            holds=(Hold.ZOH,) * n_short + (Hold(long_hold),) * n_long,
+        )
+
+    @property
+    def n(self) -> int:
+        """Number of stages N."""
+        return len(self.dts)
+
+    @property
+    def dt(self) -> np.ndarray:
+        """Stage lengths [s], shape (N,)."""
+        return np.asarray(self.dts)
+
+    @property
+    def node_times(self) -> np.ndarray:
+        """Node times relative to the horizon start [s], shape (N+1,)."""
+        return np.concatenate(([0.0], np.cumsum(self.dts)))
+
+    @property
+    def foh_mask(self) -> np.ndarray:
+        """True where a stage couples delta[k] and delta[k+1] (FOH and not the last stage)."""
+        mask = np.array([h is Hold.FOH for h in self.holds])
+        mask[-1] = False  # the last stage holds delta[N-1]: delta[N] is not a variable
+        return mask
+
+    @property
+    def length(self) -> float:
+        """Total look-ahead time [s]."""
+        return float(sum(self.dts))
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """Where each stage is linearized.
+
+    Attributes
+    ----------
+    x : ndarray, shape (N, 4)
+        MPC state ``[uy, r, dpsi, e]``.
+    delta : ndarray, shape (N,)
+        Steer angle [rad].
+    ux : ndarray, shape (N,)
+        Longitudinal speed [m/s].
+    kappa : ndarray, shape (N,)
+        Path curvature at the stage's predicted progress [1/m].
+    fx : ndarray, shape (N,)
+        Longitudinal (front axle) force [N]; used only with friction-circle derating.
+    mu : ndarray, shape (N,)
+        Friction coefficient this trajectory assumes.
+    """
+
+    x: np.ndarray
+    delta: np.ndarray
+    ux: np.ndarray
+    kappa: np.ndarray
+    fx: np.ndarray
+    mu: np.ndarray
+
+
+@dataclass(frozen=True)
+class LinearModel:
+    """Continuous affine model per stage, plus the tire linearization it came from."""
+
+    A: np.ndarray  # (N, 4, 4)
+    B: np.ndarray  # (N, 4)
+    c: np.ndarray  # (N, 4)
+    # Front slip linearization alpha_f ~ alpha_f0 + ja_f . [uy, r] - delta (used by the steering
+    # envelope of the QP).
+    alpha_f0: np.ndarray  # (N,)
+    ja_f: np.ndarray  # (N, 2)
+    alpha_f_band: np.ndarray  # (N,) useful front slip [rad]
+    alpha_r_peak: np.ndarray  # (N,) rear saturation slip [rad]
+
+
+@dataclass(frozen=True)
+class DiscreteModel:
+    """Discrete affine stages: ``x[k+1] = Phi x[k] + Bu delta[k] + Bn delta[k+1] + cd``."""
+
+    Phi: np.ndarray  # (N, 4, 4)
+    Bu: np.ndarray  # (N, 4)
+    Bn: np.ndarray  # (N, 4)
+    cd: np.ndarray  # (N, 4)
+
+
+def _slip_jacobian(z_num, ux):
+    """d atan(z_num/ux) / d z_num for the slip angles."""
+    return 1.0 / (ux * (1.0 + (z_num / ux) ** 2))
+
+
+def linearize(
+    op: OperatingPoint,
+    params: VehicleParams,
+    *,
+    band_fraction: float = 0.95,
+    friction_circle: bool = False,
+    small_angle_kinematics: bool = False,
+) -> LinearModel:
+    """Linearize tire forces and exact path kinematics about ``op``, batched over stages.
+
+    The operating slips are clipped to the tire's useful band (the slip at which the Fiala
+    force reaches ``band_fraction`` of its peak): past the peak the slope is zero and steering
+    would lose all authority in the model (SPEC §3). The affine tire model is the tangent at the
+    clipped slip.
+    """
+    x = np.asarray(op.x, dtype=float)
+    uy, r, dpsi, e = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
+    ux = np.maximum(np.asarray(op.ux, dtype=float), SLIP_MIN_SPEED)
+    delta = np.asarray(op.delta, dtype=float)
+    kappa = np.asarray(op.kappa, dtype=float)
+    mu = np.asarray(op.mu, dtype=float)
+    fx = np.asarray(op.fx, dtype=float)
+    a, b, m, iz = params.a, params.b, params.mass, params.yaw_inertia
+    n = x.shape[0]
+
+    fzf, fzr = normal_loads(params, fx)
+    fx_front = fx if friction_circle else 0.0
+    zf, zr = uy + a * r, uy - b * r
+    if small_angle_kinematics:
+        alpha_f = zf / ux - delta
+        alpha_r = zr / ux
+        jf = 1.0 / ux
+        jr = 1.0 / ux
+    else:
+        alpha_f = np.arctan(zf / ux) - delta
+        alpha_r = np.arctan(zr / ux)
+        jf = _slip_jacobian(zf, ux)
+        jr = _slip_jacobian(zr, ux)
+
+    band_f = useful_slip(mu, fzf, params.cf, band_fraction, fx=fx_front)
+    band_r = useful_slip(mu, fzr, params.cr, band_fraction)
+    af_c = np.clip(alpha_f, -band_f, band_f)
+    ar_c = np.clip(alpha_r, -band_r, band_r)
+    fyf0 = fiala(af_c, mu, fzf, params.cf, fx=fx_front)
+    fyr0 = fiala(ar_c, mu, fzr, params.cr)
+    cf = fiala_slope(af_c, mu, fzf, params.cf, fx=fx_front)
+    cr = fiala_slope(ar_c, mu, fzr, params.cr)
+    # Affine force model evaluated at the operating point (tangent at the clipped slip).
+    fyf = fyf0 + cf * (alpha_f - af_c)
+    fyr = fyr0 + cr * (alpha_r - ar_c)
+
+    # d alpha / d [uy, r]
+    daf = np.stack([jf, a * jf], axis=-1)
+    dar = np.stack([jr, -b * jr], axis=-1)
+
+    A = np.zeros((n, NX, NX))
+    B = np.zeros((n, NX))
+    # uy' = (Fyf + Fyr)/m - r ux
+    A[:, 0, 0:2] = (cf[:, None] * daf + cr[:, None] * dar) / m
+    A[:, 0, 1] -= ux
+    B[:, 0] = -cf / m
+    # r' = (a Fyf - b Fyr)/Iz
+    A[:, 1, 0:2] = (a * cf[:, None] * daf - b * cr[:, None] * dar) / iz
+    B[:, 1] = -a * cf / iz
+    f = np.empty((n, NX))
+    f[:, 0] = (fyf + fyr) / m - r * ux
+    f[:, 1] = (a * fyf - b * fyr) / iz
+
+    cos_p, sin_p = np.cos(dpsi), np.sin(dpsi)
+    if small_angle_kinematics:
+        # paper (2b)-(2c): e' = uy + ux dpsi, dpsi' = r - kappa ux
+        f[:, 2] = r - kappa * ux
+        f[:, 3] = uy + ux * dpsi
+        A[:, 2, 1] = 1.0
+        A[:, 3, 0] = 1.0
+        A[:, 3, 2] = ux
+    else:
+        raw = 1.0 - kappa * e
+        clipped = raw < KINEMATIC_MIN_DENOM
+        denom = np.maximum(raw, KINEMATIC_MIN_DENOM)
+        num = ux * cos_p - uy * sin_p
+        sdot = num / denom
+        f[:, 2] = r - kappa * sdot
+        f[:, 3] = ux * sin_p + uy * cos_p
+        A[:, 2, 0] = kappa * sin_p / denom
+        A[:, 2, 1] = 1.0
+        A[:, 2, 2] = kappa * (ux * sin_p + uy * cos_p) / denom
+        A[:, 2, 3] = np.where(clipped, 0.0, -(kappa**2) * sdot / denom)
+        A[:, 3, 0] = cos_p
+        A[:, 3, 2] = ux * cos_p - uy * sin_p
+
+    c = f - np.einsum("nij,nj->ni", A, x) - B * delta[:, None]
+    alpha_f0 = alpha_f + delta - np.einsum("ni,ni->n", daf, x[:, 0:2])
+    alpha_r_peak = np.arctan(3.0 * mu * fzr / params.cr)
+    return LinearModel(
+        A=A, B=B, c=c, alpha_f0=alpha_f0, ja_f=daf, alpha_f_band=band_f, alpha_r_peak=alpha_r_peak
+    )
+
+
+def discretize(model: LinearModel, horizon: Horizon) -> DiscreteModel:
+    """Exact ZOH/FOH discretization of every stage in one batched matrix exponential.
+
+    The augmented matrix ``[[A, B, 0, c], [0, 0, 1/dt, 0], [0, 0, 0, 0], [0, 0, 0, 0]] dt``
+    (state, input, input ramp, affine term held constant) gives ``Phi``, ``G1`` (input held),
+    ``G2`` (input ramp) and the discrete affine term at once; a ZOH stage uses ``G1`` alone, a
+    FOH stage ``(G1 - G2) delta[k] + G2 delta[k+1]`` (SPEC §3).
+    """
+    n = model.A.shape[0]
+    if n != horizon.n:
+        raise ValueError(f"model has {n} stages but the horizon has {horizon.n}")
+    dt = horizon.dt
+    M = np.zeros((n, NX + 3, NX + 3))
+    M[:, :NX, :NX] = model.A * dt[:, None, None]
+    M[:, :NX, NX] = model.B * dt[:, None]
+    M[:, NX, NX + 1] = 1.0  # (1/dt) * dt
+    M[:, :NX, NX + 2] = model.c * dt[:, None]
+    E = scipy.linalg.expm(M)
+    Phi = E[:, :NX, :NX]
+    g1 = E[:, :NX, NX]
+    g2 = E[:, :NX, NX + 1]
+    cd = E[:, :NX, NX + 2]
+    foh = horizon.foh_mask[:, None]
+    Bu = np.where(foh, g1 - g2, g1)
+    Bn = np.where(foh, g2, 0.0)
+    return DiscreteModel(Phi=Phi, Bu=Bu, Bn=Bn, cd=cd)
+
+
+def mpc_dynamics(
+    x: np.ndarray,
+    delta: np.ndarray,
+    ux: np.ndarray,
+    kappa: np.ndarray,
+    mu: np.ndarray,
+    params: VehicleParams,
+    fx: np.ndarray | float = 0.0,
+) -> np.ndarray:
+    """Nonlinear MPC-state derivative ``d[uy, r, dpsi, e]/dt`` (exact kinematics, Fiala tires).
+
+    The function the LTV model approximates; shapes broadcast over a leading stage axis.
+    """
+    x = np.asarray(x, dtype=float)
+    uy, r, dpsi, e = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+    state6 = np.stack(np.broadcast_arrays(np.zeros_like(uy), e, dpsi, ux, uy, r), axis=-1)
+    fyf, fyr = axle_forces(state6, delta, fx, params, mu, mu)
+    sdot = progress_rate(e, dpsi, ux, uy, kappa)
+    out = np.stack(
+        np.broadcast_arrays(
+            (fyf + fyr) / params.mass - r * ux,
+            (params.a * fyf - params.b * fyr) / params.yaw_inertia,
+            r - kappa * sdot,
+            ux * np.sin(dpsi) + uy * np.cos(dpsi),
+        ),
+        axis=-1,
+    )
+    return out

@@ -1,0 +1,126 @@
+"""A closed-loop scenario: road, surface, speed, vehicle, controller set-up and simulation settings.
+
+This is the data model only; :mod:`cmpc.scenarios` reads it from TOML files and ships the
+built-in ones. Everything is a frozen, validated dataclass.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+from cmpc.controller import Contingency, ControllerConfig
+from cmpc.road import Arc, Path, Road, RoadEdges, Straight, SurfaceMap, FrictionPatch
+from cmpc.speed import ConstantSpeed, SpeedProfile
+from cmpc.vehicle import PlantOptions, VehicleParams
+
+__all__ = ["SimConfig", "Scenario", "reference_turn", "CONTROLLER_KINDS"]
+
+CONTROLLER_KINDS = ("dmpc", "cmpc")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Closed-loop simulation settings."""
+
+    dt_plant: float = 0.002  # RK4 step of the plant [s]
+    t_max: float | None = None  # [s]; None: 1.5 x (path length / speed) + 5 s
+    actuator_tau: float = 0.0  # first-order steering lag [s]; 0 = none (the rate limit always applies)
+    plan_every: int = 10  # keep the plans of every n-th control step (0: none)
+    e0: float = 0.0  # initial lateral error [m]
+    dpsi0: float = 0.0  # initial heading error [rad]
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.dt_plant, (int, float)) and math.isfinite(self.dt_plant) and 0 < self.dt_plant <= 0.01):
+            raise ValueError(f"SimConfig.dt_plant must be in (0, 0.01] s, got {self.dt_plant!r}")
+        if self.t_max is not None and not (math.isfinite(self.t_max) and self.t_max > 0):
+            raise ValueError(f"SimConfig.t_max must be > 0 s or None, got {self.t_max!r}")
+        if not (math.isfinite(self.actuator_tau) and self.actuator_tau >= 0):
+            raise ValueError(f"SimConfig.actuator_tau must be >= 0 s, got {self.actuator_tau!r}")
+        if not isinstance(self.plan_every, int) or self.plan_every < 0:
+            raise ValueError(f"SimConfig.plan_every must be an integer >= 0, got {self.plan_every!r}")
+        for name in ("e0", "dpsi0"):
+            v = getattr(self, name)
+            if not math.isfinite(v):
+                raise ValueError(f"SimConfig.{name} must be finite, got {v!r}")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything one closed-loop run needs, apart from the choice DMPC/CMPC.
+
+    ``controller`` holds the CMPC set-up (its contingencies); :meth:`controller_config` gives the
+    DMPC baseline by dropping them.
+    """
+
+    name: str
+    road: Road
+    speed: SpeedProfile
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    plant: PlantOptions = field(default_factory=PlantOptions)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"Scenario.name must be a non-empty string, got {self.name!r}")
+        for fname, typ in (
+            ("road", Road),
+            ("controller", ControllerConfig),
+            ("vehicle", VehicleParams),
+            ("plant", PlantOptions),
+            ("sim", SimConfig),
+        ):
+            if not isinstance(getattr(self, fname), typ):
+                raise ValueError(
+                    f"Scenario.{fname} must be a {typ.__name__}, got {type(getattr(self, fname)).__name__}"
+                )
+
+    def controller_config(self, kind: str) -> ControllerConfig:
+        """The controller of this scenario as ``"cmpc"`` (with its contingencies) or ``"dmpc"``."""
+        if kind == "dmpc":
+            return replace(self.controller, contingencies=())
+        if kind == "cmpc":
+            if not self.controller.contingencies:
+                raise ValueError(f"scenario {self.name!r} defines no contingency; cmpc needs at least one")
+            return self.controller
+        raise ValueError(f"controller must be one of {CONTROLLER_KINDS}, got {kind!r}")
+
+    @property
+    def t_max(self) -> float:
+        """Time limit of a run [s]."""
+        if self.sim.t_max is not None:
+            return self.sim.t_max
+        ux = float(self.speed.ux_des(0.0))
+        return 1.5 * self.road.path.length / ux + 5.0
+
+
+def reference_turn(
+    *,
+    ice: bool,
+    radius: float = 16.5,
+    speed: float = 5.0,
+    approach: float = 50.0,
+    exit_length: float = 50.0,
+    half_width: float = 3.0,
+    snow_mu: float = 0.25,
+    ice_mu: float = 0.10,
+    name: str | None = None,
+) -> Scenario:
+    """The paper's left-hand 90 deg turn on snow, optionally iced (SPEC §6).
+
+    Ice covers the whole width and 2 m beyond both edges, from 2 m before the arc to its end.
+    """
+    path = Path([Straight(approach), Arc(radius, math.pi / 2), Straight(exit_length)])
+    patches = ()
+    if ice:
+        arc_end = approach + radius * math.pi / 2
+        patches = (FrictionPatch(ice_mu, approach - 2.0, arc_end, -half_width - 2.0, half_width + 2.0),)
+    road = Road(path, RoadEdges(half_width, -half_width), SurfaceMap(snow_mu, patches))
+    ctrl = ControllerConfig(nominal_mu=snow_mu, contingencies=(Contingency(ice_mu, name="ice"),))
+    return Scenario(
+        name=name or ("ice_turn" if ice else "snow_turn"),
+        road=road,
+        speed=ConstantSpeed(speed),
+        controller=ctrl,
+    )

@@ -1,0 +1,106 @@
+"""The backend protocol: set up with a pattern, update numbers, solve, get a typed result."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from cmpc.qp import QPData
+
+__all__ = ["SolveStatus", "SolveResult", "QPBackend", "BackendSettings"]
+
+
+class SolveStatus(Enum):
+    """Outcome of one QP solve. Only ``SOLVED`` carries a solution the controller may apply."""
+
+    SOLVED = "solved"
+    MAX_ITERATIONS = "max_iterations"
+    PRIMAL_INFEASIBLE = "primal_infeasible"
+    DUAL_INFEASIBLE = "dual_infeasible"
+    NUMERICAL_ERROR = "numerical_error"
+    INVALID_DATA = "invalid_data"  # NaN or inf where numbers must be finite
+    FAILED = "failed"  # anything else a backend reports (including an exception it raised)
+
+    @property
+    def ok(self) -> bool:
+        return self is SolveStatus.SOLVED
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """What a backend returns.
+
+    Attributes
+    ----------
+    status : SolveStatus
+    z : ndarray or None
+        Primal solution, shape (n,); None unless ``status.ok``.
+    objective : float
+        ``1/2 z'Pz + q'z`` (NaN without a solution).
+    iterations : int
+    solve_time : float
+        Wall time of the backend's solve call [s].
+    y_eq, y_ineq, y_box : ndarray or None
+        Multipliers of ``A z = b``, of ``G z`` (positive on the upper side, negative on the lower)
+        and of the variable bounds (same sign convention), for KKT checks.
+    """
+
+    status: SolveStatus
+    z: np.ndarray | None
+    objective: float
+    iterations: int
+    solve_time: float
+    y_eq: np.ndarray | None = None
+    y_ineq: np.ndarray | None = None
+    y_box: np.ndarray | None = None
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class BackendSettings:
+    """Settings common to the backends (each maps them to its own)."""
+
+    eps_abs: float = 1e-8
+    eps_rel: float = 1e-9
+    max_iter: int = 200
+    time_limit: float | None = None  # [s]
+
+    def __post_init__(self) -> None:
+        for name in ("eps_abs", "eps_rel"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0 < v < 1):
+                raise ValueError(f"BackendSettings.{name} must be in (0, 1), got {v!r}")
+        if not isinstance(self.max_iter, int) or self.max_iter < 1:
+            raise ValueError(f"BackendSettings.max_iter must be an integer >= 1, got {self.max_iter!r}")
+        if self.time_limit is not None and not self.time_limit > 0:
+            raise ValueError(f"BackendSettings.time_limit must be > 0 or None, got {self.time_limit!r}")
+
+
+@runtime_checkable
+class QPBackend(Protocol):
+    """A QP solver behind cmpc's controller.
+
+    ``setup`` receives the first QP (its pattern stays fixed afterwards), ``update`` new numbers
+    on the same pattern, ``solve`` returns a :class:`SolveResult` and never raises for a
+    numerical failure.
+    """
+
+    name: str
+
+    def setup(self, qp: QPData) -> None: ...
+
+    def update(self, qp: QPData) -> None: ...
+
+    def solve(self, warm_start: np.ndarray | None = None) -> SolveResult: ...
+
+
+def finite_data(qp: QPData) -> bool:
+    """True if every number that must be finite is (bounds may be infinite)."""
+    arrays = (qp.P.data, qp.q, qp.A.data, qp.b, qp.G.data)
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        return False
+    bounds = (qp.h_l, qp.h_u, qp.x_l, qp.x_u)
+    return not any(np.any(np.isnan(a)) for a in bounds)

@@ -1,0 +1,87 @@
+"""PIQP (proximal interior point, sparse) backend: the default, fastest by measurement (SPEC §8)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import piqp
+
+from cmpc.qp import QPData
+from cmpc.solvers.base import BackendSettings, SolveResult, SolveStatus, finite_data
+
+_STATUS = {
+    piqp.PIQP_SOLVED: SolveStatus.SOLVED,
+    piqp.PIQP_MAX_ITER_REACHED: SolveStatus.MAX_ITERATIONS,
+    piqp.PIQP_PRIMAL_INFEASIBLE: SolveStatus.PRIMAL_INFEASIBLE,
+    piqp.PIQP_DUAL_INFEASIBLE: SolveStatus.DUAL_INFEASIBLE,
+    piqp.PIQP_NUMERICS: SolveStatus.NUMERICAL_ERROR,
+}
+
+
+class PiqpBackend:
+    """PIQP's sparse solver, set up once, updated with new numbers each step."""
+
+    name = "piqp"
+
+    def __init__(self, settings: BackendSettings = BackendSettings(), kkt_solver: str | None = None):
+        self.settings = settings
+        self.kkt_solver = kkt_solver
+        self._solver: piqp.SparseSolver | None = None
+        self._qp: QPData | None = None
+        self._bad_data = False
+
+    def _configure(self, solver: piqp.SparseSolver) -> None:
+        s = solver.settings
+        s.eps_abs = self.settings.eps_abs
+        s.eps_rel = self.settings.eps_rel
+        s.max_iter = self.settings.max_iter
+        s.verbose = False
+        if self.kkt_solver is not None:
+            s.kkt_solver = getattr(piqp, self.kkt_solver)
+
+    def setup(self, qp: QPData) -> None:
+        self._qp = qp
+        self._bad_data = not finite_data(qp)
+        if self._bad_data:
+            return
+        solver = piqp.SparseSolver()
+        self._configure(solver)
+        solver.setup(qp.P, qp.q, qp.A, qp.b, qp.G, qp.h_l, qp.h_u, qp.x_l, qp.x_u)
+        self._solver = solver
+
+    def update(self, qp: QPData) -> None:
+        self._qp = qp
+        self._bad_data = not finite_data(qp)
+        if self._bad_data:
+            return
+        if self._solver is None:
+            self.setup(qp)
+            return
+        self._solver.update(
+            P=qp.P, c=qp.q, A=qp.A, b=qp.b, G=qp.G, h_l=qp.h_l, h_u=qp.h_u, x_l=qp.x_l, x_u=qp.x_u
+        )
+
+    def solve(self, warm_start: np.ndarray | None = None) -> SolveResult:
+        if self._qp is None:
+            raise RuntimeError("PiqpBackend.solve called before setup")
+        if self._bad_data or self._solver is None:
+            return SolveResult(SolveStatus.INVALID_DATA, None, float("nan"), 0, 0.0, message="non-finite QP data")
+        t0 = time.perf_counter()
+        try:
+            raw = self._solver.solve()
+        except Exception as exc:  # a backend failure is a status, never a crash of the loop
+            return SolveResult(SolveStatus.FAILED, None, float("nan"), 0, time.perf_counter() - t0, message=str(exc))
+        elapsed = time.perf_counter() - t0
+        res = self._solver.result
+        status = _STATUS.get(raw, SolveStatus.FAILED)
+        iters = int(res.info.iter)
+        if not status.ok:
+            return SolveResult(status, None, float("nan"), iters, elapsed, message=str(raw))
+        z = np.array(res.x)
+        y_ineq = np.array(res.z_u) - np.array(res.z_l)
+        y_box = np.array(res.z_bu) - np.array(res.z_bl)
+        return SolveResult(
+            status, z, self._qp.objective(z), iters, elapsed,
+            y_eq=np.array(res.y), y_ineq=y_ineq, y_box=y_box,
+        )
