@@ -239,24 +239,29 @@ class CMPCController:
         )
 
     # ------------------------------------------------------------------ model
-    def _stage_data(self, plan: Plan, edges: RoadEdges, ux0: float) -> StageData:
+    def _stage_data(self, plans: tuple[Plan, ...]) -> list[StageData]:
+        """Linearize and discretize every trajectory's stages in one batch."""
         cfg = self.config
         n = cfg.horizon.n
-        if cfg.linearization is Linearization.END:
-            x_op, s_op = plan.x[1:], plan.s[1:]
-        elif cfg.linearization is Linearization.MID:
-            x_op, s_op = 0.5 * (plan.x[1:] + plan.x[:-1]), 0.5 * (plan.s[1:] + plan.s[:-1])
-        else:
-            x_op, s_op = plan.x[:-1], plan.s[:-1]
-        d_op = plan.delta[self._end_input] if cfg.linearization is not Linearization.START else plan.delta
-        ux_op = self.speed.ux_des(s_op)
+        ops = []
+        for plan in plans:
+            if cfg.linearization is Linearization.END:
+                x_op, s_op = plan.x[1:], plan.s[1:]
+                d_op = plan.delta[self._end_input]
+            elif cfg.linearization is Linearization.MID:
+                x_op, s_op = 0.5 * (plan.x[1:] + plan.x[:-1]), 0.5 * (plan.s[1:] + plan.s[:-1])
+                d_op = 0.5 * (plan.delta + plan.delta[self._end_input])
+            else:
+                x_op, s_op, d_op = plan.x[:-1], plan.s[:-1], plan.delta
+            ops.append((x_op, d_op, self.speed.ux_des(s_op), self._stage_curvature(plan.s), plan.mu))
+        m = len(ops)
         op = OperatingPoint(
-            x=x_op,
-            delta=d_op,
-            ux=ux_op,
-            kappa=self._stage_curvature(plan.s),
-            fx=np.zeros(n),
-            mu=np.full(n, plan.mu),
+            x=np.concatenate([o[0] for o in ops]),
+            delta=np.concatenate([o[1] for o in ops]),
+            ux=np.concatenate([o[2] for o in ops]),
+            kappa=np.concatenate([o[3] for o in ops]),
+            fx=np.zeros(m * n),
+            mu=np.repeat([o[4] for o in ops], n),
         )
         lin = linearize(
             op,
@@ -266,16 +271,22 @@ class CMPCController:
             small_angle_kinematics=cfg.small_angle_kinematics,
         )
         disc = discretize(lin, cfg.horizon)
-        s_nodes = plan.s[1:]
         half = 0.5 * self.params.width
-        return StageData(
-            disc=disc,
-            lin=lin,
-            ux=self.speed.ux_des(s_nodes),
-            mu=np.full(n, plan.mu),
-            e_lo=edges.right_at(s_nodes) + half,
-            e_hi=edges.left_at(s_nodes) - half,
-        )
+        out = []
+        for j, (plan, edges) in enumerate(zip(plans, self.edges)):
+            sl = slice(j * n, (j + 1) * n)
+            s_nodes = plan.s[1:]
+            out.append(
+                StageData(
+                    disc=disc.take(sl),
+                    lin=lin.take(sl),
+                    ux=self.speed.ux_des(s_nodes),
+                    mu=np.full(n, plan.mu),
+                    e_lo=edges.right_at(s_nodes) + half,
+                    e_hi=edges.left_at(s_nodes) - half,
+                )
+            )
+        return out
 
     def _stage_curvature(self, s: np.ndarray) -> np.ndarray:
         """Mean path curvature over each stage, ``(psi(s[k+1]) - psi(s[k])) / (s[k+1] - s[k])``.
@@ -303,9 +314,7 @@ class CMPCController:
     def _solve_once(self, plans, state, t, delta_prev):
         timings = {}
         t0 = time.perf_counter()
-        stages = [
-            self._stage_data(p, e, float(state[3])) for p, e in zip(plans, self.edges)
-        ]
+        stages = self._stage_data(plans)
         t1 = time.perf_counter()
         qp = self.qp.update(_mpc_state(state), delta_prev, stages)
         if self._backend_ready:

@@ -14,12 +14,12 @@ has ``Bn = 0``; a FOH stage ramps the input linearly from ``delta[k]`` to ``delt
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-import scipy.linalg
-
+from cmpc.expm import expm_batched
 from cmpc.tire import fiala, fiala_slope, useful_slip
 from cmpc.vehicle import (
     KINEMATIC_MIN_DENOM,
@@ -70,8 +70,21 @@ class Horizon:
     holds: tuple[Hold, ...]
 
     def __post_init__(self) -> None:
-        dts = tuple(float(d) for d in self.dts)
-        holds = tuple(Hold(h) for h in self.holds)
+        raw_dts, raw_holds = tuple(self.dts), tuple(self.holds)
+        for d in raw_dts:
+            if not isinstance(d, numbers.Real) or isinstance(d, (bool, np.bool_)):
+                raise ValueError(f"Horizon.dts must be numbers, got {d!r}")
+        dts = tuple(float(d) for d in raw_dts)
+        holds = []
+        for h in raw_holds:
+            try:
+                holds.append(Hold(h))
+            except ValueError:
+                valid = ", ".join(repr(m.value) for m in Hold)
+                raise ValueError(
+                    f"Horizon.holds must be Hold members ({valid}), got {h!r}"
+                ) from None
+        holds = tuple(holds)
         object.__setattr__(self, "dts", dts)
         object.__setattr__(self, "holds", holds)
         if len(dts) == 0:
@@ -95,7 +108,7 @@ class Horizon:
     ) -> "Horizon":
         """Short ZOH stages followed by long stages (default: the paper's 10 x 20 ms + 40 x 300 ms)."""
         for name, n in (("n_short", n_short), ("n_long", n_long)):
-            if not isinstance(n, int) or n < 0:
+            if not isinstance(n, int) or isinstance(n, bool) or n < 0:
                 raise ValueError(f"Horizon.{name} must be an integer >= 0, got {n!r}")
         if n_short + n_long == 0:
             raise ValueError("Horizon needs n_short + n_long >= 1, got 0 stages")
@@ -174,6 +187,10 @@ class LinearModel:
     alpha_f_band: np.ndarray  # (N,) useful front slip [rad]
     alpha_r_peak: np.ndarray  # (N,) rear saturation slip [rad]
 
+    def take(self, sl: slice) -> "LinearModel":
+        """The stages ``sl`` of a batch (one trajectory out of several linearized together)."""
+        return LinearModel(*(getattr(self, f)[sl] for f in self.__dataclass_fields__))
+
 
 @dataclass(frozen=True)
 class DiscreteModel:
@@ -183,6 +200,10 @@ class DiscreteModel:
     Bu: np.ndarray  # (N, 4)
     Bn: np.ndarray  # (N, 4)
     cd: np.ndarray  # (N, 4)
+
+    def take(self, sl: slice) -> "DiscreteModel":
+        """The stages ``sl`` of a batch."""
+        return DiscreteModel(*(getattr(self, f)[sl] for f in self.__dataclass_fields__))
 
 
 def _slip_jacobian(z_num, ux):
@@ -207,7 +228,10 @@ def linearize(
     """
     x = np.asarray(op.x, dtype=float)
     uy, r, dpsi, e = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
-    ux = np.maximum(np.asarray(op.ux, dtype=float), SLIP_MIN_SPEED)
+    ux = np.asarray(op.ux, dtype=float)
+    # The standstill floor belongs to the slip-angle denominators only (as in the plant and in
+    # mpc_dynamics); the kinematics and the -r ux term use the true speed.
+    ux_slip = np.maximum(ux, SLIP_MIN_SPEED)
     delta = np.asarray(op.delta, dtype=float)
     kappa = np.asarray(op.kappa, dtype=float)
     mu = np.asarray(op.mu, dtype=float)
@@ -219,15 +243,15 @@ def linearize(
     fx_front = fx if friction_circle else 0.0
     zf, zr = uy + a * r, uy - b * r
     if small_angle_kinematics:
-        alpha_f = zf / ux - delta
-        alpha_r = zr / ux
-        jf = 1.0 / ux
-        jr = 1.0 / ux
+        alpha_f = zf / ux_slip - delta
+        alpha_r = zr / ux_slip
+        jf = 1.0 / ux_slip
+        jr = 1.0 / ux_slip
     else:
-        alpha_f = np.arctan(zf / ux) - delta
-        alpha_r = np.arctan(zr / ux)
-        jf = _slip_jacobian(zf, ux)
-        jr = _slip_jacobian(zr, ux)
+        alpha_f = np.arctan(zf / ux_slip) - delta
+        alpha_r = np.arctan(zr / ux_slip)
+        jf = _slip_jacobian(zf, ux_slip)
+        jr = _slip_jacobian(zr, ux_slip)
 
     band_f = useful_slip(mu, fzf, params.cf, band_fraction, fx=fx_front)
     band_r = useful_slip(mu, fzr, params.cr, band_fraction)
@@ -292,26 +316,31 @@ def linearize(
 def discretize(model: LinearModel, horizon: Horizon) -> DiscreteModel:
     """Exact ZOH/FOH discretization of every stage in one batched matrix exponential.
 
+    ``model`` may hold several trajectories' stages back to back (a multiple of ``horizon.n``).
+
     The augmented matrix ``[[A, B, 0, c], [0, 0, 1/dt, 0], [0, 0, 0, 0], [0, 0, 0, 0]] dt``
     (state, input, input ramp, affine term held constant) gives ``Phi``, ``G1`` (input held),
     ``G2`` (input ramp) and the discrete affine term at once; a ZOH stage uses ``G1`` alone, a
     FOH stage ``(G1 - G2) delta[k] + G2 delta[k+1]`` (SPEC §3).
     """
     n = model.A.shape[0]
-    if n != horizon.n:
-        raise ValueError(f"model has {n} stages but the horizon has {horizon.n}")
-    dt = horizon.dt
+    if n == 0 or n % horizon.n:
+        raise ValueError(
+            f"model has {n} stages: not a whole number of horizons of {horizon.n} stages"
+        )
+    reps = n // horizon.n  # several trajectories discretized in one batch
+    dt = np.tile(horizon.dt, reps)
     M = np.zeros((n, NX + 3, NX + 3))
     M[:, :NX, :NX] = model.A * dt[:, None, None]
     M[:, :NX, NX] = model.B * dt[:, None]
     M[:, NX, NX + 1] = 1.0  # (1/dt) * dt
     M[:, :NX, NX + 2] = model.c * dt[:, None]
-    E = scipy.linalg.expm(M)
+    E = expm_batched(M)
     Phi = E[:, :NX, :NX]
     g1 = E[:, :NX, NX]
     g2 = E[:, :NX, NX + 1]
     cd = E[:, :NX, NX + 2]
-    foh = horizon.foh_mask[:, None]
+    foh = np.tile(horizon.foh_mask, reps)[:, None]
     Bu = np.where(foh, g1 - g2, g1)
     Bn = np.where(foh, g2, 0.0)
     return DiscreteModel(Phi=Phi, Bu=Bu, Bn=Bn, cd=cd)

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from cmpc.controller import CMPCController, ControllerConfig, Plan
 from cmpc.scenario import Scenario
@@ -146,7 +147,22 @@ def simulate(
     -------
     SimResult
         With ``metrics`` filled in.
+
+    Notes
+    -----
+    BLAS is limited to one thread for the run: the problems are small, and several runs in
+    parallel processes otherwise oversubscribe the cores (measured: 14x slower with two
+    processes on two cores).
     """
+    with threadpool_limits(limits=1):
+        return _simulate(scenario, controller, progress)
+
+
+def _simulate(
+    scenario: Scenario,
+    controller: str | ControllerConfig | CMPCController,
+    progress: Callable[[float], None] | None,
+) -> SimResult:
     if isinstance(controller, str):
         cfg = scenario.controller_config(controller)
         ctrl = CMPCController(cfg, scenario.road, scenario.speed, scenario.vehicle)

@@ -38,7 +38,14 @@ def _capacity(mu: ArrayLike, fz: ArrayLike, mu_s: ArrayLike | None, fx: ArrayLik
     fx = np.asarray(fx, dtype=float)
     derated = np.sqrt(np.maximum(peak**2 - fx**2, 0.0))
     factor = np.where(peak > 0, derated / np.where(peak > 0, peak, 1.0), 0.0)
-    slide_ratio = np.ones_like(peak) if mu_s is None else np.asarray(mu_s, dtype=float) / mu
+    if mu_s is None:
+        slide_ratio = np.ones_like(peak)
+    else:
+        # A tire with mu = 0 has no capacity (force 0 regardless); keep its ratio finite instead
+        # of evaluating 0/0, which warned and produced NaN intermediates.
+        mu_s = np.asarray(mu_s, dtype=float)
+        nonzero = mu != 0
+        slide_ratio = np.where(nonzero, mu_s / np.where(nonzero, mu, 1.0), 1.0)
     return derated, slide_ratio, factor
 
 
@@ -110,7 +117,13 @@ def fiala(
     alpha_sl = np.arctan(3.0 * cap / c)
     k2 = 2.0 - ratio
     k3 = 1.0 - 2.0 * ratio / 3.0
-    linear = -c * t + c**2 / (3.0 * safe) * k2 * np.abs(t) * t - c**3 / (9.0 * safe**2) * k3 * t**3
+    # t * t * t, not t**3: numpy's vectorized power is not exactly odd (1-ulp differences between
+    # t and -t), and the plant's left/right mirror symmetry should hold exactly.
+    linear = (
+        -c * t
+        + c**2 / (3.0 * safe) * k2 * np.abs(t) * t
+        - c**3 / (9.0 * safe**2) * k3 * (t * t * t)
+    )
     sliding = -ratio * cap * np.sign(alpha)
     force = np.where(np.abs(alpha) < alpha_sl, linear, sliding)
     return np.where(cap > _MIN_CAPACITY, force, 0.0)
@@ -134,7 +147,7 @@ def fiala_slope(
     alpha_sl = np.arctan(3.0 * cap / c)
     k2 = 2.0 - ratio
     k3 = 1.0 - 2.0 * ratio / 3.0
-    dfdt = -c + 2.0 * c**2 / (3.0 * safe) * k2 * np.abs(t) - c**3 / (3.0 * safe**2) * k3 * t**2
-    slope = dfdt * (1.0 + t**2)
+    dfdt = -c + 2.0 * c**2 / (3.0 * safe) * k2 * np.abs(t) - c**3 / (3.0 * safe**2) * k3 * (t * t)
+    slope = dfdt * (1.0 + t * t)
     slope = np.where(np.abs(alpha) < alpha_sl, slope, 0.0)
     return np.where(cap > _MIN_CAPACITY, slope, 0.0)

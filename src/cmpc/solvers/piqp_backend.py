@@ -37,6 +37,7 @@ class PiqpBackend:
         s.eps_rel = self.settings.eps_rel
         s.max_iter = self.settings.max_iter
         s.verbose = False
+        s.num_threads = 1  # small problems; threads only contend with parallel runs
         if self.kkt_solver is not None:
             s.kkt_solver = getattr(piqp, self.kkt_solver)
 

@@ -1,0 +1,228 @@
+"""``cmpc bench``: solve-time and step-time statistics of the controller (SPEC §8).
+
+A benchmark, not a test: it measures and reports, it never passes or fails on time. All the
+figures of one report come from one process on one machine, so their ratios are meaningful
+even where the absolute numbers move with the machine's load.
+
+What it measures:
+
+* DMPC and CMPC on the ice reference scenario in closed loop: per control step the QP solve
+  time, the whole step time (shift, linearize, discretize, assemble, solve) and the iterations.
+* A CVXPY + Clarabel baseline: the same QPs (recorded in the CMPC/DMPC runs), written with CVXPY
+  parameters (:mod:`cmpc.cvxpy_qp`) and solved in the same process; its step time is our model
+  time of that step plus the parameter update and the CVXPY solve.
+* Scaling of the CMPC step with the number of horizon stages (same 12.2 s look-ahead, finer
+  long stages) and with the number of contingencies.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from cmpc.controller import CMPCController, Contingency
+from cmpc.model import Horizon
+from cmpc.scenario import Scenario, reference_turn
+from cmpc.simulate import simulate, stats
+
+__all__ = ["BenchConfig", "run_bench", "cpu_name", "format_table"]
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """What to measure; :meth:`quick` is a tiny configuration for tests."""
+
+    t_max: float | None = None  # closed-loop duration [s]; None: the whole scenario
+    baseline_steps: int = 150  # recorded QPs replayed through CVXPY, per controller
+    scaling_t_max: float = 6.0  # closed-loop seconds per scaling point
+    horizons: tuple[int, ...] = (25, 50, 100, 200)
+    contingencies: tuple[int, ...] = (1, 2, 3)
+    backend: str = "piqp"
+
+    @classmethod
+    def quick(cls) -> "BenchConfig":
+        return cls(t_max=1.0, baseline_steps=3, scaling_t_max=0.4, horizons=(25, 50), contingencies=(1, 2))
+
+
+def cpu_name() -> str:
+    """The CPU model as the OS reports it."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _solver_version(name: str) -> str:
+    try:
+        import importlib.metadata as md
+
+        return f"{name} {md.version(name)}"
+    except Exception:
+        return name
+
+
+class _Recorder:
+    """Wraps ContingencyQP.update to keep the numbers of each step (for the CVXPY replay)."""
+
+    def __init__(self, ctrl: CMPCController, keep_every: int):
+        self.records = []
+        self.model_ms = []
+        self._orig = ctrl.qp.update
+        self._every = max(1, keep_every)
+        self._i = 0
+        ctrl.qp.update = self  # type: ignore[method-assign]
+
+    def __call__(self, x0, delta_prev, stages):
+        if self._i % self._every == 0:
+            self.records.append((np.array(x0), float(delta_prev), stages))
+        self._i += 1
+        return self._orig(x0, delta_prev, stages)
+
+
+def _closed_loop(scenario: Scenario, kind: str, backend: str, t_max: float | None, keep_every: int):
+    cfg = replace(scenario.controller_config(kind), backend=backend)
+    ctrl = CMPCController(cfg, scenario.road, scenario.speed, scenario.vehicle)
+    rec = _Recorder(ctrl, keep_every)
+    sc = scenario if t_max is None else replace(scenario, sim=replace(scenario.sim, t_max=t_max, plan_every=0))
+    result = simulate(sc, ctrl)
+    return result, rec, ctrl
+
+
+def _run_stats(result) -> dict:
+    return {
+        "solve_ms": stats(result.solve_ms),
+        "step_ms": stats(result.step_ms),
+        "iterations": stats(result.iterations),
+        "steps": int(result.t_ctrl.size),
+        "solver_failures": int(result.metrics["solver_failures"]),
+    }
+
+
+def _cvxpy_baseline(ctrl: CMPCController, result, rec: _Recorder, n: int) -> dict:
+    from cmpc.cvxpy_qp import CvxpyContingencyQP
+
+    cq = CvxpyContingencyQP(
+        ctrl.config.horizon, ctrl.qp.roles, ctrl.config.weights, ctrl.params, ctrl.config.control_period
+    )
+    records = rec.records[:n]
+    model_ms = np.asarray(result.step_ms) - np.asarray(result.solve_ms)  # our non-solve part
+    steps, solves, du0 = [], [], []
+    for i, (x0, dprev, stages) in enumerate(records):
+        t0 = time.perf_counter()
+        cq.set(x0, dprev, stages)
+        status, d0, _ = cq.solve()
+        elapsed = (time.perf_counter() - t0) * 1e3
+        solves.append(elapsed)
+        steps.append(elapsed + float(np.median(model_ms)))
+    return {
+        "step_ms": stats(np.asarray(steps)),
+        "solve_ms": stats(np.asarray(solves)),
+        "steps": len(records),
+        "note": "first solve (canonicalization) included in max; step = median model time + parameter update + solve",
+    }
+
+
+def _scaling_horizon(scenario: Scenario, n_stages: int) -> Horizon:
+    """Same 10 x 20 ms start and 12.2 s look-ahead, the rest split into n - 10 FOH stages."""
+    n_long = n_stages - 10
+    return Horizon.two_rate(n_short=10, dt_short=0.02, n_long=n_long, dt_long=12.0 / n_long)
+
+
+def run_bench(config: BenchConfig = BenchConfig(), progress: Callable[[str], None] | None = None) -> dict:
+    """Run every measurement and return the SPEC §8 report as a dict."""
+    say = progress or (lambda msg: None)
+    with threadpool_limits(limits=1):
+        return _run_bench(config, say)
+
+
+def _run_bench(config: BenchConfig, say) -> dict:
+    scenario = reference_turn(ice=True)
+    steps_total = int((scenario.t_max if config.t_max is None else config.t_max) / 0.02)
+    keep_every = max(1, steps_total // max(1, config.baseline_steps))
+    report: dict = {
+        "cpu": cpu_name(),
+        "python": platform.python_version(),
+        "solver": _solver_version(config.backend),
+        "scenario": scenario.name,
+        "runs": {},
+        "baselines": {"cvxpy_clarabel": {}},
+    }
+    ctrls = {}
+    for kind in ("dmpc", "cmpc"):
+        say(f"closed loop {kind}")
+        result, rec, ctrl = _closed_loop(scenario, kind, config.backend, config.t_max, keep_every)
+        report["runs"][kind] = _run_stats(result)
+        ctrls[kind] = (ctrl, result, rec)
+    d, c = report["runs"]["dmpc"], report["runs"]["cmpc"]
+    report["ratio_cmpc_dmpc_step_p50"] = c["step_ms"]["p50"] / d["step_ms"]["p50"]
+    report["ratio_cmpc_dmpc_solve_p50"] = c["solve_ms"]["p50"] / d["solve_ms"]["p50"]
+    report["cmpc_step_p95_over_p50"] = c["step_ms"]["p95"] / c["step_ms"]["p50"]
+    try:
+        import cvxpy  # noqa: F401
+    except ImportError:
+        report["baselines"]["cvxpy_clarabel"] = {"skipped": "cvxpy is not installed (pip install cmpc[bench])"}
+    else:
+        for kind in ("dmpc", "cmpc"):
+            say(f"CVXPY + Clarabel baseline {kind}")
+            ctrl, result, rec = ctrls[kind]
+            report["baselines"]["cvxpy_clarabel"][kind] = _cvxpy_baseline(ctrl, result, rec, config.baseline_steps)
+        base = report["baselines"]["cvxpy_clarabel"]["cmpc"]["step_ms"]["p50"]
+        report["speedup_vs_cvxpy_cmpc_p50"] = base / c["step_ms"]["p50"]
+    scaling: dict = {"horizon": {}, "contingencies": {}}
+    for n in config.horizons:
+        say(f"scaling: {n} stages")
+        sc = replace(scenario, controller=replace(scenario.controller, horizon=_scaling_horizon(scenario, n)))
+        res, _, _ = _closed_loop(sc, "cmpc", config.backend, config.scaling_t_max, 10**9)
+        scaling["horizon"][str(n)] = stats(res.step_ms)["p50"]
+    mus = (0.10, 0.15, 0.20, 0.05)
+    for k in config.contingencies:
+        say(f"scaling: {k} contingencies")
+        cons = tuple(Contingency(mu) for mu in mus[:k])
+        sc = replace(scenario, controller=replace(scenario.controller, contingencies=cons))
+        res, _, _ = _closed_loop(sc, "cmpc", config.backend, config.scaling_t_max, 10**9)
+        scaling["contingencies"][str(k)] = stats(res.step_ms)["p50"]
+    report["scaling"] = scaling
+    h = scaling["horizon"]
+    if "50" in h and "200" in h:
+        report["scaling_horizon_200_over_50"] = h["200"] / h["50"]
+    cc = scaling["contingencies"]
+    if "1" in cc and "3" in cc:
+        report["scaling_contingencies_3_over_1"] = cc["3"] / cc["1"]
+    return report
+
+
+def format_table(report: dict) -> str:
+    """A readable summary of a bench report."""
+    lines = [f"CPU: {report['cpu']}   Python {report['python']}   solver: {report['solver']}", ""]
+    head = f"{'':<22} {'mean':>8} {'p50':>8} {'p95':>8} {'max':>8}   (ms)"
+    lines.append(head)
+    for kind in ("dmpc", "cmpc"):
+        r = report["runs"][kind]
+        for what in ("solve_ms", "step_ms"):
+            s = r[what]
+            lines.append(f"{kind.upper() + ' ' + what[:-3]:<22} {s['mean']:8.2f} {s['p50']:8.2f} {s['p95']:8.2f} {s['max']:8.2f}")
+        it = r["iterations"]
+        lines.append(f"{kind.upper() + ' iterations':<22} {it['mean']:8.1f} {it['p50']:8.1f} {it['p95']:8.1f} {it['max']:8.1f}")
+    base = report["baselines"].get("cvxpy_clarabel", {})
+    for kind in ("dmpc", "cmpc"):
+        if kind in base:
+            s = base[kind]["step_ms"]
+            lines.append(f"{'CVXPY ' + kind.upper() + ' step':<22} {s['mean']:8.2f} {s['p50']:8.2f} {s['p95']:8.2f} {s['max']:8.2f}")
+    lines.append("")
+    lines.append(f"CMPC/DMPC step p50: {report['ratio_cmpc_dmpc_step_p50']:.2f}    CMPC step p95/p50: {report['cmpc_step_p95_over_p50']:.2f}")
+    if "speedup_vs_cvxpy_cmpc_p50" in report:
+        lines.append(f"speed-up vs CVXPY+Clarabel (CMPC step p50): {report['speedup_vs_cvxpy_cmpc_p50']:.1f}x")
+    h = report["scaling"]["horizon"]
+    lines.append("CMPC step p50 by horizon stages: " + ", ".join(f"{k}: {v:.2f} ms" for k, v in h.items()))
+    c = report["scaling"]["contingencies"]
+    lines.append("CMPC step p50 by contingencies: " + ", ".join(f"{k}: {v:.2f} ms" for k, v in c.items()))
+    return "\n".join(lines)

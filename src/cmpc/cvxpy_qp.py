@@ -1,0 +1,138 @@
+"""The contingency QP written in CVXPY with parameters, as a careful user would.
+
+Two uses: the speed baseline of ``cmpc bench`` (SPEC §8: CVXPY + Clarabel with parameters, so
+canonicalization happens once and each step only sets parameter values), and an independent
+formulation of (5a)-(5f) — written from the paper, not from :mod:`cmpc.qp`'s matrices — whose
+solution the tests compare with ours.
+"""
+
+from __future__ import annotations
+
+import time
+
+import cvxpy as cp
+import numpy as np
+
+from cmpc.model import Horizon
+from cmpc.qp import Role, StageData, Weights
+from cmpc.vehicle import GRAVITY, VehicleParams
+
+__all__ = ["CvxpyContingencyQP"]
+
+
+class CvxpyContingencyQP:
+    """Parametrized CVXPY problem for one horizon and set of trajectory roles."""
+
+    def __init__(
+        self,
+        horizon: Horizon,
+        roles: tuple[Role, ...],
+        weights: Weights,
+        params: VehicleParams,
+        control_period: float,
+    ):
+        N = horizon.n
+        self.N = N
+        self.roles = tuple(roles)
+        self.params = params
+        self.control_period = control_period
+        w = weights
+        end_input = np.where(horizon.foh_mask, np.arange(N) + 1, np.arange(N))
+        foh = horizon.foh_mask
+        dt = horizon.dt
+        v = params.delta_rate_max
+        # Phi_0 x0 as one parameter: a parameter times a parameter is not DPP.
+        self.phi0x0 = cp.Parameter(4, name="phi0_x0")
+        self.d_lo = cp.Parameter(name="delta0_lo")
+        self.d_hi = cp.Parameter(name="delta0_hi")
+        self.d_prev = cp.Parameter(name="delta_prev")
+        self.per: list[dict] = []
+        cost = 0
+        cons = []
+        delta0 = cp.Variable(name="delta0")
+        self.delta0 = delta0
+        qd = w.q_diag
+        for j, role in enumerate(self.roles):
+            P = {
+                "Phi": [None] + [cp.Parameter((4, 4), name=f"Phi{j}_{k}") for k in range(1, N)],
+                "phi0x0": cp.Parameter(4, name=f"phi0x0{j}"),
+                "Bu": cp.Parameter((N, 4), name=f"Bu{j}"),
+                "Bn": cp.Parameter((N, 4), name=f"Bn{j}"),
+                "cd": cp.Parameter((N, 4), name=f"cd{j}"),
+                "rmax": cp.Parameter(N, name=f"rmax{j}"),
+                "inv_ux": cp.Parameter(N, name=f"inv_ux{j}"),
+                "ar_peak": cp.Parameter(N, name=f"ar_peak{j}"),
+                "ja0": cp.Parameter(N, name=f"ja0{j}"),
+                "ja1": cp.Parameter(N, name=f"ja1{j}"),
+                "af0": cp.Parameter(N, name=f"af0{j}"),
+                "band": cp.Parameter(N, name=f"band{j}"),
+                "e_lo": cp.Parameter(N, name=f"e_lo{j}"),
+                "e_hi": cp.Parameter(N, name=f"e_hi{j}"),
+            }
+            X = cp.Variable((N, 4), name=f"x{j}")  # nodes 1..N
+            D = cp.Variable(N - 1, name=f"d{j}")  # nodes 1..N-1
+            ss = cp.Variable(N, nonneg=True, name=f"ss{j}")
+            se = cp.Variable(N, nonneg=True, name=f"se{j}")
+            sf = cp.Variable(N, nonneg=True, name=f"sf{j}")
+            delta = cp.hstack([cp.reshape(delta0, (1,), order="C"), D])
+            P.update(X=X, D=D, ss=ss, se=se, sf=sf)
+            for k in range(N):
+                free = P["phi0x0"] if k == 0 else P["Phi"][k] @ X[k - 1]
+                rhs = free + P["Bu"][k] * delta[k] + P["cd"][k]
+                if foh[k]:
+                    rhs = rhs + P["Bn"][k] * delta[k + 1]
+                cons.append(X[k] == rhs)
+            uy, r, e = X[:, 0], X[:, 1], X[:, 3]
+            dend = delta[end_input]
+            cons += [
+                cp.abs(r) <= P["rmax"] + ss,
+                cp.abs(cp.multiply(P["inv_ux"], uy - params.b * r)) <= P["ar_peak"] + ss,
+                cp.abs(P["af0"] + cp.multiply(P["ja0"], uy) + cp.multiply(P["ja1"], r) - dend) <= P["band"] + sf,
+                e <= P["e_hi"] + se,
+                e >= P["e_lo"] - se,
+                cp.abs(D) <= params.delta_max,
+                cp.abs(delta[1:] - delta[:-1]) <= v * dt[: N - 1],
+            ]
+            nodes = slice(None) if role is Role.NOMINAL else slice(N - 1, N)
+            for i in range(4):
+                if qd[i] > 0:
+                    cost += qd[i] * cp.sum_squares(X[nodes, i])
+            r_slew = w.r_slew if role is Role.NOMINAL else w.r_slew_contingency
+            if r_slew > 0:
+                cost += r_slew * (cp.sum_squares(delta[1:] - delta[:-1]) + cp.square(delta0 - self.d_prev))
+            cost += w.w_stab * cp.sum(ss) + w.w_env * cp.sum(se) + w.w_steer * cp.sum(sf)
+            self.per.append(P)
+        cons += [delta0 >= self.d_lo, delta0 <= self.d_hi]
+        self.problem = cp.Problem(cp.Minimize(cost), cons)
+
+    def set(self, x0: np.ndarray, delta_prev: float, stages: list[StageData]) -> None:
+        """Set the parameter values of one control step (same inputs as ContingencyQP.update)."""
+        p = self.params
+        self.d_prev.value = float(delta_prev)
+        step = p.delta_rate_max * self.control_period
+        self.d_lo.value = max(-p.delta_max, delta_prev - step)
+        self.d_hi.value = min(p.delta_max, delta_prev + step)
+        for P, st in zip(self.per, stages):
+            for k in range(1, self.N):
+                P["Phi"][k].value = st.disc.Phi[k]
+            P["phi0x0"].value = st.disc.Phi[0] @ np.asarray(x0, dtype=float)
+            P["Bu"].value = st.disc.Bu
+            P["Bn"].value = st.disc.Bn
+            P["cd"].value = st.disc.cd
+            P["rmax"].value = st.mu * GRAVITY / st.ux
+            P["inv_ux"].value = 1.0 / st.ux
+            P["ar_peak"].value = st.lin.alpha_r_peak
+            P["ja0"].value = st.lin.ja_f[:, 0]
+            P["ja1"].value = st.lin.ja_f[:, 1]
+            P["af0"].value = st.lin.alpha_f0
+            P["band"].value = st.lin.alpha_f_band
+            P["e_lo"].value = st.e_lo
+            P["e_hi"].value = st.e_hi
+
+    def solve(self, solver: str = "CLARABEL", **kwargs) -> tuple[str, float | None, float]:
+        """Solve; returns ``(status, delta0, wall time [s])``."""
+        t0 = time.perf_counter()
+        self.problem.solve(solver=solver, **kwargs)
+        elapsed = time.perf_counter() - t0
+        d0 = self.delta0.value
+        return self.problem.status, (None if d0 is None else float(d0)), elapsed
