@@ -1,0 +1,264 @@
+"""The ``cmpc`` command line (SPEC §7).
+
+Exit codes: 0 success; 1 the command ran but an expected outcome failed (``reproduce`` checks);
+2 bad input (a one-line message on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+__all__ = ["main", "build_parser"]
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class UsageError(Exception):
+    """Bad input on the command line or in a file it names."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2
+        raise UsageError(f"{self.prog}: {message} (see --help)")
+
+
+def _progress(total: float, desc: str, unit: str = "run"):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=False)
+
+
+def _load_scenario(name_or_path: str):
+    from cmpc.scenarios import ScenarioError, load
+
+    try:
+        return load(name_or_path)
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _open_output(out: Path, force: bool):
+    from cmpc.output import OutputExistsError, atomic_output_dir
+
+    try:
+        return atomic_output_dir(out, force=force)
+    except OutputExistsError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _check_output_free(out: Path, force: bool) -> None:
+    """Fail before any work if the output folder exists and --force is not given."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{out} exists and is not a folder")
+    if out.exists() and any(out.iterdir()) and not force:
+        raise UsageError(f"{out} already exists; pass --force to replace it")
+
+
+def _metrics_table(runs: dict) -> str:
+    head = f"{'run':<18} {'done':>5} {'edge+ m':>8} {'max|e| m':>9} {'min e m':>8} {'fail':>5} {'step p50 ms':>12}"
+    lines = [head, "-" * len(head)]
+    for key, m in runs.items():
+        lines.append(
+            f"{key:<18} {str(m['completed']):>5} {m['max_edge_excess_m']:>8.3f} {m['max_abs_e_m']:>9.3f} "
+            f"{m['min_e_m']:>8.3f} {m['solver_failures']:>5d} {m['step_ms']['p50']:>12.2f}"
+        )
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------- commands
+def cmd_scenarios(args) -> int:
+    from cmpc.scenarios import builtin_names, load
+
+    for name in builtin_names():
+        sc = load(name)
+        path = sc.road.path
+        patches = len(sc.road.surface.patches)
+        mus = ", ".join(f"{c.mu:g}" for c in sc.controller.contingencies) or "none"
+        print(
+            f"{name:<14} path {path.length:6.1f} m, surface mu {sc.road.surface.mu:g}"
+            f" ({patches} patch{'es' if patches != 1 else ''}), speed {float(sc.speed.ux_des(0.0)):g} m/s,"
+            f" nominal mu {sc.controller.nominal_mu:g}, contingency mu {mus}"
+        )
+    return EXIT_OK
+
+
+def _write_run_figures(out: Path, results, scenario, prefix: str) -> dict[str, str]:
+    from cmpc import plots
+
+    figs = {}
+    name = f"{prefix}_runs.png"
+    plots.save(plots.road_figure(results, scenario), out / name)
+    figs[name] = f"{scenario.name}: closed-loop paths (green), nominal (blue) and contingency (red) horizons"
+    name = f"{prefix}_timeseries.png"
+    plots.save(plots.timeseries_figure(results, [r.controller.upper() for r in results], scenario), out / name)
+    figs[name] = f"{scenario.name}: steer, lateral error, slacks and friction under the front axle along the path"
+    return figs
+
+
+def cmd_run(args) -> int:
+    from cmpc.output import write_json, write_timeseries_csv
+    from cmpc.simulate import simulate
+
+    scenario = _load_scenario(args.scenario)
+    if args.controller == "cmpc" and not scenario.controller.contingencies:
+        raise UsageError(f"scenario {scenario.name!r} defines no contingency (controller.contingency_mu is empty); use --controller dmpc")
+    out = Path(args.out)
+    _check_output_free(out, args.force)
+    bar = _progress(1.0, f"{scenario.name}/{args.controller}", unit="path")
+    last = [0.0]
+
+    def progress(frac: float) -> None:
+        bar.update(frac - last[0])
+        last[0] = frac
+
+    t0 = time.perf_counter()
+    result = simulate(scenario, args.controller, progress=progress)
+    bar.close()
+    from cmpc.experiments import run_key
+
+    key = run_key(scenario.name, result.controller)
+    metrics = {"runs": {key: result.metrics}, "wall_time_s": time.perf_counter() - t0}
+    with _open_output(out, args.force) as tmp:
+        write_json(tmp / "metrics.json", metrics)
+        write_timeseries_csv(tmp / "timeseries.csv", result)
+        figures = {}
+        if not args.no_figures:
+            from cmpc import plots
+            from cmpc.report import write_report
+
+            figures.update(_write_run_figures(tmp, [result], scenario, "run"))
+            plots.save(plots.phase_figure(result, scenario), tmp / "phase_plane.png")
+            figures["phase_plane.png"] = "(beta, r) phase plane with the stability envelopes"
+            write_report(tmp, metrics, figures, title=f"cmpc run: {key}")
+    print(_metrics_table(metrics["runs"]))
+    print(f"results: {out}/metrics.json" + ("" if args.no_figures else f", report: {out}/report.html"))
+    return EXIT_OK
+
+
+def cmd_reproduce(args) -> int:
+    from cmpc.experiments import REPRODUCE_RUNS, paper_checks, run_key, run_many
+    from cmpc.output import write_json
+
+    out = Path(args.out)
+    _check_output_free(out, args.force)
+    names = sorted({s for s, _ in REPRODUCE_RUNS})
+    scenarios = {n: _load_scenario(n) for n in names}
+    jobs = [(scenarios[s], k) for s, k in REPRODUCE_RUNS]
+    t0 = time.perf_counter()
+    bar = _progress(len(jobs), "closed-loop runs")
+    results = run_many(jobs, workers=args.jobs, on_done=lambda i, r: bar.update(1))
+    bar.close()
+    runs = {run_key(r.scenario, r.controller): r.metrics for r in results}
+    checks = paper_checks(runs)
+    metrics = {
+        "runs": runs,
+        "checks": [c.as_dict() for c in checks],
+        "all_checks_passed": all(c.passed for c in checks),
+        "wall_time_s": time.perf_counter() - t0,
+    }
+    with _open_output(out, args.force) as tmp:
+        write_json(tmp / "metrics.json", metrics)
+        from cmpc import plots
+        from cmpc.report import write_report
+
+        figures: dict[str, str] = {}
+        plots.save(plots.fiala_figure(), tmp / "fiala.png")
+        figures["fiala.png"] = "Fiala brush tire curves (front axle) for asphalt, snow and ice (paper Fig. 4)"
+        by = {(r.scenario, r.controller): r for r in results}
+        for name in names:
+            pair = [by[(name, "dmpc")], by[(name, "cmpc")]]
+            prefix = name.replace("_turn", "")
+            figures.update(_write_run_figures(tmp, pair, scenarios[name], prefix))
+        ice_cmpc = by[("ice_turn", "cmpc")]
+        plots.save(plots.phase_figure(ice_cmpc, scenarios["ice_turn"]), tmp / "phase_plane.png")
+        figures["phase_plane.png"] = "CMPC on ice: (beta, r) phase plane with the snow and ice stability envelopes (paper Fig. 7)"
+        plots.save(plots.solve_time_figure(results, [run_key(r.scenario, r.controller) for r in results]), tmp / "solve_times.png")
+        figures["solve_times.png"] = "QP solve time and whole control-step time per step"
+        write_report(tmp, metrics, figures, title="cmpc reproduce: the CMPC paper's snow and ice experiments",
+                     extra={"checks": metrics["checks"]})
+    print(_metrics_table(runs))
+    for c in checks:
+        print(f"[{'PASS' if c.passed else 'FAIL'}] {c.name}: {c.detail}")
+    print(f"report: {out / 'report.html'}")
+    return EXIT_OK if metrics["all_checks_passed"] else EXIT_FAILED
+
+
+def cmd_bench(args) -> int:
+    from cmpc.bench import BenchConfig, format_table, run_bench
+    from cmpc.output import write_json
+    from cmpc.solvers import available_backends
+
+    if args.backend not in available_backends():
+        raise UsageError(f"unknown or unavailable backend {args.backend!r}; available: {available_backends()}")
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise UsageError(f"{out} already exists; pass --force to replace it")
+    if not out.parent.exists():
+        raise UsageError(f"folder {out.parent} does not exist")
+    cfg = BenchConfig.quick() if args.quick else BenchConfig()
+    cfg = replace(cfg, backend=args.backend)
+    report = run_bench(cfg, progress=lambda msg: print(f"bench: {msg}", file=sys.stderr))
+    write_json(out, report)
+    print(format_table(report))
+    print(f"written: {out}")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    from cmpc import __version__
+
+    p = _Parser(prog="cmpc", description="Contingency Model Predictive Control for automated vehicles.")
+    p.add_argument("--version", action="version", version=f"cmpc {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    r = sub.add_parser("reproduce", help="run the paper's snow and ice experiments, write metrics, figures and report")
+    r.add_argument("--out", required=True, help="output folder (metrics.json, PNG figures, report.html)")
+    r.add_argument("--force", action="store_true", help="replace the output folder if it exists")
+    r.add_argument("--jobs", type=int, default=None, help="parallel processes (default: number of cores)")
+    r.set_defaults(func=cmd_reproduce)
+
+    r = sub.add_parser("run", help="one closed-loop run of a scenario")
+    r.add_argument("scenario", help="built-in scenario name (see `cmpc scenarios`) or path to a TOML file")
+    r.add_argument("--controller", choices=("dmpc", "cmpc"), default="cmpc")
+    r.add_argument("--out", required=True, help="output folder (metrics.json, timeseries.csv, figures, report.html)")
+    r.add_argument("--force", action="store_true", help="replace the output folder if it exists")
+    r.add_argument("--no-figures", action="store_true", help="write metrics and time series only")
+    r.set_defaults(func=cmd_run)
+
+    r = sub.add_parser("bench", help="solve-time and step-time benchmark (JSON report)")
+    r.add_argument("--out", required=True, help="JSON file to write")
+    r.add_argument("--force", action="store_true", help="replace the file if it exists")
+    r.add_argument("--quick", action="store_true", help="a tiny configuration (seconds; for checking the tool)")
+    r.add_argument("--backend", default="piqp", help="QP backend to measure (default: piqp)")
+    r.set_defaults(func=cmd_bench)
+
+    r = sub.add_parser("scenarios", help="list the built-in scenarios")
+    r.set_defaults(func=cmd_scenarios)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if getattr(args, "func", None) is None:
+            parser.print_help()
+            return EXIT_BAD_INPUT
+        if getattr(args, "jobs", None) is not None and args.jobs < 1:
+            raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
+        return args.func(args)
+    except UsageError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

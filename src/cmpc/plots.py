@@ -1,0 +1,670 @@
+"""Figures of the paper's experiments (Figs. 4-7) and of the closed-loop diagnostics.
+
+Every function builds a fresh :class:`matplotlib.figure.Figure` with its own Agg canvas and
+returns it; nothing global is touched (no ``pyplot``, no backend switch, no rcParams), so the
+module is safe to import anywhere. :func:`save` writes a figure as PNG.
+
+Data in: :class:`~cmpc.simulate.SimResult` (plant-rate states ``[s, e, dpsi, ux, uy, r]``,
+control-rate solve data and the kept :class:`~cmpc.simulate.PlanSnapshot` s, whose plans hold the
+MPC states ``x = [uy, r, dpsi, e]`` and the progress ``s`` of every node) and the
+:class:`~cmpc.scenario.Scenario` that produced it (road, surface, controller set-up).
+
+Colours follow the paper: closed loop green, nominal horizon blue, contingency horizons red
+(several contingencies in shades from red to orange), ice cyan, road boundary grey.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import os
+from collections.abc import Sequence
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch, Polygon
+
+from cmpc.road import Path, Road
+from cmpc.scenario import Scenario
+from cmpc.simulate import PlanSnapshot, SimResult
+from cmpc.tire import fiala, saturation_slip, useful_slip
+from cmpc.vehicle import GRAVITY, VehicleParams, normal_loads
+
+__all__ = [
+    "DPI",
+    "CLOSED_LOOP",
+    "NOMINAL",
+    "ICE",
+    "ROAD",
+    "contingency_colors",
+    "save",
+    "fiala_figure",
+    "road_figure",
+    "phase_figure",
+    "timeseries_figure",
+    "solve_time_figure",
+    "pick_snapshots",
+    "stability_envelope",
+]
+
+DPI = 130  # PNG resolution [dots per inch]
+CLOSED_LOOP = "#2ca02c"  # green
+NOMINAL = "#1f5fd6"  # blue
+ICE = "#5fd3e8"  # cyan
+ROAD = "#8c8c8c"  # grey
+# matplotlib >= 3.10 spells horizontal box plots orientation="horizontal" (vert= is deprecated).
+_HORIZONTAL_BOX = (
+    {"orientation": "horizontal"} if "orientation" in inspect.signature(Axes.boxplot).parameters else {"vert": False}
+)
+_RUN_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
+
+
+def contingency_colors(k: int) -> list[str]:
+    """``k`` shades from red to orange for the contingency horizons (pure red when ``k = 1``)."""
+    if k <= 0:
+        return []
+    reds = ("#d62728", "#f26b1d", "#f5a300", "#b3001b", "#ff8c69")
+    return [reds[i % len(reds)] for i in range(k)]
+
+
+def _figure(width: float, height: float, layout: str | None = "constrained") -> Figure:
+    fig = Figure(figsize=(width, height), layout=layout)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save(fig: Figure, path: str | os.PathLike, dpi: int = DPI) -> str:
+    """Write ``fig`` as a PNG file and return the path as a string."""
+    path = os.fspath(path)
+    if not path.lower().endswith(".png"):
+        raise ValueError(f"save writes PNG files; the path must end in .png, got {path!r}")
+    parent = os.path.dirname(path)
+    if parent:
+        os.makedirs(parent, exist_ok=True)
+    FigureCanvasAgg(fig)  # always render with Agg, whatever canvas the figure had
+    fig.savefig(path, dpi=dpi, format="png")
+    return path
+
+
+def _check_results(results: Sequence[SimResult], labels: Sequence[str] | None, name: str) -> list[str]:
+    if isinstance(results, SimResult):
+        raise ValueError(f"{name} takes a list of SimResult, got a single SimResult")
+    if len(results) == 0:
+        raise ValueError(f"{name} needs at least one SimResult, got none")
+    for i, r in enumerate(results):
+        if not isinstance(r, SimResult):
+            raise ValueError(f"{name}: results[{i}] must be a SimResult, got {type(r).__name__}")
+    if labels is None:
+        return [f"{r.scenario}/{r.controller}" for r in results]
+    labels = [str(x) for x in labels]
+    if len(labels) != len(results):
+        raise ValueError(f"{name}: need one label per result ({len(results)}), got {len(labels)}")
+    return labels
+
+
+def _scenarios_for(results: Sequence[SimResult], scenario, name: str) -> list[Scenario | None]:
+    if scenario is None or isinstance(scenario, Scenario):
+        return [scenario] * len(results)
+    scs = list(scenario)
+    if len(scs) != len(results):
+        raise ValueError(f"{name}: need one scenario per result ({len(results)}), got {len(scs)}")
+    for i, sc in enumerate(scs):
+        if not isinstance(sc, Scenario):
+            raise ValueError(f"{name}: scenario[{i}] must be a Scenario, got {type(sc).__name__}")
+    return scs
+
+
+# --------------------------------------------------------------------------------------------
+# Fig. 4: Fiala curves
+
+
+def fiala_figure(
+    params: VehicleParams = VehicleParams(),
+    mus: Sequence[float] = (0.9, 0.25, 0.10),
+    labels: Sequence[str] = ("asphalt", "snow", "ice"),
+    alpha_max_deg: float = 15.0,
+) -> Figure:
+    """Front-axle lateral force against slip angle for several surfaces (paper Fig. 4).
+
+    The force is drawn as ``-Fy`` (positive for positive slip) in kN over ``0..alpha_max_deg``;
+    a dot marks each curve's saturation slip ``atan(3 mu fz_f / C_f)`` (the peak) and a tick the
+    useful-slip band edge (95 % of the peak) that the MPC's steering envelope keeps to.
+    """
+    if len(mus) != len(labels):
+        raise ValueError(f"fiala_figure: need one label per mu ({len(mus)}), got {len(labels)}")
+    if not mus:
+        raise ValueError("fiala_figure needs at least one mu, got none")
+    if not (math.isfinite(alpha_max_deg) and alpha_max_deg > 0):
+        raise ValueError(f"alpha_max_deg must be > 0, got {alpha_max_deg!r}")
+    fzf, _ = normal_loads(params)
+    fzf = float(fzf)
+    alpha = np.radians(np.linspace(0.0, alpha_max_deg, 601))
+    fig = _figure(6.4, 4.0)
+    ax = fig.add_subplot(1, 1, 1)
+    colors = ("#333333", NOMINAL, "#d62728", "#9467bd", "#ff7f0e")
+    for i, (mu, label) in enumerate(zip(mus, labels)):
+        c = colors[i % len(colors)]
+        f = -fiala(alpha, mu, fzf, params.cf) / 1e3
+        a_sl = float(saturation_slip(mu, fzf, params.cf))
+        a_band = float(useful_slip(mu, fzf, params.cf))
+        ax.plot(np.degrees(alpha), f, color=c, lw=2.0, label=f"{label} (\u03bc = {mu:g})")
+        if math.degrees(a_sl) <= alpha_max_deg:
+            ax.plot(math.degrees(a_sl), mu * fzf / 1e3, "o", color=c, ms=6)
+            ax.annotate(
+                f"{math.degrees(a_sl):.1f}\u00b0",
+                (math.degrees(a_sl), mu * fzf / 1e3),
+                textcoords="offset points", xytext=(4, 5), fontsize=8, color=c,
+            )
+        if math.degrees(a_band) <= alpha_max_deg:
+            ax.plot(math.degrees(a_band), 0.95 * mu * fzf / 1e3, "|", color=c, ms=10, mew=1.5)
+    lin = np.degrees(alpha) <= alpha_max_deg
+    ax.plot(np.degrees(alpha[lin]), params.cf * alpha[lin] / 1e3, ":", color="#999999", lw=1.0,
+            label=f"linear, C_f = {params.cf / 1e3:g} kN/rad")
+    ax.set_ylim(0.0, 1.15 * max(mus) * fzf / 1e3)
+    ax.set_xlim(0.0, alpha_max_deg)
+    ax.set_xlabel("front slip angle \u03b1_f [deg]")
+    ax.set_ylabel("front lateral force \u2212F_yf [kN]")
+    ax.set_title(f"Fiala brush tire, front axle (F_z = {fzf / 1e3:.2f} kN)")
+    ax.grid(True, alpha=0.3)
+    handles, _ = ax.get_legend_handles_labels()
+    handles += [
+        Line2D([], [], ls="", marker="o", color="#555555", label="saturation slip (peak)"),
+        Line2D([], [], ls="", marker="|", ms=10, mew=1.5, color="#555555", label="95 % of peak (MPC band)"),
+    ]
+    ax.legend(handles=handles, loc="lower right", fontsize=8, framealpha=0.9)
+    return fig
+
+
+# --------------------------------------------------------------------------------------------
+# Figs. 5-6: the runs on the road
+
+
+def _turn_range(path: Path) -> tuple[float, float] | None:
+    """``(s_start, s_end)`` of the curved part of the path, or None for a straight path."""
+    starts = path.segment_starts
+    curved = [i for i, g in enumerate(path.segments) if g.kappa_start != 0.0 or g.kappa_end != 0.0]
+    if not curved:
+        return None
+    return float(starts[curved[0]]), float(starts[curved[-1] + 1])
+
+
+def _snapshot_s(result: SimResult, snap: PlanSnapshot) -> float:
+    return float(snap.plans[0].s[0]) if snap.plans else float(np.interp(snap.t, result.t, result.state[:, 0]))
+
+
+def pick_snapshots(result: SimResult, path: Path, n: int = 5) -> list[PlanSnapshot]:
+    """``n`` plan snapshots spread from before the turn to inside it (by the car's progress).
+
+    Targets (for a path with a curved part from ``s0`` to ``s1``): ``s0 - 25``, ``s0 - 12``,
+    ``s0``, then evenly inside the turn; on a straight path evenly over the run. Each target takes
+    the snapshot whose start progress is nearest; duplicates are dropped.
+    """
+    snaps = [p for p in result.plans if p.plans]
+    if not snaps or n <= 0:
+        return []
+    s_snap = np.array([_snapshot_s(result, p) for p in snaps])
+    turn = _turn_range(path)
+    if turn is None:
+        targets = np.linspace(s_snap.min(), s_snap.max(), n + 2)[1:-1]
+    else:
+        s0, s1 = turn
+        before = [s0 - 25.0, s0 - 12.0, s0]
+        n_in = max(0, n - len(before))
+        inside = list(s0 + (s1 - s0) * np.arange(1, n_in + 1) / (n_in + 1))
+        targets = np.array((before + inside)[:n])
+    chosen: list[int] = []
+    for target in targets:
+        i = int(np.argmin(np.abs(s_snap - target)))
+        if i not in chosen:
+            chosen.append(i)
+    return [snaps[i] for i in sorted(chosen)]
+
+
+def _select_snapshots(
+    result: SimResult, path: Path, times: Sequence[float] | None, n: int
+) -> list[PlanSnapshot]:
+    """The kept snapshots nearest ``times`` (in time order, no duplicates), or :func:`pick_snapshots`."""
+    if times is None:
+        return pick_snapshots(result, path, n)
+    kept = [p for p in result.plans if p.plans]
+    if not kept:
+        return []
+    tk = np.array([p.t for p in kept])
+    idx = sorted({int(np.argmin(np.abs(tk - t))) for t in times})
+    return [kept[i] for i in idx]
+
+
+def _patch_polygon(path: Path, road: Road, patch, s_lo: float, s_hi: float, ds: float = 0.5) -> np.ndarray | None:
+    """Global outline (M, 2) of a friction patch clipped to ``[s_lo, s_hi]`` and a finite width."""
+    a, b = max(patch.s_start, s_lo), min(patch.s_end, s_hi)
+    if not b > a:
+        return None
+    pad = 6.0  # [m] beyond the edges, where a patch's lateral extent is unbounded
+    e_lo = patch.e_min if math.isfinite(patch.e_min) else road.edges.right - pad
+    e_hi = patch.e_max if math.isfinite(patch.e_max) else road.edges.left + pad
+    s = np.linspace(a, b, max(2, int(math.ceil((b - a) / ds)) + 1))
+    x1, y1 = path.to_global(s, np.full_like(s, e_lo))
+    x2, y2 = path.to_global(s[::-1], np.full_like(s, e_hi))
+    return np.column_stack([np.concatenate([x1, x2]), np.concatenate([y1, y2])])
+
+
+def _draw_road(ax, scenario: Scenario, s_lo: float, s_hi: float) -> list:
+    """Surface patches, edges and centerline; returns legend handles."""
+    road = scenario.road
+    path = road.path
+    handles = []
+    base = road.surface.mu
+    seen_mu: set[float] = set()
+    for patch in road.surface.patches:
+        if patch.mu == base:
+            continue
+        poly = _patch_polygon(path, road, patch, s_lo, s_hi)
+        if poly is None:
+            continue
+        color = ICE if patch.mu < base else "#c9a66b"
+        ax.add_patch(Polygon(poly, closed=True, facecolor=color, edgecolor="none", alpha=0.45, zorder=0))
+        if patch.mu not in seen_mu:
+            seen_mu.add(patch.mu)
+            kind = "ice" if patch.mu < base else "grip"
+            handles.append(Patch(facecolor=color, alpha=0.45, label=f"{kind} \u03bc = {patch.mu:g}"))
+    s = np.linspace(s_lo, s_hi, max(200, int((s_hi - s_lo) / 0.25)))
+    for side in (road.edges.left_at(s), road.edges.right_at(s)):
+        x, y = path.to_global(s, side)
+        ax.plot(x, y, color=ROAD, lw=2.0, zorder=1)
+    x, y = path.to_global(s, np.zeros_like(s))
+    ax.plot(x, y, "--", color="#555555", lw=0.8, zorder=1)
+    handles.append(Line2D([], [], color=ROAD, lw=2.0, label="road edge"))
+    handles.append(Line2D([], [], color="#555555", ls="--", lw=0.8, label="centerline"))
+    return handles
+
+
+def _draw_horizons(ax, path: Path, snap: PlanSnapshot, stride: int, colors: list[str], number: int | None) -> None:
+    for j, plan in enumerate(snap.plans):
+        c = NOMINAL if j == 0 else colors[(j - 1) % len(colors)]
+        x, y = path.to_global(plan.s, plan.x[:, 3])
+        idx = np.arange(0, plan.s.size, stride)
+        if idx[-1] != plan.s.size - 1:
+            idx = np.append(idx, plan.s.size - 1)
+        z = 4 if j == 0 else 3
+        ax.plot(x, y, "-", color=c, lw=0.8, alpha=0.6, zorder=z)
+        ax.plot(x[idx[1:]], y[idx[1:]], "o", color=c, ms=3.2, mfc="none" if j else c, mew=1.0, zorder=z)
+    x0, y0 = path.to_global(snap.plans[0].s[0], snap.plans[0].x[0, 3])
+    ax.plot(x0, y0, "s", color="black", ms=4.5, zorder=6)
+    if number is not None:
+        ax.annotate(
+            f"{number}", (float(x0), float(y0)), textcoords="offset points", xytext=(-9, 4),
+            fontsize=8, fontweight="bold", zorder=7,
+        )
+
+
+def road_figure(
+    results: Sequence[SimResult],
+    scenario: Scenario | Sequence[Scenario],
+    titles: Sequence[str] | None = None,
+    *,
+    snapshot_times: Sequence[float] | None = None,
+    n_snapshots: int = 5,
+    node_stride: int = 5,
+    s_range: tuple[float, float] | None = None,
+) -> Figure:
+    """The runs on the road, one panel each, side by side (paper Figs. 5 and 6).
+
+    Each panel shows, in the global x-y frame: the road edges (grey), the centerline (dashed),
+    friction patches whose mu differs from the base (ice cyan), the closed-loop CG path (green)
+    and, at a few instants (black squares, numbered), the nominal horizon (blue, filled dots) and
+    the contingency horizons (red/orange, open dots), every ``node_stride``-th node marked (10 of
+    50 with the default horizon).
+
+    Parameters
+    ----------
+    results : list of SimResult
+    scenario : Scenario or list of Scenario
+        The scenario of each run (one for all, or one per run).
+    titles : list of str, optional
+        Panel titles; default ``"<scenario>/<controller>"`` with the edge excess.
+    snapshot_times : list of float, optional
+        Times [s] of the horizons to draw (the nearest kept snapshot each); default
+        :func:`pick_snapshots` with ``n_snapshots``.
+    node_stride : int
+        Mark every n-th horizon node.
+    s_range : (float, float), optional
+        Stretch of the path to draw [m]; default from 30 m before the turn (or the first
+        snapshot) to the end of the run or of the farthest horizon drawn.
+    """
+    labels = _check_results(results, titles, "road_figure")
+    scenarios = _scenarios_for(results, scenario, "road_figure")
+    if any(sc is None for sc in scenarios):
+        raise ValueError("road_figure needs the scenario of every run, got None")
+    if not isinstance(node_stride, int) or node_stride < 1:
+        raise ValueError(f"node_stride must be an integer >= 1, got {node_stride!r}")
+    n = len(results)
+    fig = _figure(6.0 * n, 6.7, layout=None)  # resized to the data's aspect ratio below
+    axes = fig.subplots(1, n, squeeze=False, sharex=True, sharey=True)[0]
+    n_cont = max((len(p.plans) - 1 for r in results for p in r.plans), default=0)
+    colors = contingency_colors(max(n_cont, 1))
+    handles: dict[str, object] = {}  # legend entries by label, first panel's first
+    chosen = [_select_snapshots(r, sc.road.path, snapshot_times, n_snapshots) for r, sc in zip(results, scenarios)]
+    if s_range is not None:
+        s_lo, s_top = float(s_range[0]), float(s_range[1])
+        if not s_top > s_lo:
+            raise ValueError(f"s_range must be (s_lo, s_hi) with s_hi > s_lo, got {s_range!r}")
+    else:
+        s_lo, s_top = math.inf, -math.inf
+        for r, sc, snaps in zip(results, scenarios, chosen):
+            path = sc.road.path
+            turn = _turn_range(path)
+            s_first = min((_snapshot_s(r, p) for p in snaps), default=0.0)
+            s_lo = min(s_lo, 0.0 if turn is None else max(0.0, min(turn[0] - 30.0, s_first - 5.0)))
+            s_hi = max(path.length, float(np.max(r.state[:, 0])))
+            s_plan_max = max((float(np.max(p.s)) for snap in snaps for p in snap.plans), default=s_hi)
+            s_top = max(s_top, s_hi, s_plan_max + 2.0)
+    for ax, r, sc, label, snaps in zip(axes, results, scenarios, labels, chosen):
+        path = sc.road.path
+        st = r.state
+        for h in _draw_road(ax, sc, s_lo, s_top):
+            handles.setdefault(h.get_label(), h)
+        shown = (st[:, 0] >= s_lo) & (st[:, 0] <= s_top)
+        x, y = path.to_global(st[shown, 0], st[shown, 1])
+        ax.plot(x, y, color=CLOSED_LOOP, lw=2.2, zorder=5)
+        for i, snap in enumerate(snaps, start=1):
+            _draw_horizons(ax, path, snap, node_stride, colors, i)
+        exc = r.metrics.get("max_edge_excess_m")
+        title = label if titles is not None or exc is None else f"{label}  (past edge: {exc:.2f} m)"
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("x [m]")
+        ax.grid(True, alpha=0.25)
+    # Common limits over all panels; the figure takes the data's aspect ratio (equal axes).
+    lims = np.array([[ax.dataLim.x0, ax.dataLim.x1, ax.dataLim.y0, ax.dataLim.y1] for ax in axes])
+    x0, x1 = lims[:, 0].min() - 2.0, lims[:, 1].max() + 2.0
+    y0, y1 = lims[:, 2].min() - 2.0, lims[:, 3].max() + 2.0
+    for ax in axes:
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal", adjustable="box")
+    # Manual layout in inches: every panel exactly of the data's aspect ratio (constrained
+    # layout mis-places titles of fixed-aspect axes).
+    panel_h = 5.4  # [in]
+    panel_w = float(np.clip(panel_h * (x1 - x0) / (y1 - y0), 2.5, 9.0))
+    panel_h = panel_w * (y1 - y0) / (x1 - x0)
+    left, right, gap, top, bottom = 0.75, 0.2, 0.3, 0.4, 1.0  # [in]
+    width = left + n * panel_w + (n - 1) * gap + right
+    height = bottom + panel_h + top
+    fig.set_size_inches(width, height)
+    for i, ax in enumerate(axes):
+        ax.set_position([(left + i * (panel_w + gap)) / width, bottom / height, panel_w / width, panel_h / height])
+    axes[0].set_ylabel("y [m]")
+    handles = list(handles.values())
+    handles += [Line2D([], [], color=CLOSED_LOOP, lw=2.2, label="closed loop (CG)"),
+                Line2D([], [], color=NOMINAL, marker="o", ms=3.2, lw=0.8, label="nominal horizon")]
+    for k in range(n_cont):
+        handles.append(Line2D([], [], color=colors[k], marker="o", mfc="none", ms=3.2, lw=0.8,
+                              label="contingency horizon" if n_cont == 1 else f"contingency {k + 1}"))
+    handles.append(Line2D([], [], ls="", marker="s", color="black", ms=4.5, label="car at plan time"))
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=math.ceil(len(handles) / 2),
+               fontsize=8, frameon=False)
+    return fig
+
+
+# --------------------------------------------------------------------------------------------
+# Fig. 7: the (beta, r) phase plane
+
+
+def stability_envelope(mu: float, ux: float, params: VehicleParams) -> np.ndarray:
+    """Corners (5, 2) of the stability envelope (paper 5d) in the ``(beta, r)`` plane, closed.
+
+    ``|r| <= mu g / ux`` and ``|beta - b r / ux| <= alpha_r_peak`` with
+    ``alpha_r_peak = atan(3 mu fz_r / C_r)`` and the static rear load ``fz_r = m g a / L``.
+    """
+    if not (math.isfinite(ux) and ux > 0):
+        raise ValueError(f"stability_envelope needs ux > 0 m/s, got {ux!r}")
+    _, fzr = normal_loads(params)
+    a_peak = float(saturation_slip(mu, float(fzr), params.cr))
+    r_max = mu * GRAVITY / ux
+    b = params.b
+    pts = [
+        (b * r_max / ux + a_peak, r_max),
+        (b * r_max / ux - a_peak, r_max),
+        (-b * r_max / ux - a_peak, -r_max),
+        (-b * r_max / ux + a_peak, -r_max),
+    ]
+    return np.array(pts + pts[:1])
+
+
+def _default_phase_snapshot(result: SimResult, path: Path) -> PlanSnapshot | None:
+    snaps = [p for p in result.plans if p.plans]
+    if not snaps:
+        return None
+    slack = np.array([max(float(np.max(pl.slack_stab)) for pl in p.plans[1:]) if len(p.plans) > 1 else 0.0
+                      for p in snaps])
+    if slack.max() > 1e-3:
+        return snaps[int(np.argmax(slack))]
+    turn = _turn_range(path)
+    target = turn[0] if turn else float(np.median([_snapshot_s(result, p) for p in snaps]))
+    s_snap = np.array([_snapshot_s(result, p) for p in snaps])
+    return snaps[int(np.argmin(np.abs(s_snap - target)))]
+
+
+def phase_figure(
+    result: SimResult,
+    scenario: Scenario,
+    snapshot_time: float | None = None,
+    *,
+    node_stride: int = 5,
+) -> Figure:
+    """Stability envelopes, predicted and closed-loop ``(beta, r)`` (paper Fig. 7).
+
+    Draws the stability-envelope parallelograms for the nominal mu (blue) and each contingency mu
+    (red/orange) at the speed of the chosen snapshot, the closed-loop ``(atan(uy/ux), r)`` of the
+    whole run (green, the snapshot instant marked), and the plans of one snapshot as
+    ``(uy/ux, r)`` (nominal blue, contingencies red, every ``node_stride``-th node marked).
+
+    Parameters
+    ----------
+    snapshot_time : float, optional
+        Time [s] of the plans to show (nearest kept snapshot). Default: the snapshot whose
+        contingency plans use the most stability slack, or, when none uses any, the one nearest
+        the turn entry.
+    """
+    if not isinstance(result, SimResult):
+        raise ValueError(f"phase_figure takes one SimResult, got {type(result).__name__}")
+    params = scenario.vehicle
+    path = scenario.road.path
+    kept = [p for p in result.plans if p.plans]
+    if snapshot_time is None:
+        snap = _default_phase_snapshot(result, path)
+    elif kept:
+        tk = np.array([p.t for p in kept])
+        snap = kept[int(np.argmin(np.abs(tk - snapshot_time)))]
+    else:
+        snap = None
+    if snap is not None:
+        s_snap = _snapshot_s(result, snap)
+    else:
+        s_snap = float(result.state[0, 0])
+    ux = float(scenario.speed.ux_des(s_snap))
+    mus = (scenario.controller.nominal_mu,) + tuple(c.mu for c in scenario.controller.contingencies)
+    colors = contingency_colors(max(len(mus) - 1, 1))
+
+    fig = _figure(6.4, 5.2)
+    ax = fig.add_subplot(1, 1, 1)
+    handles = []
+    for j, mu in enumerate(mus):
+        c = NOMINAL if j == 0 else colors[(j - 1) % len(colors)]
+        env = stability_envelope(mu, ux, params)
+        ax.plot(env[:, 0], env[:, 1], color=c, lw=1.6, zorder=2)
+        ax.fill(env[:, 0], env[:, 1], color=c, alpha=0.06, zorder=1)
+        kind = "nominal" if j == 0 else "contingency"
+        handles.append(Line2D([], [], color=c, lw=1.6, label=f"envelope \u03bc = {mu:g} ({kind})"))
+    st = result.state
+    beta = np.arctan2(st[:, 4], np.maximum(st[:, 3], 1e-3))
+    ax.plot(beta, st[:, 5], color=CLOSED_LOOP, lw=1.6, alpha=0.9, zorder=4)
+    handles.append(Line2D([], [], color=CLOSED_LOOP, lw=1.6, label="closed loop"))
+    if snap is not None:
+        for j, plan in enumerate(snap.plans):
+            c = NOMINAL if j == 0 else colors[(j - 1) % len(colors)]
+            ux_p = np.maximum(np.asarray(scenario.speed.ux_des(plan.s), dtype=float), 1e-3)
+            b_p = plan.x[:, 0] / ux_p
+            r_p = plan.x[:, 1]
+            idx = np.arange(node_stride, plan.s.size, node_stride)
+            ax.plot(b_p, r_p, "--", color=c, lw=0.9, alpha=0.8, zorder=3)
+            ax.plot(b_p[idx], r_p[idx], "o", color=c, ms=3.5, mfc="none" if j else c, zorder=5)
+            if j == 0:
+                name = "nominal plan"
+            else:
+                name = "contingency plan" if len(snap.plans) == 2 else f"contingency {j} plan"
+            handles.append(Line2D([], [], color=c, marker="o", ms=3.5, mfc="none" if j else c, lw=0.9, ls="--",
+                                  label=name))
+        i0 = int(np.argmin(np.abs(result.t - snap.t)))
+        ax.plot(beta[i0], st[i0, 5], "s", color="black", ms=6, zorder=6)
+        handles.append(Line2D([], [], ls="", marker="s", color="black", ms=6, label=f"car at t = {snap.t:.2f} s"))
+        ax.set_title(f"{result.scenario}/{result.controller}: plans at t = {snap.t:.2f} s "
+                     f"(s = {s_snap:.1f} m), u_x = {ux:g} m/s", fontsize=10)
+    else:
+        ax.set_title(f"{result.scenario}/{result.controller}, u_x = {ux:g} m/s", fontsize=10)
+    ax.axhline(0.0, color="#bbbbbb", lw=0.6, zorder=0)
+    ax.axvline(0.0, color="#bbbbbb", lw=0.6, zorder=0)
+    ax.set_xlabel("sideslip \u03b2 \u2248 u_y/u_x [rad]")
+    ax.set_ylabel("yaw rate r [rad/s]")
+    ax.grid(True, alpha=0.25)
+    ax.legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.9)
+    return fig
+
+
+# --------------------------------------------------------------------------------------------
+# diagnostics
+
+
+def _low_mu_ranges(scenario: Scenario) -> list[tuple[float, float]]:
+    base = scenario.road.surface.mu
+    return [(p.s_start, p.s_end) for p in scenario.road.surface.patches if p.mu < base]
+
+
+def timeseries_figure(
+    results: Sequence[SimResult],
+    labels: Sequence[str] | None = None,
+    scenario: Scenario | Sequence[Scenario] | None = None,
+    *,
+    x_axis: str = "s",
+) -> Figure:
+    """Stacked diagnostics of several runs against progress ``s`` [m] or time ``t`` [s].
+
+    Panels (top to bottom): steer angle [deg] (applied solid, commanded dotted); lateral error
+    ``e`` [m] with the limits of the CG, ``left - w/2`` and ``right + w/2`` (grey, needs the
+    scenario); the largest stability and environment slack of each control step's plans (solid
+    and dashed, symmetric-log scale so that small and large slacks both show); the friction under
+    the front axle. Low-friction patches are shaded cyan when plotting against ``s``.
+    """
+    labels = _check_results(results, labels, "timeseries_figure")
+    scenarios = _scenarios_for(results, scenario, "timeseries_figure")
+    if x_axis not in ("s", "t"):
+        raise ValueError(f"x_axis must be 's' or 't', got {x_axis!r}")
+    fig = _figure(8.0, 9.0)
+    axes = fig.subplots(4, 1, sharex=True)
+    ax_d, ax_e, ax_sl, ax_mu = axes
+    shaded: set[tuple[float, float]] = set()
+    limits: set[tuple[float, ...]] = set()
+    run_handles = []
+    for k, (r, sc, label) in enumerate(zip(results, scenarios, labels)):
+        c = _RUN_COLORS[k % len(_RUN_COLORS)]
+        run_handles.append(Line2D([], [], color=c, lw=1.6, label=label))
+        s = r.state[:, 0]
+        xs = s if x_axis == "s" else r.t
+        xc = np.interp(r.t_ctrl, r.t, s) if x_axis == "s" else r.t_ctrl
+        ax_d.plot(xs, np.degrees(r.delta), color=c, lw=1.2)
+        if r.delta_cmd.size:
+            ax_d.step(xc, np.degrees(r.delta_cmd), where="post", color=c, lw=0.7, ls=":")
+        ax_e.plot(xs, r.state[:, 1], color=c, lw=1.3)
+        if sc is not None:
+            half = 0.5 * sc.vehicle.width
+            left, right = sc.road.edges.left_at(s) - half, sc.road.edges.right_at(s) + half
+            key = (x_axis, float(xs[0]), float(xs[-1]), float(left.min()), float(left.max()),
+                   float(right.min()), float(right.max()))
+            if key not in limits:  # the same road twice: draw its limits once
+                limits.add(key)
+                ax_e.plot(xs, left, color=ROAD, lw=1.2, zorder=1)
+                ax_e.plot(xs, right, color=ROAD, lw=1.2, zorder=1)
+            if x_axis == "s":
+                for rng in _low_mu_ranges(sc):
+                    if rng not in shaded:
+                        shaded.add(rng)
+                        for ax in axes:
+                            ax.axvspan(rng[0], rng[1], color=ICE, alpha=0.25, lw=0, zorder=0)
+        if r.slack_stab_max.size:
+            ax_sl.plot(xc, r.slack_stab_max, color=c, lw=1.0)
+            ax_sl.plot(xc, r.slack_env_max, color=c, lw=1.0, ls="--")
+        ax_mu.plot(xs, r.mu_front, color=c, lw=1.3)
+    extra = [Patch(facecolor=ICE, alpha=0.25, label="low friction (patch)")] if shaded else []
+    fig.legend(handles=run_handles + extra, loc="outside upper center", ncol=min(len(run_handles) + len(extra), 5),
+               fontsize=8, frameon=False)
+    ax_d.set_ylabel("steer δ [deg]")
+    ax_d.legend(handles=[Line2D([], [], color="k", lw=1.2, label="applied"),
+                         Line2D([], [], color="k", lw=0.7, ls=":", label="commanded")],
+                fontsize=8, loc="lower left", framealpha=0.9)
+    ax_e.set_ylabel("lateral error e [m]")
+    if limits:
+        ax_e.legend(handles=[Line2D([], [], color=ROAD, lw=1.2, label="CG limits (edge ∓ w/2)")],
+                    fontsize=8, loc="lower left", framealpha=0.9)
+    ax_sl.set_ylabel("max slack")
+    ax_sl.set_yscale("symlog", linthresh=1e-2)
+    ax_sl.set_ylim(bottom=0.0)
+    ax_sl.legend(handles=[Line2D([], [], color="k", lw=1.0, label="stability [rad, rad/s]"),
+                          Line2D([], [], color="k", lw=1.0, ls="--", label="environment [m]")],
+                 fontsize=8, loc="upper left", framealpha=0.9)
+    ax_mu.set_ylabel("μ front axle")
+    ax_mu.set_ylim(bottom=0.0)
+    ax_mu.set_xlabel("progress s [m]" if x_axis == "s" else "time t [s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.25)
+    return fig
+
+
+def solve_time_figure(results: Sequence[SimResult], labels: Sequence[str] | None = None) -> Figure:
+    """Per-step QP solve time and whole-step time of each run, and their distributions.
+
+    Left: ``step_ms`` (line) and ``solve_ms`` (dots) against time, log scale (the first step,
+    with its extra successive linearizations, is far above the rest). Right: horizontal box plots
+    per run and kind (box p25-p75 with the median, whiskers p5-p95, a cross at the maximum).
+    """
+    labels = _check_results(results, labels, "solve_time_figure")
+    fig = _figure(11.0, 4.6)
+    ax_t, ax_b = fig.subplots(1, 2, width_ratios=(1.6, 1.0))
+    data, names, cols = [], [], []
+    for k, (r, label) in enumerate(zip(results, labels)):
+        c = _RUN_COLORS[k % len(_RUN_COLORS)]
+        ax_t.plot(r.t_ctrl, r.step_ms, color=c, lw=0.6, alpha=0.8)
+        ax_t.plot(r.t_ctrl, r.solve_ms, ".", color=c, ms=1.5, alpha=0.5)
+        for vals, kind in ((r.solve_ms, "solve"), (r.step_ms, "step")):
+            v = np.asarray(vals, dtype=float)
+            data.append(v[v > 0] if np.any(v > 0) else np.full(1, np.nan))
+            names.append(f"{label}  {kind}")
+            cols.append(c)
+    ax_t.set_yscale("log")
+    ax_t.set_xlabel("time t [s]")
+    ax_t.set_ylabel("time per control step [ms]")
+    ax_t.set_title("per control step (log scale)", fontsize=8)
+    ax_t.grid(True, which="both", alpha=0.2)
+    handles = [Line2D([], [], color=_RUN_COLORS[k % len(_RUN_COLORS)], lw=1.5, label=lab)
+               for k, lab in enumerate(labels)]
+    handles += [Line2D([], [], color="k", lw=0.6, label="whole step"),
+                Line2D([], [], color="k", ls="", marker=".", ms=5, label="QP solve")]
+    ax_t.legend(handles=handles, fontsize=7, ncol=2, loc="upper right", framealpha=0.9)
+    pos = np.arange(len(data))[::-1]  # first run on top
+    bp = ax_b.boxplot(data, positions=pos, widths=0.6, whis=(5, 95), showfliers=False, patch_artist=True,
+                      **_HORIZONTAL_BOX)
+    for box, c in zip(bp["boxes"], cols):
+        box.set_facecolor(c)
+        box.set_alpha(0.35)
+    for median in bp["medians"]:
+        median.set_color("black")
+    for p, d, c in zip(pos, data, cols):
+        if np.all(np.isfinite(d)):
+            ax_b.plot(float(np.max(d)), p, "x", color=c, ms=5)
+    ax_b.set_yticks(pos, names, fontsize=7)
+    ax_b.set_xscale("log")
+    ax_b.set_xlabel("time per control step [ms]")
+    ax_b.set_title("box p25-p75 | median, whiskers p5-p95, × max", fontsize=8)
+    ax_b.grid(True, axis="x", which="both", alpha=0.2)
+    return fig

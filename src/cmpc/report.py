@@ -1,0 +1,295 @@
+"""A self-contained HTML report of the experiments: metrics table, checks and figures.
+
+:func:`write_report` writes ONE offline page, ``out_dir/report.html``: inline CSS, no scripts,
+no external fonts or links, every figure embedded as a ``data:image/png;base64`` URI read from
+the PNG files (written before by :mod:`cmpc.plots`). Every string that enters the page is
+HTML-escaped.
+
+Data in: the ``metrics.json`` dictionary (``{"runs": {"<scenario>/<controller>": {...}}}``,
+SPEC §7), the figure files by name, optional notes, checks and captions.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+__all__ = ["write_report", "METRIC_COLUMNS", "DEFAULT_CAPTIONS"]
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+# (header, metric key, sub-key or None, decimals): the columns of the metrics table.
+METRIC_COLUMNS: tuple[tuple[str, str, str | None, int], ...] = (
+    ("completed", "completed", None, 0),
+    ("max edge excess [m]", "max_edge_excess_m", None, 3),
+    ("max |e| [m]", "max_abs_e_m", None, 3),
+    ("min e [m]", "min_e_m", None, 3),
+    ("rms e [m]", "rms_e_m", None, 3),
+    ("max |\u03b2| [rad]", "max_abs_beta_rad", None, 4),
+    ("max |r| [rad/s]", "max_abs_r_radps", None, 3),
+    ("solver failures", "solver_failures", None, 0),
+    ("solve p50 [ms]", "solve_ms", "p50", 2),
+    ("solve p95 [ms]", "solve_ms", "p95", 2),
+    ("step p50 [ms]", "step_ms", "p50", 2),
+    ("step p95 [ms]", "step_ms", "p95", 2),
+    ("steps", "steps", None, 0),
+)
+
+# Captions for the figure names that `cmpc reproduce` writes; others need extra["captions"].
+DEFAULT_CAPTIONS: dict[str, str] = {
+    "fiala": (
+        "Fiala brush tire of the front axle on asphalt, snow and ice (paper Fig. 4). Cornering "
+        "stiffness is the same on every surface; the linear region shrinks with friction. Dots mark "
+        "the saturation slip, ticks the 95 %-of-peak band the MPC's steering envelope keeps to."
+    ),
+    "snow": (
+        "DMPC and CMPC on the snow-covered turn (paper Fig. 5). Closed loop green; nominal horizon "
+        "blue; contingency (ice) horizon red; every fifth of the 50 horizon nodes marked; black "
+        "squares are the car when the plan was made."
+    ),
+    "ice": (
+        "DMPC and CMPC on the iced turn (paper Fig. 6). Ice cyan, road boundary grey. Neither "
+        "controller knows where the ice is; CMPC's contingency plans for it everywhere."
+    ),
+    "phase": (
+        "CMPC on ice in the (\u03b2, r) phase plane (paper Fig. 7): stability envelopes of snow "
+        "(blue) and ice (red), the plans of one control step and the closed loop (green)."
+    ),
+    "timeseries": (
+        "Steer angle, lateral error with the limits of the CG, the largest slacks of each step's "
+        "plans and the friction under the front axle, against progress along the path."
+    ),
+    "solve_times": (
+        "QP solve time and whole control-step time (shift, linearize, discretize, assemble, "
+        "solve) per step, and their distributions. Timings depend on the machine and its load."
+    ),
+}
+
+_DEFAULT_TITLES: dict[str, str] = {
+    "fiala": "Tire model: Fiala curves (paper Fig. 4)",
+    "snow": "Snow-covered turn (paper Fig. 5)",
+    "ice": "Iced turn (paper Fig. 6)",
+    "phase": "Phase plane and stability envelopes (paper Fig. 7)",
+    "timeseries": "Time series along the path",
+    "solve_times": "Solve and step times",
+    "snow_runs": "Snow-covered turn (paper Fig. 5)",
+    "ice_runs": "Iced turn (paper Fig. 6)",
+    "phase_plane": "Phase plane and stability envelopes (paper Fig. 7)",
+    "snow_timeseries": "Snow: time series along the path",
+    "ice_timeseries": "Ice: time series along the path",
+}
+
+_HOW_TO_READ = (
+    "Each run is named <scenario>/<controller>. DMPC plans one trajectory with the nominal "
+    "friction (snow); CMPC plans a nominal and a contingency trajectory (ice) that share the first "
+    "steering command, so the car always keeps a way to stay on the road should the friction drop. "
+    "In the road figures the closed-loop path of the car's centre of gravity is green, the nominal "
+    "plan blue and the contingency plan red; the CG must stay half a body width (0.9 m by default) "
+    "inside an edge. 'max edge excess' is the largest distance the body lay beyond a road edge (0 "
+    "if never); e is the lateral error, positive to the left of the path. The paper's outcome: on "
+    "snow both controllers stay on the road, DMPC close to the centerline and CMPC swinging wide "
+    "before the turn; on ice DMPC leaves the road by metres and CMPC by about 0.2 m at most."
+)
+
+_CSS = """
+body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; margin: 2em auto;
+       max-width: 1200px; padding: 0 1em; color: #222; line-height: 1.45; }
+h1 { font-size: 1.6em; margin-bottom: 0.2em; }
+h2 { font-size: 1.25em; margin-top: 1.8em; border-bottom: 1px solid #ddd; padding-bottom: 0.2em; }
+table { border-collapse: collapse; font-size: 0.85em; margin: 0.8em 0; }
+th, td { border: 1px solid #ccc; padding: 0.3em 0.55em; text-align: right; }
+th { background: #f2f2f2; }
+td.name, th.name { text-align: left; white-space: nowrap; }
+td.pass { color: #176b1f; font-weight: bold; text-align: center; }
+td.fail { color: #b00020; font-weight: bold; text-align: center; }
+figure { margin: 1em 0; }
+figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
+figcaption { font-size: 0.9em; color: #444; margin-top: 0.4em; }
+.notes li { margin: 0.2em 0; }
+.small { font-size: 0.85em; color: #555; }
+"""
+
+_EXTRA_KEYS = ("checks", "captions", "info")
+
+
+def _e(value: object) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _fmt(value: object, decimals: int) -> str:
+    if value is None:
+        return "\u2013"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return f"{value:.{decimals}f}" if decimals else f"{value:.0f}"
+    return str(value)
+
+
+def _metric(run: Mapping, key: str, sub: str | None) -> object:
+    value = run.get(key)
+    if sub is not None:
+        value = value.get(sub) if isinstance(value, Mapping) else None
+    return value
+
+
+def _metrics_table(runs: Mapping[str, Mapping]) -> str:
+    head = "".join(f"<th>{_e(h)}</th>" for h, *_ in METRIC_COLUMNS)
+    rows = []
+    for name, run in runs.items():
+        if not isinstance(run, Mapping):
+            raise ValueError(f"metrics['runs'][{name!r}] must be a mapping of metrics, got {type(run).__name__}")
+        cells = []
+        for _, key, sub, dec in METRIC_COLUMNS:
+            value = _metric(run, key, sub)
+            cls = ""
+            if key == "completed" and isinstance(value, bool):
+                cls = ' class="pass"' if value else ' class="fail"'
+            cells.append(f"<td{cls}>{_e(_fmt(value, dec))}</td>")
+        rows.append(f'<tr><td class="name">{_e(name)}</td>{"".join(cells)}</tr>')
+    return (
+        f'<table class="metrics">\n<tr><th class="name">run</th>{head}</tr>\n'
+        + "\n".join(rows)
+        + "\n</table>"
+    )
+
+
+def _checks_table(checks: Iterable[Mapping]) -> str:
+    rows = []
+    n_pass = n_all = 0
+    for i, chk in enumerate(checks):
+        if not isinstance(chk, Mapping) or "name" not in chk or "passed" not in chk:
+            raise ValueError(f"extra['checks'][{i}] must be a mapping with 'name' and 'passed', got {chk!r}")
+        passed = bool(chk["passed"])
+        n_all += 1
+        n_pass += passed
+        verdict = '<td class="pass">pass</td>' if passed else '<td class="fail">FAIL</td>'
+        detail = chk.get("detail", "")
+        rows.append(f'<tr><td class="name">{_e(chk["name"])}</td>{verdict}'
+                    f'<td class="name">{_e("" if detail is None else detail)}</td></tr>')
+    return (
+        f"<p>{n_pass} of {n_all} checks passed.</p>\n"
+        '<table class="checks">\n<tr><th class="name">check</th><th>result</th><th class="name">detail</th></tr>\n'
+        + "\n".join(rows)
+        + "\n</table>"
+    )
+
+
+def _info_table(info: Mapping) -> str:
+    rows = "\n".join(f'<tr><td class="name">{_e(k)}</td><td class="name">{_e(v)}</td></tr>' for k, v in info.items())
+    return f'<table class="info">\n{rows}\n</table>'
+
+
+def _embed(out_dir: Path, name: str, file: str | os.PathLike) -> str:
+    path = Path(file)
+    if not path.is_absolute():
+        path = out_dir / path
+    if not path.is_file():
+        raise ValueError(f"figure {name!r}: PNG file not found: {path}")
+    data = path.read_bytes()
+    if not data.startswith(_PNG_SIGNATURE):
+        raise ValueError(f"figure {name!r}: {path} is not a PNG file")
+    return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
+
+
+def write_report(
+    out_dir: Path,
+    metrics: dict,
+    figures: dict[str, str],
+    title: str,
+    notes: Iterable[str] = (),
+    extra: dict | None = None,
+) -> Path:
+    """Write ``out_dir/report.html``, one self-contained offline page.
+
+    Parameters
+    ----------
+    out_dir : Path
+        Directory of the report; relative figure paths are taken from here.
+    metrics : dict
+        The ``metrics.json`` content, ``{"runs": {"<scenario>/<controller>": {...}}, ...}``.
+    figures : dict of str to str
+        In display order, either figure name -> PNG file (relative to ``out_dir`` or absolute;
+        the names of :data:`DEFAULT_CAPTIONS` have captions, others take theirs from
+        ``extra["captions"]`` or show none), or PNG file -> caption (a key ending in ``.png``
+        whose value does not).
+    title : str
+    notes : iterable of str
+        Short remarks listed under the title.
+    extra : dict, optional
+        ``"checks"``: list of ``{"name", "passed", "detail"}`` shown as a table;
+        ``"captions"``: figure name -> caption; ``"info"``: key -> value shown as a small table
+        (e.g. CPU, solver). Other keys are rejected.
+
+    Returns
+    -------
+    Path
+        The report file.
+    """
+    out_dir = Path(out_dir)
+    if not isinstance(metrics, Mapping) or not isinstance(metrics.get("runs"), Mapping):
+        raise ValueError("metrics must be a mapping with a 'runs' mapping (the metrics.json shape)")
+    if not isinstance(figures, Mapping):
+        raise ValueError(f"figures must map names to PNG files, got {type(figures).__name__}")
+    if isinstance(notes, str):
+        raise ValueError("notes must be a list of strings, got a single string")
+    extra = dict(extra or {})
+    unknown = sorted(set(extra) - set(_EXTRA_KEYS))
+    if unknown:
+        raise ValueError(f"write_report: unknown extra key(s) {unknown}; known: {list(_EXTRA_KEYS)}")
+    captions = dict(DEFAULT_CAPTIONS)
+    captions.update(extra.get("captions") or {})
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en">',
+        "<head>",
+        '<meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        f"<title>{_e(title)}</title>",
+        f"<style>{_CSS}</style>",
+        "</head>",
+        "<body>",
+        f"<h1>{_e(title)}</h1>",
+    ]
+    notes = [str(n) for n in notes]
+    if notes:
+        parts.append('<ul class="notes">' + "".join(f"<li>{_e(n)}</li>" for n in notes) + "</ul>")
+    if extra.get("info"):
+        parts += ["<h2>Set-up</h2>", _info_table(extra["info"])]
+    parts += ["<h2>How to read this report</h2>", f"<p>{_e(_HOW_TO_READ)}</p>"]
+    parts += ["<h2>Metrics</h2>", _metrics_table(metrics["runs"])]
+    parts.append('<p class="small">Solve: the QP backend alone; step: the whole control step '
+                 "(shift, linearize, discretize, assemble, solve). Times are wall-clock on the machine "
+                 "that ran the experiments.</p>")
+    if extra.get("checks") is not None:
+        parts += ["<h2>Checks</h2>", _checks_table(extra["checks"])]
+    for key, value in figures.items():
+        key, value = str(key), str(value)
+        if key.lower().endswith(".png") and not value.lower().endswith(".png"):
+            file, name, caption = key, Path(key).stem, value  # {file: caption}
+        else:
+            file, name = value, key  # {name: file}
+            caption = captions.get(name, "")
+        uri = _embed(out_dir, name, file)
+        parts.append(f'<h2 id="{_e(name)}">{_e(_DEFAULT_TITLES.get(name, name.replace("_", " ")))}</h2>')
+        parts.append("<figure>")
+        parts.append(f'<img src="{uri}" alt="{_e(name)}">')
+        if caption:
+            parts.append(f"<figcaption>{_e(caption)}</figcaption>")
+        parts.append("</figure>")
+    parts += ["</body>", "</html>", ""]
+    path = out_dir / "report.html"
+    path.write_text("\n".join(parts), encoding="utf-8")
+    return path

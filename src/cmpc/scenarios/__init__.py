@@ -1,0 +1,16 @@
+"""Scenario files (TOML) and the built-in scenarios shipped with cmpc.
+
+>>> from cmpc import scenarios
+>>> scenarios.builtin_names()
+['ice_turn', 'snow_turn']
+>>> sc = scenarios.load("ice_turn")          # a built-in name, or a path to a .toml file
+>>> sc.road.surface.patches[0].mu
+0.1
+
+Every problem with a file raises :class:`ScenarioError` (a ``ValueError``) with one line
+``"<file>: <key path>: <reason>"``. The schema is documented in :mod:`cmpc.scenarios.loader`.
+"""
+
+from cmpc.scenarios.loader import ScenarioError, builtin_names, builtin_path, dumps, load, loads
+
+__all__ = ["ScenarioError", "load", "loads", "dumps", "builtin_names", "builtin_path"]
