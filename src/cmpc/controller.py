@@ -8,13 +8,31 @@ numbers and solve. ``delta^0`` is shared by all trajectories; it is the command.
 A failed solve never applies garbage: the controller falls back to the previous plan's input at
 this time (rate limited), counts the failure, and after ``max_consecutive_failures`` in a row
 drops its plans and starts again from a fresh guess.
+
+Hardening (nothing numerical raises out of :meth:`CMPCController.step`):
+
+- The command is always finite, ``|delta| <= delta_max`` and within ``delta_rate_max *
+  control_period`` of the previous command (and, where the two agree, of the applied steer).
+- A measured state with any NaN or inf never reaches the QP: the step holds the last command,
+  reports ``SolveStatus.INVALID_DATA`` and counts ``invalid_measurements``; the plans are kept
+  and the next valid measurement is solved from them as usual.
+- A measurement far from the plan's prediction for this instant (``|s - s_plan| >
+  JUMP_S``, ``|e - e_plan| > JUMP_E`` or ``|dpsi - dpsi_plan| > JUMP_DPSI``) re-initializes the
+  plans (``init_iterations`` successive linearizations from a fresh guess) instead of
+  linearizing about a plan that no longer describes the car; counted in ``reinitializations``.
+- Standstill: the speeds the controller divides by (the stability envelope's ``1/ux`` rows of
+  the QP, the initial guess' body slip) are floored at ``SLIP_MIN_SPEED``, like the slip angles
+  of the plant and of the linearization; the kinematics use the true speed.
+- A backend that raises, or returns a "solved" status with non-finite numbers, counts as a
+  failed solve.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 import numpy as np
@@ -22,9 +40,9 @@ import numpy as np
 from cmpc.model import Horizon, OperatingPoint, discretize, linearize
 from cmpc.qp import ContingencyQP, Role, StageData, TrajectorySolution, Weights
 from cmpc.road import Road, RoadEdges
-from cmpc.solvers import DEFAULT_BACKEND, BackendSettings, SolveStatus, make_backend
+from cmpc.solvers import DEFAULT_BACKEND, BackendSettings, QPBackend, SolveResult, SolveStatus, make_backend
 from cmpc.speed import SpeedProfile
-from cmpc.vehicle import VehicleParams, progress_rate
+from cmpc.vehicle import SLIP_MIN_SPEED, VehicleParams, progress_rate
 
 __all__ = [
     "Contingency",
@@ -33,7 +51,18 @@ __all__ = [
     "Plan",
     "ControlOutput",
     "CMPCController",
+    "JUMP_S",
+    "JUMP_E",
+    "JUMP_DPSI",
 ]
+
+# A measurement this far from the plan's prediction for the same instant re-initializes the
+# plans. One control period (20 ms at 5-30 m/s) moves the car 0.1-0.6 m along the path and at
+# most centimetres sideways; the prediction error of a plan that still describes the car is far
+# below these, while a relocalization, a sensor glitch or a long measurement outage exceeds them.
+JUMP_S = 2.0  # progress [m]
+JUMP_E = 1.0  # lateral error [m]
+JUMP_DPSI = 0.35  # heading error [rad] (20 deg)
 
 
 class Linearization(Enum):
@@ -148,6 +177,8 @@ class ControlOutput:
     solve_time: float  # [s] backend solve
     step_time: float  # [s] whole step: shift, linearize, discretize, assemble, solve
     timings: dict[str, float]  # [s] per phase
+    invalid_measurement: bool = False  # the measured state was not finite: command held
+    reinitialized: bool = False  # the measurement jumped away from the plan: plans started afresh
 
 
 class CMPCController:
@@ -161,10 +192,28 @@ class CMPCController:
     speed : SpeedProfile
         The a-priori speed profile ``ux_des(s)``.
     params : VehicleParams
+    backend_wrapper : callable, optional
+        ``wrapper(backend) -> backend`` applied to every backend the controller makes (fault
+        injection: :class:`cmpc.faults.FaultyBackend`).
+
+    Attributes
+    ----------
+    failures, resets, invalid_measurements, reinitializations : int
+        Failed solves, restarts after ``max_consecutive_failures``, steps held on a non-finite
+        measurement, plan re-initializations after a measurement jump (since construction).
     """
 
-    def __init__(self, config: ControllerConfig, road: Road, speed: SpeedProfile, params: VehicleParams):
+    def __init__(
+        self,
+        config: ControllerConfig,
+        road: Road,
+        speed: SpeedProfile,
+        params: VehicleParams,
+        *,
+        backend_wrapper: Callable[[QPBackend], QPBackend] | None = None,
+    ):
         self.config = config
+        self.backend_wrapper = backend_wrapper
         self.road = road
         self.speed = speed
         self.params = params
@@ -177,15 +226,33 @@ class CMPCController:
         self.failures = 0
         self.consecutive_failures = 0
         self.resets = 0
+        self.invalid_measurements = 0
+        self.reinitializations = 0
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
-        """Forget the plans and the backend; the next step starts from a fresh guess."""
+        """Forget the plans, the last command and the backend; the next step starts afresh."""
         self._plans: tuple[Plan, ...] | None = None
-        self._backend = make_backend(self.config.backend, settings=self.config.backend_settings)
+        self._backend = self._make_backend()
         self._backend_ready = False
         self._delta_prev: float | None = None
+
+    def _restart(self) -> None:
+        """Reset after repeated failures, keeping the last command (the rate limit's reference)."""
+        last = self._delta_prev
+        self.reset()
+        self._delta_prev = last
+
+    def _make_backend(self) -> QPBackend:
+        backend = make_backend(self.config.backend, settings=self.config.backend_settings)
+        return backend if self.backend_wrapper is None else self.backend_wrapper(backend)
+
+    def set_backend_wrapper(self, wrapper: Callable[[QPBackend], QPBackend] | None) -> None:
+        """Install (or remove, with None) a backend wrapper; takes a new backend, keeps the plans."""
+        self.backend_wrapper = wrapper
+        self._backend = self._make_backend()
+        self._backend_ready = False
 
     @property
     def plans(self) -> tuple[Plan, ...] | None:
@@ -199,7 +266,7 @@ class CMPCController:
     def _initial_plans(self, state: np.ndarray, t: float, delta_now: float) -> tuple[Plan, ...]:
         """Steady-state cornering along the path at the target speed: a first operating point."""
         s0 = float(state[0])
-        ux = max(float(state[3]), 0.5)
+        ux = max(float(state[3]), SLIP_MIN_SPEED)  # standstill: progress guess at the floor speed
         s = s0 + ux * self._t_nodes
         kappa = self.road.path.curvature(s)
         p = self.params
@@ -213,7 +280,7 @@ class CMPCController:
         x = np.zeros((s.size, 4))
         x[:, 0] = uy_ss
         x[:, 1] = r_ss
-        x[:, 2] = -np.arctan(uy_ss / ux_des)
+        x[:, 2] = -np.arctan(uy_ss / np.maximum(ux_des, SLIP_MIN_SPEED))  # standstill guard
         x[0] = _mpc_state(state)
         delta = delta_ss[:-1].copy()
         delta[0] = delta_now
@@ -280,7 +347,9 @@ class CMPCController:
                 StageData(
                     disc=disc.take(sl),
                     lin=lin.take(sl),
-                    ux=self.speed.ux_des(s_nodes),
+                    # The QP's stability rows divide by ux (mu g / ux, uy/ux - b r/ux): floored
+                    # at SLIP_MIN_SPEED so a profile that stops the car stays finite.
+                    ux=np.maximum(self.speed.ux_des(s_nodes), SLIP_MIN_SPEED),
                     mu=np.full(n, plan.mu),
                     e_lo=edges.right_at(s_nodes) + half,
                     e_hi=edges.left_at(s_nodes) - half,
@@ -317,13 +386,20 @@ class CMPCController:
         stages = self._stage_data(plans)
         t1 = time.perf_counter()
         qp = self.qp.update(_mpc_state(state), delta_prev, stages)
-        if self._backend_ready:
-            self._backend.update(qp)
-        else:
-            self._backend.setup(qp)
-            self._backend_ready = True
-        t2 = time.perf_counter()
-        res = self._backend.solve()
+        try:
+            if self._backend_ready:
+                self._backend.update(qp)
+            else:
+                self._backend.setup(qp)
+                self._backend_ready = True
+            t2 = time.perf_counter()
+            res = self._backend.solve()
+        except Exception as exc:  # a backend is a plug-in: its exception is a failed solve
+            self._backend_ready = False  # set it up afresh next time
+            t2 = time.perf_counter()
+            res = SolveResult(SolveStatus.FAILED, None, float("nan"), 0, 0.0, message=f"backend raised: {exc!r}")
+        if res.status.ok and (res.z is None or not np.all(np.isfinite(res.z))):
+            res = replace(res, status=SolveStatus.NUMERICAL_ERROR, z=None, message="non-finite solution")
         t3 = time.perf_counter()
         timings["model"] = t1 - t0
         timings["assemble"] = t2 - t1
@@ -343,34 +419,78 @@ class CMPCController:
             )
         return tuple(out)
 
+    def _far_from_plan(self, state: np.ndarray, t: float) -> bool:
+        """True if the measurement jumped away from the nominal plan's prediction for time ``t``."""
+        plan = self._plans[0]
+        tau = t - plan.t0
+        s_pred = float(np.interp(tau, plan.t, plan.s))
+        e_pred = float(np.interp(tau, plan.t, plan.x[:, 3]))
+        dpsi_pred = float(np.interp(tau, plan.t, plan.x[:, 2]))
+        return (
+            abs(float(state[0]) - s_pred) > JUMP_S
+            or abs(float(state[1]) - e_pred) > JUMP_E
+            or abs(float(state[2]) - dpsi_pred) > JUMP_DPSI
+        )
+
+    def _limit(self, command: float, delta_prev: float) -> float:
+        """Rate-limit about the applied steer, then about the last command, then the steer limit."""
+        p = self.params
+        step_lim = p.delta_rate_max * self.config.control_period
+        command = float(np.clip(command, delta_prev - step_lim, delta_prev + step_lim))
+        last = self._delta_prev
+        if last is not None:  # the command stream itself is rate limited, whatever the actuator did
+            command = float(np.clip(command, last - step_lim, last + step_lim))
+        return float(np.clip(command, -p.delta_max, p.delta_max))
+
     def step(self, state: np.ndarray, t: float, delta_applied: float | None = None) -> ControlOutput:
         """One control step.
 
         Parameters
         ----------
         state : ndarray, shape (6,)
-            Measured plant state ``[s, e, dpsi, ux, uy, r]``.
+            Measured plant state ``[s, e, dpsi, ux, uy, r]``. Any NaN or inf: the last command is
+            held and the status is ``SolveStatus.INVALID_DATA`` (see the module notes).
         t : float
             Time [s].
         delta_applied : float, optional
-            The steer angle currently applied (slew reference); defaults to the last command.
+            The steer angle currently applied (slew reference); defaults to the last command
+            (also when it is not finite).
+
+        Raises
+        ------
+        ValueError
+            If ``state`` does not have shape (6,) or ``t`` is not finite (caller errors, not
+            measurement faults).
         """
         t_start = time.perf_counter()
         state = np.asarray(state, dtype=float)
         if state.shape != (6,):
             raise ValueError(f"state must have shape (6,), got {state.shape}")
+        if not math.isfinite(t):
+            raise ValueError(f"t must be a finite time [s], got {t!r}")
         p = self.params
-        if delta_applied is None:
+        if delta_applied is None or not math.isfinite(delta_applied):
             delta_applied = self._delta_prev if self._delta_prev is not None else 0.0
         delta_prev = float(np.clip(delta_applied, -p.delta_max, p.delta_max))
 
+        if not np.all(np.isfinite(state)):
+            return self._hold(delta_prev, t_start)
+
+        reinitialized = False
+        old = None
         if self._plans is None:
             plans = self._initial_plans(state, t, delta_prev)
             iterations = self.config.init_iterations
         else:
-            plans = tuple(self._shift(pl, t, state) for pl in self._plans)
-            iterations = 1
-        shifted = plans
+            old = tuple(self._shift(pl, t, state) for pl in self._plans)
+            if self._far_from_plan(state, t):
+                self.reinitializations += 1
+                reinitialized = True
+                plans = self._initial_plans(state, t, delta_prev)
+                iterations = self.config.init_iterations
+            else:
+                plans = old
+                iterations = 1
 
         res = None
         timings = {"model": 0.0, "assemble": 0.0, "solve": 0.0}
@@ -393,18 +513,16 @@ class CMPCController:
             self.failures += 1
             self.consecutive_failures += 1
             fallback = True
-            if self._plans is not None:
-                command = float(shifted[0].delta[0])
-                self._plans = shifted
+            if old is not None:
+                command = float(old[0].delta[0])
+                self._plans = old
             else:
                 command = delta_prev
             if self.consecutive_failures >= self.config.max_consecutive_failures:
                 self.resets += 1
                 self.consecutive_failures = 0
-                self.reset()
-        step_lim = p.delta_rate_max * self.config.control_period
-        command = float(np.clip(command, delta_prev - step_lim, delta_prev + step_lim))
-        command = float(np.clip(command, -p.delta_max, p.delta_max))
+                self._restart()
+        command = self._limit(command, delta_prev)
         self._delta_prev = command
         step_time = time.perf_counter() - t_start
         return ControlOutput(
@@ -416,6 +534,25 @@ class CMPCController:
             solve_time=timings["solve"],
             step_time=step_time,
             timings=timings,
+            reinitialized=reinitialized,
+        )
+
+    def _hold(self, delta_prev: float, t_start: float) -> ControlOutput:
+        """The step on a non-finite measurement: hold the last command, keep the plans."""
+        self.invalid_measurements += 1
+        last = self._delta_prev if self._delta_prev is not None else delta_prev
+        command = float(np.clip(last, -self.params.delta_max, self.params.delta_max))
+        self._delta_prev = command
+        return ControlOutput(
+            delta=command,
+            status=SolveStatus.INVALID_DATA,
+            plans=self._plans or (),
+            fallback=True,
+            iterations=0,
+            solve_time=0.0,
+            step_time=time.perf_counter() - t_start,
+            timings={"model": 0.0, "assemble": 0.0, "solve": 0.0},
+            invalid_measurement=True,
         )
 
 

@@ -373,6 +373,13 @@ class ContingencyQP:
         delta_prev : float
             Last applied steer [rad] (slew reference ``delta^{-1}``).
         stages : list of StageData, one per trajectory
+
+        Returns
+        -------
+        QPData
+            Its ``P``, ``A``, ``G`` and ``h_l`` are this assembler's own arrays (the fixed
+            patterns are filled in place), so the next ``update`` overwrites them: copy a QPData
+            to keep it.
         """
         if len(stages) != self.n_traj:
             raise ValueError(f"expected {self.n_traj} trajectories of stage data, got {len(stages)}")
@@ -408,7 +415,10 @@ class ContingencyQP:
                 axis=1,
             )
             g_vals.append(_node_major(block))
-            g_vals.append(np.tile([1.0, -1.0], N - 1))
+            # Slew rows: +1 on delta^k (all k), then -1 on delta^(k-1), in the group-major COO
+            # order of _build_inequalities (interleaving them made the rows delta^k + delta^(k-1)
+            # whenever N - 1 was even).
+            g_vals.append(np.concatenate([np.ones(N - 1), -np.ones(N - 1)]))
             base = j * self._per_rows + _NODE_ROWS * np.arange(N)
             rmax = st.mu * GRAVITY * inv_ux
             h_u[base + 0] = rmax

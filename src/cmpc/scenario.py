@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 from cmpc.controller import Contingency, ControllerConfig
+from cmpc.faults import FaultConfig, delay_steps
 from cmpc.road import Arc, Path, Road, RoadEdges, Straight, SurfaceMap, FrictionPatch
 from cmpc.speed import ConstantSpeed, SpeedProfile
 from cmpc.vehicle import PlantOptions, VehicleParams
@@ -50,7 +51,8 @@ class Scenario:
     """Everything one closed-loop run needs, apart from the choice DMPC/CMPC.
 
     ``controller`` holds the CMPC set-up (its contingencies); :meth:`controller_config` gives the
-    DMPC baseline by dropping them.
+    DMPC baseline by dropping them. ``faults`` lists the faults a run injects (measurement,
+    solver, actuator delay, plant friction; :mod:`cmpc.faults`); the default injects none.
     """
 
     name: str
@@ -60,6 +62,7 @@ class Scenario:
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     plant: PlantOptions = field(default_factory=PlantOptions)
     sim: SimConfig = field(default_factory=SimConfig)
+    faults: FaultConfig = field(default_factory=FaultConfig)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -70,11 +73,13 @@ class Scenario:
             ("vehicle", VehicleParams),
             ("plant", PlantOptions),
             ("sim", SimConfig),
+            ("faults", FaultConfig),
         ):
             if not isinstance(getattr(self, fname), typ):
                 raise ValueError(
                     f"Scenario.{fname} must be a {typ.__name__}, got {type(getattr(self, fname)).__name__}"
                 )
+        delay_steps(self.faults.actuator_delay, self.controller.control_period)  # whole periods
 
     def controller_config(self, kind: str) -> ControllerConfig:
         """The controller of this scenario as ``"cmpc"`` (with its contingencies) or ``"dmpc"``."""

@@ -6,11 +6,18 @@ each axle (axle position approximated as ``(s + a cos dpsi, e + a sin dpsi)`` fo
 ``(s - b cos dpsi, e - b sin dpsi)`` for the rear; the error is second order in
 ``a kappa``), held over one RK4 step. The steering actuator belongs to the plant: it follows the
 command with the rate limit of the vehicle and an optional first-order lag.
+
+Faults (``Scenario.faults``, :mod:`cmpc.faults`) enter between the plant and the controller:
+the measurement the controller sees may be NaN, jumped or noisy (the plant state stays clean),
+chosen solves fail or are capped through a backend wrapper, the command may reach the actuator
+whole control periods late, and the plant's surface friction may be scaled. Each kind is counted
+in ``metrics["faults_injected"]``.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -18,6 +25,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from cmpc.controller import CMPCController, ControllerConfig, Plan
+from cmpc.faults import FAULT_KINDS, FaultConfig, MeasurementFaults, SolverFaultInjector, delay_steps
 from cmpc.scenario import Scenario
 from cmpc.solvers import SolveStatus
 from cmpc.speed import longitudinal_force
@@ -42,7 +50,11 @@ class SimResult:
     Plant-rate arrays (length T): ``t``, ``state`` (T, 6), ``delta`` (applied steer), ``mu_front``,
     ``mu_rear``. Control-rate arrays (length M): ``t_ctrl``, ``delta_cmd``, ``status``,
     ``solve_ms``, ``step_ms``, ``iterations``, ``fallback``, ``slack_stab_max``,
-    ``slack_env_max``.
+    ``slack_env_max``, ``invalid_measurement`` (the controller held on a non-finite measurement),
+    ``reinitialized`` (it restarted its plans after a measurement jump). ``delta_cmd`` is the
+    controller's command, before any actuator delay. ``resets`` counts the controller's restarts
+    after repeated failures during the run; ``faults_injected`` the control steps on which each
+    fault kind of :data:`cmpc.faults.FAULT_KINDS` was injected.
     """
 
     scenario: str
@@ -64,6 +76,10 @@ class SimResult:
     plans: list[PlanSnapshot] = field(default_factory=list)
     metrics: dict = field(default_factory=dict)
     completed: bool = False
+    invalid_measurement: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    reinitialized: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    resets: int = 0
+    faults_injected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(FAULT_KINDS, 0))
 
 
 def rk4_step(f: Callable[[np.ndarray], np.ndarray], y: np.ndarray, h: float) -> np.ndarray:
@@ -88,23 +104,45 @@ def stats(values: np.ndarray) -> dict[str, float]:
     }
 
 
-def _axle_mu(scenario: Scenario, state: np.ndarray) -> tuple[float, float]:
+def _axle_mu(scenario: Scenario, state: np.ndarray, scale: float = 1.0) -> tuple[float, float]:
+    """Plant friction under the front and rear axle (the surface map's, times ``scale``)."""
     s, e, dpsi = state[0], state[1], state[2]
     p = scenario.vehicle
     c, sn = math.cos(dpsi), math.sin(dpsi)
     mu = scenario.road.surface.mu_at(
         np.array([s + p.a * c, s - p.b * c]), np.array([e + p.a * sn, e - p.b * sn])
     )
-    return float(mu[0]), float(mu[1])
+    return float(mu[0]) * scale, float(mu[1]) * scale
+
+
+def _per_step(flags: np.ndarray, n: int) -> np.ndarray:
+    """A per-control-step flag array of length n (zeros if the result predates the field)."""
+    flags = np.asarray(flags, dtype=bool)
+    return flags if flags.size == n else np.zeros(n, dtype=bool)
 
 
 def compute_metrics(result: SimResult, scenario: Scenario) -> dict:
-    """The run metrics of SPEC §7 (plus a few more)."""
+    """The run metrics of SPEC §7 (plus a few more).
+
+    Robustness entries: ``solver_failures`` (solves that did not return ``SOLVED``, forced ones
+    included; a step held on a non-finite measurement attempts no solve and is not one),
+    ``fallbacks`` (steps whose command did not come from a new solution, held steps included),
+    ``invalid_measurements``, ``reinitializations`` (plans restarted after a measurement jump),
+    ``resets`` (controller restarts after repeated failures) and ``faults_injected`` (control
+    steps per fault kind, every kind of :data:`cmpc.faults.FAULT_KINDS` present). Everything but
+    ``solve_ms`` and ``step_ms`` (wall time) is a deterministic function of the scenario.
+    """
     st = result.state
     s, e = st[:, 0], st[:, 1]
     excess = scenario.road.edge_excess(s, e, scenario.vehicle.width)
     beta = np.arctan2(st[:, 4], np.maximum(st[:, 3], 1e-3))
-    failures = int(sum(1 for x in result.status if not x.ok))
+    n_ctrl = len(result.status)
+    invalid = _per_step(result.invalid_measurement, n_ctrl)
+    reinit = _per_step(result.reinitialized, n_ctrl)
+    # A held step on a non-finite measurement is not a solver failure (no solve was attempted).
+    failures = int(sum(1 for x, bad in zip(result.status, invalid) if not x.ok and not bad))
+    injected = dict.fromkeys(FAULT_KINDS, 0)
+    injected.update(result.faults_injected)
     return {
         "completed": bool(result.completed),
         "max_edge_excess_m": float(np.max(excess)) if excess.size else 0.0,
@@ -117,6 +155,10 @@ def compute_metrics(result: SimResult, scenario: Scenario) -> dict:
         "max_abs_delta_rad": float(np.max(np.abs(result.delta))),
         "solver_failures": failures,
         "fallbacks": int(np.sum(result.fallback)),
+        "invalid_measurements": int(np.sum(invalid)),
+        "reinitializations": int(np.sum(reinit)),
+        "resets": int(result.resets),
+        "faults_injected": {k: int(v) for k, v in injected.items()},
         "solve_ms": stats(result.solve_ms),
         "step_ms": stats(result.step_ms),
         "iterations": stats(result.iterations),
@@ -172,10 +214,31 @@ def _simulate(
         ctrl = controller
     else:
         raise ValueError(f"controller must be 'dmpc', 'cmpc', a ControllerConfig or a CMPCController, got {controller!r}")
+    faults: FaultConfig = scenario.faults
+    n_delay = delay_steps(faults.actuator_delay, ctrl.config.control_period)
+    if not faults.solver_faults:
+        return _run(scenario, ctrl, progress, None, n_delay)
+    injector = SolverFaultInjector(faults, ctrl.config.backend, ctrl.config.backend_settings)
+    previous = ctrl.backend_wrapper
+    ctrl.set_backend_wrapper(injector.wrap)
+    try:
+        return _run(scenario, ctrl, progress, injector, n_delay)
+    finally:  # a controller passed in leaves the run as it came, apart from its plans
+        ctrl.set_backend_wrapper(previous)
+
+
+def _run(
+    scenario: Scenario,
+    ctrl: CMPCController,
+    progress: Callable[[float], None] | None,
+    injector: SolverFaultInjector | None,
+    n_delay: int,
+) -> SimResult:
     kind = ctrl.config.kind
     params: VehicleParams = scenario.vehicle
     options: PlantOptions = scenario.plant
     sim = scenario.sim
+    faults = scenario.faults
     path = scenario.road.path
     dt = sim.dt_plant
     period = ctrl.config.control_period
@@ -189,6 +252,13 @@ def _simulate(
     delta = 0.0
     rate = params.delta_rate_max
     tau = sim.actuator_tau
+    mu_scale = faults.friction_scale
+    sensor = MeasurementFaults(faults)
+    # Actuator delay: the command of step k reaches the actuator at step k + n_delay; until
+    # then it sees the initial steer.
+    fifo: deque[float] = deque([delta] * n_delay)
+    resets0 = ctrl.resets
+    n_steps = 0
 
     T = n_ctrl_max * substeps + 1
     ts = np.empty(T)
@@ -196,16 +266,21 @@ def _simulate(
     deltas = np.empty(T)
     mus_f = np.empty(T)
     mus_r = np.empty(T)
-    ctrl_rec: dict[str, list] = {k: [] for k in ("t", "cmd", "status", "solve", "step", "iters", "fb", "ss", "se")}
+    keys = ("t", "cmd", "status", "solve", "step", "iters", "fb", "ss", "se", "bad", "reinit")
+    ctrl_rec: dict[str, list] = {k: [] for k in keys}
     snapshots: list[PlanSnapshot] = []
 
     i = 0
     ts[0], states[0], deltas[0] = 0.0, state, delta
-    mus_f[0], mus_r[0] = _axle_mu(scenario, state)
+    mus_f[0], mus_r[0] = _axle_mu(scenario, state, mu_scale)
     completed = False
     t = 0.0
     for step in range(n_ctrl_max):
-        out = ctrl.step(state, t, delta)
+        n_steps += 1
+        if injector is not None:
+            injector.step = step
+        measured = sensor.measure(state, step)
+        out = ctrl.step(measured, t, delta)
         cmd = out.delta
         ctrl_rec["t"].append(t)
         ctrl_rec["cmd"].append(cmd)
@@ -214,6 +289,8 @@ def _simulate(
         ctrl_rec["step"].append(out.step_time * 1e3)
         ctrl_rec["iters"].append(out.iterations)
         ctrl_rec["fb"].append(out.fallback)
+        ctrl_rec["bad"].append(out.invalid_measurement)
+        ctrl_rec["reinit"].append(out.reinitialized)
         if out.plans:
             ctrl_rec["ss"].append(max(float(np.max(p.slack_stab)) for p in out.plans))
             ctrl_rec["se"].append(max(float(np.max(p.slack_env)) for p in out.plans))
@@ -222,9 +299,12 @@ def _simulate(
             ctrl_rec["se"].append(0.0)
         if sim.plan_every and step % sim.plan_every == 0 and out.plans:
             snapshots.append(PlanSnapshot(t, step, out.plans))
+        if n_delay:
+            fifo.append(cmd)
+            cmd = fifo.popleft()
 
         for _ in range(substeps):
-            mu_f, mu_r = _axle_mu(scenario, state)
+            mu_f, mu_r = _axle_mu(scenario, state, mu_scale)
             fx = longitudinal_force(state[0], state[3], scenario.speed, params)
             # Steering actuator: first-order lag (optional) under the rate limit.
             want = (cmd - delta) / tau if tau > 0 else (cmd - delta) / dt
@@ -247,6 +327,12 @@ def _simulate(
         if not np.all(np.isfinite(state)):
             break
 
+    injected = dict.fromkeys(FAULT_KINDS, 0)
+    injected.update(sensor.counts)
+    if injector is not None:
+        injected.update(injector.counts)
+    injected["actuator_delay"] = n_steps if n_delay else 0
+    injected["friction_scale"] = n_steps if mu_scale != 1.0 else 0
     n = i + 1
     result = SimResult(
         scenario=scenario.name,
@@ -267,6 +353,10 @@ def _simulate(
         slack_env_max=np.asarray(ctrl_rec["se"]),
         plans=snapshots,
         completed=completed,
+        invalid_measurement=np.asarray(ctrl_rec["bad"], dtype=bool),
+        reinitialized=np.asarray(ctrl_rec["reinit"], dtype=bool),
+        resets=ctrl.resets - resets0,
+        faults_injected=injected,
     )
     result.metrics = compute_metrics(result, scenario)
     return result

@@ -1,7 +1,8 @@
 """Scenario files: read, validate and write the TOML form of :class:`cmpc.scenario.Scenario`.
 
-Data flow: TOML text -> :func:`tomllib.loads` -> plain dicts -> checked here, key by key ->
-the core's frozen dataclasses (:mod:`cmpc.road`, :mod:`cmpc.controller`, ...) -> ``Scenario``.
+Data flow: TOML text -> :func:`tomllib.loads` -> plain dicts (or a dict given to
+:func:`from_dict`) -> checked here, key by key -> the core's frozen dataclasses
+(:mod:`cmpc.road`, :mod:`cmpc.controller`, ...) -> ``Scenario``.
 The core knows nothing of files; this module knows nothing of simulation.
 
 Every problem raises :class:`ScenarioError` with one line ``"<file>: <key path>: <reason>"``,
@@ -57,6 +58,7 @@ from importlib import resources
 from typing import Any, NoReturn, TypeVar
 
 from cmpc.controller import Contingency, ControllerConfig
+from cmpc.faults import FaultConfig
 from cmpc.model import Hold, Horizon
 from cmpc.qp import Weights
 from cmpc.road import (
@@ -80,6 +82,7 @@ __all__ = [
     "ScenarioError",
     "load",
     "loads",
+    "from_dict",
     "dumps",
     "builtin_names",
     "builtin_path",
@@ -778,7 +781,41 @@ def _read_controller(doc: _Doc, top: _Table, road: Road) -> ControllerConfig:
 
 
 _TOP_KEYS = ("name", "description", "road", "surface", "speed", "controller", "vehicle", "plant",
-             "simulation")
+             "simulation", "faults")
+
+_FAULT_INT_LISTS = ("solver_fail_steps", "iteration_cap_steps", "nan_steps", "jump_steps")
+_FAULT_VECTORS = ("jump", "noise_std")
+_FAULT_KEYS = _FAULT_INT_LISTS + _FAULT_VECTORS + ("iteration_cap", "seed", "actuator_delay",
+                                                   "friction_scale")
+
+
+def _read_faults(doc: _Doc, top: _Table) -> FaultConfig:
+    """The optional ``[faults]`` table (fault injection for robustness studies)."""
+    table = top.table("faults", _FAULT_KEYS)
+    if table is None:
+        return FaultConfig()
+    values: dict[str, Any] = {}
+    for key in _FAULT_INT_LISTS:
+        items = table.array(key)
+        if items is not None:
+            values[key] = tuple(_integer(doc, _join(table.at(key), i), v) for i, v in enumerate(items))
+    for key in _FAULT_VECTORS:
+        items = table.array(key)
+        if items is not None:
+            if len(items) != 6:
+                doc.fail(table.at(key), f"must have 6 entries [s, e, dpsi, ux, uy, r], got {len(items)}")
+            values[key] = tuple(_number(doc, _join(table.at(key), i), v) for i, v in enumerate(items))
+    for key in ("iteration_cap", "seed"):
+        v = table.integer(key)
+        if v is not None:
+            values[key] = v
+    for key in ("actuator_delay", "friction_scale"):
+        v = table.number(key)
+        if v is not None:
+            values[key] = v
+    alone = {k: v for k, v in values.items() if k != "iteration_cap_steps"}  # needs the cap
+    _check_fields(doc, table.path, FaultConfig, alone, {k: k for k in alone})
+    return doc.make(table.path, FaultConfig, **values)
 
 
 def _read_name(doc: _Doc, top: _Table) -> str:
@@ -810,6 +847,24 @@ def _parse_toml(doc: _Doc, text: str) -> dict[str, Any]:
         doc.fail("", f"invalid TOML ({err})")
 
 
+def _build(doc: _Doc, data: dict[str, Any]) -> Scenario:
+    """Check a parsed document key by key and build the scenario from it."""
+    top = _Table(doc, "", data, _TOP_KEYS)
+    name = _read_name(doc, top)
+    top.string("description")
+    road_table, path, edges = _read_road(doc, top)
+    surface = _read_surface(doc, top)
+    road = doc.make(road_table.path, Road, path, edges, surface)
+    speed = _read_speed(doc, top)
+    controller = _read_controller(doc, top, road)
+    vehicle = _dataclass_section(doc, top, "vehicle", VehicleParams, _VEHICLE_FIELDS)
+    plant = _dataclass_section(doc, top, "plant", PlantOptions, _PLANT_FIELDS)
+    sim = _dataclass_section(doc, top, "simulation", SimConfig, _SIM_FIELDS)
+    faults = _read_faults(doc, top)
+    return doc.make("", Scenario, name=name, road=road, speed=speed, controller=controller,
+                    vehicle=vehicle, plant=plant, sim=sim, faults=faults)
+
+
 def loads(text: str, source: str = "<string>") -> Scenario:
     """Read a scenario from TOML text.
 
@@ -829,19 +884,53 @@ def loads(text: str, source: str = "<string>") -> Scenario:
         raise TypeError(f"loads() needs a str, got {type(text).__name__}")
     doc = _Doc(str(source))
     data = _parse_toml(doc, text.removeprefix("\ufeff"))
-    top = _Table(doc, "", data, _TOP_KEYS)
-    name = _read_name(doc, top)
-    top.string("description")
-    road_table, path, edges = _read_road(doc, top)
-    surface = _read_surface(doc, top)
-    road = doc.make(road_table.path, Road, path, edges, surface)
-    speed = _read_speed(doc, top)
-    controller = _read_controller(doc, top, road)
-    vehicle = _dataclass_section(doc, top, "vehicle", VehicleParams, _VEHICLE_FIELDS)
-    plant = _dataclass_section(doc, top, "plant", PlantOptions, _PLANT_FIELDS)
-    sim = _dataclass_section(doc, top, "simulation", SimConfig, _SIM_FIELDS)
-    return doc.make("", Scenario, name=name, road=road, speed=speed, controller=controller,
-                    vehicle=vehicle, plant=plant, sim=sim)
+    return _build(doc, data)
+
+
+_PLAIN_SCALARS = (str, int, float, bool)
+
+
+def _check_plain(doc: _Doc, path: str, value: object, depth: int = 0) -> None:
+    """Reject what TOML cannot hold (non-string keys, tuples, numpy scalars, None, ...)."""
+    if depth > 100:
+        doc.fail(path, "nested too deeply")
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, str):
+                doc.fail(path, f"keys must be strings, got {key!r} ({type(key).__name__})")
+            _check_plain(doc, _join(path, key), item, depth + 1)
+    elif isinstance(value, list):
+        for i, item in enumerate(value):
+            _check_plain(doc, _join(path, i), item, depth + 1)
+    elif type(value) not in _PLAIN_SCALARS and not isinstance(value, (datetime.date, datetime.time)):
+        doc.fail(path, f"must be a TOML value (table, array, string, number, boolean, date), "
+                       f"got {type(value).__name__} {_show(value)}")
+
+
+def from_dict(doc: dict, source: str = "<dict>") -> Scenario:
+    """Build a scenario from a parsed document: the ``dict`` that :func:`tomllib.loads` gives.
+
+    The same checks and messages as :func:`loads`; the dict is not modified. Values must be
+    what TOML holds (``dict`` with ``str`` keys, ``list``, ``str``, ``int``, ``float``,
+    ``bool``, dates): a tuple or a numpy scalar is rejected, not converted.
+
+    Parameters
+    ----------
+    doc : dict
+        The scenario document, e.g. ``tomllib.loads(text)`` with some values changed.
+    source : str
+        What to call the document in messages.
+
+    Raises
+    ------
+    ScenarioError
+        For any problem, with one line ``"<source>: <key path>: <reason>"``.
+    """
+    if not isinstance(doc, dict):
+        raise TypeError(f"from_dict() needs a dict, got {type(doc).__name__}")
+    checked = _Doc(str(source))
+    _check_plain(checked, "", doc)
+    return _build(checked, doc)
 
 
 # --------------------------------------------------------------------------------------------

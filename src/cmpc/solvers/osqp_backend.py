@@ -12,6 +12,20 @@ import scipy.sparse as sp
 from cmpc.qp import QPData
 from cmpc.solvers.base import BackendSettings, SolveResult, SolveStatus, finite_data
 
+_S = osqp.SolverStatus
+# OSQP reports "inaccurate" when it stops at max_iter or the time limit with only 10x looser
+# tolerances met: not a solution the controller may apply.
+_STATUS = {
+    _S.OSQP_SOLVED: SolveStatus.SOLVED,
+    _S.OSQP_SOLVED_INACCURATE: SolveStatus.MAX_ITERATIONS,
+    _S.OSQP_MAX_ITER_REACHED: SolveStatus.MAX_ITERATIONS,
+    _S.OSQP_TIME_LIMIT_REACHED: SolveStatus.MAX_ITERATIONS,
+    _S.OSQP_PRIMAL_INFEASIBLE: SolveStatus.PRIMAL_INFEASIBLE,
+    _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE: SolveStatus.PRIMAL_INFEASIBLE,
+    _S.OSQP_DUAL_INFEASIBLE: SolveStatus.DUAL_INFEASIBLE,
+    _S.OSQP_DUAL_INFEASIBLE_INACCURATE: SolveStatus.DUAL_INFEASIBLE,
+}
+
 
 class OsqpBackend:
     """OSQP with ``l <= [A; G; I] z <= u``, set up once and updated in place."""
@@ -37,10 +51,13 @@ class OsqpBackend:
         if self._bad:
             return
         M, lo, hi = self._stack(qp)
+        extra = {}
+        if self.settings.time_limit is not None:
+            extra["time_limit"] = self.settings.time_limit
         self._solver = osqp.OSQP()
         self._solver.setup(
             qp.P, qp.q, M, lo, hi, verbose=False, eps_abs=self.settings.eps_abs,
-            eps_rel=self.settings.eps_rel, max_iter=self.settings.max_iter, polishing=True,
+            eps_rel=self.settings.eps_rel, max_iter=self.settings.max_iter, polishing=True, **extra,
         )
 
     def update(self, qp: QPData) -> None:
@@ -64,22 +81,13 @@ class OsqpBackend:
             self._solver.warm_start(x=warm_start)
         t0 = time.perf_counter()
         try:
-            res = self._solver.solve()
+            res = self._solver.solve(raise_error=False)
         except Exception as exc:
             return SolveResult(SolveStatus.FAILED, None, float("nan"), 0, time.perf_counter() - t0, message=str(exc))
         elapsed = time.perf_counter() - t0
-        text = str(res.info.status).lower()
+        text = str(res.info.status)
         iters = int(res.info.iter)
-        if "solved" in text and "inaccurate" not in text:
-            status = SolveStatus.SOLVED
-        elif "max" in text and "iter" in text:
-            status = SolveStatus.MAX_ITERATIONS
-        elif "primal infeasible" in text:
-            status = SolveStatus.PRIMAL_INFEASIBLE
-        elif "dual infeasible" in text:
-            status = SolveStatus.DUAL_INFEASIBLE
-        else:
-            status = SolveStatus.FAILED
+        status = _STATUS.get(res.info.status_val, SolveStatus.FAILED)
         if not status.ok:
             return SolveResult(status, None, float("nan"), iters, elapsed, message=text)
         z = np.array(res.x)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import piqp
@@ -20,7 +21,15 @@ _STATUS = {
 
 
 class PiqpBackend:
-    """PIQP's sparse solver, set up once, updated with new numbers each step."""
+    """PIQP's sparse solver, set up once, updated with new numbers each step.
+
+    After ``update`` PIQP's equilibration is not the one a fresh setup computes (with
+    ``preconditioner_iter = 0`` the two agree), and the iteration count depends on the history:
+    a closed-loop CMPC QP that a fresh solver solves in 25 iterations took 54 after one update
+    with the very same numbers, 161 after ten updates, and hit the 200-iteration limit in the
+    controller (PIQP 0.7.0; once in a 1250-step run). A solve that fails after an update is therefore retried once on a fresh
+    solver set up with the same numbers; the result reports the iterations and time of both.
+    """
 
     name = "piqp"
 
@@ -30,6 +39,7 @@ class PiqpBackend:
         self._solver: piqp.SparseSolver | None = None
         self._qp: QPData | None = None
         self._bad_data = False
+        self._updated = False  # the solver holds numbers from update(), not from setup()
 
     def _configure(self, solver: piqp.SparseSolver) -> None:
         s = solver.settings
@@ -50,6 +60,7 @@ class PiqpBackend:
         self._configure(solver)
         solver.setup(qp.P, qp.q, qp.A, qp.b, qp.G, qp.h_l, qp.h_u, qp.x_l, qp.x_u)
         self._solver = solver
+        self._updated = False
 
     def update(self, qp: QPData) -> None:
         self._qp = qp
@@ -62,12 +73,28 @@ class PiqpBackend:
         self._solver.update(
             P=qp.P, c=qp.q, A=qp.A, b=qp.b, G=qp.G, h_l=qp.h_l, h_u=qp.h_u, x_l=qp.x_l, x_u=qp.x_u
         )
+        self._updated = True
 
     def solve(self, warm_start: np.ndarray | None = None) -> SolveResult:
         if self._qp is None:
             raise RuntimeError("PiqpBackend.solve called before setup")
         if self._bad_data or self._solver is None:
             return SolveResult(SolveStatus.INVALID_DATA, None, float("nan"), 0, 0.0, message="non-finite QP data")
+        result = self._solve_once()
+        if result.status.ok or not self._updated:
+            return result
+        first = result
+        self.setup(self._qp)  # fresh solver, same numbers (see the class docstring)
+        result = self._solve_once()
+        note = f"retried on a fresh solver after {first.status.value} ({first.iterations} iterations)"
+        return replace(
+            result,
+            iterations=first.iterations + result.iterations,
+            solve_time=first.solve_time + result.solve_time,
+            message=f"{result.message}; {note}" if result.message else note,
+        )
+
+    def _solve_once(self) -> SolveResult:
         t0 = time.perf_counter()
         try:
             raw = self._solver.solve()

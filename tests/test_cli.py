@@ -1,0 +1,142 @@
+"""The command line as a user meets it: help, exit codes, one-line errors, outputs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cmpc.cli import main
+
+TINY = """
+name = "tiny_turn"
+[road]
+segments = [{straight = 8.0}, {arc_radius = 16.5, angle_deg = 20.0}]
+left_edge = 3.0
+right_edge = -3.0
+[surface]
+mu = 0.25
+[[surface.patches]]
+mu = 0.10
+s_start = 6.0
+s_end = 12.0
+[speed]
+ux = 5.0
+[controller]
+nominal_mu = 0.25
+contingency_mu = [0.10]
+[controller.horizon]
+n_short = 10
+n_long = 10
+[simulation]
+t_max = 1.0
+"""
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "cmpc.cli", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+def test_help_lists_every_command():
+    out = run_cli("--help")
+    assert out.returncode == 0
+    for cmd in ("reproduce", "run", "scenarios", "bench"):
+        assert cmd in out.stdout
+
+
+@pytest.mark.parametrize("cmd", ["reproduce", "run", "scenarios", "bench"])
+def test_subcommand_help(cmd):
+    out = run_cli(cmd, "--help")
+    assert out.returncode == 0
+    assert "usage:" in out.stdout
+
+
+def test_scenarios_lists_builtins(capsys):
+    assert main(["scenarios"]) == 0
+    text = capsys.readouterr().out
+    assert "snow_turn" in text and "ice_turn" in text
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["run", "no_such_scenario", "--out", "x"], "no_such_scenario"),
+        (["run", "ice_turn", "--controller", "lqr", "--out", "x"], "invalid choice"),
+        (["reproduce"], "--out"),
+        (["frobnicate"], "invalid choice"),
+        (["reproduce", "--out", "x", "--jobs", "0"], "--jobs"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(argv, fragment, tmp_path):
+    out = run_cli(*argv)
+    assert out.returncode == 2
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, out.stderr
+    assert fragment in lines[0]
+    assert "Traceback" not in out.stderr
+
+
+def test_bad_scenario_file_names_file_and_key(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TINY.replace("mu = 0.25\n[[surface", "mu = -0.3\n[[surface"))
+    out = run_cli("run", str(bad), "--out", str(tmp_path / "o"))
+    assert out.returncode == 2
+    assert "bad.toml" in out.stderr and "surface.mu" in out.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_run_writes_results_and_refuses_to_overwrite(tmp_path):
+    scen = tmp_path / "tiny.toml"
+    scen.write_text(TINY)
+    out_dir = tmp_path / "out"
+    assert main(["run", str(scen), "--controller", "cmpc", "--out", str(out_dir)]) == 0
+    metrics = json.loads((out_dir / "metrics.json").read_text())
+    run = metrics["runs"]["tiny_turn/cmpc"]
+    for key in ("completed", "max_edge_excess_m", "max_abs_e_m", "rms_e_m", "min_e_m",
+                "max_abs_beta_rad", "max_abs_r_radps", "solver_failures", "steps"):
+        assert key in run
+    for key in ("solve_ms", "step_ms"):
+        assert set(run[key]) >= {"mean", "p50", "p95", "max"}
+    assert run["steps"] == 50
+    assert (out_dir / "timeseries.csv").read_text().startswith("t,s,e,dpsi")
+    html = (out_dir / "report.html").read_text()
+    assert "data:image/png;base64," in html and "http://" not in html
+    before = (out_dir / "metrics.json").read_bytes()
+    # A second run into the same folder is refused (exit 2) and leaves the results untouched.
+    assert main(["run", str(scen), "--out", str(out_dir)]) == 2
+    assert (out_dir / "metrics.json").read_bytes() == before
+    assert main(["run", str(scen), "--out", str(out_dir), "--force", "--no-figures"]) == 0
+    assert not (out_dir / "report.html").exists()
+    leftovers = [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
+    assert leftovers == []
+
+
+def test_cmpc_on_a_scenario_without_contingency_is_bad_input(tmp_path):
+    scen = tmp_path / "nocont.toml"
+    scen.write_text(TINY.replace("contingency_mu = [0.10]", "contingency_mu = []"))
+    assert main(["run", str(scen), "--controller", "cmpc", "--out", str(tmp_path / "o")]) == 2
+    assert main(["run", str(scen), "--controller", "dmpc", "--out", str(tmp_path / "o"), "--no-figures"]) == 0
+
+
+def test_bench_quick_writes_the_spec_json(tmp_path):
+    path = tmp_path / "bench.json"
+    assert main(["bench", "--quick", "--out", str(path)]) == 0
+    rep = json.loads(path.read_text())
+    for key in ("cpu", "python", "solver", "runs", "ratio_cmpc_dmpc_step_p50", "baselines",
+                "speedup_vs_cvxpy_cmpc_p50", "scaling"):
+        assert key in rep
+    for kind in ("dmpc", "cmpc"):
+        r = rep["runs"][kind]
+        for k in ("solve_ms", "step_ms", "iterations"):
+            assert set(r[k]) == {"mean", "p50", "p95", "max"}
+            assert r[k]["p50"] > 0
+        assert r["steps"] > 0
+        assert rep["baselines"]["cvxpy_clarabel"][kind]["step_ms"]["p50"] > 0
+    assert set(rep["scaling"]) == {"horizon", "contingencies"}
+    assert all(v > 0 for v in rep["scaling"]["horizon"].values())
+    assert main(["bench", "--quick", "--out", str(path)]) == 2  # exists, no --force
