@@ -51,6 +51,7 @@ class OsqpBackend:
         if self._bad:
             return
         M, lo, hi = self._stack(qp)
+        self._m = M.shape[0]
         extra = {}
         if self.settings.time_limit is not None:
             extra["time_limit"] = self.settings.time_limit
@@ -77,8 +78,14 @@ class OsqpBackend:
             raise RuntimeError("OsqpBackend.solve called before setup")
         if self._bad or self._solver is None:
             return SolveResult(SolveStatus.INVALID_DATA, None, float("nan"), 0, 0.0, message="non-finite QP data")
+        # OSQP starts from its last iterate unless told otherwise. Started from the previous
+        # step's solution, its relative dual criterion (scaled by multipliers of order 1e4, the
+        # slack prices) was met early: "solved" with u0 off by 1.4e-3 rad on a stored DMPC QP
+        # that a cold start solves to 2e-5. So start cold unless a warm start is given.
         if warm_start is not None:
             self._solver.warm_start(x=warm_start)
+        else:
+            self._solver.warm_start(x=np.zeros(qp.n), y=np.zeros(self._m))
         t0 = time.perf_counter()
         try:
             res = self._solver.solve(raise_error=False)

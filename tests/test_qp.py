@@ -1,0 +1,596 @@
+"""Tests of the contingency QP (cmpc.qp, paper eqs. 5a-5f) and its fixed pattern (cmpc.sparse).
+
+Layers: the fixed-pattern fill against scipy; the QP's numbers against the formulas they encode
+(dynamics rows against the DiscreteModel recursion, every inequality row against SPEC §4, the
+cost against (5a)); then structural facts of the optimum that must hold whatever the solver: one
+shared first input, DMPC = CMPC when the contingency costs nothing, K identical contingencies =
+one contingency with K times its cost, slacks only where the dynamics force them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from cmpc.model import DiscreteModel, Horizon, LinearModel
+from cmpc.qp import ContingencyQP, QPData, Role, StageData, TrajectorySolution, Weights
+from cmpc.solvers import REFERENCE_BACKEND, make_backend
+from cmpc.sparse import FixedPattern
+from cmpc.vehicle import GRAVITY, VehicleParams
+
+HORIZON = Horizon.two_rate()  # the paper's 10 x 20 ms ZOH + 40 x 300 ms FOH
+SMALL = Horizon.two_rate(n_short=3, n_long=4)
+PARAMS = VehicleParams()
+PERIOD = 0.02  # [s]
+
+
+def make_qp(n_traj: int, horizon: Horizon = HORIZON, weights: Weights = Weights()) -> ContingencyQP:
+    roles = (Role.NOMINAL,) + (Role.CONTINGENCY,) * (n_traj - 1)
+    return ContingencyQP(horizon, roles, weights, PARAMS, PERIOD)
+
+
+@pytest.fixture
+def solve(ref_settings):
+    """Solve a QPData with the reference backend at eps 1e-10; returns z."""
+
+    def run(data: QPData) -> np.ndarray:
+        be = make_backend(REFERENCE_BACKEND, settings=ref_settings)
+        be.setup(data)
+        res = be.solve()
+        assert res.status.ok, res.message
+        return res.z
+
+    return run
+
+
+# ============================================================================ FixedPattern
+def test_fixed_pattern_fill_matches_scipy():
+    rng = np.random.default_rng(0)
+    shape = (7, 9)
+    flat = rng.choice(shape[0] * shape[1], size=25, replace=False)
+    rows, cols = np.divmod(flat, shape[1])
+    fp = FixedPattern(rows, cols, shape)
+    for trial in range(3):
+        vals = rng.normal(size=25)
+        vals[:3] = 0.0  # explicit zeros stay in the pattern (solvers update by data array)
+        M = fp.fill(vals)
+        ref = sp.coo_matrix((vals, (rows, cols)), shape=shape).tocsc()
+        assert isinstance(M, sp.csc_matrix) and M.shape == shape
+        np.testing.assert_array_equal(M.toarray(), ref.toarray())
+        assert M.nnz == 25 and M.has_sorted_indices
+        if trial == 0:
+            first, indices, indptr = M, M.indices.copy(), M.indptr.copy()
+        # Filled in place: the same matrix, the same pattern, new numbers.
+        assert M is first
+        np.testing.assert_array_equal(M.indices, indices)
+        np.testing.assert_array_equal(M.indptr, indptr)
+
+
+def test_fixed_pattern_empty():
+    fp = FixedPattern(np.array([], dtype=int), np.array([], dtype=int), (3, 2))
+    assert fp.fill(np.zeros(0)).nnz == 0
+
+
+@pytest.mark.parametrize(
+    "rows, cols, shape, match",
+    [
+        ([0, 1, 0], [2, 3, 2], (4, 4), "duplicate"),
+        ([0, 4], [0, 1], (4, 4), "out of bounds"),
+        ([0, 1], [0, 4], (4, 4), "out of bounds"),
+        ([0, -1], [0, 1], (4, 4), "out of bounds"),
+        ([0, 1], [0], (4, 4), "1-D of one length"),
+    ],
+)
+def test_fixed_pattern_rejects_bad_patterns(rows, cols, shape, match):
+    with pytest.raises(ValueError, match=match):
+        FixedPattern(np.array(rows), np.array(cols), shape)
+
+
+def test_fixed_pattern_rejects_wrong_value_count():
+    fp = FixedPattern(np.array([0, 1, 2]), np.array([0, 1, 2]), (3, 3))
+    with pytest.raises(ValueError, match="expected 3 values"):
+        fp.fill(np.ones(4))
+
+
+# ============================================================================ the QP's numbers
+def _columns(horizon: Horizon, n_traj: int):
+    """Column indices of the decision layout as the module docstring of cmpc.qp states it.
+
+    ``z = [delta0, traj_0, ..., traj_K]``, ``traj_j = [x^1..x^N, delta^1..delta^(N-1),
+    sigma_stab^1..N, sigma_env^1..N, sigma_steer^1..N]``. Written out here independently of
+    the QP's own layout helper.
+    """
+    N = horizon.n
+    per = 4 * N + (N - 1) + 3 * N
+
+    def off(j):
+        return 1 + j * per
+
+    return {
+        "n": 1 + n_traj * per,
+        "x": lambda j, k, i: off(j) + 4 * (k - 1) + i,
+        "d": lambda j, k: 0 if k == 0 else off(j) + 4 * N + (k - 1),
+        "ss": lambda j, k: off(j) + 5 * N - 1 + (k - 1),
+        "se": lambda j, k: off(j) + 6 * N - 1 + (k - 1),
+        "sf": lambda j, k: off(j) + 7 * N - 1 + (k - 1),
+    }
+
+
+def _random_stage(rng, horizon: Horizon) -> StageData:
+    """Random but well-formed numbers of one trajectory (Phi contractive so x stays O(1))."""
+    N = horizon.n
+    foh = horizon.foh_mask[:, None]
+    disc = DiscreteModel(
+        Phi=0.6 * np.eye(4) + 0.1 * rng.normal(size=(N, 4, 4)),
+        Bu=rng.normal(size=(N, 4)),
+        Bn=np.where(foh, rng.normal(size=(N, 4)), 0.0),
+        cd=rng.normal(size=(N, 4)),
+    )
+    lin = LinearModel(
+        A=rng.normal(size=(N, 4, 4)), B=rng.normal(size=(N, 4)), c=rng.normal(size=(N, 4)),
+        alpha_f0=0.01 * rng.normal(size=N),
+        ja_f=rng.uniform(0.1, 0.5, size=(N, 2)) * rng.choice([-1.0, 1.0], size=(N, 2)),
+        alpha_f_band=rng.uniform(0.02, 0.1, size=N),
+        alpha_r_peak=rng.uniform(0.02, 0.1, size=N),
+    )
+    e_lo = rng.uniform(-3.0, -1.0, size=N)
+    return StageData(
+        disc=disc, lin=lin, ux=rng.uniform(3.0, 8.0, size=N), mu=rng.uniform(0.1, 1.0, size=N),
+        e_lo=e_lo, e_hi=e_lo + rng.uniform(1.0, 4.0, size=N),
+    )
+
+
+def _trajectory(rng, st: StageData, horizon: Horizon, x0, d0) -> TrajectorySolution:
+    """States generated by the recursion of cmpc.model.DiscreteModel from random inputs."""
+    N = horizon.n
+    d = st.disc
+    delta = 0.1 * rng.normal(size=N)
+    delta[0] = d0
+    x = np.zeros((N + 1, 4))
+    x[0] = x0
+    for k in range(N):
+        nxt = delta[k + 1] if k + 1 < N else 0.0  # Bn = 0 on ZOH stages and the last stage
+        x[k + 1] = d.Phi[k] @ x[k] + d.Bu[k] * delta[k] + d.Bn[k] * nxt + d.cd[k]
+    return TrajectorySolution(
+        x=x, delta=delta, slack_stab=rng.uniform(0, 1, N), slack_env=rng.uniform(0, 1, N),
+        slack_steer=rng.uniform(0, 1, N),
+    )
+
+
+@pytest.mark.parametrize("horizon", [HORIZON, SMALL], ids=["paper", "small"])
+def test_equality_rows_reproduce_the_discrete_model(horizon):
+    rng = np.random.default_rng(5)
+    n_traj = 3
+    qp = make_qp(n_traj, horizon)
+    x0 = rng.normal(size=4)
+    d0 = 0.03
+    stages = [_random_stage(rng, horizon) for _ in range(n_traj)]
+    trajs = [_trajectory(rng, st, horizon, x0, d0) for st in stages]
+    data = qp.update(x0, 0.02, stages)
+    z = qp.warm_vector(trajs)
+    assert z.size == data.n == _columns(horizon, n_traj)["n"]
+    # Exact up to rounding: the rows are the recursion, term by term.
+    scale = 1.0 + np.max(np.abs(data.b))
+    assert np.max(np.abs(data.A @ z - data.b)) <= 1e-13 * scale
+    # unpack inverts warm_vector.
+    for got, want in zip(qp.unpack(z, x0), trajs):
+        for f in ("x", "delta", "slack_stab", "slack_env", "slack_steer"):
+            np.testing.assert_array_equal(getattr(got, f), getattr(want, f))
+    # Each state enters exactly its two stages: moving dpsi of trajectory 1 at node 3 breaks
+    # its own row of stage 2 (x^3 = ...) and the 4 rows of stage 3 (through Phi_3, dense here).
+    col = _columns(horizon, n_traj)["x"](1, 3, 2)
+    z2 = z.copy()
+    z2[col] += 1.0
+    bad = np.nonzero(np.abs(data.A @ z2 - data.b) > 1e-9)[0]
+    N = horizon.n
+    assert set(bad) == {4 * N + 4 * 2 + 2} | set(range(4 * N + 4 * 3, 4 * N + 4 * 4))
+
+
+def test_one_shared_first_input():
+    """(5f) by construction: column 0 is the only variable in more than one trajectory's rows."""
+    rng = np.random.default_rng(2)
+    n_traj = 3
+    qp = make_qp(n_traj, SMALL)
+    stages = [_random_stage(rng, SMALL) for _ in range(n_traj)]
+    data = qp.update(np.zeros(4), 0.0, stages)
+    N = SMALL.n
+    for M, rows_per in ((data.A, 4 * N), (data.G, data.G.shape[0] // n_traj)):
+        M = M.tocsc()
+        for c in range(data.n):
+            blocks = set(M.indices[M.indptr[c] : M.indptr[c + 1]] // rows_per)
+            assert len(blocks) == (n_traj if c == 0 else 1) or (c != 0 and len(blocks) == 0), c
+    # Stage 0 of every trajectory carries its own Bu on the shared column.
+    A = data.A.toarray()
+    for j, st in enumerate(stages):
+        np.testing.assert_array_equal(A[4 * N * j : 4 * N * j + 4, 0], -st.disc.Bu[0])
+        np.testing.assert_allclose(data.b[4 * N * j : 4 * N * j + 4], st.disc.cd[0], atol=0)
+
+
+def _signature_rows(G, h_l, h_u):
+    """Rows keyed by (columns, coefficient signs); values (coefficients, h_l, h_u)."""
+    G = sp.csr_matrix(G)
+    out = {}
+    for i in range(G.shape[0]):
+        cols = G.indices[G.indptr[i] : G.indptr[i + 1]]
+        vals = G.data[G.indptr[i] : G.indptr[i + 1]]
+        order = np.argsort(cols)
+        cols, vals = cols[order], vals[order]
+        key = (tuple(int(c) for c in cols), tuple(np.sign(vals).astype(int)))
+        assert key not in out, f"two rows with signature {key}"
+        out[key] = (vals, h_l[i], h_u[i])
+    return out
+
+
+def test_inequality_rows_are_the_envelopes_of_spec_4():
+    """Every G row against the constraint it encodes (SPEC §4, 5c-5e, steering envelope)."""
+    rng = np.random.default_rng(9)
+    horizon = SMALL
+    n_traj = 2
+    qp = make_qp(n_traj, horizon)
+    stages = [_random_stage(rng, horizon) for _ in range(n_traj)]
+    data = qp.update(np.zeros(4), 0.0, stages)
+    C = _columns(horizon, n_traj)
+    N, b, v = horizon.n, PARAMS.b, PARAMS.delta_rate_max
+    end_input = [k + 1 if (horizon.foh_mask[k]) else k for k in range(N)]
+    want = {}
+
+    def add(cols_vals, lo, hi):
+        cols_vals = sorted(cols_vals)
+        cols = tuple(c for c, _ in cols_vals)
+        vals = np.array([x for _, x in cols_vals])
+        want[(cols, tuple(np.sign(vals).astype(int)))] = (vals, lo, hi)
+
+    for j, st in enumerate(stages):
+        lin = st.lin
+        for k in range(1, N + 1):
+            i = k - 1  # stage k-1 ends at node k; its numbers sit at index k-1
+            uy, r, e = C["x"](j, k, 0), C["x"](j, k, 1), C["x"](j, k, 3)
+            ss, se, sf = C["ss"](j, k), C["se"](j, k), C["sf"](j, k)
+            ux = st.ux[i]
+            r_max = st.mu[i] * GRAVITY / ux  # (5d) |r| <= mu g / ux + s
+            add([(r, 1.0), (ss, -1.0)], -np.inf, r_max)
+            add([(r, -1.0), (ss, -1.0)], -np.inf, r_max)
+            # (5d) |uy/ux - b r/ux| <= alpha_r_peak + s
+            add([(uy, 1 / ux), (r, -b / ux), (ss, -1.0)], -np.inf, lin.alpha_r_peak[i])
+            add([(uy, -1 / ux), (r, b / ux), (ss, -1.0)], -np.inf, lin.alpha_r_peak[i])
+            # steering envelope |alpha_f0 + ja . [uy, r] - delta_end| <= band + s
+            d_end = C["d"](j, end_input[i])
+            ja = lin.ja_f[i]
+            band, a0 = lin.alpha_f_band[i], lin.alpha_f0[i]
+            add([(uy, ja[0]), (r, ja[1]), (d_end, -1.0), (sf, -1.0)], -np.inf, band - a0)
+            add([(uy, -ja[0]), (r, -ja[1]), (d_end, 1.0), (sf, -1.0)], -np.inf, band + a0)
+            # (5e) e_lo - s <= e <= e_hi + s
+            add([(e, 1.0), (se, -1.0)], -np.inf, st.e_hi[i])
+            add([(e, -1.0), (se, -1.0)], -np.inf, -st.e_lo[i])
+        for k in range(1, N):  # (5c) |delta^k - delta^(k-1)| <= v dt
+            dt = horizon.dt[k - 1]
+            add([(C["d"](j, k), 1.0), (C["d"](j, k - 1), -1.0)], -v * dt, v * dt)
+
+    got = _signature_rows(data.G, data.h_l, data.h_u)
+    assert set(got) == set(want)
+    for key, (vals, lo, hi) in want.items():
+        gv, glo, ghi = got[key]
+        np.testing.assert_allclose(gv, vals, rtol=1e-14, err_msg=str(key))
+        assert glo == pytest.approx(lo, rel=1e-14) and ghi == pytest.approx(hi, rel=1e-14), key
+
+
+@pytest.mark.parametrize("n_long", [4, 5], ids=["N-odd", "N-even"])
+def test_regression_slew_rows_hold_for_odd_horizons(n_long):
+    """Regression: the slew rows' values were interleaved against their group-major COO order,
+    so for odd N they read |delta^k + delta^(k-1)| <= v dt (N = 50 was right only by the
+    symmetry of the bounds). A constant steer must satisfy every slew row, with zero change."""
+    horizon = Horizon.two_rate(n_short=3, n_long=n_long)
+    rng = np.random.default_rng(8)
+    qp = make_qp(2, horizon)
+    stages = [_random_stage(rng, horizon) for _ in range(2)]
+    data = qp.update(np.zeros(4), 0.2, stages)
+    C = _columns(horizon, 2)
+    z = np.zeros(data.n)
+    for j in range(2):
+        for k in range(horizon.n):
+            z[C["d"](j, k)] = 0.2
+    slew = np.isfinite(data.h_l)  # the only two-sided rows
+    assert slew.sum() == 2 * (horizon.n - 1)
+    np.testing.assert_array_equal((data.G @ z)[slew], 0.0)
+
+
+def test_bounds_of_inputs_and_slacks():
+    rng = np.random.default_rng(3)
+    qp = make_qp(2, SMALL)
+    stages = [_random_stage(rng, SMALL) for _ in range(2)]
+    C = _columns(SMALL, 2)
+    N, dmax, step = SMALL.n, PARAMS.delta_max, PARAMS.delta_rate_max * PERIOD
+    data = qp.update(np.zeros(4), 0.1, stages)
+    assert (data.x_l[0], data.x_u[0]) == pytest.approx((0.1 - step, 0.1 + step))
+    for j in range(2):
+        for k in range(1, N):
+            assert (data.x_l[C["d"](j, k)], data.x_u[C["d"](j, k)]) == (-dmax, dmax)
+        for k in range(1, N + 1):
+            for s in ("ss", "se", "sf"):
+                assert (data.x_l[C[s](j, k)], data.x_u[C[s](j, k)]) == (0.0, np.inf)
+            for i in range(4):
+                assert (data.x_l[C["x"](j, k, i)], data.x_u[C["x"](j, k, i)]) == (-np.inf, np.inf)
+    # Near the steer limit the slew window is cut at delta_max ...
+    data = qp.update(np.zeros(4), dmax - 0.001, stages)
+    assert (data.x_l[0], data.x_u[0]) == pytest.approx((dmax - 0.001 - step, dmax))
+    # ... and beyond it (a previous command out of range) delta0 is pinned at the limit.
+    data = qp.update(np.zeros(4), -dmax - 0.1, stages)
+    assert data.x_l[0] == data.x_u[0] == pytest.approx(-dmax)
+
+
+@pytest.mark.parametrize(
+    "weights",
+    [Weights(), Weights(q_uy=0.3, q_r=0.7, q_e=2.0, r_slew=0.05, r_slew_contingency=0.02)],
+    ids=["paper", "options"],
+)
+def test_objective_is_the_cost_of_5a(weights):
+    """``1/2 z'Pz + q'z`` plus the constant ``r delta_prev^2`` is (5a) written out."""
+    rng = np.random.default_rng(4)
+    n_traj = 3
+    qp = make_qp(n_traj, HORIZON, weights)
+    x0 = rng.normal(size=4)
+    stages = [_random_stage(rng, HORIZON) for _ in range(n_traj)]
+    trajs = [_trajectory(rng, st, HORIZON, x0, 0.04) for st in stages]
+    dp = -0.03
+    data = qp.update(x0, dp, stages)
+    z = qp.warm_vector(trajs)
+    qd = weights.q_diag
+    J = 0.0
+    const = 0.0
+    for j, t in enumerate(trajs):
+        nominal = j == 0
+        nodes = t.x[1:] if nominal else t.x[-1:]  # contingency: terminal cost only
+        J += float(np.sum(nodes**2 * qd))
+        r = weights.r_slew if nominal else weights.r_slew_contingency
+        slew = np.diff(np.concatenate(([dp], t.delta)))
+        J += r * float(np.sum(slew**2))
+        const += r * dp**2
+        J += weights.w_stab * t.slack_stab.sum() + weights.w_env * t.slack_env.sum()
+        J += weights.w_steer * t.slack_steer.sum()
+    assert data.objective(z) + const == pytest.approx(J, rel=1e-12)
+    # full_P is the symmetric Hessian of the same quadratic.
+    Pf = data.full_P()
+    assert abs(Pf - Pf.T).max() == 0
+    assert 0.5 * z @ (Pf @ z) + data.q @ z == pytest.approx(data.objective(z), rel=1e-12)
+
+
+def test_environment_bounds_are_the_stage_edges(stage_builder):
+    """h_u of the e rows: e_hi = left edge - w/2 and -e_lo = -(right edge + w/2)."""
+    qp = make_qp(2)
+    nom = stage_builder(HORIZON, PARAMS, mu=0.25, left_edge=2.5, right_edge=-3.5)
+    cont = stage_builder(HORIZON, PARAMS, mu=0.10, left_edge=1.0, right_edge=-2.0)
+    data = qp.update(np.zeros(4), 0.0, [nom, cont])
+    C = _columns(HORIZON, 2)
+    G = data.G.tocsc()
+    half = 0.5 * PARAMS.width
+    for j, (left, right) in enumerate([(2.5, -3.5), (1.0, -2.0)]):
+        for k in range(1, HORIZON.n + 1):
+            c = C["x"](j, k, 3)
+            rows = G.indices[G.indptr[c] : G.indptr[c + 1]]
+            coef = G.data[G.indptr[c] : G.indptr[c + 1]]
+            assert sorted(coef) == [-1.0, 1.0]  # e appears in exactly the two environment rows
+            assert data.h_u[rows[coef > 0]][0] == pytest.approx(left - half)
+            assert data.h_u[rows[coef < 0]][0] == pytest.approx(-(right + half))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"roles": (Role.CONTINGENCY, Role.NOMINAL)}, "roles must start with Role.NOMINAL"),
+        ({"roles": ()}, "roles must start with Role.NOMINAL"),
+        ({"horizon": Horizon.two_rate(n_short=1, n_long=0)}, "at least 2 stages"),
+        ({"control_period": 0.0}, "control_period must be > 0"),
+        ({"control_period": float("nan")}, "control_period must be > 0"),
+    ],
+)
+def test_contingency_qp_rejects_bad_setup(kwargs, match):
+    args = dict(horizon=HORIZON, roles=(Role.NOMINAL,), weights=Weights(), params=PARAMS, control_period=PERIOD)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        ContingencyQP(**args)
+
+
+def test_update_rejects_wrong_number_of_trajectories(stage_builder):
+    qp = make_qp(2)
+    st = stage_builder(HORIZON, PARAMS, mu=0.25)
+    with pytest.raises(ValueError, match="expected 2 trajectories of stage data, got 1"):
+        qp.update(np.zeros(4), 0.0, [st])
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"r_slew": 0.0}, "r_slew must be > 0"),
+        ({"w_env": -1.0}, "Weights.w_env must be a finite number >= 0"),
+        ({"q_e": float("inf")}, "Weights.q_e must be a finite number >= 0"),
+        ({"w_stab": True}, "Weights.w_stab must be a finite number >= 0"),
+    ],
+)
+def test_weights_validated(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        Weights(**kwargs)
+
+
+# ============================================================================ structure of the optimum
+X0_EASY = np.array([0.05, 0.02, 0.03, 0.5])  # [uy, r, dpsi, e]: 0.5 m left, feasible without slack
+DP_EASY = 0.01  # [rad] previous command
+
+
+def _contingency_cost(qp: ContingencyQP, traj: TrajectorySolution) -> float:
+    """Terminal cost plus slack cost of one contingency trajectory (5a)."""
+    w = qp.weights
+    return float(
+        np.sum(w.q_diag * traj.x[-1] ** 2)
+        + w.w_stab * traj.slack_stab.sum() + w.w_env * traj.slack_env.sum()
+        + w.w_steer * traj.slack_steer.sum()
+    )
+
+
+def test_stored_cmpc_instances_share_their_first_input(qp_instances):
+    """On the controller's own QPs: one delta0, identical in every unpacked trajectory."""
+    qp = make_qp(2)
+    seen = 0
+    for inst in qp_instances:
+        if inst.n_traj != 2:
+            continue
+        assert inst.qp.n == _columns(HORIZON, 2)["n"]
+        trajs = qp.unpack(inst.z_ref, inst.x0)
+        assert trajs[0].delta[0] == trajs[1].delta[0] == inst.z_ref[0]
+        # The two trajectories are different (the contingency swings wide or cuts in) yet the
+        # first input is one number: that is (5f).
+        seen += 1
+    assert seen >= 10
+
+
+def test_dmpc_equals_cmpc_when_the_contingency_costs_nothing(stage_builder, solve):
+    """Contingency = nominal friction, edges and model, on a straight with room to spare.
+
+    The contingency has only a terminal cost and slacks; here it can reach e = dpsi = 0 by the
+    end of 12.2 s without slack for any first input near the nominal's, so its optimal cost is
+    zero independent of delta0, the coupling (5f) has zero multiplier and the nominal
+    trajectory and the objective equal DMPC's. Agreement is to the solver's accuracy (eps
+    1e-10; measured ~1e-9).
+    """
+    nom = stage_builder(HORIZON, PARAMS, mu=0.25)
+    dq, cq = make_qp(1), make_qp(2)
+    dd = dq.update(X0_EASY, DP_EASY, [nom])
+    cd = cq.update(X0_EASY, DP_EASY, [nom, nom])
+    zd, zc = solve(dd), solve(cd)
+    td = dq.unpack(zd, X0_EASY)[0]
+    tn, tc = cq.unpack(zc, X0_EASY)
+    assert abs(zd[0]) > 1e-3  # a real steering problem, not the trivial zero
+    assert zc[0] == pytest.approx(zd[0], abs=1e-7)
+    np.testing.assert_allclose(tn.x, td.x, atol=1e-6)
+    np.testing.assert_allclose(tn.delta, td.delta, atol=1e-6)
+    assert cd.objective(zc) == pytest.approx(dd.objective(zd), abs=1e-8)
+    assert _contingency_cost(cq, tc) == pytest.approx(0.0, abs=1e-7)
+
+
+def _obstacle_stages(stage_builder):
+    """Snow on a straight; the contingency's road ends at the centreline (an obstacle that may
+    enter the left half: ``Contingency.edges``), so from the centre it must pay slack."""
+    nom = stage_builder(HORIZON, PARAMS, mu=0.25)
+    blocked = stage_builder(HORIZON, PARAMS, mu=0.25, left_edge=0.0)
+    return nom, blocked
+
+
+X0_CENTRE = np.zeros(4)
+
+
+def test_binding_contingency_moves_the_first_input(stage_builder, solve):
+    """The converse of the test above: a contingency that pays pulls delta0 off DMPC's."""
+    nom, blocked = _obstacle_stages(stage_builder)
+    dq, cq = make_qp(1), make_qp(2)
+    zd = solve(dq.update(X0_CENTRE, 0.0, [nom]))
+    zc = solve(cq.update(X0_CENTRE, 0.0, [nom, blocked]))
+    assert zd[0] == pytest.approx(0.0, abs=1e-9)  # DMPC: already on the line
+    # CMPC steers right, away from the obstacle, as fast as the slew limit allows.
+    assert zc[0] == pytest.approx(-PARAMS.delta_rate_max * PERIOD, abs=1e-9)
+    assert _contingency_cost(cq, cq.unpack(zc, X0_CENTRE)[1]) > 1.0
+
+
+def _scale_trajectory_cost(data: QPData, qp: ContingencyQP, j: int, factor: float) -> QPData:
+    """The same QP with trajectory j's cost (its P and q entries) times ``factor``."""
+    L = qp.layout
+    cols = np.zeros(data.n, dtype=bool)
+    cols[L.off(j) : L.off(j) + L.per] = True
+    P = data.P.tocoo()
+    inside = cols[P.row] & cols[P.col]
+    assert np.all(inside == (cols[P.row] | cols[P.col]))  # no cross terms (r_slew_c = 0)
+    vals = np.where(inside, factor * P.data, P.data)
+    q = np.where(cols, factor * data.q, data.q)
+    return QPData(
+        P=sp.csc_matrix((vals, (P.row, P.col)), shape=P.shape), q=q, A=data.A.copy(), b=data.b.copy(),
+        G=data.G.copy(), h_l=data.h_l.copy(), h_u=data.h_u.copy(), x_l=data.x_l.copy(), x_u=data.x_u.copy(),
+    )
+
+
+def test_two_identical_contingencies_are_one_with_double_cost(stage_builder, solve):
+    """K = 2 identical contingencies = K = 1 with the contingency's cost (terminal Q and slack
+    W) doubled.
+
+    Given delta0 the contingencies decouple, so each copy solves the same subproblem and costs
+    V_c(delta0); the K = 2 problem is min J_nom + 2 V_c(delta0). The objective relation is
+    therefore J(K=2) = J(K=1 with the contingency cost x 2), and J(K=2) > J(K=1) wherever the
+    contingency pays (here about 5000 for 0.9 m of environment slack over the nodes it needs to
+    get right of the obstacle).
+    """
+    nom, blocked = _obstacle_stages(stage_builder)
+    q1, q2 = make_qp(2), make_qp(3)
+    # Two previous commands; with slack priced at 500 against Q = 1 the contingency pushes
+    # delta0 onto a bound (its slew window here), so delta0 equals K = 1's as well: the
+    # objective is what tells the two apart.
+    for dp in (0.0, -0.03):
+        d1 = q1.update(X0_CENTRE, dp, [nom, blocked])
+        d2 = q2.update(X0_CENTRE, dp, [nom, blocked, blocked])
+        d1x2 = _scale_trajectory_cost(d1, q1, 1, 2.0)
+        z1, z2, z1x2 = solve(d1), solve(d2), solve(d1x2)
+        t2 = q2.unpack(z2, X0_CENTRE)
+        t1x2 = q1.unpack(z1x2, X0_CENTRE)
+        assert z2[0] == pytest.approx(z1x2[0], abs=1e-8)
+        # The nominal's own cost is ~1e-4 of the objective here, so at eps 1e-10 the solver
+        # pins its later inputs only to ~1e-4 (measured 9e-5 Clarabel, 2.5e-5 PIQP).
+        np.testing.assert_allclose(t2[0].delta, t1x2[0].delta, atol=1e-3)
+        J2, J1x2, J1 = d2.objective(z2), d1x2.objective(z1x2), d1.objective(z1)
+        assert J2 == pytest.approx(J1x2, rel=1e-8)
+        assert J2 > J1 + 1.0
+        # Each copy costs V_c(delta0): the (undoubled) contingency cost of the doubled problem.
+        vc = _contingency_cost(q1, t1x2[1])
+        assert vc > 1.0
+        assert _contingency_cost(q2, t2[1]) == pytest.approx(vc, rel=1e-6)
+        assert _contingency_cost(q2, t2[2]) == pytest.approx(vc, rel=1e-6)
+
+
+def test_two_identical_free_contingencies_change_nothing(stage_builder, solve):
+    """Where the contingency costs nothing (the straight), K = 2 = K = 1 = DMPC, objective too."""
+    nom = stage_builder(HORIZON, PARAMS, mu=0.25)
+    ice = stage_builder(HORIZON, PARAMS, mu=0.10)
+    q1, q2 = make_qp(2), make_qp(3)
+    d1 = q1.update(X0_EASY, DP_EASY, [nom, ice])
+    d2 = q2.update(X0_EASY, DP_EASY, [nom, ice, ice])
+    z1, z2 = solve(d1), solve(d2)
+    assert z2[0] == pytest.approx(z1[0], abs=1e-7)
+    np.testing.assert_allclose(q2.unpack(z2, X0_EASY)[0].x, q1.unpack(z1, X0_EASY)[0].x, atol=1e-6)
+    assert d2.objective(z2) == pytest.approx(d1.objective(z1), abs=1e-8)
+
+
+@pytest.mark.parametrize("n_traj", [1, 2])
+def test_slacks_zero_when_feasible_without_them(stage_builder, solve, n_traj):
+    """A state on the straight, 0.5 m off centre: every constraint can be met, so no slack.
+
+    Slack is priced linearly (W = 50, 500, 5000), so any slack above the solver's tolerance
+    would be a wrongly signed or missing constraint term.
+    """
+    stages = [stage_builder(HORIZON, PARAMS, mu=0.25), stage_builder(HORIZON, PARAMS, mu=0.10)][:n_traj]
+    qp = make_qp(n_traj)
+    z = solve(qp.update(X0_EASY, DP_EASY, stages))
+    for t in qp.unpack(z, X0_EASY):
+        for s in (t.slack_stab, t.slack_env, t.slack_steer):
+            assert np.max(s) < 1e-8
+
+
+@pytest.mark.parametrize("n_traj", [1, 2])
+def test_slack_takes_the_violation_the_dynamics_cannot_avoid(stage_builder, solve, n_traj):
+    """Measured 2.5 m left of centre with the left edge at 3 m and a 1.8 m wide body.
+
+    The bound is e <= 3 - 0.9 = 2.1 m, so the plan starts 0.4 m outside. In the first 20 ms the
+    car (at rest laterally, delta0 within 0.007 rad of the previous 0) moves laterally by well
+    under 1 mm, so the environment slack at node 1 is the 0.4 m violation; a slack priced
+    linearly sits exactly on the violation, e - e_hi, wherever it is positive; and the plan
+    brings the car back inside, after which the slack is zero.
+    """
+    x0 = np.array([0.0, 0.0, 0.0, 2.5])
+    stages = [stage_builder(HORIZON, PARAMS, mu=0.25), stage_builder(HORIZON, PARAMS, mu=0.10)][:n_traj]
+    qp = make_qp(n_traj)
+    z = solve(qp.update(x0, 0.0, stages))
+    t_nodes = HORIZON.node_times[1:]
+    for t, st in zip(qp.unpack(z, x0), stages):
+        e = t.x[1:, 3]
+        violation = np.maximum(np.maximum(e - st.e_hi, st.e_lo - e), 0.0)
+        np.testing.assert_allclose(t.slack_env, violation, atol=1e-7)
+        assert abs(e[0] - 2.5) < 1e-3
+        assert t.slack_env[0] == pytest.approx(0.4, abs=1e-3)
+        assert np.all(t.slack_env[t_nodes <= 0.5] > 0.1)  # the car cannot get 0.4 m in 0.5 s
+        assert np.all(t.slack_env[t_nodes >= 8.0] < 1e-8)  # back on the road
+        assert t.x[-1, 3] < 2.1
