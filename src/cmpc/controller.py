@@ -1,9 +1,9 @@
 """Receding-horizon CMPC/DMPC controller: one measured state in, one steer command out.
 
 Each step (SPEC §3-§5): shift the previous plan of every trajectory by the elapsed time
-(interpolating in time, not by index), linearize each stage about the shifted plan's state at
-the END of the stage with the stage's end input, discretize (batched ZOH/FOH), update the QP's
-numbers and solve. ``delta^0`` is shared by all trajectories; it is the command.
+(interpolating in time, not by index), linearize each stage about the shifted plan's state in
+the MIDDLE of the stage (mean of its two nodes) with the mean of the stage's start and end input,
+discretize (batched ZOH/FOH), update the QP's numbers and solve. ``delta^0`` is shared by all trajectories; it is the command.
 
 A failed solve never applies garbage: the controller falls back to the previous plan's input at
 this time (rate limited), counts the failure, and after ``max_consecutive_failures`` in a row
@@ -66,7 +66,16 @@ JUMP_DPSI = 0.35  # heading error [rad] (20 deg)
 
 
 class Linearization(Enum):
-    """Where in each stage the model is linearized (SPEC §3: END or MID; START diverges)."""
+    """Where in each stage the model is linearized (SPEC §3: END or MID; START diverges).
+
+    MID is the default, by measurement: on the iced turn at radius 16.5 m +-10 % and speed
+    5 m/s +-5 % (9 combinations), CMPC linearized at the stage END left the road in 5 of 9
+    (by 1.1-3.5 m, e.g. 1.9 m at 18.15 m / 5 m/s, where the contingency's successive
+    linearization alternated between two plans from step to step); linearized at the MIDDLE it
+    stayed on the road in 8 of 9 and left it by 0.70 m at 14.85 m / 5.25 m/s, where even the
+    widest line needs more friction than ice has (DMPC: 5.37 m). On the nominal radius and
+    speed both give the same outcome.
+    """
 
     END = "end"
     MID = "mid"
@@ -104,7 +113,7 @@ class ControllerConfig:
     backend: str = DEFAULT_BACKEND
     backend_settings: BackendSettings = field(default_factory=BackendSettings)
     band_fraction: float = 0.95  # front slip kept where Fiala reaches this share of its peak
-    linearization: Linearization = Linearization.END
+    linearization: Linearization = Linearization.MID
     init_iterations: int = 5  # successive linearizations on the first step
     max_consecutive_failures: int = 5
     friction_circle: bool = False
