@@ -1,0 +1,58 @@
+"""The paper's outcome in closed loop (slow): snow and ice x DMPC and CMPC, and its robustness."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+
+from cmpc.experiments import REPRODUCE_RUNS, paper_checks, run_key, run_many
+from cmpc.scenario import reference_turn
+from cmpc.scenarios import load
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def reproduce_runs():
+    scenarios = {name: load(name) for name in {s for s, _ in REPRODUCE_RUNS}}
+    results = run_many([(scenarios[s], k) for s, k in REPRODUCE_RUNS], workers=2)
+    return {run_key(r.scenario, r.controller): r.metrics for r in results}
+
+
+def test_every_paper_check_passes(reproduce_runs):
+    checks = paper_checks(reproduce_runs)
+    failed = [f"{c.name}: {c.detail}" for c in checks if not c.passed]
+    assert not failed, failed
+    assert len(checks) == 9
+
+
+def test_all_runs_complete_the_path(reproduce_runs):
+    assert all(m["completed"] for m in reproduce_runs.values())
+
+
+def test_cmpc_swings_wide_to_the_right_then_inside(reproduce_runs):
+    snow = reproduce_runs["snow_turn/cmpc"]
+    # Outside-inside-outside: right of the path (e < 0) before the turn, left of it inside.
+    assert snow["min_e_m"] <= -1.0
+    assert snow["max_e_m"] >= 1.0
+
+
+def test_ice_outcome_is_not_knife_edge():
+    """Radius +-10 % and speed +-5 % (SPEC §6): CMPC's excess stays well below DMPC's."""
+    jobs = []
+    corners = list(itertools.product((14.85, 18.15), (4.75, 5.25)))
+    for radius, speed in corners:
+        sc = reference_turn(ice=True, radius=radius, speed=speed)
+        jobs += [(sc, "dmpc"), (sc, "cmpc")]
+    res = run_many(jobs, workers=2)
+    rows = []
+    for (radius, speed), d, c in zip(corners, res[0::2], res[1::2]):
+        dm, cm = d.metrics["max_edge_excess_m"], c.metrics["max_edge_excess_m"]
+        rows.append((radius, speed, dm, cm))
+        assert c.metrics["solver_failures"] == 0
+        assert d.metrics["completed"] and c.metrics["completed"]
+        # "well below": at most half of DMPC's excess, and DMPC always leaves the road.
+        assert dm >= 1.0, rows
+        assert cm <= 0.5 * dm, rows
+    print("radius, speed, dmpc excess, cmpc excess:", rows)
