@@ -1,7 +1,7 @@
 """The ``cmpc`` command line (SPEC §7).
 
-Exit codes: 0 success; 1 the command ran but an expected outcome failed (``reproduce`` checks);
-2 bad input (a one-line message on stderr, no traceback).
+Exit codes: 0 success; 1 the command ran but an expected outcome failed (``reproduce`` checks;
+``sweep`` trials that could not be run, see ``--resume``); 2 bad input (a one-line message on stderr, no traceback).
 """
 
 from __future__ import annotations
@@ -208,6 +208,78 @@ def cmd_bench(args) -> int:
     return EXIT_OK
 
 
+def _sweep_table(summary: dict) -> str:
+    head = f"{'controller':<11} {'trials':>6} {'errors':>6} {'success':>8} {'edge+ mean':>10} {'p95 m':>7} {'max m':>7}"
+    lines = [head, "-" * len(head)]
+    for name, c in summary["controllers"].items():
+        rate = "-" if c["success_rate"] is None else f"{100 * c['success_rate']:.0f}%"
+        ex = c["edge_excess_m"] or {}
+        cells = [f"{ex[k]:.3f}" if k in ex else "-" for k in ("mean", "p95", "max")]
+        lines.append(f"{name:<11} {c['trials']:>6d} {c['errors']:>6d} {rate:>8} {cells[0]:>10} {cells[1]:>7} {cells[2]:>7}")
+    return "\n".join(lines)
+
+
+def cmd_sweep(args) -> int:
+    from cmpc.sweep import SweepOutputError, SweepSpecError, expand, load_spec, run_sweep
+
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    if args.workers is not None and args.scheduler is not None:
+        raise UsageError("--workers sets the local pool; with --scheduler the Dask cluster's workers run the trials")
+    if args.resume and args.force:
+        raise UsageError("give --resume or --force, not both")
+    if args.out is None and not args.dry_run:
+        raise UsageError("the following arguments are required: --out")
+    try:
+        spec = load_spec(args.spec)
+        trials = expand(spec)
+    except SweepSpecError as exc:
+        raise UsageError(str(exc)) from None
+    n_points = spec.n_points
+    print(f"sweep {spec.name}: {len(trials)} trials = {n_points} point{'s' if n_points != 1 else ''} x "
+          f"{len(spec.controllers)} controller{'s' if len(spec.controllers) != 1 else ''} "
+          f"({', '.join(spec.controllers)}); varied: {', '.join(spec.parameters) or 'nothing'}")
+    if args.dry_run:
+        return EXIT_OK
+    out = Path(args.out)
+    bar = None
+
+    def progress(done: int, failed: int, total: int) -> None:
+        nonlocal bar
+        if bar is None:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, initial=done, desc=f"sweep {spec.name}", unit="trial", file=sys.stderr,
+                       dynamic_ncols=True, leave=False)
+        else:
+            bar.update(done - bar.n)
+        bar.set_postfix_str(f"failed {failed}", refresh=True)
+
+    try:
+        outcome = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                            force=args.force, figures=not args.no_figures, progress=progress, trials=trials)
+    except (SweepOutputError, ConnectionError, ImportError) as exc:
+        raise UsageError(str(exc)) from None
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; finished trials are kept in {out}; continue with --resume", file=sys.stderr)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    s = outcome.summary
+    print(f"{outcome.executor}: {outcome.ran} trials run, {outcome.skipped} found done, "
+          f"{outcome.errors} raised, {outcome.wall_time_s:.1f} s")
+    print(_sweep_table(s))
+    print(f"success: {s['success_definition']}")
+    print(f"results: {out / 'trials.parquet'}, {out / 'summary.json'}"
+          + "".join(f", {out / name}" for name in outcome.figures))
+    if outcome.lost:
+        print(f"error: {outcome.lost} trials could not be run ({outcome.lost_reason}); run them with --resume",
+              file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
 # ---------------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     from cmpc import __version__
@@ -236,6 +308,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quick", action="store_true", help="a tiny configuration (seconds; for checking the tool)")
     r.add_argument("--backend", default="piqp", help="QP backend to measure (default: piqp)")
     r.set_defaults(func=cmd_bench)
+
+    r = sub.add_parser("sweep", help="run a sweep file's many variations of a scenario in parallel (Parquet table, summary)")
+    r.add_argument("spec", metavar="SPEC.toml", help="sweep file: a base scenario, the parameters to vary, the controllers")
+    r.add_argument("--out", default=None, help="output folder (trials.parquet, summary.json, PNG figures, sweep.json)")
+    r.add_argument("--force", action="store_true", help="delete the output folder first if it exists")
+    r.add_argument("--resume", action="store_true", help="continue the sweep in the output folder; finished trials are kept")
+    r.add_argument("--workers", type=int, default=None, help="processes of the local pool (default: number of cores)")
+    r.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run on a Dask distributed cluster, e.g. tcp://host:8786 (workers need cmpc installed)")
+    r.add_argument("--no-figures", action="store_true", help="write the table and summary.json only")
+    r.add_argument("--dry-run", action="store_true", help="check the sweep file and count its trials; run nothing")
+    r.set_defaults(func=cmd_sweep)
 
     r = sub.add_parser("scenarios", help="list the built-in scenarios")
     r.set_defaults(func=cmd_scenarios)
