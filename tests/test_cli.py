@@ -60,6 +60,11 @@ def test_scenarios_lists_builtins(capsys):
     assert main(["scenarios"]) == 0
     text = capsys.readouterr().out
     assert "snow_turn" in text and "ice_turn" in text
+    assert "ice_patch_speed" in text  # the shipped example sweeps
+
+
+def test_builtin_sweep_by_name_dry_run(tmp_path):
+    assert main(["sweep", "ice_patch_speed", "--dry-run", "--out", str(tmp_path / "s")]) == 0
 
 
 @pytest.mark.parametrize(

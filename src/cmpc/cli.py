@@ -83,6 +83,9 @@ def cmd_scenarios(args) -> int:
             f" ({patches} patch{'es' if patches != 1 else ''}), speed {float(sc.speed.ux_des(0.0)):g} m/s,"
             f" nominal mu {sc.controller.nominal_mu:g}, contingency mu {mus}"
         )
+    from cmpc.sweep import builtin_sweeps
+
+    print("example sweeps (cmpc sweep NAME --out DIR): " + ", ".join(builtin_sweeps()))
     return EXIT_OK
 
 

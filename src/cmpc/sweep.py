@@ -627,14 +627,24 @@ def loads_spec(text: str, source: str = "<string>", base_dir: str | os.PathLike 
     return _read_values(spec, data, default_name, Path(base_dir))
 
 
+def builtin_sweeps() -> list[str]:
+    """Names of the example sweep files shipped with cmpc."""
+    folder = resources.files("cmpc.scenarios") / "builtin" / "sweeps"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
 def load_spec(path: str | os.PathLike) -> SweepSpec:
-    """Read a sweep file (TOML); its ``base`` path is relative to the file's folder.
+    """Read a sweep file (TOML), or a shipped example by name (:func:`builtin_sweeps`).
+
+    Its ``base`` path is relative to the file's folder.
 
     Raises
     ------
     SweepSpecError
         For a missing or unreadable file or any problem with the content.
     """
+    if isinstance(path, str) and not os.path.exists(path) and path in builtin_sweeps():
+        path = Path(str(resources.files("cmpc.scenarios") / "builtin" / "sweeps" / f"{path}.toml"))
     path = Path(path)
     try:
         text = path.read_bytes().decode("utf-8")

@@ -61,6 +61,7 @@ class PiqpBackend:
         solver.setup(qp.P, qp.q, qp.A, qp.b, qp.G, qp.h_l, qp.h_u, qp.x_l, qp.x_u)
         self._solver = solver
         self._updated = False
+        self._P_data = qp.P.data.copy()  # the cost Hessian rarely changes: skip resending it
 
     def update(self, qp: QPData) -> None:
         self._qp = qp
@@ -70,8 +71,12 @@ class PiqpBackend:
         if self._solver is None:
             self.setup(qp)
             return
+        same_P = qp.P.data.shape == self._P_data.shape and np.array_equal(qp.P.data, self._P_data)
+        if not same_P:
+            self._P_data = qp.P.data.copy()
         self._solver.update(
-            P=qp.P, c=qp.q, A=qp.A, b=qp.b, G=qp.G, h_l=qp.h_l, h_u=qp.h_u, x_l=qp.x_l, x_u=qp.x_u
+            P=None if same_P else qp.P, c=qp.q, A=qp.A, b=qp.b, G=qp.G, h_l=qp.h_l, h_u=qp.h_u,
+            x_l=qp.x_l, x_u=qp.x_u,
         )
         self._updated = True
 
@@ -110,6 +115,6 @@ class PiqpBackend:
         y_ineq = np.array(res.z_u) - np.array(res.z_l)
         y_box = np.array(res.z_bu) - np.array(res.z_bl)
         return SolveResult(
-            status, z, self._qp.objective(z), iters, elapsed,
+            status, z, float(res.info.primal_obj), iters, elapsed,
             y_eq=np.array(res.y), y_ineq=y_ineq, y_box=y_box,
         )
