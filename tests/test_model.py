@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from reference_formulas import spec_fiala
 import scipy.linalg
 from scipy.integrate import solve_ivp
 from scipy.optimize import root
@@ -38,13 +39,6 @@ UX, MU_SNOW, KAPPA = 5.0, 0.25, 1.0 / 16.5
 # -- helpers --------------------------------------------------------------------------------------
 
 
-def spec_fiala(alpha: float, mu: float, fz: float, c: float) -> float:
-    """SPEC §2 Fiala formula (scalar, ``math`` only)."""
-    alpha_sl = math.atan(3.0 * mu * fz / c)
-    if abs(alpha) >= alpha_sl:
-        return -mu * fz * math.copysign(1.0, alpha)
-    t = math.tan(alpha)
-    return -c * t + c**2 / (3.0 * mu * fz) * abs(t) * t - c**3 / (27.0 * mu**2 * fz**2) * t**3
 
 
 def spec_band(mu: float, fz: float, c: float, fraction: float = 0.95) -> float:

@@ -9,6 +9,7 @@ import warnings
 
 import numpy as np
 import pytest
+from reference_formulas import spec_fiala
 
 from cmpc.tire import fiala, fiala_slope, peak_force, saturation_slip, useful_slip
 
@@ -19,13 +20,6 @@ C_R = 200e3  # [N/rad]
 SURFACES = (0.9, 0.25, 0.10)  # asphalt, snow, polished ice (paper)
 
 
-def spec_fiala(alpha: float, mu: float, fz: float, c: float) -> float:
-    """SPEC §2 Fiala formula, written out independently (scalar, ``math`` only)."""
-    alpha_sl = math.atan(3.0 * mu * fz / c)
-    if abs(alpha) >= alpha_sl:
-        return -mu * fz * math.copysign(1.0, alpha)
-    t = math.tan(alpha)
-    return -c * t + c**2 / (3.0 * mu * fz) * abs(t) * t - c**3 / (27.0 * mu**2 * fz**2) * t**3
 
 
 @pytest.fixture

@@ -9,6 +9,7 @@ import re
 
 import numpy as np
 import pytest
+from reference_formulas import spec_fiala
 
 from cmpc.simulate import rk4_step
 from cmpc.vehicle import (
@@ -25,13 +26,6 @@ from cmpc.vehicle import (
 P = VehicleParams()
 
 
-def spec_fiala(alpha: float, mu: float, fz: float, c: float) -> float:
-    """SPEC §2 Fiala formula (scalar, ``math`` only)."""
-    alpha_sl = math.atan(3.0 * mu * fz / c)
-    if abs(alpha) >= alpha_sl:
-        return -mu * fz * math.copysign(1.0, alpha)
-    t = math.tan(alpha)
-    return -c * t + c**2 / (3.0 * mu * fz) * abs(t) * t - c**3 / (27.0 * mu**2 * fz**2) * t**3
 
 
 def spec_derivatives(state, delta, fx, mu, kappa, small_angle=False):
