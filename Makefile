@@ -19,7 +19,6 @@ setup-test: $(BIN)/python
 # The main job: the paper's four experiments, figures and report.
 demo: setup
 	$(BIN)/cmpc reproduce --out $(OUT) --force
-	@echo "report: $(OUT)/report.html"
 
 # The whole suite, slow closed-loop tests included.
 test: setup-test
