@@ -145,3 +145,17 @@ def test_bench_quick_writes_the_spec_json(tmp_path):
     assert set(rep["scaling"]) == {"horizon", "contingencies"}
     assert all(v > 0 for v in rep["scaling"]["horizon"].values())
     assert main(["bench", "--quick", "--out", str(path)]) == 2  # exists, no --force
+
+
+def test_public_python_names_of_the_contract():
+    """SPEC §7: cmpc.simulate and cmpc.scenarios.load, cmpc.tire.fiala, cmpc.vehicle names."""
+    import cmpc
+    import cmpc.scenarios
+    from cmpc.closedloop import simulate
+    from cmpc.tire import fiala  # noqa: F401
+    from cmpc.vehicle import VehicleParams, derivatives  # noqa: F401
+
+    assert cmpc.simulate is simulate
+    assert callable(cmpc.scenarios.load)
+    with pytest.raises(AttributeError):
+        cmpc.no_such_name  # noqa: B018

@@ -21,7 +21,7 @@ from cmpc.controller import CMPCController, Contingency, ControllerConfig
 from cmpc.qp import ContingencyQP
 from cmpc.road import EdgeOverride, RoadEdges
 from cmpc.scenario import SimConfig, reference_turn
-from cmpc.simulate import rk4_step, simulate
+from cmpc.closedloop import rk4_step, simulate
 from cmpc.solvers import BackendSettings, SolveResult, SolveStatus, make_backend, register_backend
 from cmpc.speed import longitudinal_force
 from cmpc.vehicle import derivatives, derivatives_axles

@@ -30,7 +30,7 @@ from cmpc.faults import (
 )
 from cmpc.model import Horizon
 from cmpc.scenario import Scenario, reference_turn
-from cmpc.simulate import SimResult, simulate
+from cmpc.closedloop import SimResult, simulate
 from cmpc.solvers import SolveStatus
 from cmpc.vehicle import SLIP_MIN_SPEED
 

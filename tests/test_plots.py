@@ -14,7 +14,7 @@ from cmpc import plots
 from cmpc.model import Horizon
 from cmpc.report import write_report
 from cmpc.scenario import reference_turn
-from cmpc.simulate import simulate
+from cmpc.closedloop import simulate
 from cmpc.vehicle import VehicleParams
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from reference_formulas import spec_fiala
 
-from cmpc.simulate import rk4_step
+from cmpc.closedloop import rk4_step
 from cmpc.vehicle import (
     GRAVITY,
     SLIP_MIN_SPEED,

@@ -28,7 +28,7 @@ from threadpoolctl import threadpool_limits
 from cmpc.controller import CMPCController, Contingency
 from cmpc.model import Horizon
 from cmpc.scenario import Scenario, reference_turn
-from cmpc.simulate import simulate, stats
+from cmpc.closedloop import simulate, stats
 
 __all__ = ["BenchConfig", "run_bench", "cpu_name", "format_table"]
 

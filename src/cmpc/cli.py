@@ -104,7 +104,7 @@ def _write_run_figures(out: Path, results, scenario, prefix: str) -> dict[str, s
 
 def cmd_run(args) -> int:
     from cmpc.output import write_json, write_timeseries_csv
-    from cmpc.simulate import simulate
+    from cmpc.closedloop import simulate
 
     scenario = _load_scenario(args.scenario)
     if args.controller == "cmpc" and not scenario.controller.contingencies:

@@ -12,7 +12,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 from cmpc.scenario import Scenario
-from cmpc.simulate import SimResult, simulate
+from cmpc.closedloop import SimResult, simulate
 
 __all__ = ["Check", "run_key", "run_many", "paper_checks", "REPRODUCE_RUNS"]
 

@@ -1,6 +1,6 @@
 """Fault injection for closed-loop tests and scenario options (robustness, not physics).
 
-:class:`FaultConfig` says which faults a run injects; :mod:`cmpc.simulate` applies them:
+:class:`FaultConfig` says which faults a run injects; :mod:`cmpc.closedloop` applies them:
 
 - **measurement** faults (NaN, jump, Gaussian noise) corrupt the state handed to
   :meth:`cmpc.controller.CMPCController.step`; the plant itself stays clean;

@@ -4,8 +4,8 @@ Every function builds a fresh :class:`matplotlib.figure.Figure` with its own Agg
 returns it; nothing global is touched (no ``pyplot``, no backend switch, no rcParams), so the
 module is safe to import anywhere. :func:`save` writes a figure as PNG.
 
-Data in: :class:`~cmpc.simulate.SimResult` (plant-rate states ``[s, e, dpsi, ux, uy, r]``,
-control-rate solve data and the kept :class:`~cmpc.simulate.PlanSnapshot` s, whose plans hold the
+Data in: :class:`~cmpc.closedloop.SimResult` (plant-rate states ``[s, e, dpsi, ux, uy, r]``,
+control-rate solve data and the kept :class:`~cmpc.closedloop.PlanSnapshot` s, whose plans hold the
 MPC states ``x = [uy, r, dpsi, e]`` and the progress ``s`` of every node) and the
 :class:`~cmpc.scenario.Scenario` that produced it (road, surface, controller set-up).
 
@@ -29,7 +29,7 @@ from matplotlib.patches import Patch, Polygon
 
 from cmpc.road import Path, Road
 from cmpc.scenario import Scenario
-from cmpc.simulate import PlanSnapshot, SimResult
+from cmpc.closedloop import PlanSnapshot, SimResult
 from cmpc.tire import fiala, saturation_slip, useful_slip
 from cmpc.vehicle import GRAVITY, VehicleParams, normal_loads
 

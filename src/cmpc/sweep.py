@@ -46,7 +46,7 @@ output folder written for another hash.
 A row per trial: ``trial_id``, ``trial``, ``point``, ``sample``, ``controller``, ``status``
 (``"ok"`` or ``"error"``: the run raised; ``error`` has the message), one column per varied
 key (named by its path; arrays and tables as JSON text), every metric of
-:func:`cmpc.simulate.compute_metrics` (nested tables flattened: ``solve_ms_p50``, ...),
+:func:`cmpc.closedloop.compute_metrics` (nested tables flattened: ``solve_ms_p50``, ...),
 ``wall_s`` and ``worker``. Wall-clock columns (``wall_s``, ``solve_ms_*``, ``step_ms_*``,
 ``worker``) differ from run to run; every other column is a deterministic function of the sweep
 file (:data:`TIMING_COLUMNS`).
@@ -85,7 +85,7 @@ import numpy as np
 
 from cmpc.scenario import CONTROLLER_KINDS
 from cmpc.scenarios import ScenarioError, builtin_names, from_dict
-from cmpc.simulate import simulate
+from cmpc.closedloop import simulate
 
 __all__ = [
     "SweepSpecError",

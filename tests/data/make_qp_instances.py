@@ -31,7 +31,7 @@ import numpy as np
 from cmpc.controller import CMPCController
 from cmpc.qp import ContingencyQP, QPData
 from cmpc.scenario import reference_turn
-from cmpc.simulate import simulate
+from cmpc.closedloop import simulate
 from cmpc.solvers import BackendSettings, make_backend
 
 OUT = Path(__file__).with_name("qp_instances.npz")
