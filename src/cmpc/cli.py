@@ -148,7 +148,7 @@ def cmd_reproduce(args) -> int:
 
     out = Path(args.out)
     _check_output_free(out, args.force)
-    names = sorted({s for s, _ in REPRODUCE_RUNS})
+    names = list(dict.fromkeys(s for s, _ in REPRODUCE_RUNS))  # snow first, as in the paper
     scenarios = {n: _load_scenario(n) for n in names}
     jobs = [(scenarios[s], k) for s, k in REPRODUCE_RUNS]
     t0 = time.perf_counter()
