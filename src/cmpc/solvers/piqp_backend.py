@@ -47,7 +47,8 @@ class PiqpBackend:
         s.eps_rel = self.settings.eps_rel
         s.max_iter = self.settings.max_iter
         s.verbose = False
-        s.num_threads = 1  # small problems; threads only contend with parallel runs
+        if hasattr(s, "num_threads"):  # PIQP >= 0.7; small problems: threads only contend
+            s.num_threads = 1
         if self.kkt_solver is not None:
             s.kkt_solver = getattr(piqp, self.kkt_solver)
 
