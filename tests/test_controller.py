@@ -298,3 +298,39 @@ def test_contingency_plan_is_drivable_on_ice():
         assert err.max() < 0.25, (s.t, err.max())
         # The plan is not trivial: it swings about 2 m wide before the turn.
         assert np.ptp(p.x[:, 3]) > 2.0
+
+
+def test_warm_start_is_the_shifted_plan_for_backends_that_take_one():
+    """A backend that declares supports_warm_start gets the previous plan shifted in time."""
+    from cmpc.solvers import make_backend, register_backend
+
+    seen = []
+
+    class Spy:
+        name = "spy-warm"
+        supports_warm_start = True
+
+        def __init__(self, **kwargs):
+            self.inner = make_backend("piqp", **kwargs)
+
+        def setup(self, qp):
+            self.inner.setup(qp)
+
+        def update(self, qp):
+            self.inner.update(qp)
+
+        def solve(self, warm_start=None):
+            seen.append(None if warm_start is None else np.array(warm_start))
+            return self.inner.solve()
+
+    register_backend("spy-warm", Spy)
+    sc = reference_turn(ice=True)
+    from dataclasses import replace as _replace
+
+    ctrl = CMPCController(_replace(sc.controller, backend="spy-warm"), sc.road, sc.speed, sc.vehicle)
+    state = np.array([0.0, 0.0, 0.0, 5.0, 0.0, 0.0])
+    first = ctrl.step(state, 0.0)
+    ctrl.step(state, 0.02, first.delta)
+    assert all(w is not None and w.shape == (ctrl.qp.layout.n,) for w in seen)
+    # The last warm start carries the first plan's input at t = 0.02 s (node 1 of the plan).
+    assert seen[-1][0] == pytest.approx(first.plans[0].delta[1], abs=1e-12)

@@ -402,7 +402,15 @@ class CMPCController:
                 self._backend.setup(qp)
                 self._backend_ready = True
             t2 = time.perf_counter()
-            res = self._backend.solve()
+            warm = None
+            if getattr(self._backend, "supports_warm_start", False):
+                warm = self.qp.warm_vector(
+                    [
+                        TrajectorySolution(p.x, p.delta, p.slack_stab, p.slack_env, p.slack_steer)
+                        for p in plans
+                    ]
+                )
+            res = self._backend.solve(warm_start=warm)
         except Exception as exc:  # a backend is a plug-in: its exception is a failed solve
             self._backend_ready = False  # set it up afresh next time
             t2 = time.perf_counter()

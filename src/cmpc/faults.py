@@ -279,6 +279,7 @@ class FaultyBackend:
         self.inner = inner
         self.injector = injector
         self.name = f"faulty:{inner.name}"
+        self.supports_warm_start = getattr(inner, "supports_warm_start", False)
         self._qp: QPData | None = None
         self._capped: QPBackend | None = None
         self._capped_ready = False

@@ -85,7 +85,8 @@ class QPBackend(Protocol):
 
     ``setup`` receives the first QP (its pattern stays fixed afterwards), ``update`` new numbers
     on the same pattern, ``solve`` returns a :class:`SolveResult` and never raises for a
-    numerical failure.
+    numerical failure. A backend with a true ``supports_warm_start`` attribute is given the
+    previous plan, shifted in time, as ``warm_start`` (interior-point backends ignore it).
     """
 
     name: str

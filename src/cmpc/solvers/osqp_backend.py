@@ -31,6 +31,7 @@ class OsqpBackend:
     """OSQP with ``l <= [A; G; I] z <= u``, set up once and updated in place."""
 
     name = "osqp"
+    supports_warm_start = True  # ADMM starts from a given primal point
 
     def __init__(self, settings: BackendSettings = BackendSettings(eps_abs=1e-7, eps_rel=1e-7, max_iter=20000)):
         self.settings = settings
