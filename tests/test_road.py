@@ -401,3 +401,11 @@ def test_dataclasses_are_frozen():
         Straight(1.0).length = 2.0  # type: ignore[misc]
     with pytest.raises(AttributeError):
         RoadEdges().left = 1.0  # type: ignore[misc]
+
+
+def test_paths_compare_by_segments_and_start_pose():
+    a = Path([Straight(50.0), Arc(16.5, math.pi / 2)])
+    b = Path([Straight(50.0), Arc(16.5, math.pi / 2)])
+    assert a == b and hash(a) == hash(b)
+    assert a != Path([Straight(50.0), Arc(-16.5, math.pi / 2)])
+    assert a != Path([Straight(50.0), Arc(16.5, math.pi / 2)], x0=1.0)

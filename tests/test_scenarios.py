@@ -567,3 +567,12 @@ def test_deeply_nested_toml_is_rejected_cleanly():
 def test_straight_segment_kinds_build_core_objects():
     sc = scenarios.loads(BASE)
     assert [type(s) for s in sc.road.path.segments] == [Straight, Arc, Straight]
+
+
+def test_builtins_equal_reference_turn_as_whole_objects():
+    from cmpc.scenario import reference_turn
+    from cmpc.scenarios import load
+
+    assert load("snow_turn") == reference_turn(ice=False)
+    assert load("ice_turn") == reference_turn(ice=True)
+    assert load("ice_turn") != reference_turn(ice=False)

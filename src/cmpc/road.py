@@ -374,6 +374,18 @@ class Path:
             f"heading0={self.heading0!r})"
         )
 
+    def _key(self) -> tuple:
+        return (self.segments, self.x0, self.y0, self.heading0)
+
+    def __eq__(self, other: object) -> bool:
+        """Two paths are equal when built from the same segments and start pose."""
+        if not isinstance(other, Path):
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
     @property
     def min_radius(self) -> float:
         """Smallest radius of curvature over ``[0, length]`` [m] (inf for a straight path)."""
