@@ -111,12 +111,15 @@ def cmd_run(args) -> int:
         raise UsageError(f"scenario {scenario.name!r} defines no contingency (controller.contingency_mu is empty); use --controller dmpc")
     out = Path(args.out)
     _check_output_free(out, args.force)
-    bar = _progress(1.0, f"{scenario.name}/{args.controller}", unit="path")
+    length = scenario.road.path.length
+    bar = _progress(round(length, 1), f"{scenario.name}/{args.controller}", unit="m")
+    bar.bar_format = "{l_bar}{bar}| {n:.0f}/{total:.0f} m [{elapsed}<{remaining}]"
     last = [0.0]
 
-    def progress(frac: float) -> None:
-        bar.update(frac - last[0])
-        last[0] = frac
+    def progress(frac: float) -> None:  # fraction of the path covered
+        done = round(frac * length, 1)
+        bar.update(done - last[0])
+        last[0] = done
 
     t0 = time.perf_counter()
     result = simulate(scenario, args.controller, progress=progress)
