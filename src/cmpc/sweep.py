@@ -85,6 +85,7 @@ import numpy as np
 
 from cmpc.scenario import CONTROLLER_KINDS
 from cmpc.scenarios import ScenarioError, builtin_names, from_dict
+from cmpc.scenarios.loader import _did_you_mean, _Doc
 from cmpc.closedloop import simulate
 
 __all__ = [
@@ -193,21 +194,13 @@ def _fmt_key(key: str) -> str:
 
 
 def _suggestion(word: str, choices: Iterable[str]) -> str:
-    import difflib
-
-    match = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
-    return f"; did you mean '{match[0]}'?" if match else ""
+    return _did_you_mean(word, choices)
 
 
-class _Spec:
-    """The sweep file being read: its name for messages."""
+class _Spec(_Doc):
+    """The sweep file being read: its name for messages (errors are SweepSpecError)."""
 
-    def __init__(self, source: str) -> None:
-        self.source = source
-
-    def fail(self, key: str, reason: str) -> NoReturn:
-        where = f"{key}: " if key else ""
-        raise SweepSpecError(_one_line(f"{self.source}: {where}{reason}")) from None
+    error = SweepSpecError
 
     def table(self, key: str, value: object) -> dict:
         if not isinstance(value, dict):

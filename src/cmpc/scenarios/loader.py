@@ -224,12 +224,14 @@ def _reason(err: Exception, owner: str | None = None) -> str:
 class _Doc:
     """The file being read: its name for messages."""
 
+    error: type[ValueError] = ScenarioError  # what ``fail`` raises (sweep files: their own)
+
     def __init__(self, source: str) -> None:
         self.source = source
 
     def fail(self, path: str, reason: str) -> NoReturn:
         where = f"{path}: " if path else ""
-        raise ScenarioError(_one_line(f"{self.source}: {where}{reason}")) from None
+        raise self.error(_one_line(f"{self.source}: {where}{reason}")) from None
 
     def make(self, path: str, factory: Callable[..., _T], *args: Any, **kwargs: Any) -> _T:
         """Call a core constructor; its ValueError becomes a ScenarioError at ``path``."""
