@@ -467,7 +467,7 @@ BAD = [
     ("sim-range", append("[simulation]\ndt_plant = 0.1"), "my.toml: simulation.dt_plant: must be in (0, 0.01] s"),
     ("sim-integer", append("[simulation]\nplan_every = 1.5"), "my.toml: simulation.plan_every: must be an integer, got 1.5 (float)"),
     ("sim-unknown", append("[simulation]\nseed = 1"), "my.toml: simulation.seed: unknown key; expected one of:"),
-    ("sim-t-max", append("[simulation]\nt_max = -1.0"), "my.toml: simulation.t_max: must be > 0 s or None"),
+    ("sim-t-max", append("[simulation]\nt_max = -1.0"), "my.toml: simulation.t_max: must be > 0 s, got -1"),
     ("deep-unknown-weird-key", append('[simulation]\n"bad\\nkey" = 1'), 'my.toml: simulation."bad\\nkey": unknown key'),
 ]
 

@@ -42,6 +42,7 @@ from cmpc.qp import ContingencyQP, Role, StageData, TrajectorySolution, Weights
 from cmpc.road import Road, RoadEdges
 from cmpc.solvers import DEFAULT_BACKEND, BackendSettings, QPBackend, SolveResult, SolveStatus, make_backend
 from cmpc.speed import SpeedProfile
+from cmpc.validation import check_int, check_real
 from cmpc.vehicle import SLIP_MIN_SPEED, VehicleParams, progress_rate
 
 __all__ = [
@@ -95,8 +96,7 @@ class Contingency:
     name: str = ""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.mu, (int, float)) or not math.isfinite(self.mu) or not 0 < self.mu <= 2:
-            raise ValueError(f"Contingency.mu must be in (0, 2], got {self.mu!r}")
+        object.__setattr__(self, "mu", check_real("Contingency", "mu", self.mu, gt=0, le=2))
         if self.edges is not None and not isinstance(self.edges, RoadEdges):
             raise ValueError(f"Contingency.edges must be a RoadEdges or None, got {type(self.edges).__name__}")
 
@@ -122,21 +122,15 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "contingencies", tuple(self.contingencies))
         object.__setattr__(self, "linearization", Linearization(self.linearization))
-        mu = self.nominal_mu
-        if not isinstance(mu, (int, float)) or not math.isfinite(mu) or not 0 < mu <= 2:
-            raise ValueError(f"ControllerConfig.nominal_mu must be in (0, 2], got {mu!r}")
+        own = "ControllerConfig"
+        object.__setattr__(self, "nominal_mu", check_real(own, "nominal_mu", self.nominal_mu, gt=0, le=2))
         for c in self.contingencies:
             if not isinstance(c, Contingency):
                 raise ValueError(f"ControllerConfig.contingencies must hold Contingency objects, got {c!r}")
-        cp = self.control_period
-        if not isinstance(cp, (int, float)) or not math.isfinite(cp) or cp <= 0:
-            raise ValueError(f"ControllerConfig.control_period must be > 0 s, got {cp!r}")
-        if not 0 < self.band_fraction < 1:
-            raise ValueError(f"ControllerConfig.band_fraction must be in (0, 1), got {self.band_fraction}")
+        check_real(own, "control_period", self.control_period, gt=0, unit="s")
+        check_real(own, "band_fraction", self.band_fraction, gt=0, lt=1)
         for name in ("init_iterations", "max_consecutive_failures"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"ControllerConfig.{name} must be an integer >= 1, got {v!r}")
+            check_int(own, name, getattr(self, name), ge=1)
 
     @property
     def kind(self) -> str:

@@ -13,6 +13,7 @@ from cmpc.controller import Contingency, ControllerConfig
 from cmpc.faults import FaultConfig, delay_steps
 from cmpc.road import Arc, Path, Road, RoadEdges, Straight, SurfaceMap, FrictionPatch
 from cmpc.speed import ConstantSpeed, SpeedProfile
+from cmpc.validation import check_int, check_real
 from cmpc.vehicle import PlantOptions, VehicleParams
 
 __all__ = ["SimConfig", "Scenario", "reference_turn", "CONTROLLER_KINDS"]
@@ -32,18 +33,13 @@ class SimConfig:
     dpsi0: float = 0.0  # initial heading error [rad]
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.dt_plant, (int, float)) and math.isfinite(self.dt_plant) and 0 < self.dt_plant <= 0.01):
-            raise ValueError(f"SimConfig.dt_plant must be in (0, 0.01] s, got {self.dt_plant!r}")
-        if self.t_max is not None and not (math.isfinite(self.t_max) and self.t_max > 0):
-            raise ValueError(f"SimConfig.t_max must be > 0 s or None, got {self.t_max!r}")
-        if not (math.isfinite(self.actuator_tau) and self.actuator_tau >= 0):
-            raise ValueError(f"SimConfig.actuator_tau must be >= 0 s, got {self.actuator_tau!r}")
-        if not isinstance(self.plan_every, int) or self.plan_every < 0:
-            raise ValueError(f"SimConfig.plan_every must be an integer >= 0, got {self.plan_every!r}")
+        check_real("SimConfig", "dt_plant", self.dt_plant, gt=0, le=0.01, unit="s")
+        if self.t_max is not None:
+            check_real("SimConfig", "t_max", self.t_max, gt=0, unit="s")
+        check_real("SimConfig", "actuator_tau", self.actuator_tau, ge=0, unit="s")
+        check_int("SimConfig", "plan_every", self.plan_every, ge=0)
         for name in ("e0", "dpsi0"):
-            v = getattr(self, name)
-            if not math.isfinite(v):
-                raise ValueError(f"SimConfig.{name} must be finite, got {v!r}")
+            check_real("SimConfig", name, getattr(self, name))
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from cmpc.validation import check_real
 from cmpc.vehicle import VehicleParams
 
 __all__ = ["ConstantSpeed", "SpeedProfile", "longitudinal_force", "DEFAULT_KX"]
@@ -26,8 +27,7 @@ class ConstantSpeed:
     ux: float
 
     def __post_init__(self) -> None:
-        if not isinstance(self.ux, (int, float)) or not math.isfinite(self.ux) or self.ux <= 0:
-            raise ValueError(f"ConstantSpeed.ux must be a finite speed > 0 m/s, got {self.ux!r}")
+        object.__setattr__(self, "ux", check_real("ConstantSpeed", "ux", self.ux, gt=0, unit="m/s"))
 
     def ux_des(self, s: ArrayLike) -> np.ndarray:
         """Target speed [m/s] at progress s."""

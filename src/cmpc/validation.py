@@ -1,0 +1,58 @@
+"""Checks of user-given numbers at construction: a ValueError that names the field and value.
+
+Booleans are not numbers here (``True`` is an ``int`` in Python), and NaN or inf is rejected
+unless a bound says otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+__all__ = ["check_real", "check_int"]
+
+
+def check_real(
+    owner: str,
+    name: str,
+    value: object,
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+    unit: str = "",
+) -> float:
+    """``value`` as a finite float within the given bounds, or a ValueError naming ``owner.name``.
+
+    The message states the allowed range, as an interval when both ends are bounded
+    (``"must be in (0, 2]"``), with ``unit`` after it.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{owner}.{name} must be finite, got {v}")
+    low, low_open = (gt, True) if gt is not None else (ge, False)
+    high, high_open = (lt, True) if lt is not None else (le, False)
+    below = low is not None and (v <= low if low_open else v < low)
+    above = high is not None and (v >= high if high_open else v > high)
+    if below or above:
+        sep = f" {unit}" if unit else ""
+        if low is not None and high is not None:
+            want = f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}{sep}"
+        elif low is not None:
+            want = f"{'>' if low_open else '>='} {low:g}{sep}"
+        else:
+            want = f"{'<' if high_open else '<='} {high:g}{sep}"
+        raise ValueError(f"{owner}.{name} must be {want}, got {v:g}")
+    return v
+
+
+def check_int(owner: str, name: str, value: object, *, ge: int | None = None) -> int:
+    """``value`` as an int (not a bool), at least ``ge``, or a ValueError naming ``owner.name``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{owner}.{name} must be an integer, got {value!r}")
+    if ge is not None and value < ge:
+        raise ValueError(f"{owner}.{name} must be an integer >= {ge}, got {value}")
+    return int(value)
