@@ -163,7 +163,7 @@ BAD_SPECS = [
     ("too-many-trials", 'base = "ice_turn"\n[random]\nsamples = 1000000\n"speed.ux" = {uniform = [4.5, 5.5]}\n',
      r"s\.toml: random: expands to 2000000 trials, more than the limit of 1000000"),
     ("set-not-a-table", 'base = "ice_turn"\nset = 3\n', r"s\.toml: set: must be a table"),
-    ("invalid-toml", 'base = "ice_turn"\n[grid\n', r"s\.toml: invalid TOML"),
+    ("invalid-toml", 'base = "ice_turn"\n[grid\n', r"s\.toml: line 2: invalid TOML \(.*column 6\)"),
 ]
 
 

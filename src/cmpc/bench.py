@@ -115,7 +115,7 @@ def _cvxpy_baseline(ctrl: CMPCController, result, rec: _Recorder, n: int) -> dic
     )
     records = rec.records[:n]
     model_ms = np.asarray(result.step_ms) - np.asarray(result.solve_ms)  # our non-solve part
-    steps, solves, du0 = [], [], []
+    steps, solves = [], []
     for i, (x0, dprev, stages) in enumerate(records):
         t0 = time.perf_counter()
         cq.set(x0, dprev, stages)

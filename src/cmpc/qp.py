@@ -27,7 +27,7 @@ from enum import Enum
 import numpy as np
 import scipy.sparse as sp
 
-from cmpc.model import NX, DiscreteModel, Horizon, LinearModel
+from cmpc.model import DiscreteModel, Horizon, LinearModel
 from cmpc.sparse import FixedPattern
 from cmpc.vehicle import GRAVITY, VehicleParams
 
@@ -226,7 +226,7 @@ class ContingencyQP:
         self.params = params
         self.control_period = control_period
         self.N = N = horizon.n
-        self.layout = L = _Layout(N, len(roles))
+        self.layout = _Layout(N, len(roles))
         self.end_input = np.where(horizon.foh_mask, np.arange(N) + 1, np.arange(N))
         self._build_equalities()
         self._build_inequalities()

@@ -6,7 +6,6 @@ The MPC steers; the speed is set upstream (paper §III-A, after Funke et al. 201
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

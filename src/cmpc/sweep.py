@@ -79,13 +79,13 @@ from dataclasses import dataclass, field
 from enum import Enum
 from importlib import resources
 from pathlib import Path
-from typing import Any, NoReturn, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from cmpc.scenario import CONTROLLER_KINDS
 from cmpc.scenarios import ScenarioError, builtin_names, from_dict
-from cmpc.scenarios.loader import _did_you_mean, _Doc
+from cmpc.scenarios.loader import _did_you_mean, _Doc, _parse_toml
 from cmpc.closedloop import simulate
 
 __all__ = [
@@ -611,10 +611,7 @@ def loads_spec(text: str, source: str = "<string>", base_dir: str | os.PathLike 
     if not isinstance(text, str):
         raise TypeError(f"loads_spec() needs a str, got {type(text).__name__}")
     spec = _Spec(str(source))
-    try:
-        data = tomllib.loads(text.removeprefix("\ufeff"))
-    except (tomllib.TOMLDecodeError, RecursionError, ValueError) as err:
-        spec.fail("", f"invalid TOML ({err})")
+    data = _parse_toml(spec, text.removeprefix("\ufeff"))
     stem = Path(str(source)).stem
     default_name = stem if _NAME.fullmatch(stem) else "sweep"
     return _read_values(spec, data, default_name, Path(base_dir))
