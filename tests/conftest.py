@@ -92,9 +92,15 @@ def tolerance_for(name: str) -> BackendTolerance:
     return TOLERANCES.get(name, DEFAULT_TOLERANCE)
 
 
+def _flat_backends() -> list[str]:
+    """Installed backends that solve any flat QPData (a tree backend solves ContingencyQP.tree only;
+    tests/test_treeqp.py covers it)."""
+    return [n for n in available_backends() if not getattr(make_backend(n), "accepts_tree", False)]
+
+
 def _backend_params():
     out = []
-    for name in available_backends():
+    for name in _flat_backends():
         marks = (pytest.mark.slow,) if tolerance_for(name).slow else ()
         out.append(pytest.param(name, marks=marks, id=name))
     return out

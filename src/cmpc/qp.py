@@ -29,6 +29,7 @@ import scipy.sparse as sp
 
 from cmpc.model import DiscreteModel, Horizon, LinearModel
 from cmpc.sparse import FixedPattern
+from cmpc.treeqp import TreeQP, build_tree
 from cmpc.vehicle import GRAVITY, VehicleParams
 
 __all__ = [
@@ -431,19 +432,32 @@ class ContingencyQP:
             h_u[base + 7] = -st.e_lo
         A = self._A.fill(np.concatenate(a_vals))
         G = self._G.fill(np.concatenate(g_vals))
+        q = self.linear_cost(delta_prev)
+        x_l, x_u = self._x_l.copy(), self._x_u.copy()
+        x_l[0], x_u[0] = self.root_bounds(delta_prev)
+        return QPData(
+            P=self.P, q=q, A=A, b=np.concatenate(b_parts), G=G, h_l=self._h_l, h_u=h_u, x_l=x_l, x_u=x_u
+        )
+
+    def tree(self, x0: np.ndarray, delta_prev: float, stages: list[StageData]) -> TreeQP:
+        """The QP of :meth:`update`, stage by stage for a tree solver (:mod:`cmpc.treeqp`)."""
+        return build_tree(self, x0, delta_prev, stages)
+
+    def linear_cost(self, delta_prev: float) -> np.ndarray:
+        """The linear cost ``q`` (slack prices, and the slew term of ``delta^0``)."""
         q = self._q0.copy()
         q[0] += self._q_prev * delta_prev
-        x_l, x_u = self._x_l.copy(), self._x_u.copy()
+        return q
+
+    def root_bounds(self, delta_prev: float) -> tuple[float, float]:
+        """Bounds of the shared input ``delta^0``: steer limit and one control period of slew."""
         dmax = self.params.delta_max
         step = self.params.delta_rate_max * self.control_period
         lo = max(-dmax, delta_prev - step)
         hi = min(dmax, delta_prev + step)
         if lo > hi:  # previous command outside the limits: move toward them as fast as allowed
             lo = hi = float(np.clip(delta_prev, -dmax, dmax))
-        x_l[0], x_u[0] = lo, hi
-        return QPData(
-            P=self.P, q=q, A=A, b=np.concatenate(b_parts), G=G, h_l=self._h_l, h_u=h_u, x_l=x_l, x_u=x_u
-        )
+        return lo, hi
 
     def unpack(self, z: np.ndarray, x0: np.ndarray) -> list[TrajectorySolution]:
         """Split a solution vector into one :class:`TrajectorySolution` per trajectory."""

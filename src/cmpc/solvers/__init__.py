@@ -39,6 +39,8 @@ _REGISTRY: dict[str, _Entry | Callable[..., QPBackend]] = {
     "piqp": _Entry("cmpc.solvers.piqp_backend", "PiqpBackend", "piqp"),
     "clarabel": _Entry("cmpc.solvers.clarabel_backend", "ClarabelBackend", "clarabel"),
     "osqp": _Entry("cmpc.solvers.osqp_backend", "OsqpBackend", "osqp"),
+    # cmpc's own tree-structured solver; needs the C extension built by the package install.
+    "riccati": _Entry("cmpc.solvers.riccati_backend", "RiccatiBackend", "cmpc.solvers._treeqp"),
 }
 
 

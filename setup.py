@@ -1,0 +1,14 @@
+"""Build of the C extension; everything else is declared in pyproject.toml."""
+
+from setuptools import Extension, setup
+
+setup(
+    ext_modules=[
+        # The tree-structured Riccati interior-point QP solver (plain C, called through ctypes).
+        Extension(
+            "cmpc.solvers._treeqp",
+            sources=["src/cmpc/solvers/_treeqp.c"],
+            extra_compile_args=["-O3", "-std=c99"],
+        )
+    ]
+)

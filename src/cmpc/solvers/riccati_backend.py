@@ -1,0 +1,175 @@
+"""Tree-structured Riccati interior-point backend (cmpc's own C solver, ``_treeqp.c``).
+
+The contingency QP is a tree: one root (the measured state and the shared command) and one
+branch of N stages per trajectory (:mod:`cmpc.treeqp`). A primal-dual interior-point method
+whose Newton steps are solved by a Riccati recursion along each branch, joined at the root,
+costs O(N) per branch: a contingency adds one branch, not a bigger sparse factorization.
+
+This backend takes :class:`cmpc.treeqp.TreeQP` problems (``accepts_tree = True``; the
+controller then builds ``ContingencyQP.tree`` instead of the flat QP). Given a flat
+:class:`cmpc.qp.QPData` it reports ``INVALID_DATA``: a general sparse QP has no stage structure.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.util
+import time
+
+import numpy as np
+
+from cmpc.solvers.base import BackendSettings, SolveResult, SolveStatus
+from cmpc.treeqp import NC, NU, NX, TreeQP
+
+__all__ = ["RiccatiBackend", "solve_tree_arrays", "TreeSolution"]
+
+_STATUS = {
+    0: SolveStatus.SOLVED,
+    1: SolveStatus.MAX_ITERATIONS,
+    2: SolveStatus.NUMERICAL_ERROR,
+    3: SolveStatus.INVALID_DATA,
+    4: SolveStatus.SOLVED,  # within _ACCEPTABLE x the tolerances (round-off stalled the rest)
+}
+
+# Fraction to the boundary of a step: 1 - mu, clipped to [_TAU_MIN, _TAU_MAX].
+_TAU_MIN = 0.99
+_TAU_MAX = 0.9999
+# Where round-off stalls the last digits (barrier weights of strongly active rows reach 1e18-1e20,
+# seen on 5 of 1334 QPs of ice_turn/dmpc after the car has left the road) or the iteration limit
+# is reached, the best iterate within this factor of every tolerance is returned as SOLVED,
+# with a note in the message.
+_ACCEPTABLE = 100.0
+# Regularization added to the input block of every stage Hessian (keeps the Riccati pivots
+# positive where an input is free and uncosted, e.g. a contingency steer far from any bound).
+_REG = 1e-10
+# Start: every row's slack at least _T_MIN, its multiplier _MU0 / slack (initial mu ~ _MU0). The
+# slack prices of the contingency QP are 50-5000, so multipliers of 1 start far from the
+# central path: on 103 closed-loop QPs (t_min, mu0) = (1, 1) took 56 iterations at the median
+# and failed 18 times; (0.1, 100) 11 (p95 19), no failure.
+_T_MIN = 0.1
+# Mean complementarity tolerance as a fraction of eps_abs. On the same QPs, at eps_abs 1e-8:
+# 1e-9 left objectives up to 2.4e-5 (relative) above Clarabel's at 1e-10; 1e-10 up to 1.8e-6,
+# for one more iteration at the median.
+_MU_FRACTION = 0.01
+_MU0 = 100.0
+
+_lib = None
+
+
+def _library() -> ctypes.CDLL:
+    global _lib
+    if _lib is None:
+        spec = importlib.util.find_spec("cmpc.solvers._treeqp")
+        if spec is None or spec.origin is None:
+            raise ImportError("the C extension cmpc.solvers._treeqp is not built (pip install -e . builds it)")
+        lib = ctypes.CDLL(spec.origin)
+        dp = ctypes.POINTER(ctypes.c_double)
+        lib.treeqp_work_size.restype = ctypes.c_long
+        lib.treeqp_work_size.argtypes = [ctypes.c_int] * 5
+        lib.treeqp_solve.restype = ctypes.c_int
+        lib.treeqp_solve.argtypes = [ctypes.c_int] * 5 + [dp] * 18
+        _lib = lib
+    return _lib
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+class TreeSolution:
+    """Raw output of the C solver: primal ``w`` (M, N+1, nw), dynamics multipliers ``pi``
+    (M, N, nx), slacks and multipliers of the lower/upper row sides (M, N+1, nc)."""
+
+    def __init__(self, status: int, w, pi, tl, tu, ll, lu, info):
+        self.status = status
+        self.w, self.pi, self.tl, self.tu, self.ll, self.lu = w, pi, tl, tu, ll, lu
+        self.iterations = int(info[0])
+        self.res_p, self.res_d, self.mu = float(info[1]), float(info[2]), float(info[3])
+
+
+def solve_tree_arrays(
+    A, B, c, H, h, C, lo, hi, x0, *, w0=None, tol=(1e-9, 1e-9, 1e-10), max_iter=200,
+    reg=_REG, tau_min=_TAU_MIN, tau_max=_TAU_MAX, t_min=_T_MIN, mu0=_MU0, acceptable=_ACCEPTABLE,
+) -> TreeSolution:
+    """Solve a tree QP given as arrays (shapes as in :class:`cmpc.treeqp.TreeQP`, any sizes).
+
+    ``tol`` = (primal residual, stationarity residual, mean complementarity), absolute
+    infinity norms. ``w0``: primal start (M, N+1, nx+nu); zeros if None.
+    """
+    M, N, nx, _ = A.shape
+    nu = B.shape[3]
+    nc = C.shape[2]
+    arrs = [np.ascontiguousarray(a, dtype=float) for a in (A, B, c, H, h, C, lo, hi, x0)]
+    shapes = [(M, N, nx, nx), (M, N, nx, nu), (M, N, nx), (M, N + 1, nx + nu, nx + nu), (M, N + 1, nx + nu),
+              (M, N + 1, nc, nx + nu), (M, N + 1, nc), (M, N + 1, nc), (nx,)]
+    for a, s, name in zip(arrs, shapes, ("A", "B", "c", "H", "h", "C", "lo", "hi", "x0")):
+        if a.shape != s:
+            raise ValueError(f"tree QP array {name} has shape {a.shape}, expected {s}")
+    lib = _library()
+    w = np.zeros((M, N + 1, nx + nu)) if w0 is None else np.array(w0, dtype=float, order="C")
+    pi = np.zeros((M, N, nx))
+    tl, tu, ll, lu = (np.zeros((M, N + 1, nc)) for _ in range(4))
+    settings = np.array([tol[0], tol[1], tol[2], reg, tau_min, float(max_iter), t_min, mu0, tau_max, acceptable])
+    info = np.zeros(4)
+    nwork = lib.treeqp_work_size(M, N, nx, nu, nc)
+    work = np.empty(nwork)
+    status = lib.treeqp_solve(
+        M, N, nx, nu, nc, *(_ptr(a) for a in arrs), _ptr(w), _ptr(pi), _ptr(tl), _ptr(tu), _ptr(ll),
+        _ptr(lu), _ptr(settings), _ptr(info), _ptr(work),
+    )
+    return TreeSolution(status, w, pi, tl, tu, ll, lu, info)
+
+
+class RiccatiBackend:
+    """cmpc's tree-structured interior-point solver behind the backend protocol.
+
+    Tolerances (infinity norms): primal residual (dynamics and rows) ``<= eps_abs``;
+    stationarity ``<= eps_abs + eps_rel * max|h|`` (the linear cost: slack prices up to
+    thousands); mean complementarity ``<= eps_abs / 100``.
+    """
+
+    name = "riccati"
+    accepts_tree = True
+
+    def __init__(self, settings: BackendSettings = BackendSettings()):
+        self.settings = settings
+        self._qp: TreeQP | None = None
+        self._bad = ""
+        _library()  # fail at construction, not at the first solve, if the extension is missing
+
+    def setup(self, qp: TreeQP) -> None:
+        self.update(qp)
+
+    def update(self, qp: TreeQP) -> None:
+        if not isinstance(qp, TreeQP):
+            self._qp, self._bad = None, f"the riccati backend needs a TreeQP (ContingencyQP.tree), got {type(qp).__name__}"
+            return
+        self._qp = qp
+        self._bad = "" if qp.finite() else "non-finite QP data"
+
+    def solve(self, warm_start: np.ndarray | None = None) -> SolveResult:
+        if self._qp is None and not self._bad:
+            raise RuntimeError("RiccatiBackend.solve called before setup")
+        if self._bad:
+            return SolveResult(SolveStatus.INVALID_DATA, None, float("nan"), 0, 0.0, message=self._bad)
+        qp = self._qp
+        s = self.settings
+        tol_d = s.eps_abs + s.eps_rel * float(np.max(np.abs(qp.h)))
+        t0 = time.perf_counter()
+        sol = solve_tree_arrays(
+            qp.A, qp.B, qp.c, qp.H, qp.h, qp.C, qp.lo, qp.hi, qp.x0,
+            tol=(s.eps_abs, tol_d, _MU_FRACTION * s.eps_abs), max_iter=s.max_iter,
+        )
+        elapsed = time.perf_counter() - t0
+        status = _STATUS.get(sol.status, SolveStatus.FAILED)
+        if not status.ok:
+            return SolveResult(
+                status, None, float("nan"), sol.iterations, elapsed,
+                message=f"residuals: primal {sol.res_p:.2e}, dual {sol.res_d:.2e}, mu {sol.mu:.2e}",
+            )
+        z = qp.to_flat(sol.w)
+        note = ""
+        if sol.status == 4:
+            note = (f"solved to {_ACCEPTABLE:g}x the tolerances: primal {sol.res_p:.1e}, dual {sol.res_d:.1e}, "
+                    f"mu {sol.mu:.1e}")
+        return SolveResult(status, z, qp.objective(z), sol.iterations, elapsed, message=note)

@@ -1,0 +1,289 @@
+"""The contingency QP in stage-wise tree form, for structure-exploiting solvers.
+
+:class:`cmpc.qp.ContingencyQP` states the QP over one flat vector ``z``. The same QP is a tree:
+one root (the measured state and the shared input ``delta^0``) and one branch of N stages per
+trajectory. :func:`build_tree` writes it stage by stage,
+
+    min  sum_j sum_k 1/2 w_jk' H_jk w_jk + h_jk' w_jk,     w_jk = [xi_jk; u_jk]   (k = 0..N)
+    s.t. xi_j,k+1 = A_jk xi_jk + B_jk u_jk + c_jk,  lo_jk <= C_jk w_jk <= hi_jk,
+         xi_j0 = xi_0 and u_j0 = u_0 for every branch j,
+
+so that a Riccati recursion per branch solves each Newton step in time linear in N and in the
+number of branches (:mod:`cmpc.solvers.riccati_backend`).
+
+The stage state is ``xi_k = [y_k (4), delta^(k-1)]`` and the stage input
+``u_k = [delta^k, sigma_stab^k, sigma_env^k, sigma_steer^k]``. Two substitutions make the
+discrete model causal and the slew terms stage-local:
+
+- A first-order-hold stage couples ``delta^(k+1)`` into ``x^(k+1)`` (``Bn``). With
+  ``y_k = x^k - Bn_(k-1) delta^k`` the dynamics read
+  ``y_(k+1) = Phi_k y_k + (Phi_k Bn_(k-1) + Bu_k) delta^k + cd_k``, and every constraint or
+  cost on ``x^k`` is one on ``(y_k, delta^k)`` at node k.
+- The previous input ``delta^(k-1)`` is carried in the state, so the slew cost and bound
+  ``delta^k - delta^(k-1)`` live at node k; at the root it is the last applied command.
+
+Node 0 carries no slacks and node N no input: their unused input entries get a unit quadratic
+cost and no constraint, so they solve to zero and keep the stage Hessians positive definite.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from cmpc.vehicle import GRAVITY
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cmpc.qp import ContingencyQP, StageData
+
+__all__ = ["TreeQP", "build_tree", "NX", "NU", "NC"]
+
+NX = 5  # [uy, r, dpsi, e] shifted by the FOH term, and the previous steer
+NU = 4  # steer, stability / environment / steering slacks
+NW = NX + NU
+NC = 13  # constraint rows per node (see _ROW)
+
+# Columns of w = [xi; u].
+_Y = slice(0, 4)
+_DPREV, _D, _SS, _SE, _SF = 4, 5, 6, 7, 8
+# Rows per node: envelopes as in ContingencyQP (r+, r-, beta+, beta-, steer+, steer-, e+, e-),
+# then slew, steer bound, and the three slacks >= 0.
+_SLEW, _DBOX, _SLACK0 = 8, 9, 10
+# [rad] Narrowest interval for delta^0: a previous command outside the steer limits pins
+# delta^0 to the limit (lo = hi), which an interior-point method cannot hold exactly.
+_ROOT_MIN_WIDTH = 1e-9
+
+
+@dataclass
+class TreeQP:
+    """One contingency QP in tree form (arrays row-major, branch-major).
+
+    Attributes
+    ----------
+    A : ndarray, shape (M, N, NX, NX)
+    B : ndarray, shape (M, N, NX, NU)
+    c : ndarray, shape (M, N, NX)
+    H : ndarray, shape (M, N+1, NW, NW)
+        Symmetric stage Hessians.
+    h : ndarray, shape (M, N+1, NW)
+    C : ndarray, shape (M, N+1, NC, NW)
+    lo, hi : ndarray, shape (M, N+1, NC)
+        Row bounds; an infinite bound is no constraint.
+    x0 : ndarray, shape (NX,)
+        Root state ``[x^0, delta_prev]``.
+    Bn_prev : ndarray, shape (M, N+1, 4)
+        ``Bn_(k-1)`` of node k (zero at the root): ``x^k = y_k + Bn_prev[k] delta^k``.
+    assembler : ContingencyQP
+        The flat QP this tree encodes (layout, cost for the objective).
+    delta_prev : float
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    c: np.ndarray
+    H: np.ndarray
+    h: np.ndarray
+    C: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    x0: np.ndarray
+    Bn_prev: np.ndarray
+    assembler: "ContingencyQP"
+    delta_prev: float
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(branches M, stages N)."""
+        return self.A.shape[0], self.A.shape[1]
+
+    def finite(self) -> bool:
+        """True if every number that must be finite is (bounds may be infinite, never NaN)."""
+        for a in (self.A, self.B, self.c, self.H, self.h, self.C, self.x0):
+            if not np.all(np.isfinite(a)):
+                return False
+        return not (np.any(np.isnan(self.lo)) or np.any(np.isnan(self.hi)))
+
+    # ------------------------------------------------------------------ flat <-> tree
+    def to_flat(self, w: np.ndarray) -> np.ndarray:
+        """The flat QP vector ``z`` of a tree point ``w`` of shape (M, N+1, NW)."""
+        qp = self.assembler
+        L, N = qp.layout, qp.N
+        z = np.empty(L.n)
+        z[0] = w[0, 0, _D]
+        for j in range(w.shape[0]):
+            o = L.off(j)
+            x = w[j, 1:, _Y] + self.Bn_prev[j, 1:] * w[j, 1:, _D, None]
+            z[o : o + 4 * N] = x.ravel()
+            s = o + 4 * N
+            z[s : s + N - 1] = w[j, 1:N, _D]
+            s += N - 1
+            z[s : s + N] = w[j, 1:, _SS]
+            z[s + N : s + 2 * N] = w[j, 1:, _SE]
+            z[s + 2 * N : s + 3 * N] = w[j, 1:, _SF]
+        return z
+
+    def to_tree(self, z: np.ndarray) -> np.ndarray:
+        """The tree point of a flat vector ``z`` (inverse of :meth:`to_flat`; unused inputs 0)."""
+        qp = self.assembler
+        L, N = qp.layout, qp.N
+        M = self.A.shape[0]
+        w = np.zeros((M, N + 1, NW))
+        for j in range(M):
+            o = L.off(j)
+            x = z[o : o + 4 * N].reshape(N, 4)
+            s = o + 4 * N
+            delta = np.concatenate(([z[0]], z[s : s + N - 1]))  # delta^0..delta^(N-1)
+            s += N - 1
+            w[j, :N, _D] = delta
+            w[j, 0, _Y] = self.x0[:4]
+            w[j, 0, _DPREV] = self.delta_prev
+            w[j, 1:, _DPREV] = delta
+            w[j, 1:, _Y] = x - self.Bn_prev[j, 1:] * w[j, 1:, _D, None]
+            w[j, 1:, _SS] = z[s : s + N]
+            w[j, 1:, _SE] = z[s + N : s + 2 * N]
+            w[j, 1:, _SF] = z[s + 2 * N : s + 3 * N]
+        return w
+
+    def objective(self, z: np.ndarray) -> float:
+        """The flat QP's objective ``1/2 z'Pz + q'z`` at ``z``."""
+        qp = self.assembler
+        P = qp.P
+        Pz = P @ z + P.T @ z - P.diagonal() * z
+        q = qp.linear_cost(self.delta_prev)
+        return float(0.5 * z @ Pz + q @ z)
+
+
+def build_tree(qp: "ContingencyQP", x0: np.ndarray, delta_prev: float, stages: list["StageData"]) -> TreeQP:
+    """The tree form of ``qp.update(x0, delta_prev, stages)`` (the same QP, stage by stage).
+
+    Parameters
+    ----------
+    qp : ContingencyQP
+        Horizon, roles, weights and limits.
+    x0 : ndarray, shape (4,)
+        Measured MPC state.
+    delta_prev : float
+        Last applied steer [rad].
+    stages : list of StageData, one per trajectory
+    """
+    N, M = qp.N, qp.n_traj
+    if len(stages) != M:
+        raise ValueError(f"expected {M} trajectories of stage data, got {len(stages)}")
+    w = qp.weights
+    prm = qp.params
+    foh = qp.horizon.foh_mask  # (N,) stage k couples delta^(k+1)
+    Phi = np.stack([s.disc.Phi for s in stages])  # (M, N, 4, 4)
+    Bu = np.stack([s.disc.Bu for s in stages])
+    Bn = np.stack([s.disc.Bn for s in stages])
+    cd = np.stack([s.disc.cd for s in stages])
+    Bn_prev = np.zeros((M, N + 1, 4))
+    Bn_prev[:, 1:] = Bn  # Bn_(k-1) for node k; Bn of the last stage is 0 by construction
+
+    # Dynamics.
+    A = np.zeros((M, N, NX, NX))
+    A[:, :, :4, :4] = Phi
+    B = np.zeros((M, N, NX, NU))
+    B[:, :, :4, 0] = np.einsum("mkij,mkj->mki", Phi, Bn_prev[:, :N]) + Bu
+    B[:, :, 4, 0] = 1.0
+    c = np.zeros((M, N, NX))
+    c[:, :, :4] = cd
+
+    # x^k = T_k w_k: identity on y, Bn_prev on delta^k.
+    T = np.zeros((M, N + 1, 4, NW))
+    T[:, :, :, _Y] = np.eye(4)
+    T[:, :, :, _D] = Bn_prev
+
+    # Costs.
+    H = np.zeros((M, N + 1, NW, NW))
+    h = np.zeros((M, N + 1, NW))
+    qd2 = 2.0 * w.q_diag
+    from cmpc.qp import Role  # local: cmpc.qp imports this module
+
+    for j, role in enumerate(qp.roles):
+        nodes = slice(1, N + 1) if role is Role.NOMINAL else slice(N, N + 1)
+        Tn = T[j, nodes]
+        H[j, nodes] += np.einsum("kai,a,kaj->kij", Tn, qd2, Tn)
+        r = w.r_slew if role is Role.NOMINAL else w.r_slew_contingency
+        if r > 0:  # r (delta^k - delta^(k-1))^2, k = 0..N-1
+            H[j, :N, _D, _D] += 2.0 * r
+            H[j, :N, _DPREV, _DPREV] += 2.0 * r
+            H[j, :N, _D, _DPREV] -= 2.0 * r
+            H[j, :N, _DPREV, _D] -= 2.0 * r
+    h[:, 1:, _SS] = w.w_stab
+    h[:, 1:, _SE] = w.w_env
+    h[:, 1:, _SF] = w.w_steer
+    # Unused inputs: the root's slacks and the last node's steer.
+    for col in (_SS, _SE, _SF):
+        H[:, 0, col, col] += 1.0
+    H[:, N, _D, _D] += 1.0
+
+    # Constraints.
+    Cm = np.zeros((M, N + 1, NC, NW))
+    lo = np.full((M, N + 1, NC), -np.inf)
+    hi = np.full((M, N + 1, NC), np.inf)
+    ux = np.stack([s.ux for s in stages])  # (M, N) at nodes 1..N
+    inv = 1.0 / ux
+    ja = np.stack([s.lin.ja_f for s in stages])  # (M, N, 2)
+    Tx = T[:, 1:]  # (M, N, 4, NW)
+    uy_row, r_row, e_row = Tx[:, :, 0], Tx[:, :, 1], Tx[:, :, 3]
+    # Steer at the end of stage k-1: delta^k on FOH stages, else delta^(k-1).
+    dend = np.where(foh, _D, _DPREV)
+    node = np.arange(N)
+    b_rear = prm.b
+    beta = inv[..., None] * (uy_row - b_rear * r_row)
+    slip = ja[..., 0, None] * uy_row + ja[..., 1, None] * r_row
+    C1 = Cm[:, 1:]
+    C1[:, :, 0] = r_row
+    C1[:, :, 1] = -r_row
+    C1[:, :, 2] = beta
+    C1[:, :, 3] = -beta
+    C1[:, :, 4] = slip
+    C1[:, :, 5] = -slip
+    C1[:, node, 4, dend] -= 1.0
+    C1[:, node, 5, dend] += 1.0
+    C1[:, :, 6] = e_row
+    C1[:, :, 7] = -e_row
+    C1[:, :, 0:4, _SS] -= 1.0
+    C1[:, :, 4:6, _SF] -= 1.0
+    C1[:, :, 6:8, _SE] -= 1.0
+    rmax = np.stack([s.mu for s in stages]) * GRAVITY * inv
+    ar = np.stack([s.lin.alpha_r_peak for s in stages])
+    band = np.stack([s.lin.alpha_f_band for s in stages])
+    af0 = np.stack([s.lin.alpha_f0 for s in stages])
+    hi1 = hi[:, 1:]
+    hi1[:, :, 0] = rmax
+    hi1[:, :, 1] = rmax
+    hi1[:, :, 2] = ar
+    hi1[:, :, 3] = ar
+    hi1[:, :, 4] = band - af0
+    hi1[:, :, 5] = band + af0
+    hi1[:, :, 6] = np.stack([s.e_hi for s in stages])
+    hi1[:, :, 7] = -np.stack([s.e_lo for s in stages])
+    # Slew and steer bounds at nodes 1..N-1.
+    v_dt = prm.delta_rate_max * qp.horizon.dt[: N - 1]
+    Cm[:, 1:N, _SLEW, _D] = 1.0
+    Cm[:, 1:N, _SLEW, _DPREV] = -1.0
+    lo[:, 1:N, _SLEW] = -v_dt
+    hi[:, 1:N, _SLEW] = v_dt
+    Cm[:, 1:N, _DBOX, _D] = 1.0
+    lo[:, 1:N, _DBOX] = -prm.delta_max
+    hi[:, 1:N, _DBOX] = prm.delta_max
+    for i, col in enumerate((_SS, _SE, _SF)):
+        Cm[:, 1:, _SLACK0 + i, col] = 1.0
+        lo[:, 1:, _SLACK0 + i] = 0.0
+    # The root input's bound, once (branch 0).
+    d_lo, d_hi = qp.root_bounds(delta_prev)
+    if d_hi - d_lo < _ROOT_MIN_WIDTH:  # a fixed command: an interior point needs some room
+        mid = 0.5 * (d_lo + d_hi)
+        d_lo, d_hi = mid - 0.5 * _ROOT_MIN_WIDTH, mid + 0.5 * _ROOT_MIN_WIDTH
+    Cm[0, 0, _DBOX, _D] = 1.0
+    lo[0, 0, _DBOX] = d_lo
+    hi[0, 0, _DBOX] = d_hi
+
+    xi0 = np.concatenate((np.asarray(x0, dtype=float), [float(delta_prev)]))
+    return TreeQP(
+        A=A, B=B, c=c, H=H, h=h, C=Cm, lo=lo, hi=hi, x0=xi0, Bn_prev=Bn_prev, assembler=qp,
+        delta_prev=float(delta_prev),
+    )
