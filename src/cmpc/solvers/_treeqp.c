@@ -17,6 +17,9 @@
  * Arrays are row-major and contiguous over (branch, node): A (M,N,nx,nx), B (M,N,nx,nu),
  * c (M,N,nx), H (M,N+1,nw,nw), h (M,N+1,nw), C (M,N+1,nc,nw), lo/hi (M,N+1,nc), nw = nx + nu.
  * The plain C interface (no Python API) is called through ctypes.
+ *
+ * Each row keeps a slack and a multiplier per finite side; an absent side has slack,
+ * multiplier, inverse slack and residual 0, so the row loops need no branches.
  */
 #include <math.h>
 #include <stdlib.h>
@@ -32,56 +35,64 @@ enum {
     TREEQP_ACCEPTABLE = 4, /* stopped (round-off or iteration limit) within acc x the tolerances */
 };
 
+/* Every kernel is inlined into one solver body per set of dimensions, so that for the
+ * contingency QP's fixed sizes the compiler sees constant loop bounds and unrolls. */
+#define KERNEL static inline __attribute__((always_inline))
+/* max/min of numbers known not to be NaN (libm's fmax is a call) */
+#define MAXF(a, b) ((a) > (b) ? (a) : (b))
+#define MINF(a, b) ((a) < (b) ? (a) : (b))
+
 typedef struct {
     int M, N, nx, nu, nc, nw, nn; /* nn = N + 1 nodes per branch */
 } Dims;
 
-/* Every kernel is inlined into one solver body per set of dimensions, so that for the
- * contingency QP's fixed sizes the compiler sees constant loop bounds and unrolls. */
-#define KERNEL static inline __attribute__((always_inline))
-
-/* Workspace layout: every array is a slice of one caller-owned double buffer. */
+/* Workspace: slices of one caller-owned double buffer. */
 typedef struct {
     double *Hh;   /* (M, nn, nw, nw) Hessian with the barrier terms */
     double *g;    /* (M, nn, nw) right-hand side of the Newton step */
     double *rd;   /* (M, nn, nw) stationarity residual */
     double *req;  /* (M, N, nx) dynamics residual */
-    double *rpl, *rpu, *rcl, *rcu; /* (M, nn, nc) */
-    double *wgt;  /* (M, nn, nc) barrier weight of each row */
+    double *rpl, *rpu, *rcl, *rcu; /* (M, nn, nc) primal and complementarity residuals */
+    double *itl, *itu; /* (M, nn, nc) inverse slacks (0 on an absent side) */
+    double *lof, *hif; /* (M, nn, nc) finite bounds (0 on an absent side) */
+    double *ml, *mh;   /* (M, nn, nc) 1 where the side exists, else 0 */
     double *P;    /* (M, nn, nx, nx) cost-to-go Hessians */
     double *p;    /* (M, nn, nx) */
     double *L;    /* (M, nn, nu, nu) Cholesky factors */
     double *Y;    /* (M, nn, nu, nx) L^-1 S_bar */
     double *y;    /* (M, nn, nu) */
     double *dw, *dpi, *dtl, *dtu, *dll, *dlu;
-    double *dtl_a, *dtu_a, *dll_a, *dlu_a; /* affine (predictor) directions */
+    double *dtl_a, *dtu_a, *dll_a, *dlu_a; /* predictor directions */
     double *Lroot; /* (nu, nu) */
     double *rroot; /* (nu) */
-    double *tmp;   /* scratch: nx*nx + 2*nx*nu + 4*nx + 4*nu + nw */
+    double *tmp;   /* scratch: nx*nx + nx*nu + nx + nu */
+    double *cval;  /* (M, nn, nc, nw) nonzeros of each row of C, packed at the row's start */
     double *bw, *bpi, *bt, *bl; /* best acceptable iterate: w, pi, (tl, tu), (ll, lu) */
-    double *cval; /* (M, nn, nc, nw) nonzeros of each row of C, packed at the row's start */
-    unsigned char *hasl, *hasu; /* (M, nn, nc) */
-    unsigned char *cnz;  /* (M, nn, nc) number of nonzeros of the row */
+    unsigned char *act;  /* (M, nn, nc) row has at least one finite side */
+    unsigned char *cnz;  /* (M, nn, nc) nonzeros of the row */
     unsigned char *cidx; /* (M, nn, nc, nw) their columns */
+    unsigned char *bnz;  /* (M, N) nonzero columns of B */
+    unsigned char *bidx; /* (M, N, nu) their indices */
 } Work;
 
 KERNEL long work_doubles(const Dims *d)
 {
     long M = d->M, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
+    long rows = M * nn * nc;
     long n = 0;
-    n += M * nn * nw * nw;            /* Hh */
-    n += 2 * M * nn * nw;             /* g, rd */
-    n += M * N * nx;                  /* req */
-    n += 5 * M * nn * nc;             /* rpl rpu rcl rcu wgt */
-    n += M * nn * nx * nx + M * nn * nx; /* P p */
+    n += M * nn * nw * nw;                  /* Hh */
+    n += 2 * M * nn * nw;                   /* g, rd */
+    n += M * N * nx;                        /* req */
+    n += 10 * rows;                         /* rpl rpu rcl rcu itl itu lof hif ml mh */
+    n += M * nn * nx * nx + M * nn * nx;    /* P p */
     n += M * nn * nu * nu + M * nn * nu * nx + M * nn * nu; /* L Y y */
-    n += M * nn * nw + M * N * nx;    /* dw dpi */
-    n += 8 * M * nn * nc;             /* dtl dtu dll dlu and affine copies */
-    n += nu * nu + nu;                /* root */
-    n += nx * nx + 2 * nx * nu + 4 * nx + 4 * nu + nw; /* tmp */
-    n += M * nn * nc * nw;            /* cval */
-    n += M * nn * nw + M * N * nx + 4 * M * nn * nc; /* best iterate */
-    n += (3 * M * nn * nc + M * nn * nc * nw + 7) / 8 + 1; /* masks and indices, in doubles */
+    n += M * nn * nw + M * N * nx;          /* dw dpi */
+    n += 8 * rows;                          /* directions */
+    n += nu * nu + nu;                      /* root */
+    n += nx * nx + nx * nu + nx + nu;       /* tmp */
+    n += rows * nw;                         /* cval */
+    n += M * nn * nw + M * N * nx + 4 * rows; /* best iterate */
+    n += (2 * rows + rows * nw + M * N + M * N * nu + 7) / 8 + 1; /* bytes, in doubles */
     return n;
 }
 
@@ -95,17 +106,23 @@ long treeqp_work_size(int M, int N, int nx, int nu, int nc)
 KERNEL void work_map(const Dims *d, double *buf, Work *w)
 {
     long M = d->M, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
+    long rows = M * nn * nc;
     double *q = buf;
 #define TAKE(ptr, count) do { (ptr) = q; q += (count); } while (0)
     TAKE(w->Hh, M * nn * nw * nw);
     TAKE(w->g, M * nn * nw);
     TAKE(w->rd, M * nn * nw);
     TAKE(w->req, M * N * nx);
-    TAKE(w->rpl, M * nn * nc);
-    TAKE(w->rpu, M * nn * nc);
-    TAKE(w->rcl, M * nn * nc);
-    TAKE(w->rcu, M * nn * nc);
-    TAKE(w->wgt, M * nn * nc);
+    TAKE(w->rpl, rows);
+    TAKE(w->rpu, rows);
+    TAKE(w->rcl, rows);
+    TAKE(w->rcu, rows);
+    TAKE(w->itl, rows);
+    TAKE(w->itu, rows);
+    TAKE(w->lof, rows);
+    TAKE(w->hif, rows);
+    TAKE(w->ml, rows);
+    TAKE(w->mh, rows);
     TAKE(w->P, M * nn * nx * nx);
     TAKE(w->p, M * nn * nx);
     TAKE(w->L, M * nn * nu * nu);
@@ -113,27 +130,33 @@ KERNEL void work_map(const Dims *d, double *buf, Work *w)
     TAKE(w->y, M * nn * nu);
     TAKE(w->dw, M * nn * nw);
     TAKE(w->dpi, M * N * nx);
-    TAKE(w->dtl, M * nn * nc);
-    TAKE(w->dtu, M * nn * nc);
-    TAKE(w->dll, M * nn * nc);
-    TAKE(w->dlu, M * nn * nc);
-    TAKE(w->dtl_a, M * nn * nc);
-    TAKE(w->dtu_a, M * nn * nc);
-    TAKE(w->dll_a, M * nn * nc);
-    TAKE(w->dlu_a, M * nn * nc);
+    TAKE(w->dtl, rows);
+    TAKE(w->dtu, rows);
+    TAKE(w->dll, rows);
+    TAKE(w->dlu, rows);
+    TAKE(w->dtl_a, rows);
+    TAKE(w->dtu_a, rows);
+    TAKE(w->dll_a, rows);
+    TAKE(w->dlu_a, rows);
     TAKE(w->Lroot, nu * nu);
     TAKE(w->rroot, nu);
-    TAKE(w->tmp, nx * nx + 2 * nx * nu + 4 * nx + 4 * nu + nw);
-    TAKE(w->cval, M * nn * nc * nw);
+    TAKE(w->tmp, nx * nx + nx * nu + nx + nu);
+    TAKE(w->cval, rows * nw);
     TAKE(w->bw, M * nn * nw);
     TAKE(w->bpi, M * N * nx);
-    TAKE(w->bt, 2 * M * nn * nc);
-    TAKE(w->bl, 2 * M * nn * nc);
+    TAKE(w->bt, 2 * rows);
+    TAKE(w->bl, 2 * rows);
 #undef TAKE
-    w->hasl = (unsigned char *)q;
-    w->hasu = w->hasl + M * nn * nc;
-    w->cnz = w->hasu + M * nn * nc;
-    w->cidx = w->cnz + M * nn * nc;
+    unsigned char *b = (unsigned char *)q;
+    w->act = b;
+    b += rows;
+    w->cnz = b;
+    b += rows;
+    w->cidx = b;
+    b += rows * nw;
+    w->bnz = b;
+    b += M * N;
+    w->bidx = b;
 }
 
 /* ------------------------------------------------------------------ small dense kernels */
@@ -145,12 +168,12 @@ KERNEL int chol(double *a, int n)
         double s = a[j * n + j];
         for (int k = 0; k < j; k++) s -= a[j * n + k] * a[j * n + k];
         if (!(s > 0.0) || !isfinite(s)) return 1;
-        double ljj = sqrt(s);
+        double ljj = sqrt(s), inv = 1.0 / ljj;
         a[j * n + j] = ljj;
         for (int i = j + 1; i < n; i++) {
             double t = a[i * n + j];
             for (int k = 0; k < j; k++) t -= a[i * n + k] * a[j * n + k];
-            a[i * n + j] = t / ljj;
+            a[i * n + j] = t * inv;
         }
         for (int i = 0; i < j; i++) a[i * n + j] = 0.0;
     }
@@ -205,14 +228,14 @@ typedef struct {
 
 #define IDX_NODE(d, j, k) ((long)(j) * (d)->nn + (k))
 
-/* Residuals at the iterate (w, pi, t, lambda); returns mu, writes the inf-norms. */
+/* Residuals at the iterate (w, pi, t, lambda); returns the complementarity sum. */
 KERNEL double residuals(const Dims *d, const Data *D, const Work *W, const double *w, const double *pi,
                         const double *tl, const double *tu, const double *ll, const double *lu,
                         double *res_p, double *res_d)
 {
     int M = d->M, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
     double rp = 0.0, rdn = 0.0, comp = 0.0;
-    long m = 0;
+    double guard = 0.0; /* sum of all residuals: NaN or inf shows here (MAXF ignores NaN) */
     for (int j = 0; j < M; j++) {
         for (int k = 0; k < nn; k++) {
             long nd = IDX_NODE(d, j, k);
@@ -223,30 +246,31 @@ KERNEL double residuals(const Dims *d, const Data *D, const Work *W, const doubl
                 for (int b = 0; b < nw; b++) s += Hk[a * nw + b] * wk[b];
                 rd[a] = s;
             }
-            if (k < N) { /* + [A' pi_k; B' pi_k] */
-                const double *Ak = D->A + ((long)j * N + k) * nx * nx;
-                const double *Bk = D->B + ((long)j * N + k) * nx * nu;
-                const double *pk = pi + ((long)j * N + k) * nx;
+            if (k < N) { /* + [A' pi_k; B' pi_k] and the dynamics residual */
+                long st = (long)j * N + k;
+                const double *Ak = D->A + st * nx * nx, *Bk = D->B + st * nx * nu;
+                const double *pk = pi + st * nx, *ck = D->c + st * nx, *wn = w + (nd + 1) * nw;
+                const unsigned char *bi = W->bidx + st * nu;
+                int nb = W->bnz[st];
+                double *rq = W->req + st * nx;
                 for (int a = 0; a < nx; a++) {
                     double s = 0.0;
                     for (int b = 0; b < nx; b++) s += Ak[b * nx + a] * pk[b];
                     rd[a] += s;
                 }
-                for (int a = 0; a < nu; a++) {
+                for (int q = 0; q < nb; q++) {
+                    int a = bi[q];
                     double s = 0.0;
                     for (int b = 0; b < nx; b++) s += Bk[b * nu + a] * pk[b];
                     rd[nx + a] += s;
                 }
-                /* dynamics residual */
-                const double *ck = D->c + ((long)j * N + k) * nx;
-                const double *wn = w + (nd + 1) * nw;
-                double *rq = W->req + ((long)j * N + k) * nx;
                 for (int a = 0; a < nx; a++) {
                     double s = ck[a] - wn[a];
                     for (int b = 0; b < nx; b++) s += Ak[a * nx + b] * wk[b];
-                    for (int b = 0; b < nu; b++) s += Bk[a * nu + b] * wk[nx + b];
+                    for (int q = 0; q < nb; q++) s += Bk[a * nu + bi[q]] * wk[nx + bi[q]];
                     rq[a] = s;
-                    if (fabs(s) > rp) rp = fabs(s);
+                    rp = MAXF(rp, fabs(s));
+                    guard += s;
                 }
             }
             if (k > 0) { /* - pi_{k-1} */
@@ -255,29 +279,21 @@ KERNEL double residuals(const Dims *d, const Data *D, const Work *W, const doubl
             }
             for (int i = 0; i < nc; i++) {
                 long r = nd * nc + i;
-                if (!W->hasl[r] && !W->hasu[r]) continue;
+                if (!W->act[r]) continue;
                 const double *cv = W->cval + r * nw;
                 const unsigned char *cx = W->cidx + r * nw;
                 int nz = W->cnz[r];
                 double v = 0.0;
                 for (int q = 0; q < nz; q++) v += cv[q] * wk[cx[q]];
-                double lam = 0.0;
-                if (W->hasl[r]) {
-                    W->rpl[r] = v - D->lo[r] - tl[r];
-                    if (fabs(W->rpl[r]) > rp) rp = fabs(W->rpl[r]);
-                    lam += ll[r];
-                    comp += tl[r] * ll[r];
-                    m++;
-                }
-                if (W->hasu[r]) {
-                    W->rpu[r] = D->hi[r] - v - tu[r];
-                    if (fabs(W->rpu[r]) > rp) rp = fabs(W->rpu[r]);
-                    lam -= lu[r];
-                    comp += tu[r] * lu[r];
-                    m++;
-                }
-                if (lam != 0.0)
-                    for (int q = 0; q < nz; q++) rd[cx[q]] -= cv[q] * lam;
+                double a = W->ml[r] * (v - W->lof[r] - tl[r]);
+                double b = W->mh[r] * (W->hif[r] - v - tu[r]);
+                W->rpl[r] = a;
+                W->rpu[r] = b;
+                rp = MAXF(rp, MAXF(fabs(a), fabs(b)));
+                guard += a + b;
+                comp += tl[r] * ll[r] + tu[r] * lu[r];
+                double lam = ll[r] - lu[r];
+                for (int q = 0; q < nz; q++) rd[cx[q]] -= cv[q] * lam;
             }
         }
     }
@@ -290,16 +306,18 @@ KERNEL double residuals(const Dims *d, const Data *D, const Work *W, const doubl
         for (int k = (j == 0 ? 0 : 1); k < nn; k++) {
             const double *rd = W->rd + IDX_NODE(d, j, k) * nw;
             int a0 = (k == 0) ? nx : 0; /* xi_0 is data */
-            for (int a = a0; a < nw; a++)
-                if (fabs(rd[a]) > rdn) rdn = fabs(rd[a]);
+            for (int a = a0; a < nw; a++) {
+                rdn = MAXF(rdn, fabs(rd[a]));
+                guard += rd[a];
+            }
         }
     }
-    *res_p = rp;
+    *res_p = isfinite(guard) ? rp : NAN;
     *res_d = rdn;
-    return m > 0 ? comp / (double)m : 0.0;
+    return comp;
 }
 
-/* Barrier Hessians and the Riccati factorization (matrix part). 0 on success. */
+/* Inverse slacks, barrier Hessians and the Riccati factorization (matrix part). 0 on success. */
 KERNEL int factor(const Dims *d, const Data *D, Work *W, const double *tl, const double *tu,
                   const double *ll, const double *lu, double reg)
 {
@@ -313,11 +331,12 @@ KERNEL int factor(const Dims *d, const Data *D, Work *W, const double *tl, const
             memcpy(Hh, D->H + nd * nw * nw, sizeof(double) * nw * nw);
             for (int i = 0; i < nc; i++) {
                 long r = nd * nc + i;
-                double s = 0.0;
-                if (W->hasl[r]) s += ll[r] / tl[r];
-                if (W->hasu[r]) s += lu[r] / tu[r];
-                W->wgt[r] = s;
-                if (s == 0.0) continue;
+                if (!W->act[r]) continue;
+                double il = W->ml[r] / (tl[r] + (1.0 - W->ml[r])); /* 0 on an absent side */
+                double iu = W->mh[r] / (tu[r] + (1.0 - W->mh[r]));
+                W->itl[r] = il;
+                W->itu[r] = iu;
+                double s = ll[r] * il + lu[r] * iu;
                 const double *cv = W->cval + r * nw;
                 const unsigned char *cx = W->cidx + r * nw;
                 int nz = W->cnz[r];
@@ -348,45 +367,48 @@ KERNEL int factor(const Dims *d, const Data *D, Work *W, const double *tl, const
                 }
         }
         for (int k = N - 1; k >= 0; k--) {
-            long nd = IDX_NODE(d, j, k);
-            const double *Ak = D->A + ((long)j * N + k) * nx * nx;
-            const double *Bk = D->B + ((long)j * N + k) * nx * nu;
+            long nd = IDX_NODE(d, j, k), st = (long)j * N + k;
+            const double *Ak = D->A + st * nx * nx, *Bk = D->B + st * nx * nu;
+            const unsigned char *bi = W->bidx + st * nu;
+            int nb = W->bnz[st];
             const double *Pn = W->P + (nd + 1) * nx * nx;
             double *Hh = W->Hh + nd * nw * nw;
             double *L = W->L + nd * nu * nu, *Y = W->Y + nd * nu * nx, *P = W->P + nd * nx * nx;
-            /* PB = Pn B, PA = Pn A */
-            for (int a = 0; a < nx; a++) {
-                for (int b = 0; b < nu; b++) {
+            /* PB = Pn B (nonzero columns of B only) */
+            for (int a = 0; a < nx; a++)
+                for (int q = 0; q < nb; q++) {
                     double s = 0.0;
-                    for (int i = 0; i < nx; i++) s += Pn[a * nx + i] * Bk[i * nu + b];
-                    PB[a * nu + b] = s;
+                    for (int i = 0; i < nx; i++) s += Pn[a * nx + i] * Bk[i * nu + bi[q]];
+                    PB[a * nu + q] = s;
                 }
-            }
             /* R_bar = R + B' Pn B */
             for (int a = 0; a < nu; a++)
-                for (int b = 0; b < nu; b++) {
-                    double s = Hh[(nx + a) * nw + nx + b];
-                    for (int i = 0; i < nx; i++) s += Bk[i * nu + a] * PB[i * nu + b];
-                    L[a * nu + b] = s;
+                for (int b = 0; b < nu; b++) L[a * nu + b] = Hh[(nx + a) * nw + nx + b];
+            for (int qa = 0; qa < nb; qa++)
+                for (int qb = 0; qb < nb; qb++) {
+                    double s = 0.0;
+                    for (int i = 0; i < nx; i++) s += Bk[i * nu + bi[qa]] * PB[i * nu + qb];
+                    L[bi[qa] * nu + bi[qb]] += s;
                 }
             if (k == 0) continue; /* the root is factored once, below */
-            for (int a = 0; a < nx; a++) {
+            for (int a = 0; a < nx; a++)
                 for (int b = 0; b < nx; b++) {
                     double s = 0.0;
                     for (int i = 0; i < nx; i++) s += Pn[a * nx + i] * Ak[i * nx + b];
                     PA[a * nx + b] = s;
                 }
-            }
             if (chol(L, nu)) return 1;
             /* S_bar = S + B' Pn A */
             for (int a = 0; a < nu; a++)
+                for (int b = 0; b < nx; b++) Y[a * nx + b] = Hh[(nx + a) * nw + b];
+            for (int q = 0; q < nb; q++)
                 for (int b = 0; b < nx; b++) {
-                    double s = Hh[(nx + a) * nw + b];
-                    for (int i = 0; i < nx; i++) s += Bk[i * nu + a] * PA[i * nx + b];
-                    Y[a * nx + b] = s;
+                    double s = 0.0;
+                    for (int i = 0; i < nx; i++) s += Bk[i * nu + bi[q]] * PA[i * nx + b];
+                    Y[bi[q] * nx + b] += s;
                 }
             fwd_mat(L, nu, Y, nx);
-            /* P = Q + A' Pn A - Y'Y, symmetrized */
+            /* P = Q + A' Pn A - Y'Y, symmetric */
             for (int a = 0; a < nx; a++)
                 for (int b = a; b < nx; b++) {
                     double s = Hh[a * nw + b];
@@ -407,10 +429,11 @@ KERNEL int factor(const Dims *d, const Data *D, Work *W, const double *tl, const
     return 0;
 }
 
-/* Newton direction for the right-hand side built from rc (complementarity residuals). */
-KERNEL void solve_dir(const Dims *d, const Data *D, Work *W, const double *tl, const double *tu,
-                      const double *ll, const double *lu, const double *rcl, const double *rcu,
-                      double *dtl, double *dtu, double *dll, double *dlu)
+/* Newton direction for the complementarity residuals rc; returns the largest step in (0, 1]
+ * that keeps slacks and multipliers non-negative. */
+KERNEL double solve_dir(const Dims *d, const Data *D, Work *W, const double *tl, const double *tu,
+                        const double *ll, const double *lu, const double *rcl, const double *rcu,
+                        double *dtl, double *dtu, double *dll, double *dlu)
 {
     int M = d->M, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
     double *pv = W->tmp;           /* nx */
@@ -425,10 +448,8 @@ KERNEL void solve_dir(const Dims *d, const Data *D, Work *W, const double *tl, c
                 for (int a = nx; a < nw; a++) g[a] = 0.0;
             for (int i = 0; i < nc; i++) {
                 long r = nd * nc + i;
-                double s = 0.0;
-                if (W->hasl[r]) s += (rcl[r] + ll[r] * W->rpl[r]) / tl[r];
-                if (W->hasu[r]) s -= (rcu[r] + lu[r] * W->rpu[r]) / tu[r];
-                if (s == 0.0) continue;
+                if (!W->act[r]) continue;
+                double s = (rcl[r] + ll[r] * W->rpl[r]) * W->itl[r] - (rcu[r] + lu[r] * W->rpu[r]) * W->itu[r];
                 const double *cv = W->cval + r * nw;
                 const unsigned char *cx = W->cidx + r * nw;
                 int nz = W->cnz[r];
@@ -451,21 +472,23 @@ KERNEL void solve_dir(const Dims *d, const Data *D, Work *W, const double *tl, c
             }
         }
         for (int k = N - 1; k >= 0; k--) {
-            long nd = IDX_NODE(d, j, k);
-            const double *Ak = D->A + ((long)j * N + k) * nx * nx;
-            const double *Bk = D->B + ((long)j * N + k) * nx * nu;
+            long nd = IDX_NODE(d, j, k), st = (long)j * N + k;
+            const double *Ak = D->A + st * nx * nx, *Bk = D->B + st * nx * nu;
+            const unsigned char *bi = W->bidx + st * nu;
+            int nb = W->bnz[st];
             const double *Pn = W->P + (nd + 1) * nx * nx, *pn = W->p + (nd + 1) * nx;
-            const double *rq = W->req + ((long)j * N + k) * nx;
+            const double *rq = W->req + st * nx;
             const double *g = W->g + nd * nw;
             for (int a = 0; a < nx; a++) {
                 double s = pn[a];
                 for (int b = 0; b < nx; b++) s += Pn[a * nx + b] * rq[b];
                 pv[a] = s;
             }
-            for (int a = 0; a < nu; a++) {
-                double s = g[nx + a];
-                for (int i = 0; i < nx; i++) s += Bk[i * nu + a] * pv[i];
-                rb[a] = s;
+            for (int a = 0; a < nu; a++) rb[a] = g[nx + a];
+            for (int q = 0; q < nb; q++) {
+                double s = 0.0;
+                for (int i = 0; i < nx; i++) s += Bk[i * nu + bi[q]] * pv[i];
+                rb[bi[q]] += s;
             }
             if (k == 0) {
                 for (int a = 0; a < nu; a++) W->rroot[a] += rb[a];
@@ -488,80 +511,71 @@ KERNEL void solve_dir(const Dims *d, const Data *D, Work *W, const double *tl, c
     for (int a = 0; a < nu; a++) du0[a] = -W->rroot[a];
     fwd(W->Lroot, nu, du0);
     bwd(W->Lroot, nu, du0);
-    /* forward sweep */
+    /* forward sweep, then the row directions of each node */
+    double alpha = 1.0;
     for (int j = 0; j < M; j++) {
         double *dw0 = W->dw + IDX_NODE(d, j, 0) * nw;
         for (int a = 0; a < nx; a++) dw0[a] = 0.0;
         for (int a = 0; a < nu; a++) dw0[nx + a] = du0[a];
-        for (int k = 0; k < N; k++) {
-            long nd = IDX_NODE(d, j, k);
-            const double *Ak = D->A + ((long)j * N + k) * nx * nx;
-            const double *Bk = D->B + ((long)j * N + k) * nx * nu;
-            const double *rq = W->req + ((long)j * N + k) * nx;
-            const double *dwk = W->dw + nd * nw;
-            double *dwn = W->dw + (nd + 1) * nw;
-            for (int a = 0; a < nx; a++) {
-                double s = rq[a];
-                for (int b = 0; b < nx; b++) s += Ak[a * nx + b] * dwk[b];
-                for (int b = 0; b < nu; b++) s += Bk[a * nu + b] * dwk[nx + b];
-                dwn[a] = s;
-            }
-            /* du_{k+1} = -L^-T (Y dxi + y) */
-            const double *L = W->L + (nd + 1) * nu * nu, *Y = W->Y + (nd + 1) * nu * nx;
-            const double *y = W->y + (nd + 1) * nu;
-            double *du = dwn + nx;
-            for (int a = 0; a < nu; a++) {
-                double s = y[a];
-                for (int b = 0; b < nx; b++) s += Y[a * nx + b] * dwn[b];
-                du[a] = -s;
-            }
-            bwd(L, nu, du);
-            /* dpi_k = P_{k+1} dxi_{k+1} + p_{k+1} */
-            const double *Pn = W->P + (nd + 1) * nx * nx, *pn = W->p + (nd + 1) * nx;
-            double *dp = W->dpi + ((long)j * N + k) * nx;
-            for (int a = 0; a < nx; a++) {
-                double s = pn[a];
-                for (int b = 0; b < nx; b++) s += Pn[a * nx + b] * dwn[b];
-                dp[a] = s;
-            }
-        }
-    }
-    /* inequality directions */
-    for (int j = 0; j < M; j++)
         for (int k = 0; k < nn; k++) {
             long nd = IDX_NODE(d, j, k);
             const double *dwk = W->dw + nd * nw;
+            if (k < N) {
+                long st = (long)j * N + k;
+                const double *Ak = D->A + st * nx * nx, *Bk = D->B + st * nx * nu;
+                const unsigned char *bi = W->bidx + st * nu;
+                int nb = W->bnz[st];
+                const double *rq = W->req + st * nx;
+                double *dwn = W->dw + (nd + 1) * nw;
+                for (int a = 0; a < nx; a++) {
+                    double s = rq[a];
+                    for (int b = 0; b < nx; b++) s += Ak[a * nx + b] * dwk[b];
+                    for (int q = 0; q < nb; q++) s += Bk[a * nu + bi[q]] * dwk[nx + bi[q]];
+                    dwn[a] = s;
+                }
+                /* du_{k+1} = -L^-T (Y dxi + y) */
+                const double *L = W->L + (nd + 1) * nu * nu, *Y = W->Y + (nd + 1) * nu * nx;
+                const double *y = W->y + (nd + 1) * nu;
+                double *du = dwn + nx;
+                for (int a = 0; a < nu; a++) {
+                    double s = y[a];
+                    for (int b = 0; b < nx; b++) s += Y[a * nx + b] * dwn[b];
+                    du[a] = -s;
+                }
+                bwd(L, nu, du);
+                /* dpi_k = P_{k+1} dxi_{k+1} + p_{k+1} */
+                const double *Pn = W->P + (nd + 1) * nx * nx, *pn = W->p + (nd + 1) * nx;
+                double *dp = W->dpi + st * nx;
+                for (int a = 0; a < nx; a++) {
+                    double s = pn[a];
+                    for (int b = 0; b < nx; b++) s += Pn[a * nx + b] * dwn[b];
+                    dp[a] = s;
+                }
+            }
             for (int i = 0; i < nc; i++) {
                 long r = nd * nc + i;
-                if (!W->hasl[r] && !W->hasu[r]) continue;
+                if (!W->act[r]) continue;
                 const double *cval = W->cval + r * nw;
                 const unsigned char *cx = W->cidx + r * nw;
                 int nz = W->cnz[r];
                 double cv = 0.0;
                 for (int q = 0; q < nz; q++) cv += cval[q] * dwk[cx[q]];
-                if (W->hasl[r]) {
-                    dtl[r] = cv + W->rpl[r];
-                    dll[r] = -(rcl[r] + ll[r] * dtl[r]) / tl[r];
-                }
-                if (W->hasu[r]) {
-                    dtu[r] = -cv + W->rpu[r];
-                    dlu[r] = -(rcu[r] + lu[r] * dtu[r]) / tu[r];
-                }
+                double a = W->ml[r] * (cv + W->rpl[r]);
+                double b = W->mh[r] * (W->rpu[r] - cv);
+                double la = -(rcl[r] + ll[r] * a) * W->itl[r];
+                double lb = -(rcu[r] + lu[r] * b) * W->itu[r];
+                dtl[r] = a;
+                dtu[r] = b;
+                dll[r] = la;
+                dlu[r] = lb;
+                if (a < 0.0) alpha = MINF(alpha, -tl[r] / a);
+                if (b < 0.0) alpha = MINF(alpha, -tu[r] / b);
+                if (la < 0.0) alpha = MINF(alpha, -ll[r] / la);
+                if (lb < 0.0) alpha = MINF(alpha, -lu[r] / lb);
             }
         }
-}
-
-KERNEL double max_step(long n, const unsigned char *mask, const double *v, const double *dv)
-{
-    double a = 1.0;
-    for (long r = 0; r < n; r++) {
-        if (!mask[r]) continue;
-        if (dv[r] < 0.0) {
-            double s = -v[r] / dv[r];
-            if (s < a) a = s;
-        }
     }
-    return a;
+    return alpha;
 }
 
 /*
@@ -582,10 +596,17 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
     Work W;
     work_map(&d, work, &W);
     int nn = d.nn, nw = d.nw;
-    long nrow = (long)M * nn * nc;
+    long nrow = (long)M * nn * nc, nwt = (long)M * nn * nw, npi = (long)M * N * nx;
+    long m = 0; /* number of finite row sides */
     for (long r = 0; r < nrow; r++) {
-        W.hasl[r] = isfinite(lo[r]) ? 1 : 0;
-        W.hasu[r] = isfinite(hi[r]) ? 1 : 0;
+        int fl = isfinite(lo[r]) ? 1 : 0, fh = isfinite(hi[r]) ? 1 : 0;
+        W.ml[r] = fl;
+        W.mh[r] = fh;
+        W.lof[r] = fl ? lo[r] : 0.0;
+        W.hif[r] = fh ? hi[r] : 0.0;
+        W.act[r] = (unsigned char)(fl | fh);
+        W.rpl[r] = W.rpu[r] = W.itl[r] = W.itu[r] = 0.0;
+        m += fl + fh;
         int nz = 0;
         for (int b = 0; b < nw; b++) {
             double v = C[r * nw + b];
@@ -597,32 +618,37 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
         }
         W.cnz[r] = (unsigned char)nz;
     }
-    /* start: xi_0 = x0, one root input, slacks pushed inside, multipliers 1 */
+    for (long st = 0; st < (long)M * N; st++) {
+        int nb = 0;
+        for (int a = 0; a < nu; a++) {
+            int nonzero = 0;
+            for (int i = 0; i < nx; i++) nonzero |= B[(st * nx + i) * nu + a] != 0.0;
+            if (nonzero) W.bidx[st * nu + nb++] = (unsigned char)a;
+        }
+        W.bnz[st] = (unsigned char)nb;
+    }
+    /* start: xi_0 = x0, one root input, every slack at least t_min, multipliers mu0 / slack */
     for (int j = 0; j < M; j++) {
         double *w0 = w + IDX_NODE(&d, j, 0) * nw;
         memcpy(w0, x0, sizeof(double) * nx);
         if (j > 0) memcpy(w0 + nx, w + nx, sizeof(double) * nu);
     }
-    memset(pi, 0, sizeof(double) * (size_t)M * N * nx);
-    for (int j = 0; j < M; j++)
-        for (int k = 0; k < nn; k++) {
-            long nd = IDX_NODE(&d, j, k);
-            const double *Ck = C + nd * nc * nw, *wk = w + nd * nw;
-            for (int i = 0; i < nc; i++) {
-                long r = nd * nc + i;
-                double v = 0.0;
-                for (int b = 0; b < nw; b++) v += Ck[(long)i * nw + b] * wk[b];
-                tl[r] = tu[r] = ll[r] = lu[r] = 0.0;
-                if (W.hasl[r]) { tl[r] = fmax(v - lo[r], S.t_min); ll[r] = S.mu0 / tl[r]; }
-                if (W.hasu[r]) { tu[r] = fmax(hi[r] - v, S.t_min); lu[r] = S.mu0 / tu[r]; }
-            }
-        }
+    memset(pi, 0, sizeof(double) * (size_t)npi);
+    for (long r = 0; r < nrow; r++) {
+        const double *cr = C + r * nw, *wk = w + (r / nc) * nw;
+        double v = 0.0;
+        for (int b = 0; b < nw; b++) v += cr[b] * wk[b];
+        tl[r] = tu[r] = ll[r] = lu[r] = 0.0;
+        if (W.ml[r] > 0) { tl[r] = MAXF(v - lo[r], S.t_min); ll[r] = S.mu0 / tl[r]; }
+        if (W.mh[r] > 0) { tu[r] = MAXF(hi[r] - v, S.t_min); lu[r] = S.mu0 / tu[r]; }
+    }
+    for (long r = 0; r < 8 * nrow; r++) W.dtl[r] = 0.0; /* all eight direction arrays */
     double res_p = 0, res_d = 0, mu = 0;
     double best = INFINITY, best_info[3] = {0, 0, 0};
-    long nwt = (long)M * nn * nw, npi = (long)M * N * nx;
     int it, status = TREEQP_MAX_ITER;
     for (it = 0; it <= S.max_iter; it++) {
-        mu = residuals(&d, &D, &W, w, pi, tl, tu, ll, lu, &res_p, &res_d);
+        double comp = residuals(&d, &D, &W, w, pi, tl, tu, ll, lu, &res_p, &res_d);
+        mu = m > 0 ? comp / (double)m : 0.0;
         if (!(isfinite(mu) && isfinite(res_p) && isfinite(res_d))) {
             status = TREEQP_NUMERICS;
             break;
@@ -633,7 +659,7 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
         }
         /* Keep the best iterate within acc times the tolerances, the answer if round-off stalls
          * the last digits (barrier weights near 1e20 at the end make the Newton steps inexact). */
-        double merit = fmax(res_p / S.tol_p, fmax(res_d / S.tol_d, mu / S.tol_mu));
+        double merit = MAXF(res_p / S.tol_p, MAXF(res_d / S.tol_d, mu / S.tol_mu));
         if (merit <= S.acc && merit < best) {
             best = merit;
             best_info[0] = res_p; best_info[1] = res_d; best_info[2] = mu;
@@ -643,14 +669,12 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
             memcpy(W.bl, ll, sizeof(double) * nrow); memcpy(W.bl + nrow, lu, sizeof(double) * nrow);
         }
         if (it == S.max_iter) break;
-        /* A pivot lost to round-off (barrier weights spanning 1e20 near the end): retry with
-         * more regularization; the step is then inexact but the residuals stay exact. */
+        /* A pivot lost to round-off: retry with more regularization (the step is then inexact,
+         * the residuals stay exact). */
         double reg = S.reg;
-        while (factor(&d, &D, &W, tl, tu, ll, lu, reg)) {
-            reg *= 100.0;
-            if (reg > 1e-2) break;
-        }
-        if (reg > 1e-2) {
+        int failed;
+        while ((failed = factor(&d, &D, &W, tl, tu, ll, lu, reg)) && reg < 1e-2) reg *= 100.0;
+        if (failed) {
             status = TREEQP_NUMERICS;
             break;
         }
@@ -659,42 +683,30 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
             W.rcl[r] = tl[r] * ll[r];
             W.rcu[r] = tu[r] * lu[r];
         }
-        solve_dir(&d, &D, &W, tl, tu, ll, lu, W.rcl, W.rcu, W.dtl_a, W.dtu_a, W.dll_a, W.dlu_a);
-        double a_aff = max_step(nrow, W.hasl, tl, W.dtl_a);
-        a_aff = fmin(a_aff, max_step(nrow, W.hasu, tu, W.dtu_a));
-        a_aff = fmin(a_aff, max_step(nrow, W.hasl, ll, W.dll_a));
-        a_aff = fmin(a_aff, max_step(nrow, W.hasu, lu, W.dlu_a));
-        double comp = 0.0;
-        long m = 0;
-        for (long r = 0; r < nrow; r++) {
-            if (W.hasl[r]) { comp += (tl[r] + a_aff * W.dtl_a[r]) * (ll[r] + a_aff * W.dll_a[r]); m++; }
-            if (W.hasu[r]) { comp += (tu[r] + a_aff * W.dtu_a[r]) * (lu[r] + a_aff * W.dlu_a[r]); m++; }
-        }
-        double mu_aff = m > 0 ? comp / (double)m : 0.0;
-        double sig = mu > 0 ? mu_aff / mu : 0.0;
-        sig = sig * sig * sig;
-        if (sig > 1.0) sig = 1.0;
+        double a_aff = solve_dir(&d, &D, &W, tl, tu, ll, lu, W.rcl, W.rcu, W.dtl_a, W.dtu_a, W.dll_a, W.dlu_a);
+        double comp_aff = 0.0;
+        for (long r = 0; r < nrow; r++)
+            comp_aff += (tl[r] + a_aff * W.dtl_a[r]) * (ll[r] + a_aff * W.dll_a[r])
+                        + (tu[r] + a_aff * W.dtu_a[r]) * (lu[r] + a_aff * W.dlu_a[r]);
+        double sig = comp > 0 ? comp_aff / comp : 0.0;
+        sig = MINF(1.0, sig * sig * sig);
         /* corrector (same factorization) */
         for (long r = 0; r < nrow; r++) {
             W.rcl[r] = tl[r] * ll[r] + W.dtl_a[r] * W.dll_a[r] - sig * mu;
             W.rcu[r] = tu[r] * lu[r] + W.dtu_a[r] * W.dlu_a[r] - sig * mu;
         }
-        solve_dir(&d, &D, &W, tl, tu, ll, lu, W.rcl, W.rcu, W.dtl, W.dtu, W.dll, W.dlu);
-        double a = max_step(nrow, W.hasl, tl, W.dtl);
-        a = fmin(a, max_step(nrow, W.hasu, tu, W.dtu));
-        a = fmin(a, max_step(nrow, W.hasl, ll, W.dll));
-        a = fmin(a, max_step(nrow, W.hasu, lu, W.dlu));
+        double a = solve_dir(&d, &D, &W, tl, tu, ll, lu, W.rcl, W.rcu, W.dtl, W.dtu, W.dll, W.dlu);
         /* fraction to the boundary: from tau_min far from the solution towards tau_max, never 1
          * (a full step to the boundary leaves slacks or multipliers at zero) */
-        double tau = 1.0 - mu;
-        if (tau < S.tau_min) tau = S.tau_min;
-        if (tau > S.tau_max) tau = S.tau_max;
-        a = fmin(1.0, tau * a);
+        double tau = MINF(S.tau_max, MAXF(S.tau_min, 1.0 - mu));
+        a = MINF(1.0, tau * a);
         for (long q = 0; q < nwt; q++) w[q] += a * W.dw[q];
         for (long q = 0; q < npi; q++) pi[q] += a * W.dpi[q];
         for (long r = 0; r < nrow; r++) {
-            if (W.hasl[r]) { tl[r] += a * W.dtl[r]; ll[r] += a * W.dll[r]; }
-            if (W.hasu[r]) { tu[r] += a * W.dtu[r]; lu[r] += a * W.dlu[r]; }
+            tl[r] += a * W.dtl[r];
+            ll[r] += a * W.dll[r];
+            tu[r] += a * W.dtu[r];
+            lu[r] += a * W.dlu[r];
         }
     }
     if (status != TREEQP_SOLVED && best < INFINITY) {
@@ -742,6 +754,6 @@ int treeqp_solve(int M, int N, int nx, int nu, int nc, const double *A, const do
 
 /* An importable module so that the build places and names the shared library like any
  * extension; the functions above are reached through ctypes. */
-static struct PyModuleDef treeqp_module = {PyModuleDef_HEAD_INIT, "_treeqp", NULL, -1, NULL};
+static struct PyModuleDef treeqp_module = {PyModuleDef_HEAD_INIT, "_treeqp", NULL, -1, NULL, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__treeqp(void) { return PyModule_Create(&treeqp_module); }
