@@ -93,9 +93,9 @@ def tolerance_for(name: str) -> BackendTolerance:
 
 
 def _flat_backends() -> list[str]:
-    """Installed backends that solve any flat QPData (a tree backend solves ContingencyQP.tree only;
+    """Installed backends that solve any QPData (the tree backend solves ContingencyQP's QPs only;
     tests/test_treeqp.py covers it)."""
-    return [n for n in available_backends() if not getattr(make_backend(n), "accepts_tree", False)]
+    return [n for n in available_backends() if not getattr(make_backend(n), "structured", False)]
 
 
 def _backend_params():

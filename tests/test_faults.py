@@ -344,7 +344,7 @@ def test_faulty_backend_without_simulate():
     faults = FaultConfig(solver_fail_steps=(1,), iteration_cap=1, iteration_cap_steps=(2,))
     inj = SolverFaultInjector(faults, sc.controller.backend, sc.controller.backend_settings)
     ctrl = _controller(sc, backend_wrapper=inj.wrap)
-    assert isinstance(ctrl._backend, FaultyBackend) and ctrl._backend.name == "faulty:piqp"
+    assert isinstance(ctrl._backend, FaultyBackend) and ctrl._backend.name == f"faulty:{sc.controller.backend}"
     state = _cornering_state()
     statuses = []
     for k in range(4):

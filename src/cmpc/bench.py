@@ -13,6 +13,8 @@ What it measures:
   time of that step plus the parameter update and the CVXPY solve.
 * Scaling of the CMPC step with the number of horizon stages (same 12.2 s look-ahead, finer
   long stages) and with the number of contingencies.
+* The same closed-loop runs with the alternative backends (PIQP's sparse solver by default), so
+  the report compares the default solver with them in one process.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from cmpc.controller import CMPCController, Contingency
 from cmpc.model import Horizon
 from cmpc.scenario import Scenario, reference_turn
 from cmpc.closedloop import simulate, stats
+from cmpc.solvers import DEFAULT_BACKEND, available_backends
 
 __all__ = ["BenchConfig", "run_bench", "cpu_name", "format_table"]
 
@@ -42,7 +45,8 @@ class BenchConfig:
     scaling_t_max: float = 6.0  # closed-loop seconds per scaling point
     horizons: tuple[int, ...] = (25, 50, 100, 200)
     contingencies: tuple[int, ...] = (1, 2, 3)
-    backend: str = "piqp"
+    backend: str = DEFAULT_BACKEND
+    alternatives: tuple[str, ...] = ("piqp",)  # also measured in closed loop (skipped if absent)
 
     @classmethod
     def quick(cls) -> "BenchConfig":
@@ -62,6 +66,10 @@ def cpu_name() -> str:
 
 
 def _solver_version(name: str) -> str:
+    if name == "riccati":
+        import importlib.metadata as md
+
+        return f"riccati (cmpc {md.version('cmpc')}: tree-structured Riccati interior point, C)"
     try:
         import importlib.metadata as md
 
@@ -71,21 +79,24 @@ def _solver_version(name: str) -> str:
 
 
 class _Recorder:
-    """Wraps ContingencyQP.update to keep the numbers of each step (for the CVXPY replay)."""
+    """Wraps ContingencyQP.update and .tree (whichever the backend takes) to keep the numbers of
+    each step (for the CVXPY replay)."""
 
     def __init__(self, ctrl: CMPCController, keep_every: int):
         self.records = []
-        self.model_ms = []
-        self._orig = ctrl.qp.update
         self._every = max(1, keep_every)
         self._i = 0
-        ctrl.qp.update = self  # type: ignore[method-assign]
+        for name in ("update", "tree"):
+            setattr(ctrl.qp, name, self._wrap(getattr(ctrl.qp, name)))
 
-    def __call__(self, x0, delta_prev, stages):
-        if self._i % self._every == 0:
-            self.records.append((np.array(x0), float(delta_prev), stages))
-        self._i += 1
-        return self._orig(x0, delta_prev, stages)
+    def _wrap(self, orig):
+        def call(x0, delta_prev, stages):
+            if self._i % self._every == 0:
+                self.records.append((np.array(x0), float(delta_prev), stages))
+            self._i += 1
+            return orig(x0, delta_prev, stages)
+
+        return call
 
 
 def _closed_loop(scenario: Scenario, kind: str, backend: str, t_max: float | None, keep_every: int):
@@ -177,6 +188,22 @@ def _run_bench(config: BenchConfig, say) -> dict:
             report["baselines"]["cvxpy_clarabel"][kind] = _cvxpy_baseline(ctrl, result, rec, config.baseline_steps)
         base = report["baselines"]["cvxpy_clarabel"]["cmpc"]["step_ms"]["p50"]
         report["speedup_vs_cvxpy_cmpc_p50"] = base / c["step_ms"]["p50"]
+    report["alternatives"] = {}
+    for name in config.alternatives:
+        if name == config.backend:
+            continue
+        if name not in available_backends():
+            report["alternatives"][name] = {"skipped": f"backend {name!r} is not installed"}
+            continue
+        alt = {}
+        for kind in ("dmpc", "cmpc"):
+            say(f"closed loop {kind} with {name}")
+            result, _, _ = _closed_loop(scenario, kind, name, config.t_max, 10**9)
+            alt[kind] = _run_stats(result)
+        alt["solver"] = _solver_version(name)
+        alt["speedup_cmpc_step_p50"] = alt["cmpc"]["step_ms"]["p50"] / c["step_ms"]["p50"]
+        alt["speedup_cmpc_solve_p50"] = alt["cmpc"]["solve_ms"]["p50"] / c["solve_ms"]["p50"]
+        report["alternatives"][name] = alt
     scaling: dict = {"horizon": {}, "contingencies": {}}
     for n in config.horizons:
         say(f"scaling: {n} stages")
@@ -217,7 +244,21 @@ def format_table(report: dict) -> str:
         if kind in base:
             s = base[kind]["step_ms"]
             lines.append(f"{'CVXPY ' + kind.upper() + ' step':<22} {s['mean']:8.2f} {s['p50']:8.2f} {s['p95']:8.2f} {s['max']:8.2f}")
+    for name, alt in report.get("alternatives", {}).items():
+        if "cmpc" not in alt:
+            continue
+        for kind in ("dmpc", "cmpc"):
+            for what in ("solve_ms", "step_ms"):
+                s = alt[kind][what]
+                label = f"{name} {kind.upper()} {what[:-3]}"
+                lines.append(f"{label:<22} {s['mean']:8.2f} {s['p50']:8.2f} {s['p95']:8.2f} {s['max']:8.2f}")
     lines.append("")
+    for name, alt in report.get("alternatives", {}).items():
+        if "cmpc" in alt:
+            lines.append(
+                f"speed-up vs {name} (CMPC p50): step {alt['speedup_cmpc_step_p50']:.2f}x, "
+                f"solve {alt['speedup_cmpc_solve_p50']:.2f}x"
+            )
     lines.append(f"CMPC/DMPC step p50: {report['ratio_cmpc_dmpc_step_p50']:.2f}    CMPC step p95/p50: {report['cmpc_step_p95_over_p50']:.2f}")
     if "speedup_vs_cvxpy_cmpc_p50" in report:
         lines.append(f"speed-up vs CVXPY+Clarabel (CMPC step p50): {report['speedup_vs_cvxpy_cmpc_p50']:.1f}x")

@@ -196,17 +196,18 @@ def cmd_reproduce(args) -> int:
 def cmd_bench(args) -> int:
     from cmpc.bench import BenchConfig, format_table, run_bench
     from cmpc.output import write_json
-    from cmpc.solvers import available_backends
+    from cmpc.solvers import DEFAULT_BACKEND, available_backends
 
-    if args.backend not in available_backends():
-        raise UsageError(f"unknown or unavailable backend {args.backend!r}; available: {available_backends()}")
+    backend = DEFAULT_BACKEND if args.backend is None else args.backend
+    if backend not in available_backends():
+        raise UsageError(f"unknown or unavailable backend {backend!r}; available: {available_backends()}")
     out = Path(args.out)
     if out.exists() and not args.force:
         raise UsageError(f"{out} already exists; pass --force to replace it")
     if not out.parent.exists():
         raise UsageError(f"folder {out.parent} does not exist")
     cfg = BenchConfig.quick() if args.quick else BenchConfig()
-    cfg = replace(cfg, backend=args.backend)
+    cfg = replace(cfg, backend=backend)
     report = run_bench(cfg, progress=lambda msg: print(f"bench: {msg}", file=sys.stderr))
     write_json(out, report)
     print(format_table(report))
@@ -312,7 +313,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="JSON file to write")
     r.add_argument("--force", action="store_true", help="replace the file if it exists")
     r.add_argument("--quick", action="store_true", help="a tiny configuration (seconds; for checking the tool)")
-    r.add_argument("--backend", default="piqp", help="QP backend to measure (default: piqp)")
+    r.add_argument("--backend", default=None,
+                   help="QP backend to measure (default: riccati, or piqp where its C extension is not built)")
     r.set_defaults(func=cmd_bench)
 
     r = sub.add_parser("sweep", help="run a sweep file's many variations of a scenario in parallel (Parquet table, summary)")

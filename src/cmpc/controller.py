@@ -388,10 +388,7 @@ class CMPCController:
         t0 = time.perf_counter()
         stages = self._stage_data(plans)
         t1 = time.perf_counter()
-        if getattr(self._backend, "accepts_tree", False):  # a structure-exploiting solver
-            qp = self.qp.tree(_mpc_state(state), delta_prev, stages)
-        else:
-            qp = self.qp.update(_mpc_state(state), delta_prev, stages)
+        qp = self.qp.update(_mpc_state(state), delta_prev, stages)
         try:
             if self._backend_ready:
                 self._backend.update(qp)

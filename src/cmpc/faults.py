@@ -280,7 +280,6 @@ class FaultyBackend:
         self.injector = injector
         self.name = f"faulty:{inner.name}"
         self.supports_warm_start = getattr(inner, "supports_warm_start", False)
-        self.accepts_tree = getattr(inner, "accepts_tree", False)
         self._qp: QPData | None = None
         self._capped: QPBackend | None = None
         self._capped_ready = False

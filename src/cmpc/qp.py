@@ -21,6 +21,7 @@ computes numbers.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -105,7 +106,11 @@ class StageData:
 
 @dataclass
 class QPData:
-    """A QP ``min 1/2 z'Pz + q'z, A z = b, h_l <= G z <= h_u, x_l <= z <= x_u`` (P upper)."""
+    """A QP ``min 1/2 z'Pz + q'z, A z = b, h_l <= G z <= h_u, x_l <= z <= x_u`` (P upper).
+
+    A QP assembled by :meth:`ContingencyQP.update` also knows its stage-wise tree form
+    (:attr:`tree`, built on first use), which structure-exploiting backends solve instead.
+    """
 
     P: sp.csc_matrix
     q: np.ndarray
@@ -116,10 +121,21 @@ class QPData:
     h_u: np.ndarray
     x_l: np.ndarray
     x_u: np.ndarray
+    tree_source: Callable[[], TreeQP] | None = field(default=None, repr=False, compare=False)
 
     @property
     def n(self) -> int:
         return int(self.q.size)
+
+    @property
+    def tree(self) -> TreeQP | None:
+        """The same QP in tree form (:mod:`cmpc.treeqp`), or None for a QP of unknown structure."""
+        if self.tree_source is None:
+            return None
+        cached = self.__dict__.get("_tree")
+        if cached is None:
+            cached = self.__dict__["_tree"] = self.tree_source()
+        return cached
 
     def objective(self, z: np.ndarray) -> float:
         """``1/2 z'Pz + q'z`` with the upper-triangular P."""
@@ -435,8 +451,10 @@ class ContingencyQP:
         q = self.linear_cost(delta_prev)
         x_l, x_u = self._x_l.copy(), self._x_u.copy()
         x_l[0], x_u[0] = self.root_bounds(delta_prev)
+        x0_kept, stages_kept = x0.copy(), list(stages)
         return QPData(
-            P=self.P, q=q, A=A, b=np.concatenate(b_parts), G=G, h_l=self._h_l, h_u=h_u, x_l=x_l, x_u=x_u
+            P=self.P, q=q, A=A, b=np.concatenate(b_parts), G=G, h_l=self._h_l, h_u=h_u, x_l=x_l, x_u=x_u,
+            tree_source=lambda: build_tree(self, x0_kept, delta_prev, stages_kept),
         )
 
     def tree(self, x0: np.ndarray, delta_prev: float, stages: list[StageData]) -> TreeQP:

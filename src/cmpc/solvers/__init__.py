@@ -7,6 +7,7 @@ solver package imports on this machine. The default is chosen by measurement (SP
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -24,7 +25,10 @@ __all__ = [
     "register_backend",
 ]
 
-DEFAULT_BACKEND = "piqp"
+# cmpc's tree-structured solver when its C extension is built (the package install builds it):
+# on the reference scenario it solved the CMPC QP about 1.5-2x faster than PIQP's sparse solver,
+# measured side by side by ``cmpc bench``. PIQP otherwise.
+DEFAULT_BACKEND = "riccati" if importlib.util.find_spec("cmpc.solvers._treeqp") is not None else "piqp"
 REFERENCE_BACKEND = "clarabel"
 
 

@@ -68,6 +68,7 @@ typedef struct {
     double *tmp;   /* scratch: nx*nx + nx*nu + nx + nu */
     double *cval;  /* (M, nn, nc, nw) nonzeros of each row of C, packed at the row's start */
     double *bw, *bpi, *bt, *bl; /* best acceptable iterate: w, pi, (tl, tu), (ll, lu) */
+    double *wt, *pit, *tt, *lt, *sdw, *sdpi; /* refinement: trial point, saved direction */
     unsigned char *act;  /* (M, nn, nc) row has at least one finite side */
     unsigned char *cnz;  /* (M, nn, nc) nonzeros of the row */
     unsigned char *cidx; /* (M, nn, nc, nw) their columns */
@@ -92,6 +93,7 @@ KERNEL long work_doubles(const Dims *d)
     n += nx * nx + nx * nu + nx + nu;       /* tmp */
     n += rows * nw;                         /* cval */
     n += M * nn * nw + M * N * nx + 4 * rows; /* best iterate */
+    n += 2 * (M * nn * nw + M * N * nx) + 4 * rows; /* refinement */
     n += (2 * rows + rows * nw + M * N + M * N * nu + 7) / 8 + 1; /* bytes, in doubles */
     return n;
 }
@@ -146,6 +148,12 @@ KERNEL void work_map(const Dims *d, double *buf, Work *w)
     TAKE(w->bpi, M * N * nx);
     TAKE(w->bt, 2 * rows);
     TAKE(w->bl, 2 * rows);
+    TAKE(w->wt, M * nn * nw);
+    TAKE(w->pit, M * N * nx);
+    TAKE(w->tt, 2 * rows);
+    TAKE(w->lt, 2 * rows);
+    TAKE(w->sdw, M * nn * nw);
+    TAKE(w->sdpi, M * N * nx);
 #undef TAKE
     unsigned char *b = (unsigned char *)q;
     w->act = b;
@@ -224,6 +232,7 @@ typedef struct {
     int max_iter;
     double t_min, mu0; /* start: slacks at least t_min, multipliers mu0 / slack */
     double tau_max, acc;
+    double refine_mu; /* refine the direction once mu is below this */
 } Settings;
 
 #define IDX_NODE(d, j, k) ((long)(j) * (d)->nn + (k))
@@ -582,7 +591,7 @@ KERNEL double solve_dir(const Dims *d, const Data *D, Work *W, const double *tl,
  * Solve. w (M, nn, nw) is the start on entry (xi_0 and the root input are made consistent)
  * and the primal solution on exit; pi (M, N, nx); tl, tu, ll, lu (M, nn, nc) the slacks and
  * multipliers of the lower and upper sides. settings: tol_p, tol_d, tol_mu, reg, tau_min,
- * max_iter, t_min, mu0, tau_max, acc. info (out): iterations, res_p, res_d, mu.
+ * max_iter, t_min, mu0, tau_max, acc, refine_mu. info (out): iterations, res_p, res_d, mu.
  */
 KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, const double *B, const double *c,
                       const double *H, const double *h, const double *C, const double *lo, const double *hi,
@@ -592,7 +601,7 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
     Dims d = {M, N, nx, nu, nc, nx + nu, N + 1};
     Data D = {A, B, c, H, h, C, lo, hi, x0};
     Settings S = {settings[0], settings[1], settings[2], settings[3], settings[4], (int)settings[5],
-                  settings[6], settings[7], settings[8], settings[9]};
+                  settings[6], settings[7], settings[8], settings[9], settings[10]};
     Work W;
     work_map(&d, work, &W);
     int nn = d.nn, nw = d.nw;
@@ -696,6 +705,39 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
             W.rcu[r] = tu[r] * lu[r] + W.dtu_a[r] * W.dlu_a[r] - sig * mu;
         }
         double a = solve_dir(&d, &D, &W, tl, tu, ll, lu, W.rcl, W.rcu, W.dtl, W.dtu, W.dll, W.dlu);
+        if (mu < S.refine_mu) {
+            /* One step of iterative refinement. Near the end the barrier weights span ~1e20 and
+             * the direction loses digits; the residuals are linear, so their value at the full
+             * step (w + dw, ...) is the direction's own error, and the same factorization
+             * solves for its correction. */
+            for (long q = 0; q < nwt; q++) { W.wt[q] = w[q] + W.dw[q]; W.sdw[q] = W.dw[q]; }
+            for (long q = 0; q < npi; q++) { W.pit[q] = pi[q] + W.dpi[q]; W.sdpi[q] = W.dpi[q]; }
+            double *tt = W.tt, *lt = W.lt; /* trial slacks and multipliers: (lower, upper) */
+            for (long r = 0; r < nrow; r++) {
+                tt[r] = tl[r] + W.dtl[r]; tt[nrow + r] = tu[r] + W.dtu[r];
+                lt[r] = ll[r] + W.dll[r]; lt[nrow + r] = lu[r] + W.dlu[r];
+                W.rcl[r] = W.rcu[r] = 0.0;
+            }
+            double e_p, e_d;
+            residuals(&d, &D, &W, W.wt, W.pit, tt, tt + nrow, lt, lt + nrow, &e_p, &e_d);
+            if (isfinite(e_p) && isfinite(e_d)) {
+                solve_dir(&d, &D, &W, tl, tu, ll, lu, W.rcl, W.rcu, W.dtl_a, W.dtu_a, W.dll_a, W.dlu_a);
+                for (long q = 0; q < nwt; q++) W.dw[q] += W.sdw[q];
+                for (long q = 0; q < npi; q++) W.dpi[q] += W.sdpi[q];
+                a = 1.0;
+                for (long r = 0; r < nrow; r++) {
+                    W.dtl[r] += W.dtl_a[r]; W.dtu[r] += W.dtu_a[r];
+                    W.dll[r] += W.dll_a[r]; W.dlu[r] += W.dlu_a[r];
+                    if (W.dtl[r] < 0.0) a = MINF(a, -tl[r] / W.dtl[r]);
+                    if (W.dtu[r] < 0.0) a = MINF(a, -tu[r] / W.dtu[r]);
+                    if (W.dll[r] < 0.0) a = MINF(a, -ll[r] / W.dll[r]);
+                    if (W.dlu[r] < 0.0) a = MINF(a, -lu[r] / W.dlu[r]);
+                }
+            } else {
+                for (long q = 0; q < nwt; q++) W.dw[q] = W.sdw[q];
+                for (long q = 0; q < npi; q++) W.dpi[q] = W.sdpi[q];
+            }
+        }
         /* fraction to the boundary: from tau_min far from the solution towards tau_max, never 1
          * (a full step to the boundary leaves slacks or multipliers at zero) */
         double tau = MINF(S.tau_max, MAXF(S.tau_min, 1.0 - mu));

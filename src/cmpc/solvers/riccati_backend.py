@@ -5,9 +5,10 @@ branch of N stages per trajectory (:mod:`cmpc.treeqp`). A primal-dual interior-p
 whose Newton steps are solved by a Riccati recursion along each branch, joined at the root,
 costs O(N) per branch: a contingency adds one branch, not a bigger sparse factorization.
 
-This backend takes :class:`cmpc.treeqp.TreeQP` problems (``accepts_tree = True``; the
-controller then builds ``ContingencyQP.tree`` instead of the flat QP). Given a flat
-:class:`cmpc.qp.QPData` it reports ``INVALID_DATA``: a general sparse QP has no stage structure.
+It solves the tree form that a :class:`cmpc.qp.QPData` assembled by ``ContingencyQP.update``
+carries (``qp.tree``), or a :class:`cmpc.treeqp.TreeQP` given directly. A QPData of unknown
+structure (``qp.tree is None``) is reported as ``INVALID_DATA``: a general sparse QP has no
+stages to recurse over.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ import time
 import numpy as np
 
 from cmpc.solvers.base import BackendSettings, SolveResult, SolveStatus
-from cmpc.treeqp import NC, NU, NX, TreeQP
+from cmpc.qp import QPData  # noqa: F401  (annotations)
+from cmpc.treeqp import TreeQP
 
 __all__ = ["RiccatiBackend", "solve_tree_arrays", "TreeSolution"]
 
@@ -39,6 +41,9 @@ _TAU_MAX = 0.9999
 # is reached, the best iterate within this factor of every tolerance is returned as SOLVED,
 # with a note in the message.
 _ACCEPTABLE = 100.0
+# Iterative refinement of the Newton direction once mu < _REFINE x its tolerance (one more
+# solve with the same factorization, in the last few iterations).
+_REFINE = 1e4
 # Regularization added to the input block of every stage Hessian (keeps the Riccati pivots
 # positive where an input is free and uncosted, e.g. a contingency steer far from any bound).
 _REG = 1e-10
@@ -47,10 +52,11 @@ _REG = 1e-10
 # central path: on 103 closed-loop QPs (t_min, mu0) = (1, 1) took 56 iterations at the median
 # and failed 18 times; (0.1, 100) 11 (p95 19), no failure.
 _T_MIN = 0.1
-# Mean complementarity tolerance as a fraction of eps_abs. On the same QPs, at eps_abs 1e-8:
-# 1e-9 left objectives up to 2.4e-5 (relative) above Clarabel's at 1e-10; 1e-10 up to 1.8e-6,
-# for one more iteration at the median.
-_MU_FRACTION = 0.01
+# Mean complementarity tolerance as a fraction of eps_abs. Measured at eps_abs 1e-8 on the QPs
+# of the first 12 s of ice_turn/cmpc (every 10th) against Clarabel at 1e-10: 0.01 left u0 off by
+# up to 3.1e-5 rad (PIQP at the same settings: 5.2e-6); 0.001 by 2.5e-9 (PIQP 7.1e-9), both
+# objectives within 1.2e-6 (relative), 15.5 iterations on average.
+_MU_FRACTION = 0.001
 _MU0 = 100.0
 
 _lib = None
@@ -89,7 +95,7 @@ class TreeSolution:
 
 def solve_tree_arrays(
     A, B, c, H, h, C, lo, hi, x0, *, w0=None, tol=(1e-9, 1e-9, 1e-10), max_iter=200,
-    reg=_REG, tau_min=_TAU_MIN, tau_max=_TAU_MAX, t_min=_T_MIN, mu0=_MU0, acceptable=_ACCEPTABLE,
+    reg=_REG, tau_min=_TAU_MIN, tau_max=_TAU_MAX, t_min=_T_MIN, mu0=_MU0, acceptable=_ACCEPTABLE, refine_mu=None,
 ) -> TreeSolution:
     """Solve a tree QP given as arrays (shapes as in :class:`cmpc.treeqp.TreeQP`, any sizes).
 
@@ -109,7 +115,8 @@ def solve_tree_arrays(
     w = np.zeros((M, N + 1, nx + nu)) if w0 is None else np.array(w0, dtype=float, order="C")
     pi = np.zeros((M, N, nx))
     tl, tu, ll, lu = (np.zeros((M, N + 1, nc)) for _ in range(4))
-    settings = np.array([tol[0], tol[1], tol[2], reg, tau_min, float(max_iter), t_min, mu0, tau_max, acceptable])
+    settings = np.array([tol[0], tol[1], tol[2], reg, tau_min, float(max_iter), t_min, mu0, tau_max, acceptable,
+                         _REFINE * tol[2] if refine_mu is None else refine_mu])
     info = np.zeros(4)
     nwork = lib.treeqp_work_size(M, N, nx, nu, nc)
     work = np.empty(nwork)
@@ -125,11 +132,11 @@ class RiccatiBackend:
 
     Tolerances (infinity norms): primal residual (dynamics and rows) ``<= eps_abs``;
     stationarity ``<= eps_abs + eps_rel * max|h|`` (the linear cost: slack prices up to
-    thousands); mean complementarity ``<= eps_abs / 100``.
+    thousands); mean complementarity ``<= eps_abs / 1000``.
     """
 
     name = "riccati"
-    accepts_tree = True
+    structured = True  # solves ContingencyQP's QPs only (see the module docstring)
 
     def __init__(self, settings: BackendSettings = BackendSettings()):
         self.settings = settings
@@ -137,15 +144,17 @@ class RiccatiBackend:
         self._bad = ""
         _library()  # fail at construction, not at the first solve, if the extension is missing
 
-    def setup(self, qp: TreeQP) -> None:
+    def setup(self, qp: "QPData | TreeQP") -> None:
         self.update(qp)
 
-    def update(self, qp: TreeQP) -> None:
-        if not isinstance(qp, TreeQP):
-            self._qp, self._bad = None, f"the riccati backend needs a TreeQP (ContingencyQP.tree), got {type(qp).__name__}"
+    def update(self, qp: "QPData | TreeQP") -> None:
+        tree = qp if isinstance(qp, TreeQP) else getattr(qp, "tree", None)
+        if tree is None:
+            self._qp = None
+            self._bad = "the riccati backend needs a QP assembled by ContingencyQP (its tree form), got one without"
             return
-        self._qp = qp
-        self._bad = "" if qp.finite() else "non-finite QP data"
+        self._qp = tree
+        self._bad = "" if tree.finite() else "non-finite QP data"
 
     def solve(self, warm_start: np.ndarray | None = None) -> SolveResult:
         if self._qp is None and not self._bad:

@@ -1,0 +1,362 @@
+"""Tests of the tree form of the QP (cmpc.treeqp) and of the tree Riccati solver behind the
+``riccati`` backend (cmpc.solvers.riccati_backend, C code in _treeqp.c).
+
+Layers: the tree encodes the very QP that ContingencyQP assembles (objective, dynamics and
+every row, at random points); the C solver on random tree QPs of other sizes against Clarabel on
+an independently flattened QP; the backend on contingency QPs (hand-made and closed-loop ones)
+against the reference; mirror symmetry; bad data and limits as typed statuses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from cmpc.model import Horizon
+from cmpc.qp import ContingencyQP, QPData, Role, StageData, Weights
+from cmpc.solvers import REFERENCE_BACKEND, BackendSettings, SolveStatus, available_backends, make_backend
+from cmpc.treeqp import TreeQP
+from cmpc.vehicle import VehicleParams
+
+pytestmark = pytest.mark.skipif(
+    "riccati" not in available_backends(), reason="the C extension cmpc.solvers._treeqp is not built"
+)
+
+HORIZON = Horizon.two_rate()
+SMALL = Horizon.two_rate(n_short=3, n_long=4)
+PARAMS = VehicleParams()
+PERIOD = 0.02
+
+
+def make_qp(n_traj: int, horizon: Horizon = HORIZON, weights: Weights = Weights()) -> ContingencyQP:
+    roles = (Role.NOMINAL,) + (Role.CONTINGENCY,) * (n_traj - 1)
+    return ContingencyQP(horizon, roles, weights, PARAMS, PERIOD)
+
+
+def curved_stages(stage_builder, horizon, n_traj, *, kappa=1 / 16.5, mus=(0.25, 0.1, 0.15, 0.3)):
+    """Stage data of a turn: nominal on snow, contingencies on slicker or grippier surfaces."""
+    return [stage_builder(horizon, PARAMS, mu=mus[j], kappa=kappa) for j in range(n_traj)]
+
+
+def mirrored(st: StageData) -> StageData:
+    """The stage data of the mirror-image manoeuvre (left <-> right)."""
+    disc = dataclasses.replace(st.disc, cd=-st.disc.cd)
+    lin = dataclasses.replace(st.lin, c=-st.lin.c, alpha_f0=-st.lin.alpha_f0)
+    return dataclasses.replace(st, disc=disc, lin=lin, e_lo=-st.e_hi, e_hi=-st.e_lo)
+
+
+def flat_violation(qp: QPData, z: np.ndarray) -> float:
+    Gz = qp.G @ z
+    return float(
+        max(np.max(Gz - qp.h_u), np.max(qp.h_l - Gz), np.max(qp.x_l - z), np.max(z - qp.x_u))
+    )
+
+
+def tree_rows(t: TreeQP, w: np.ndarray):
+    """Dynamics residual and largest row violation of the tree point w."""
+    xi, u = w[:, :, :5], w[:, :, 5:]
+    dyn = np.einsum("mkij,mkj->mki", t.A, xi[:, :-1]) + np.einsum("mkij,mkj->mki", t.B, u[:, :-1]) + t.c
+    dyn -= xi[:, 1:]
+    rows = np.einsum("mkij,mkj->mki", t.C, w)
+    with np.errstate(invalid="ignore"):
+        viol = max(np.max(rows - t.hi), np.max(t.lo - rows))
+    return np.abs(dyn).max(), float(viol)
+
+
+def feasible_flat_point(qp: ContingencyQP, data: QPData, rng) -> np.ndarray:
+    """Random inputs and slacks, states from the flat QP's own equality rows (A z = b)."""
+    n = data.n
+    z = rng.normal(scale=0.05, size=n)
+    x_cols = np.concatenate([qp.layout.x(j, np.arange(1, qp.N + 1)[:, None], np.arange(4)).ravel()
+                             for j in range(qp.n_traj)])
+    free = np.setdiff1d(np.arange(n), x_cols)
+    A = data.A.tocsc()
+    Ax, Af = A[:, x_cols], A[:, free]
+    z[x_cols] = sp.linalg.spsolve(Ax.tocsc(), data.b - Af @ z[free])
+    return z
+
+
+# ---------------------------------------------------------------------------- the encoding
+@pytest.mark.parametrize("n_traj", [1, 2, 3])
+@pytest.mark.parametrize("horizon", [SMALL, HORIZON], ids=["small", "paper"])
+def test_tree_is_the_flat_qp(stage_builder, n_traj, horizon):
+    """Objective, dynamics and rows of the tree equal those of the flat QP at random points."""
+    rng = np.random.default_rng(n_traj)
+    qp = make_qp(n_traj, horizon, Weights(r_slew_contingency=0.003, q_r=0.1))
+    stages = curved_stages(stage_builder, horizon, n_traj)
+    x0, dprev = np.array([0.05, -0.02, 0.03, -0.4]), 0.01
+    data = qp.update(x0, dprev, stages)
+    tree = qp.tree(x0, dprev, stages)
+    for _ in range(5):
+        z = feasible_flat_point(qp, data, rng)
+        assert np.abs(data.A @ z - data.b).max() < 1e-10
+        w = tree.to_tree(z)
+        np.testing.assert_allclose(tree.to_flat(w), z, rtol=1e-15, atol=1e-15)
+        dyn, viol = tree_rows(tree, w)
+        assert dyn < 1e-12  # flat-feasible => tree-feasible dynamics
+        assert viol == pytest.approx(flat_violation(data, z), abs=1e-12)
+        # Tree cost = flat objective + the constant slew term of the root
+        M, N1 = w.shape[:2]
+        cost = sum(0.5 * w[j, k] @ tree.H[j, k] @ w[j, k] + tree.h[j, k] @ w[j, k]
+                   for j in range(M) for k in range(N1))
+        const = (qp.weights.r_slew + (n_traj - 1) * qp.weights.r_slew_contingency) * dprev**2
+        assert cost - const == pytest.approx(data.objective(z), rel=1e-12, abs=1e-12)
+        assert tree.objective(z) == pytest.approx(data.objective(z), rel=1e-14, abs=1e-14)
+
+
+# ---------------------------------------------------------------------------- the C solver
+def _flatten(A, B, c, H, h, C, lo, hi, x0) -> QPData:
+    """A tree QP written as one flat QP over [u_0, (w_j1 .. w_jN) for every branch]."""
+    M, N, nx, _ = A.shape
+    nu = B.shape[3]
+    nw = nx + nu
+    n = nu + M * N * nw
+    P = np.zeros((n, n))
+    q = np.zeros(n)
+    eq_rows, eq_rhs, g_rows, g_lo, g_hi = [], [], [], [], []
+    u0 = np.arange(nu)
+
+    def cols(j, k):
+        return nu + (j * N + k - 1) * nw + np.arange(nw)
+
+    for j in range(M):
+        P[np.ix_(u0, u0)] += H[j, 0, nx:, nx:]
+        q[u0] += h[j, 0, nx:] + H[j, 0, nx:, :nx] @ x0
+        for i in range(C.shape[2]):
+            if np.isfinite(lo[j, 0, i]) or np.isfinite(hi[j, 0, i]):
+                row = np.zeros(n)
+                row[u0] = C[j, 0, i, nx:]
+                off = C[j, 0, i, :nx] @ x0
+                g_rows.append(row); g_lo.append(lo[j, 0, i] - off); g_hi.append(hi[j, 0, i] - off)
+        for k in range(1, N + 1):
+            cw = cols(j, k)
+            P[np.ix_(cw, cw)] += H[j, k]
+            q[cw] += h[j, k]
+            for i in range(C.shape[2]):
+                if np.isfinite(lo[j, k, i]) or np.isfinite(hi[j, k, i]):
+                    row = np.zeros(n)
+                    row[cw] = C[j, k, i]
+                    g_rows.append(row); g_lo.append(lo[j, k, i]); g_hi.append(hi[j, k, i])
+        for k in range(N):
+            for a in range(nx):
+                row = np.zeros(n)
+                row[cols(j, k + 1)[a]] = 1.0
+                rhs = c[j, k, a]
+                if k == 0:
+                    row[u0] -= B[j, 0, a]
+                    rhs += A[j, 0, a] @ x0
+                else:
+                    row[cols(j, k)[:nx]] -= A[j, k, a]
+                    row[cols(j, k)[nx:]] -= B[j, k, a]
+                eq_rows.append(row); eq_rhs.append(rhs)
+    return QPData(
+        P=sp.csc_matrix(np.triu(P)), q=q, A=sp.csc_matrix(np.array(eq_rows)), b=np.array(eq_rhs),
+        G=sp.csc_matrix(np.array(g_rows)), h_l=np.array(g_lo), h_u=np.array(g_hi),
+        x_l=np.full(n, -np.inf), x_u=np.full(n, np.inf),
+    )
+
+
+def _random_tree(rng, M, N, nx, nu, nc):
+    """A random strictly convex tree QP, feasible by construction: the bounds are placed around
+    the rows' values along one random trajectory."""
+    A = rng.normal(scale=0.5, size=(M, N, nx, nx))
+    B = rng.normal(size=(M, N, nx, nu))
+    c = rng.normal(scale=0.1, size=(M, N, nx))
+    X = rng.normal(size=(M, N + 1, nx + nu, nx + nu))
+    H = 0.1 * np.einsum("mkab,mkcb->mkac", X, X) + 0.01 * np.eye(nx + nu)
+    h = rng.normal(size=(M, N + 1, nx + nu))
+    C = rng.normal(size=(M, N + 1, nc, nx + nu))
+    C[:, 0] = 0.0
+    C[0, 0, :, nx:] = rng.normal(size=(nc, nu))  # root rows on the shared input only
+    x0 = rng.normal(scale=0.1, size=nx)
+    w = np.zeros((M, N + 1, nx + nu))
+    w[:, 0, :nx] = x0
+    w[:, :, nx:] = rng.normal(scale=0.3, size=(M, N + 1, nu))
+    w[:, 0, nx:] = w[0, 0, nx:]
+    for k in range(N):
+        w[:, k + 1, :nx] = (np.einsum("mij,mj->mi", A[:, k], w[:, k, :nx])
+                            + np.einsum("mij,mj->mi", B[:, k], w[:, k, nx:]) + c[:, k])
+    rows = np.einsum("mkij,mkj->mki", C, w)
+    lo = rows - rng.uniform(0.05, 1.0, size=rows.shape)
+    hi = rows + rng.uniform(0.05, 1.0, size=rows.shape)
+    lo[rng.uniform(size=lo.shape) < 0.3] = -np.inf
+    hi[rng.uniform(size=hi.shape) < 0.3] = np.inf
+    lo[:, 0, :][np.all(C[:, 0] == 0.0, axis=2)] = -np.inf  # no row where C is zero
+    hi[:, 0, :][np.all(C[:, 0] == 0.0, axis=2)] = np.inf
+    return A, B, c, H, h, C, lo, hi, x0
+
+
+@pytest.mark.parametrize("M, N, nx, nu, nc", [(1, 3, 2, 1, 2), (2, 4, 3, 2, 4), (3, 6, 5, 4, 13), (4, 2, 1, 3, 1)])
+def test_solver_matches_reference_on_random_trees(M, N, nx, nu, nc, ref_settings):
+    """Random strictly convex tree QPs (both solver bodies: the fixed-size one and the generic
+    one) against Clarabel on the flattened QP: same shared input, same objective."""
+    from cmpc.solvers.riccati_backend import solve_tree_arrays
+
+    rng = np.random.default_rng(M * 100 + N)
+    ref = make_backend(REFERENCE_BACKEND, settings=ref_settings)
+    for _ in range(4):
+        arrays = _random_tree(rng, M, N, nx, nu, nc)
+        flat = _flatten(*arrays)
+        ref.setup(flat)
+        r = ref.solve()
+        assert r.status.ok
+        sol = solve_tree_arrays(*arrays, tol=(1e-10, 1e-10, 1e-12))
+        assert sol.status in (0, 4), sol.status
+        np.testing.assert_allclose(sol.w[0, 0, nx:], r.z[:nu], atol=1e-6)
+        for j in range(1, M):  # one root input for every branch
+            np.testing.assert_array_equal(sol.w[j, 0, nx:], sol.w[0, 0, nx:])
+        z = np.concatenate([sol.w[0, 0, nx:], sol.w[:, 1:].reshape(-1)])
+        assert flat.objective(z) == pytest.approx(r.objective, rel=1e-7, abs=1e-8)
+        assert np.abs(flat.A @ z - flat.b).max() < 1e-8
+        assert flat_violation(flat, z) < 1e-8
+
+
+def test_solver_rejects_mismatched_arrays():
+    from cmpc.solvers.riccati_backend import solve_tree_arrays
+
+    arrays = list(_random_tree(np.random.default_rng(0), 2, 3, 2, 1, 2))
+    arrays[4] = arrays[4][:, :-1]  # h one node short
+    with pytest.raises(ValueError, match="tree QP array h has shape"):
+        solve_tree_arrays(*arrays)
+
+
+# ---------------------------------------------------------------------------- the backend
+def _reference(qp: ContingencyQP, x0, dprev, stages, ref_settings):
+    be = make_backend(REFERENCE_BACKEND, settings=ref_settings)
+    be.setup(qp.update(x0, dprev, stages))
+    r = be.solve()
+    assert r.status.ok
+    return r
+
+
+@pytest.mark.parametrize("n_traj", [1, 2, 4])
+def test_backend_matches_reference_on_contingency_qps(stage_builder, n_traj, ref_settings, obj_error):
+    """Hand-made turns, offsets and previous commands: u0 and objective as the reference's."""
+    qp = make_qp(n_traj)
+    be = make_backend("riccati")
+    for kappa, x0, dprev in [
+        (1 / 16.5, np.array([0.0, 0.0, 0.0, 0.0]), 0.0),
+        (1 / 16.5, np.array([0.1, 0.05, -0.05, 1.5]), 0.04),
+        (-1 / 30.0, np.array([-0.2, 0.1, 0.1, -2.0]), -0.1),
+        (0.0, np.array([0.0, 0.0, 0.0, 0.3]), 0.3),  # previous command beyond the slew step
+    ]:
+        stages = curved_stages(stage_builder, HORIZON, n_traj, kappa=kappa)
+        r = _reference(qp, x0, dprev, stages, ref_settings)
+        be.update(qp.tree(x0, dprev, stages))
+        res = be.solve()
+        assert res.status is SolveStatus.SOLVED, res.message
+        assert abs(res.z[0] - r.z[0]) < 1e-5
+        assert obj_error(res.objective, r.objective) < 1e-6
+        assert res.iterations > 0 and res.solve_time > 0
+
+
+def test_backend_is_mirror_symmetric(stage_builder):
+    """The mirror-image QP (left turn <-> right turn) gives the mirror-image command."""
+    qp = make_qp(2)
+    be = make_backend("riccati")
+    stages = curved_stages(stage_builder, HORIZON, 2)
+    x0, dprev = np.array([0.05, 0.02, -0.01, 0.7]), 0.02
+    be.setup(qp.tree(x0, dprev, stages))
+    left = be.solve()
+    be.update(qp.tree(-x0, -dprev, [mirrored(s) for s in stages]))
+    right = be.solve()
+    assert left.status.ok and right.status.ok
+    assert abs(left.z[0]) > 1e-3  # a real command, not a trivial zero
+    assert right.z[0] == pytest.approx(-left.z[0], abs=1e-7)
+    assert right.objective == pytest.approx(left.objective, rel=1e-6)
+
+
+@pytest.mark.slow
+def test_backend_matches_reference_along_a_closed_loop_run(ref_settings):
+    """QPs of the first 12 s of ice_turn/cmpc (approach, swing wide, the ice), every 10th.
+
+    Some of these QPs are nearly flat in u0: Clarabel and PIQP at eps 1e-10 disagree by up to
+    7e-5 rad while their objectives agree to 1e-9, and Clarabel once stopped 2.7e-7 (3e-6
+    relative) above the optimum. So the test holds the tree solver to the objective (no worse
+    than the better of the two references, to 1e-6 relative), to feasibility, and to u0 where u0
+    is well determined (the median error)."""
+    from cmpc.closedloop import simulate
+    from cmpc.scenario import reference_turn
+
+    captured = []
+    orig = ContingencyQP.update
+
+    def spy(self, x0, dprev, stages):
+        captured.append((self, np.array(x0), dprev, stages))
+        return orig(self, x0, dprev, stages)
+
+    sc = reference_turn(ice=True)
+    sc = dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, t_max=12.0))
+    cfg = dataclasses.replace(sc.controller_config("cmpc"), backend="riccati")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ContingencyQP, "update", spy)
+        res = simulate(sc, cfg)
+    assert res.metrics["solver_failures"] == 0
+    assert len(captured) > 500
+    be = make_backend("riccati")
+    refs = [make_backend(REFERENCE_BACKEND, settings=ref_settings), make_backend("piqp", settings=ref_settings)]
+    du0, excess = [], []
+    for qp, x0, dprev, stages in captured[::10]:
+        data = qp.update(x0, dprev, stages)
+        best = None
+        for ref in refs:
+            ref.setup(data)
+            r = ref.solve()
+            if r.status.ok and (best is None or data.objective(r.z) < data.objective(best.z)):
+                best = r
+        be.update(data)
+        got = be.solve()
+        assert got.status.ok, got.message
+        assert flat_violation(data, got.z) < 1e-8 and np.abs(data.A @ got.z - data.b).max() < 1e-8
+        j_best = data.objective(best.z)
+        excess.append((data.objective(got.z) - j_best) / max(abs(j_best), 1e-2))
+        du0.append(abs(got.z[0] - best.z[0]))
+    assert max(excess) < 1e-6, max(excess)
+    assert np.median(du0) < 1e-7, np.median(du0)
+
+
+def test_backend_statuses(stage_builder):
+    """Bad data, a flat QP and an iteration limit are statuses; solve before setup is an error."""
+    qp = make_qp(2, SMALL)
+    stages = curved_stages(stage_builder, SMALL, 2)
+    x0 = np.zeros(4)
+    be = make_backend("riccati")
+    with pytest.raises(RuntimeError, match="before setup"):
+        be.solve()
+    flat = dataclasses.replace(qp.update(x0, 0.0, stages), tree_source=None)  # structure unknown
+    be.setup(flat)
+    res = be.solve()
+    assert res.status is SolveStatus.INVALID_DATA and "ContingencyQP" in res.message and res.z is None
+    bad = [dataclasses.replace(stages[0], ux=np.full(SMALL.n, np.nan)), stages[1]]
+    be.update(qp.tree(x0, 0.0, bad))
+    res = be.solve()
+    assert res.status is SolveStatus.INVALID_DATA and res.z is None
+    be.update(qp.tree(x0, 0.0, stages))  # recovers on good data
+    assert be.solve().status is SolveStatus.SOLVED
+    capped = make_backend("riccati", settings=BackendSettings(max_iter=2))
+    capped.setup(qp.tree(x0, 0.0, stages))
+    res = capped.solve()
+    assert res.status is SolveStatus.MAX_ITERATIONS and res.z is None and res.iterations == 2
+
+
+def test_controller_qps_carry_their_tree_form():
+    """The controller's QPs carry their tree form, which the riccati backend solves; a wrapper
+    around the backend (as fault injection uses) sees an ordinary QPData."""
+    from cmpc.controller import CMPCController
+    from cmpc.scenario import reference_turn
+
+    sc = reference_turn(ice=False)
+    cfg = dataclasses.replace(sc.controller_config("cmpc"), backend="riccati")
+    ctrl = CMPCController(cfg, sc.road, sc.speed, sc.vehicle)
+    seen = []
+    inner_update = ctrl._backend.update
+    ctrl._backend.update = lambda q: (seen.append(q), inner_update(q))[1]
+    ctrl._backend.setup = ctrl._backend.update
+    x = np.array([0.0, 0.3, 0.0, 5.0, 0.0, 0.0])
+    out = ctrl.step(x, 0.0)
+    assert out.status is SolveStatus.SOLVED and not out.fallback
+    assert seen and all(isinstance(q, QPData) and isinstance(q.tree, TreeQP) for q in seen)
+    assert seen[-1].tree is seen[-1].tree  # built once
