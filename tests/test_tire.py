@@ -249,3 +249,31 @@ def test_useful_slip_reaches_the_fraction_of_the_peak(fraction, mu, share):
 def test_useful_slip_rejects_fraction_outside_open_unit_interval(fraction):
     with pytest.raises(ValueError, match=r"fraction must be in \(0, 1\), got"):
         useful_slip(0.25, FZ_F, C_F, fraction)
+
+
+# -- the prediction model's one-pass evaluation -------------------------------------------------
+
+
+@pytest.mark.parametrize("fraction", (0.5, 0.95))
+def test_one_pass_tangent_is_bit_identical_to_the_public_functions(fraction):
+    """cmpc.model.linearize uses tire._tangent; it must give exactly what the public functions
+    give (a consistency check, not physics: the closed loop must not change by a single bit)."""
+    from cmpc.tire import _tangent
+
+    rng = np.random.default_rng(5)
+    n = 4000
+    mu = rng.choice(SURFACES, n)
+    fz = rng.choice((FZ_F, 1868.0 * 9.81 * 1.19 / 2.63), n)
+    c = rng.choice((C_F, C_R), n)
+    # Slips inside and far beyond the band; drive forces from none to more than the capacity.
+    alpha = rng.normal(0.0, 0.2, n)
+    fx = rng.choice((0.0, 1.0), n) * rng.uniform(0.0, 1.2, n) * mu * fz
+    band, alpha_c, force, slope = _tangent(alpha, mu, fz, c, fraction, fx)
+    np.testing.assert_array_equal(band, useful_slip(mu, fz, c, fraction, fx=fx))
+    np.testing.assert_array_equal(alpha_c, np.clip(alpha, -band, band))
+    np.testing.assert_array_equal(force, fiala(alpha_c, mu, fz, c, fx=fx))
+    np.testing.assert_array_equal(slope, fiala_slope(alpha_c, mu, fz, c, fx=fx))
+    assert np.any(alpha_c != alpha) and np.any(band == 0.0)  # the cases above were all exercised
+    band0, _, force0, slope0 = _tangent(alpha, mu, fz, c, fraction, 0.0)  # scalar fx: no derating
+    np.testing.assert_array_equal(band0, useful_slip(mu, fz, c, fraction))
+    np.testing.assert_array_equal(slope0, fiala_slope(np.clip(alpha, -band0, band0), mu, fz, c))

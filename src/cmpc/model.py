@@ -20,7 +20,7 @@ from enum import Enum
 
 import numpy as np
 from cmpc.expm import expm_batched
-from cmpc.tire import fiala, fiala_slope, useful_slip
+from cmpc.tire import _tangent
 from cmpc.vehicle import (
     KINEMATIC_MIN_DENOM,
     SLIP_MIN_SPEED,
@@ -226,6 +226,8 @@ def linearize(
     would lose all authority in the model (SPEC §3). The affine tire model is the tangent at the
     clipped slip.
     """
+    if not 0.0 < band_fraction < 1.0:
+        raise ValueError(f"fraction must be in (0, 1), got {band_fraction}")
     x = np.asarray(op.x, dtype=float)
     uy, r, dpsi, e = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
     ux = np.asarray(op.ux, dtype=float)
@@ -239,8 +241,7 @@ def linearize(
     a, b, m, iz = params.a, params.b, params.mass, params.yaw_inertia
     n = x.shape[0]
 
-    fzf, fzr = normal_loads(params, fx)
-    fx_front = fx if friction_circle else 0.0
+    fzf, fzr = normal_loads(params)  # static loads, the same for every stage
     zf, zr = uy + a * r, uy - b * r
     if small_angle_kinematics:
         alpha_f = zf / ux_slip - delta
@@ -253,21 +254,22 @@ def linearize(
         jf = _slip_jacobian(zf, ux_slip)
         jr = _slip_jacobian(zr, ux_slip)
 
-    band_f = useful_slip(mu, fzf, params.cf, band_fraction, fx=fx_front)
-    band_r = useful_slip(mu, fzr, params.cr, band_fraction)
-    af_c = np.clip(alpha_f, -band_f, band_f)
-    ar_c = np.clip(alpha_r, -band_r, band_r)
-    fyf0 = fiala(af_c, mu, fzf, params.cf, fx=fx_front)
-    fyr0 = fiala(ar_c, mu, fzr, params.cr)
-    cf = fiala_slope(af_c, mu, fzf, params.cf, fx=fx_front)
-    cr = fiala_slope(ar_c, mu, fzr, params.cr)
+    # Both axles in one pass of the tire model: front stages first, then rear.
+    fx_axles = np.concatenate((fx, np.zeros(n))) if friction_circle else 0.0
+    alpha = np.concatenate((alpha_f, alpha_r))
+    fz_axles, c_axles = np.repeat(((fzf, fzr), (params.cf, params.cr)), n, axis=1)
+    band, alpha_c, fy0, c_axles = _tangent(
+        alpha, np.concatenate((mu, mu)), fz_axles, c_axles, band_fraction, fx_axles
+    )
     # Affine force model evaluated at the operating point (tangent at the clipped slip).
-    fyf = fyf0 + cf * (alpha_f - af_c)
-    fyr = fyr0 + cr * (alpha_r - ar_c)
+    fy = fy0 + c_axles * (alpha - alpha_c)
+    band_f = band[:n]
+    fyf, fyr = fy[:n], fy[n:]
+    cf, cr = c_axles[:n], c_axles[n:]
 
     # d alpha / d [uy, r]
-    daf = np.stack([jf, a * jf], axis=-1)
-    dar = np.stack([jr, -b * jr], axis=-1)
+    daf = jf[:, None] * (1.0, a)
+    dar = jr[:, None] * (1.0, -b)
 
     A = np.zeros((n, NX, NX))
     B = np.zeros((n, NX))

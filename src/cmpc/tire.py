@@ -119,6 +119,7 @@ def fiala(
     k3 = 1.0 - 2.0 * ratio / 3.0
     # t * t * t, not t**3: numpy's vectorized power is not exactly odd (1-ulp differences between
     # t and -t), and the plant's left/right mirror symmetry should hold exactly.
+    # (_tangent evaluates the same expressions in the same order: keep the two in step.)
     linear = (
         -c * t
         + c**2 / (3.0 * safe) * k2 * np.abs(t) * t
@@ -147,7 +148,46 @@ def fiala_slope(
     alpha_sl = np.arctan(3.0 * cap / c)
     k2 = 2.0 - ratio
     k3 = 1.0 - 2.0 * ratio / 3.0
+    # (_tangent evaluates the same expressions in the same order: keep the two in step.)
     dfdt = -c + 2.0 * c**2 / (3.0 * safe) * k2 * np.abs(t) - c**3 / (3.0 * safe**2) * k3 * (t * t)
     slope = dfdt * (1.0 + t * t)
     slope = np.where(np.abs(alpha) < alpha_sl, slope, 0.0)
     return np.where(cap > _MIN_CAPACITY, slope, 0.0)
+
+
+def _tangent(
+    alpha: np.ndarray, mu: np.ndarray, fz: np.ndarray, c: np.ndarray, fraction: float, fx
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Useful band, clipped slip, force and slope of the single-friction tire in one pass.
+
+    The prediction model's tire linearization (:func:`cmpc.model.linearize`): returns ``band =
+    useful_slip(mu, fz, c, fraction, fx)``, ``alpha_c = clip(alpha, -band, band)``, ``fiala`` and
+    ``fiala_slope`` at ``alpha_c``, bit for bit the public functions' values (same expressions in
+    the same order; a test holds them equal) but with the capacity, the saturation slip and the
+    polynomial coefficients computed once instead of in each of the three functions. The
+    arguments are float arrays of one shape (``fx`` may be the scalar 0.0).
+    """
+    peak = mu * fz
+    fx = np.asarray(fx, dtype=float)
+    cap = np.sqrt(np.maximum(peak**2 - fx**2, 0.0))
+    t_sl = 3.0 * cap / c
+    band = np.arctan(t_sl * (1.0 - (1.0 - fraction) ** (1.0 / 3.0)))
+    alpha_c = np.minimum(np.maximum(alpha, -band), band)  # np.clip, without its overhead
+    alpha_sl = np.arctan(t_sl)
+    safe = np.maximum(cap, _MIN_CAPACITY)
+    t = np.tan(np.minimum(np.maximum(alpha_c, -1.5), 1.5))
+    abs_t = np.abs(t)
+    tt = t * t
+    # Single friction (mu_s = mu): ratio 1, so k2 = 2 - 1 and k3 = 1 - 2/3 as in fiala().
+    k2 = 1.0
+    k3 = 1.0 - 2.0 / 3.0
+    c2 = c**2
+    linear = -c * t + c2 / (3.0 * safe) * k2 * abs_t * t - c**3 / (9.0 * safe**2) * k3 * (tt * t)
+    dfdt = -c + 2.0 * c2 / (3.0 * safe) * k2 * abs_t - c**3 / (3.0 * safe**2) * k3 * tt
+    inside = np.abs(alpha_c) < alpha_sl
+    has_cap = cap > _MIN_CAPACITY
+    force = np.where(inside, linear, -cap * np.sign(alpha_c))
+    force = np.where(has_cap, force, 0.0)
+    slope = np.where(inside, dfdt * (1.0 + tt), 0.0)
+    slope = np.where(has_cap, slope, 0.0)
+    return band, alpha_c, force, slope
