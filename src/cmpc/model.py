@@ -96,6 +96,14 @@ class Horizon:
         bad = [d for d in dts if not math.isfinite(d) or d <= 0]
         if bad:
             raise ValueError(f"Horizon.dts must all be finite and > 0, got {bad[0]}")
+        # Read-only arrays for the per-step code (discretize), built once: the horizon is frozen.
+        dt = np.array(dts)
+        foh = np.array([h is Hold.FOH for h in holds])
+        foh[-1] = False  # the last stage holds delta[N-1]: delta[N] is not a variable
+        for arr in (dt, foh):
+            arr.setflags(write=False)
+        object.__setattr__(self, "_dt", dt)
+        object.__setattr__(self, "_foh", foh)
 
     @classmethod
     def two_rate(
@@ -125,7 +133,7 @@ class Horizon:
     @property
     def dt(self) -> np.ndarray:
         """Stage lengths [s], shape (N,)."""
-        return np.asarray(self.dts)
+        return self._dt.copy()
 
     @property
     def node_times(self) -> np.ndarray:
@@ -135,9 +143,7 @@ class Horizon:
     @property
     def foh_mask(self) -> np.ndarray:
         """True where a stage couples delta[k] and delta[k+1] (FOH and not the last stage)."""
-        mask = np.array([h is Hold.FOH for h in self.holds])
-        mask[-1] = False  # the last stage holds delta[N-1]: delta[N] is not a variable
-        return mask
+        return self._foh.copy()
 
     @property
     def length(self) -> float:
@@ -331,20 +337,22 @@ def discretize(model: LinearModel, horizon: Horizon) -> DiscreteModel:
             f"model has {n} stages: not a whole number of horizons of {horizon.n} stages"
         )
     reps = n // horizon.n  # several trajectories discretized in one batch
-    dt = np.tile(horizon.dt, reps)
+    N = horizon.n
+    dt = horizon._dt
     M = np.zeros((n, NX + 3, NX + 3))
-    M[:, :NX, :NX] = model.A * dt[:, None, None]
-    M[:, :NX, NX] = model.B * dt[:, None]
+    Mr = M.reshape(reps, N, NX + 3, NX + 3)  # view: (trajectory, stage, ...)
+    Mr[..., :NX, :NX] = model.A.reshape(reps, N, NX, NX) * dt[:, None, None]
+    Mr[..., :NX, NX] = model.B.reshape(reps, N, NX) * dt[:, None]
     M[:, NX, NX + 1] = 1.0  # (1/dt) * dt
-    M[:, :NX, NX + 2] = model.c * dt[:, None]
+    Mr[..., :NX, NX + 2] = model.c.reshape(reps, N, NX) * dt[:, None]
     E = expm_batched(M)
     Phi = E[:, :NX, :NX]
     g1 = E[:, :NX, NX]
     g2 = E[:, :NX, NX + 1]
     cd = E[:, :NX, NX + 2]
-    foh = np.tile(horizon.foh_mask, reps)[:, None]
-    Bu = np.where(foh, g1 - g2, g1)
-    Bn = np.where(foh, g2, 0.0)
+    foh = horizon._foh[:, None]
+    Bu = np.where(foh, (g1 - g2).reshape(reps, N, NX), g1.reshape(reps, N, NX)).reshape(n, NX)
+    Bn = np.where(foh, g2.reshape(reps, N, NX), 0.0).reshape(n, NX)
     return DiscreteModel(Phi=Phi, Bu=Bu, Bn=Bn, cd=cd)
 
 
