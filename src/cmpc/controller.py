@@ -225,7 +225,11 @@ class CMPCController:
         self.mus = (config.nominal_mu,) + tuple(c.mu for c in config.contingencies)
         self.edges = (road.edges,) + tuple(c.edges or road.edges for c in config.contingencies)
         self._t_nodes = config.horizon.node_times
+        self._t_nodes.setflags(write=False)  # shared by every plan
+        self._dt = config.horizon.dt  # stage lengths [s], (N,)
         self._end_input = self.qp.end_input
+        # Trajectories that share an edges object get their bounds in one evaluation.
+        self._edge_groups = _groups(self.edges)
         self.failures = 0
         self.consecutive_failures = 0
         self.resets = 0
@@ -296,12 +300,20 @@ class CMPCController:
     def _shift(self, plan: Plan, t: float, state: np.ndarray) -> Plan:
         """The plan re-sampled on the horizon's nodes starting at ``t`` (hold past its end)."""
         tau = (t - plan.t0) + self._t_nodes
-        x = np.column_stack([np.interp(tau, plan.t, plan.x[:, i]) for i in range(4)])
+        # x, s and delta in one interpolation (np.interp's arithmetic, so the same numbers). The
+        # input nodes end at t[N-1]: the last value repeated at t[N] holds it there exactly.
+        values = np.empty((tau.size, 6))
+        values[:, :4] = plan.x
+        values[:, 4] = plan.s
+        values[:-1, 5] = plan.delta
+        values[-1, 5] = plan.delta[-1]
+        shifted = _interp_rows(tau, plan.t, values)
+        x = shifted[:, :4].copy()
         x[0] = _mpc_state(state)
-        delta = np.interp(tau[:-1], plan.t[:-1], plan.delta)
-        s = np.interp(tau, plan.t, plan.s)
+        delta = shifted[:-1, 5].copy()
+        s = shifted[:, 4]
         beyond = tau > plan.t[-1]
-        if np.any(beyond):
+        if beyond[-1]:  # tau increases: the nodes past the old plan's end are a tail
             s[beyond] = plan.s[-1] + (tau[beyond] - plan.t[-1]) * self.speed.ux_des(plan.s[-1])
         s = s + (float(state[0]) - s[0])  # anchor at the measured progress
         return Plan(
@@ -313,25 +325,26 @@ class CMPCController:
         """Linearize and discretize every trajectory's stages in one batch."""
         cfg = self.config
         n = cfg.horizon.n
-        ops = []
-        for plan in plans:
-            if cfg.linearization is Linearization.END:
-                x_op, s_op = plan.x[1:], plan.s[1:]
-                d_op = plan.delta[self._end_input]
-            elif cfg.linearization is Linearization.MID:
-                x_op, s_op = 0.5 * (plan.x[1:] + plan.x[:-1]), 0.5 * (plan.s[1:] + plan.s[:-1])
-                d_op = 0.5 * (plan.delta + plan.delta[self._end_input])
-            else:
-                x_op, s_op, d_op = plan.x[:-1], plan.s[:-1], plan.delta
-            ops.append((x_op, d_op, self.speed.ux_des(s_op), self._stage_curvature(plan.s), plan.mu))
-        m = len(ops)
+        m = len(plans)
+        # All trajectories at once: (trajectory, node, ...) arrays.
+        X = np.stack([p.x for p in plans])
+        S = np.stack([p.s for p in plans])
+        D = np.stack([p.delta for p in plans])
+        if cfg.linearization is Linearization.END:
+            x_op, s_op = X[:, 1:], S[:, 1:]
+            d_op = D[:, self._end_input]
+        elif cfg.linearization is Linearization.MID:
+            x_op, s_op = 0.5 * (X[:, 1:] + X[:, :-1]), 0.5 * (S[:, 1:] + S[:, :-1])
+            d_op = 0.5 * (D + D[:, self._end_input])
+        else:
+            x_op, s_op, d_op = X[:, :-1], S[:, :-1], D
         op = OperatingPoint(
-            x=np.concatenate([o[0] for o in ops]),
-            delta=np.concatenate([o[1] for o in ops]),
-            ux=np.concatenate([o[2] for o in ops]),
-            kappa=np.concatenate([o[3] for o in ops]),
+            x=x_op.reshape(m * n, 4),
+            delta=d_op.reshape(m * n),
+            ux=self.speed.ux_des(s_op).reshape(m * n),
+            kappa=self._stage_curvature(S).reshape(m * n),
             fx=np.zeros(m * n),
-            mu=np.repeat([o[4] for o in ops], n),
+            mu=np.repeat([p.mu for p in plans], n),
         )
         lin = linearize(
             op,
@@ -342,26 +355,33 @@ class CMPCController:
         )
         disc = discretize(lin, cfg.horizon)
         half = 0.5 * self.params.width
+        s_nodes = S[:, 1:]
+        # The QP's stability rows divide by ux (mu g / ux, uy/ux - b r/ux): floored at
+        # SLIP_MIN_SPEED so a profile that stops the car stays finite.
+        ux_nodes = np.maximum(self.speed.ux_des(s_nodes), SLIP_MIN_SPEED)
+        e_lo, e_hi = np.empty((m, n)), np.empty((m, n))
+        for edges, rows in self._edge_groups:
+            e_lo[rows] = edges.right_at(s_nodes[rows]) + half
+            e_hi[rows] = edges.left_at(s_nodes[rows]) - half
         out = []
-        for j, (plan, edges) in enumerate(zip(plans, self.edges)):
+        for j, plan in enumerate(plans):
             sl = slice(j * n, (j + 1) * n)
-            s_nodes = plan.s[1:]
             out.append(
                 StageData(
                     disc=disc.take(sl),
                     lin=lin.take(sl),
-                    # The QP's stability rows divide by ux (mu g / ux, uy/ux - b r/ux): floored
-                    # at SLIP_MIN_SPEED so a profile that stops the car stays finite.
-                    ux=np.maximum(self.speed.ux_des(s_nodes), SLIP_MIN_SPEED),
+                    ux=ux_nodes[j],
                     mu=np.full(n, plan.mu),
-                    e_lo=edges.right_at(s_nodes) + half,
-                    e_hi=edges.left_at(s_nodes) - half,
+                    e_lo=e_lo[j],
+                    e_hi=e_hi[j],
                 )
             )
         return out
 
     def _stage_curvature(self, s: np.ndarray) -> np.ndarray:
         """Mean path curvature over each stage, ``(psi(s[k+1]) - psi(s[k])) / (s[k+1] - s[k])``.
+
+        ``s`` is ``(..., N+1)`` node progress; the result ``(..., N)``.
 
         A 300 ms stage covers 1.5 m at 5 m/s; where the curvature jumps inside a stage (the
         start of an arc), its value at one point would turn the predicted heading by the wrong
@@ -371,16 +391,24 @@ class CMPCController:
         psi = path.heading(s)
         ds = np.diff(s)
         tiny = np.abs(ds) < 1e-6
-        mid = path.curvature(0.5 * (s[1:] + s[:-1]))
+        if not tiny.any():  # the usual case: the car moves along every stage
+            return np.diff(psi) / ds
+        mid = path.curvature(0.5 * (s[..., 1:] + s[..., :-1]))
         return np.where(tiny, mid, np.diff(psi) / np.where(tiny, 1.0, ds))
 
     def _integrate_progress(self, x: np.ndarray, s_guess: np.ndarray, s0: float) -> np.ndarray:
-        """Progress along a solved plan (trapezoidal, curvature at the guessed progress)."""
+        """Progress along solved plans (trapezoidal, curvature at the guessed progress).
+
+        ``x`` is ``(..., N+1, 4)``, ``s_guess`` ``(..., N+1)``; returns ``(..., N+1)``.
+        """
         ux = self.speed.ux_des(s_guess)
         kappa = self.road.path.curvature(s_guess)
-        sdot = progress_rate(x[:, 3], x[:, 2], ux, x[:, 0], kappa)
-        ds = 0.5 * (sdot[1:] + sdot[:-1]) * self.config.horizon.dt
-        return s0 + np.concatenate(([0.0], np.cumsum(ds)))
+        sdot = progress_rate(x[..., 3], x[..., 2], ux, x[..., 0], kappa)
+        ds = 0.5 * (sdot[..., 1:] + sdot[..., :-1]) * self._dt
+        s = np.empty(s_guess.shape)
+        s[..., 0] = s0 + 0.0
+        s[..., 1:] = s0 + np.cumsum(ds, axis=-1)
+        return s
 
     # ------------------------------------------------------------------ step
     def _solve_once(self, plans, state, t, delta_prev):
@@ -419,16 +447,16 @@ class CMPCController:
 
     def _plans_from(self, res, plans, state, t) -> tuple[Plan, ...]:
         trajs = self.qp.unpack(res.z, _mpc_state(state))
-        out = []
-        for tr, p in zip(trajs, plans):
-            s = self._integrate_progress(tr.x, p.s, float(state[0]))
-            out.append(
-                Plan(
-                    t, self._t_nodes, tr.x, tr.delta, s,
-                    tr.slack_stab, tr.slack_env, tr.slack_steer, p.mu,
-                )
+        s = self._integrate_progress(
+            np.stack([tr.x for tr in trajs]), np.stack([p.s for p in plans]), float(state[0])
+        )
+        return tuple(
+            Plan(
+                t, self._t_nodes, tr.x, tr.delta, s[j],
+                tr.slack_stab, tr.slack_env, tr.slack_steer, p.mu,
             )
-        return tuple(out)
+            for j, (tr, p) in enumerate(zip(trajs, plans))
+        )
 
     def _far_from_plan(self, state: np.ndarray, t: float) -> bool:
         """True if the measurement jumped away from the nominal plan's prediction for time ``t``."""
@@ -447,11 +475,11 @@ class CMPCController:
         """Rate-limit about the applied steer, then about the last command, then the steer limit."""
         p = self.params
         step_lim = p.delta_rate_max * self.config.control_period
-        command = float(np.clip(command, delta_prev - step_lim, delta_prev + step_lim))
+        command = _clip(float(command), delta_prev - step_lim, delta_prev + step_lim)
         last = self._delta_prev
         if last is not None:  # the command stream itself is rate limited, whatever the actuator did
-            command = float(np.clip(command, last - step_lim, last + step_lim))
-        return float(np.clip(command, -p.delta_max, p.delta_max))
+            command = _clip(command, last - step_lim, last + step_lim)
+        return _clip(command, -p.delta_max, p.delta_max)
 
     def step(self, state: np.ndarray, t: float, delta_applied: float | None = None) -> ControlOutput:
         """One control step.
@@ -482,7 +510,7 @@ class CMPCController:
         p = self.params
         if delta_applied is None or not math.isfinite(delta_applied):
             delta_applied = self._delta_prev if self._delta_prev is not None else 0.0
-        delta_prev = float(np.clip(delta_applied, -p.delta_max, p.delta_max))
+        delta_prev = _clip(float(delta_applied), -p.delta_max, p.delta_max)
 
         if not np.all(np.isfinite(state)):
             return self._hold(delta_prev, t_start)
@@ -570,3 +598,40 @@ class CMPCController:
 def _mpc_state(state: np.ndarray) -> np.ndarray:
     """``[uy, r, dpsi, e]`` from the plant state ``[s, e, dpsi, ux, uy, r]``."""
     return np.array([state[4], state[5], state[2], state[1]], dtype=float)
+
+
+def _clip(value: float, lo: float, hi: float) -> float:
+    """``float(np.clip(value, lo, hi))`` for Python floats (``lo <= hi``), without numpy's overhead.
+
+    NaN stays NaN, as with np.clip.
+    """
+    return min(max(value, lo), hi)
+
+
+def _interp_rows(tau: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``np.interp(tau, t, values[:, i])`` for every column ``i`` at once, with the same numbers.
+
+    ``t`` increasing, ``tau`` finite. np.interp evaluates ``slope * (tau - t[j]) + f[j]`` with
+    ``slope = (f[j+1] - f[j]) / (t[j+1] - t[j])`` on the interval ``t[j] <= tau < t[j+1]`` and
+    holds the end values outside ``[t[0], t[-1]]`` (``tau == t[-1]`` gives ``f[-1]``); this is
+    that arithmetic, vectorized over the columns.
+    """
+    j = np.minimum(np.searchsorted(t, tau, side="right") - 1, t.size - 2)
+    j = np.maximum(j, 0)
+    t0, t1 = t[j], t[j + 1]
+    f0, f1 = values[j], values[j + 1]
+    out = ((f1 - f0) / (t1 - t0)[:, None]) * (tau - t0)[:, None] + f0
+    below, above = tau < t[0], tau >= t[-1]
+    if below.any():
+        out[below] = values[0]
+    if above.any():
+        out[above] = values[-1]
+    return out
+
+
+def _groups(items: tuple) -> list[tuple[object, np.ndarray]]:
+    """``[(item, indices)]`` for the distinct objects of ``items`` (by identity), in order."""
+    groups: dict[int, tuple[object, list[int]]] = {}
+    for i, item in enumerate(items):
+        groups.setdefault(id(item), (item, []))[1].append(i)
+    return [(item, np.array(idx)) for item, idx in groups.values()]
