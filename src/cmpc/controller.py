@@ -300,20 +300,12 @@ class CMPCController:
     def _shift(self, plan: Plan, t: float, state: np.ndarray) -> Plan:
         """The plan re-sampled on the horizon's nodes starting at ``t`` (hold past its end)."""
         tau = (t - plan.t0) + self._t_nodes
-        # x, s and delta in one interpolation (np.interp's arithmetic, so the same numbers). The
-        # input nodes end at t[N-1]: the last value repeated at t[N] holds it there exactly.
-        values = np.empty((tau.size, 6))
-        values[:, :4] = plan.x
-        values[:, 4] = plan.s
-        values[:-1, 5] = plan.delta
-        values[-1, 5] = plan.delta[-1]
-        shifted = _interp_rows(tau, plan.t, values)
-        x = shifted[:, :4].copy()
+        x = np.column_stack([np.interp(tau, plan.t, plan.x[:, i]) for i in range(4)])
         x[0] = _mpc_state(state)
-        delta = shifted[:-1, 5].copy()
-        s = shifted[:, 4]
+        delta = np.interp(tau[:-1], plan.t[:-1], plan.delta)
+        s = np.interp(tau, plan.t, plan.s)
         beyond = tau > plan.t[-1]
-        if beyond[-1]:  # tau increases: the nodes past the old plan's end are a tail
+        if np.any(beyond):
             s[beyond] = plan.s[-1] + (tau[beyond] - plan.t[-1]) * self.speed.ux_des(plan.s[-1])
         s = s + (float(state[0]) - s[0])  # anchor at the measured progress
         return Plan(
@@ -327,9 +319,9 @@ class CMPCController:
         n = cfg.horizon.n
         m = len(plans)
         # All trajectories at once: (trajectory, node, ...) arrays.
-        X = np.stack([p.x for p in plans])
-        S = np.stack([p.s for p in plans])
-        D = np.stack([p.delta for p in plans])
+        X = _stack([p.x for p in plans])
+        S = _stack([p.s for p in plans])
+        D = _stack([p.delta for p in plans])
         if cfg.linearization is Linearization.END:
             x_op, s_op = X[:, 1:], S[:, 1:]
             d_op = D[:, self._end_input]
@@ -359,17 +351,22 @@ class CMPCController:
         # The QP's stability rows divide by ux (mu g / ux, uy/ux - b r/ux): floored at
         # SLIP_MIN_SPEED so a profile that stops the car stays finite.
         ux_nodes = np.maximum(self.speed.ux_des(s_nodes), SLIP_MIN_SPEED)
-        e_lo, e_hi = np.empty((m, n)), np.empty((m, n))
-        for edges, rows in self._edge_groups:
-            e_lo[rows] = edges.right_at(s_nodes[rows]) + half
-            e_hi[rows] = edges.left_at(s_nodes[rows]) - half
+        if len(self._edge_groups) == 1:  # every trajectory has the road's edges
+            edges = self._edge_groups[0][0]
+            e_lo = edges.right_at(s_nodes) + half
+            e_hi = edges.left_at(s_nodes) - half
+        else:
+            e_lo, e_hi = np.empty((m, n)), np.empty((m, n))
+            for edges, rows in self._edge_groups:
+                e_lo[rows] = edges.right_at(s_nodes[rows]) + half
+                e_hi[rows] = edges.left_at(s_nodes[rows]) - half
         out = []
         for j, plan in enumerate(plans):
             sl = slice(j * n, (j + 1) * n)
             out.append(
                 StageData(
-                    disc=disc.take(sl),
-                    lin=lin.take(sl),
+                    disc=disc.take(sl) if m > 1 else disc,
+                    lin=lin.take(sl) if m > 1 else lin,
                     ux=ux_nodes[j],
                     mu=np.full(n, plan.mu),
                     e_lo=e_lo[j],
@@ -448,7 +445,7 @@ class CMPCController:
     def _plans_from(self, res, plans, state, t) -> tuple[Plan, ...]:
         trajs = self.qp.unpack(res.z, _mpc_state(state))
         s = self._integrate_progress(
-            np.stack([tr.x for tr in trajs]), np.stack([p.s for p in plans]), float(state[0])
+            _stack([tr.x for tr in trajs]), _stack([p.s for p in plans]), float(state[0])
         )
         return tuple(
             Plan(
@@ -608,25 +605,9 @@ def _clip(value: float, lo: float, hi: float) -> float:
     return min(max(value, lo), hi)
 
 
-def _interp_rows(tau: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """``np.interp(tau, t, values[:, i])`` for every column ``i`` at once, with the same numbers.
-
-    ``t`` increasing, ``tau`` finite. np.interp evaluates ``slope * (tau - t[j]) + f[j]`` with
-    ``slope = (f[j+1] - f[j]) / (t[j+1] - t[j])`` on the interval ``t[j] <= tau < t[j+1]`` and
-    holds the end values outside ``[t[0], t[-1]]`` (``tau == t[-1]`` gives ``f[-1]``); this is
-    that arithmetic, vectorized over the columns.
-    """
-    j = np.minimum(np.searchsorted(t, tau, side="right") - 1, t.size - 2)
-    j = np.maximum(j, 0)
-    t0, t1 = t[j], t[j + 1]
-    f0, f1 = values[j], values[j + 1]
-    out = ((f1 - f0) / (t1 - t0)[:, None]) * (tau - t0)[:, None] + f0
-    below, above = tau < t[0], tau >= t[-1]
-    if below.any():
-        out[below] = values[0]
-    if above.any():
-        out[above] = values[-1]
-    return out
+def _stack(arrays: list[np.ndarray]) -> np.ndarray:
+    """``np.stack(arrays)``; a view (no copy) for a single array."""
+    return arrays[0][None] if len(arrays) == 1 else np.stack(arrays)
 
 
 def _groups(items: tuple) -> list[tuple[object, np.ndarray]]:
