@@ -19,6 +19,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import root
 
 import cmpc.model
+from cmpc.expm import expm_batched
 from cmpc.model import (
     DiscreteModel,
     Hold,
@@ -364,6 +365,39 @@ def test_discretize_stacked_trajectories_equal_separate_ones():
             np.testing.assert_allclose(getattr(both, name)[part], getattr(one, name),
                                        rtol=1e-12, atol=1e-14)
         assert np.all(both.Bn[part][[0, 1, 3]] == 0.0)  # the last FOH stage of each is ZOH
+
+
+def test_expm_batched_equals_scipy_per_matrix_over_mixed_norms():
+    """One stack with 1-norms from 1e-6 to 1e3: each matrix is scaled and squared by its own
+    count (Taylor-18 threshold 1.09), so the stack mixes unscaled and many-times-squared ones."""
+    rng = np.random.default_rng(21)
+    n = 60
+    scale = np.logspace(-6, 2, n)
+    rng.shuffle(scale)  # no ordering by norm to rely on
+    M = rng.normal(0.0, 1.0, (n, 7, 7)) * scale[:, None, None]
+    M[::7, 4:, :] = 0.0  # some with the structure of the discretization blocks
+    E = expm_batched(M)
+    for k in range(n):
+        ref = scipy.linalg.expm(M[k])
+        # exp of a random matrix of norm 1e3 is ill-conditioned (entries up to e^300 and
+        # cancellation); relative to the largest entry the agreement is ~1e-13 below norm 5.
+        norm = np.abs(M[k]).sum(axis=0).max()
+        rtol = 1e-13 if norm < 5.0 else 1e-11
+        np.testing.assert_allclose(E[k], ref, rtol=0, atol=rtol * np.abs(ref).max())
+    # A stack of one behaves as the same matrix in any stack (no cross-talk between matrices).
+    np.testing.assert_array_equal(expm_batched(M[5:6])[0], E[5])
+
+
+def test_expm_batched_special_inputs():
+    assert expm_batched(np.zeros((0, 7, 7))).shape == (0, 7, 7)
+    np.testing.assert_array_equal(expm_batched(np.zeros((3, 4, 4))), np.broadcast_to(np.eye(4), (3, 4, 4)))
+    nil = np.zeros((1, 3, 3))
+    nil[0, 0, 1], nil[0, 1, 2] = 2.0, 3.0  # nilpotent: exp = I + N + N^2/2, exactly
+    np.testing.assert_allclose(expm_batched(nil)[0], np.eye(3) + nil[0] + nil[0] @ nil[0] / 2, atol=1e-15)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        expm_batched(np.full((2, 3, 3), np.nan))
+    with pytest.raises(ValueError, match="stack of square matrices"):
+        expm_batched(np.zeros((2, 3, 4)))
 
 
 @pytest.mark.parametrize("n", [3, 0, 49, 51])
