@@ -336,10 +336,37 @@ def test_backend_statuses(stage_builder):
     assert res.status is SolveStatus.INVALID_DATA and res.z is None
     be.update(qp.tree(x0, 0.0, stages))  # recovers on good data
     assert be.solve().status is SolveStatus.SOLVED
-    capped = make_backend("riccati", settings=BackendSettings(max_iter=2))
-    capped.setup(qp.tree(x0, 0.0, stages))
+    capped = make_backend("riccati", settings=BackendSettings(max_iter=2), fallback=None)
+    capped.setup(qp.update(x0, 0.0, stages))
     res = capped.solve()
     assert res.status is SolveStatus.MAX_ITERATIONS and res.z is None and res.iterations == 2
+
+
+def test_backend_falls_back_on_the_flat_qp(stage_builder, monkeypatch, ref_settings, obj_error):
+    """Where the tree solver does not converge, the fallback solves the flat QP; the result says
+    so and counts both solvers' iterations. Without a flat QP there is nothing to fall back on."""
+    import cmpc.solvers.riccati_backend as rb
+
+    qp = make_qp(2)
+    stages = curved_stages(stage_builder, HORIZON, 2)
+    x0, dprev = np.array([0.1, 0.05, -0.05, 1.5]), 0.04
+    real = rb.solve_tree_arrays
+
+    def stalls(*args, **kwargs):
+        sol = real(*args, **{**kwargs, "max_iter": 3})
+        sol.status = 2  # as a numerical breakdown reports it
+        return sol
+
+    monkeypatch.setattr(rb, "solve_tree_arrays", stalls)
+    be = make_backend("riccati")
+    be.setup(qp.update(x0, dprev, stages))
+    res = be.solve()
+    ref = _reference(qp, x0, dprev, stages, ref_settings)
+    assert res.status is SolveStatus.SOLVED and "numerical_error" in res.message and "piqp" in res.message
+    assert res.iterations > 3 and be.fallbacks == 1
+    assert obj_error(res.objective, ref.objective) < 1e-6
+    be.setup(qp.tree(x0, dprev, stages))  # a bare tree: no flat QP to hand over
+    assert be.solve().status is SolveStatus.NUMERICAL_ERROR
 
 
 def test_controller_qps_carry_their_tree_form():

@@ -169,15 +169,19 @@ KERNEL void work_map(const Dims *d, double *buf, Work *w)
 
 /* ------------------------------------------------------------------ small dense kernels */
 
-/* In-place lower Cholesky of the n x n matrix a (row-major); 0 on success. */
+/* In-place lower Cholesky of the n x n matrix a (row-major), the diagonal holding the inverse
+ * pivots 1/L_jj. A pivot lost to round-off (not above 1e-14 of the diagonal entry it came from:
+ * barrier weights near 1e20 at the end of a solve) gets inverse 0, which holds that direction
+ * still in this step instead of dividing by noise. 1 if the matrix is not finite. */
 KERNEL int chol(double *a, int n)
 {
     for (int j = 0; j < n; j++) {
-        double s = a[j * n + j];
+        double ajj = a[j * n + j];
+        double s = ajj;
         for (int k = 0; k < j; k++) s -= a[j * n + k] * a[j * n + k];
-        if (!(s > 0.0) || !isfinite(s)) return 1;
-        double ljj = sqrt(s), inv = 1.0 / ljj;
-        a[j * n + j] = ljj;
+        if (!isfinite(s)) return 1;
+        double inv = (s > 1e-14 * fabs(ajj) && s > 0.0) ? 1.0 / sqrt(s) : 0.0;
+        a[j * n + j] = inv;
         for (int i = j + 1; i < n; i++) {
             double t = a[i * n + j];
             for (int k = 0; k < j; k++) t -= a[i * n + k] * a[j * n + k];
@@ -188,13 +192,13 @@ KERNEL int chol(double *a, int n)
     return 0;
 }
 
-/* x <- L^-1 x for the n-vector x. */
+/* x <- L^-1 x for the n-vector x (L from chol: inverse pivots on the diagonal). */
 KERNEL void fwd(const double *l, int n, double *x)
 {
     for (int i = 0; i < n; i++) {
         double t = x[i];
         for (int k = 0; k < i; k++) t -= l[i * n + k] * x[k];
-        x[i] = t / l[i * n + i];
+        x[i] = t * l[i * n + i];
     }
 }
 
@@ -204,7 +208,7 @@ KERNEL void bwd(const double *l, int n, double *x)
     for (int i = n - 1; i >= 0; i--) {
         double t = x[i];
         for (int k = i + 1; k < n; k++) t -= l[k * n + i] * x[k];
-        x[i] = t / l[i * n + i];
+        x[i] = t * l[i * n + i];
     }
 }
 
@@ -212,7 +216,7 @@ KERNEL void bwd(const double *l, int n, double *x)
 KERNEL void fwd_mat(const double *l, int n, double *x, int m)
 {
     for (int i = 0; i < n; i++) {
-        double inv = 1.0 / l[i * n + i];
+        double inv = l[i * n + i];
         for (int c = 0; c < m; c++) {
             double t = x[i * m + c];
             for (int k = 0; k < i; k++) t -= l[i * n + k] * x[k * m + c];
@@ -236,6 +240,7 @@ typedef struct {
 } Settings;
 
 #define IDX_NODE(d, j, k) ((long)(j) * (d)->nn + (k))
+#define STALL 5 /* iterations without progress before giving up */
 
 /* Residuals at the iterate (w, pi, t, lambda); returns the complementarity sum. */
 KERNEL double residuals(const Dims *d, const Data *D, const Work *W, const double *w, const double *pi,
@@ -654,6 +659,8 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
     for (long r = 0; r < 8 * nrow; r++) W.dtl[r] = 0.0; /* all eight direction arrays */
     double res_p = 0, res_d = 0, mu = 0;
     double best = INFINITY, best_info[3] = {0, 0, 0};
+    int it_best = 0, small_steps = 0, it_rd = 0;
+    double best_rd = INFINITY;
     int it, status = TREEQP_MAX_ITER;
     for (it = 0; it <= S.max_iter; it++) {
         double comp = residuals(&d, &D, &W, w, pi, tl, tu, ll, lu, &res_p, &res_d);
@@ -671,6 +678,7 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
         double merit = MAXF(res_p / S.tol_p, MAXF(res_d / S.tol_d, mu / S.tol_mu));
         if (merit <= S.acc && merit < best) {
             best = merit;
+            it_best = it;
             best_info[0] = res_p; best_info[1] = res_d; best_info[2] = mu;
             memcpy(W.bw, w, sizeof(double) * nwt);
             memcpy(W.bpi, pi, sizeof(double) * npi);
@@ -678,6 +686,18 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
             memcpy(W.bl, ll, sizeof(double) * nrow); memcpy(W.bl + nrow, lu, sizeof(double) * nrow);
         }
         if (it == S.max_iter) break;
+        /* Stalled: an acceptable iterate has not improved for STALL iterations (round-off rules
+         * the last digits), the steps have all but stopped, or complementarity has converged and
+         * stationarity no longer improves. */
+        if (best < INFINITY && it - it_best >= STALL) break;
+        if (res_d < best_rd) {
+            best_rd = res_d;
+            it_rd = it;
+        }
+        if (small_steps >= STALL || (mu < S.tol_mu && it - it_rd >= STALL)) {
+            status = TREEQP_NUMERICS;
+            break;
+        }
         /* A pivot lost to round-off: retry with more regularization (the step is then inexact,
          * the residuals stay exact). */
         double reg = S.reg;
@@ -700,9 +720,10 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
         double sig = comp > 0 ? comp_aff / comp : 0.0;
         sig = MINF(1.0, sig * sig * sig);
         /* corrector (same factorization) */
+        double target = sig * mu;
         for (long r = 0; r < nrow; r++) {
-            W.rcl[r] = tl[r] * ll[r] + W.dtl_a[r] * W.dll_a[r] - sig * mu;
-            W.rcu[r] = tu[r] * lu[r] + W.dtu_a[r] * W.dlu_a[r] - sig * mu;
+            W.rcl[r] = tl[r] * ll[r] + W.dtl_a[r] * W.dll_a[r] - target;
+            W.rcu[r] = tu[r] * lu[r] + W.dtu_a[r] * W.dlu_a[r] - target;
         }
         double a = solve_dir(&d, &D, &W, tl, tu, ll, lu, W.rcl, W.rcu, W.dtl, W.dtu, W.dll, W.dlu);
         if (mu < S.refine_mu) {
@@ -742,6 +763,7 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
          * (a full step to the boundary leaves slacks or multipliers at zero) */
         double tau = MINF(S.tau_max, MAXF(S.tau_min, 1.0 - mu));
         a = MINF(1.0, tau * a);
+        small_steps = a < 1e-8 ? small_steps + 1 : 0;
         for (long q = 0; q < nwt; q++) w[q] += a * W.dw[q];
         for (long q = 0; q < npi; q++) pi[q] += a * W.dpi[q];
         for (long r = 0; r < nrow; r++) {

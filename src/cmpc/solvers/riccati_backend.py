@@ -16,11 +16,12 @@ from __future__ import annotations
 import ctypes
 import importlib.util
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from cmpc.solvers.base import BackendSettings, SolveResult, SolveStatus
-from cmpc.qp import QPData  # noqa: F401  (annotations)
+from cmpc.qp import QPData
 from cmpc.treeqp import TreeQP
 
 __all__ = ["RiccatiBackend", "solve_tree_arrays", "TreeSolution"]
@@ -133,15 +134,29 @@ class RiccatiBackend:
     Tolerances (infinity norms): primal residual (dynamics and rows) ``<= eps_abs``;
     stationarity ``<= eps_abs + eps_rel * max|h|`` (the linear cost: slack prices up to
     thousands); mean complementarity ``<= eps_abs / 1000``.
+
+    Parameters
+    ----------
+    settings : BackendSettings
+    fallback : str or None
+        Backend that solves the flat QP when the tree solver does not converge (None: report
+        the failure). Measured: 22 of ~15000 closed-loop QPs, all of DMPC after the car had left
+        the iced road at off-nominal radius and speed, where the barrier weights of the last
+        iterations reach 1e20 and the Newton steps lose their accuracy. The result's message
+        says when the fallback solved a QP; its iterations and time include both solvers.
     """
 
     name = "riccati"
     structured = True  # solves ContingencyQP's QPs only (see the module docstring)
 
-    def __init__(self, settings: BackendSettings = BackendSettings()):
+    def __init__(self, settings: BackendSettings = BackendSettings(), fallback: str | None = "piqp"):
         self.settings = settings
+        self.fallback = fallback
         self._qp: TreeQP | None = None
+        self._flat: QPData | None = None
+        self._fallback_backend = None
         self._bad = ""
+        self.fallbacks = 0  # QPs the fallback solved
         _library()  # fail at construction, not at the first solve, if the extension is missing
 
     def setup(self, qp: "QPData | TreeQP") -> None:
@@ -149,6 +164,7 @@ class RiccatiBackend:
 
     def update(self, qp: "QPData | TreeQP") -> None:
         tree = qp if isinstance(qp, TreeQP) else getattr(qp, "tree", None)
+        self._flat = qp if isinstance(qp, QPData) else None
         if tree is None:
             self._qp = None
             self._bad = "the riccati backend needs a QP assembled by ContingencyQP (its tree form), got one without"
@@ -172,13 +188,33 @@ class RiccatiBackend:
         elapsed = time.perf_counter() - t0
         status = _STATUS.get(sol.status, SolveStatus.FAILED)
         if not status.ok:
-            return SolveResult(
+            failed = SolveResult(
                 status, None, float("nan"), sol.iterations, elapsed,
                 message=f"residuals: primal {sol.res_p:.2e}, dual {sol.res_d:.2e}, mu {sol.mu:.2e}",
             )
+            return self._solve_fallback(failed)
         z = qp.to_flat(sol.w)
         note = ""
         if sol.status == 4:
             note = (f"solved to {_ACCEPTABLE:g}x the tolerances: primal {sol.res_p:.1e}, dual {sol.res_d:.1e}, "
                     f"mu {sol.mu:.1e}")
         return SolveResult(status, z, qp.objective(z), sol.iterations, elapsed, message=note)
+
+    def _solve_fallback(self, failed: SolveResult) -> SolveResult:
+        if self.fallback is None or self._flat is None:
+            return failed
+        from cmpc.solvers import make_backend  # the registry imports this module
+
+        if self._fallback_backend is None:
+            self._fallback_backend = make_backend(self.fallback, settings=self.settings)
+        be = self._fallback_backend
+        be.setup(self._flat)  # a fresh set-up: these QPs are the hard ones
+        res = be.solve()
+        note = f"riccati: {failed.status.value} after {failed.iterations} iterations ({failed.message}); " \
+               f"{self.fallback}: {res.status.value}"
+        if res.status.ok:
+            self.fallbacks += 1
+        return replace(
+            res, iterations=failed.iterations + res.iterations, solve_time=failed.solve_time + res.solve_time,
+            message=f"{note}; {res.message}" if res.message else note,
+        )
