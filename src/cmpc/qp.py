@@ -461,6 +461,14 @@ class ContingencyQP:
         """The QP of :meth:`update`, stage by stage for a tree solver (:mod:`cmpc.treeqp`)."""
         return build_tree(self, x0, delta_prev, stages)
 
+    @property
+    def full_P(self) -> sp.csr_matrix:
+        """The symmetric cost Hessian (``P`` holds its upper triangle); built once."""
+        full = self.__dict__.get("_full_P")
+        if full is None:
+            full = self.__dict__["_full_P"] = (self.P + self.P.T - sp.diags(self.P.diagonal())).tocsr()
+        return full
+
     def linear_cost(self, delta_prev: float) -> np.ndarray:
         """The linear cost ``q`` (slack prices, and the slew term of ``delta^0``)."""
         q = self._q0.copy()

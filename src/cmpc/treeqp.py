@@ -149,10 +149,7 @@ class TreeQP:
     def objective(self, z: np.ndarray) -> float:
         """The flat QP's objective ``1/2 z'Pz + q'z`` at ``z``."""
         qp = self.assembler
-        P = qp.P
-        Pz = P @ z + P.T @ z - P.diagonal() * z
-        q = qp.linear_cost(self.delta_prev)
-        return float(0.5 * z @ Pz + q @ z)
+        return float(0.5 * z @ (qp.full_P @ z) + qp.linear_cost(self.delta_prev) @ z)
 
 
 def build_tree(qp: "ContingencyQP", x0: np.ndarray, delta_prev: float, stages: list["StageData"]) -> TreeQP:
@@ -171,88 +168,63 @@ def build_tree(qp: "ContingencyQP", x0: np.ndarray, delta_prev: float, stages: l
     N, M = qp.N, qp.n_traj
     if len(stages) != M:
         raise ValueError(f"expected {M} trajectories of stage data, got {len(stages)}")
-    w = qp.weights
-    prm = qp.params
-    foh = qp.horizon.foh_mask  # (N,) stage k couples delta^(k+1)
+    tpl = _template(qp)
     Phi = np.stack([s.disc.Phi for s in stages])  # (M, N, 4, 4)
     Bu = np.stack([s.disc.Bu for s in stages])
-    Bn = np.stack([s.disc.Bn for s in stages])
     cd = np.stack([s.disc.cd for s in stages])
     Bn_prev = np.zeros((M, N + 1, 4))
-    Bn_prev[:, 1:] = Bn  # Bn_(k-1) for node k; Bn of the last stage is 0 by construction
+    Bn_prev[:, 1:] = np.stack([s.disc.Bn for s in stages])  # Bn_(k-1) of node k; 0 on the last stage
+    Bn = Bn_prev[:, 1:]
 
     # Dynamics.
-    A = np.zeros((M, N, NX, NX))
+    A = tpl.A.copy()
     A[:, :, :4, :4] = Phi
-    B = np.zeros((M, N, NX, NU))
+    B = tpl.B.copy()
     B[:, :, :4, 0] = np.einsum("mkij,mkj->mki", Phi, Bn_prev[:, :N]) + Bu
-    B[:, :, 4, 0] = 1.0
     c = np.zeros((M, N, NX))
     c[:, :, :4] = cd
 
-    # x^k = T_k w_k: identity on y, Bn_prev on delta^k.
-    T = np.zeros((M, N + 1, 4, NW))
-    T[:, :, :, _Y] = np.eye(4)
-    T[:, :, :, _D] = Bn_prev
+    # Costs: x^k = y_k + Bn_(k-1) delta^k, so the tracking cost x'Qx adds Q Bn to the (y, delta)
+    # entries and Bn'Q Bn to (delta, delta); the rest is in the template.
+    H = tpl.H.copy()
+    qb = tpl.track[:, 1:, None] * Bn * tpl.qd2  # (M, N, 4), zero where a node has no tracking cost
+    H1 = H[:, 1:]
+    H1[:, :, _Y, _D] += qb
+    H1[:, :, _D, _Y] += qb
+    H1[:, :, _D, _D] += np.einsum("mka,mka->mk", qb, Bn)
 
-    # Costs.
-    H = np.zeros((M, N + 1, NW, NW))
-    h = np.zeros((M, N + 1, NW))
-    qd2 = 2.0 * w.q_diag
-    from cmpc.qp import Role  # local: cmpc.qp imports this module
-
-    for j, role in enumerate(qp.roles):
-        nodes = slice(1, N + 1) if role is Role.NOMINAL else slice(N, N + 1)
-        Tn = T[j, nodes]
-        H[j, nodes] += np.einsum("kai,a,kaj->kij", Tn, qd2, Tn)
-        r = w.r_slew if role is Role.NOMINAL else w.r_slew_contingency
-        if r > 0:  # r (delta^k - delta^(k-1))^2, k = 0..N-1
-            H[j, :N, _D, _D] += 2.0 * r
-            H[j, :N, _DPREV, _DPREV] += 2.0 * r
-            H[j, :N, _D, _DPREV] -= 2.0 * r
-            H[j, :N, _DPREV, _D] -= 2.0 * r
-    h[:, 1:, _SS] = w.w_stab
-    h[:, 1:, _SE] = w.w_env
-    h[:, 1:, _SF] = w.w_steer
-    # Unused inputs: the root's slacks and the last node's steer.
-    for col in (_SS, _SE, _SF):
-        H[:, 0, col, col] += 1.0
-    H[:, N, _D, _D] += 1.0
-
-    # Constraints.
-    Cm = np.zeros((M, N + 1, NC, NW))
-    lo = np.full((M, N + 1, NC), -np.inf)
-    hi = np.full((M, N + 1, NC), np.inf)
-    ux = np.stack([s.ux for s in stages])  # (M, N) at nodes 1..N
-    inv = 1.0 / ux
-    ja = np.stack([s.lin.ja_f for s in stages])  # (M, N, 2)
-    Tx = T[:, 1:]  # (M, N, 4, NW)
-    uy_row, r_row, e_row = Tx[:, :, 0], Tx[:, :, 1], Tx[:, :, 3]
-    # Steer at the end of stage k-1: delta^k on FOH stages, else delta^(k-1).
-    dend = np.where(foh, _D, _DPREV)
-    node = np.arange(N)
-    b_rear = prm.b
-    beta = inv[..., None] * (uy_row - b_rear * r_row)
-    slip = ja[..., 0, None] * uy_row + ja[..., 1, None] * r_row
+    # Constraint rows at nodes 1..N: the T_k = [I, Bn] parts on delta^k, and the speed- and
+    # tire-dependent rows; everything constant is in the template.
+    Cm = tpl.C.copy()
     C1 = Cm[:, 1:]
-    C1[:, :, 0] = r_row
-    C1[:, :, 1] = -r_row
-    C1[:, :, 2] = beta
-    C1[:, :, 3] = -beta
-    C1[:, :, 4] = slip
-    C1[:, :, 5] = -slip
-    C1[:, node, 4, dend] -= 1.0
-    C1[:, node, 5, dend] += 1.0
-    C1[:, :, 6] = e_row
-    C1[:, :, 7] = -e_row
-    C1[:, :, 0:4, _SS] -= 1.0
-    C1[:, :, 4:6, _SF] -= 1.0
-    C1[:, :, 6:8, _SE] -= 1.0
+    inv = 1.0 / np.stack([s.ux for s in stages])  # (M, N)
+    ja = np.stack([s.lin.ja_f for s in stages])  # (M, N, 2)
+    b_rear = qp.params.b
+    bn_uy, bn_r, bn_e = Bn[..., 0], Bn[..., 1], Bn[..., 3]
+    C1[:, :, 0, _D] += bn_r
+    C1[:, :, 1, _D] -= bn_r
+    beta_d = inv * (bn_uy - b_rear * bn_r)
+    C1[:, :, 2, 0] = inv
+    C1[:, :, 2, 1] = -b_rear * inv
+    C1[:, :, 2, _D] += beta_d
+    C1[:, :, 3, 0] = -inv
+    C1[:, :, 3, 1] = b_rear * inv
+    C1[:, :, 3, _D] -= beta_d
+    slip_d = ja[..., 0] * bn_uy + ja[..., 1] * bn_r
+    C1[:, :, 4, 0] = ja[..., 0]
+    C1[:, :, 4, 1] = ja[..., 1]
+    C1[:, :, 4, _D] += slip_d
+    C1[:, :, 5, 0] = -ja[..., 0]
+    C1[:, :, 5, 1] = -ja[..., 1]
+    C1[:, :, 5, _D] -= slip_d
+    C1[:, :, 6, _D] += bn_e
+    C1[:, :, 7, _D] -= bn_e
+    hi = tpl.hi.copy()
+    hi1 = hi[:, 1:]
     rmax = np.stack([s.mu for s in stages]) * GRAVITY * inv
     ar = np.stack([s.lin.alpha_r_peak for s in stages])
     band = np.stack([s.lin.alpha_f_band for s in stages])
     af0 = np.stack([s.lin.alpha_f0 for s in stages])
-    hi1 = hi[:, 1:]
     hi1[:, :, 0] = rmax
     hi1[:, :, 1] = rmax
     hi1[:, :, 2] = ar
@@ -261,6 +233,89 @@ def build_tree(qp: "ContingencyQP", x0: np.ndarray, delta_prev: float, stages: l
     hi1[:, :, 5] = band + af0
     hi1[:, :, 6] = np.stack([s.e_hi for s in stages])
     hi1[:, :, 7] = -np.stack([s.e_lo for s in stages])
+    lo = tpl.lo.copy()
+    # The root input's bound, once (branch 0).
+    d_lo, d_hi = qp.root_bounds(delta_prev)
+    if d_hi - d_lo < _ROOT_MIN_WIDTH:  # a fixed command: an interior point needs some room
+        mid = 0.5 * (d_lo + d_hi)
+        d_lo, d_hi = mid - 0.5 * _ROOT_MIN_WIDTH, mid + 0.5 * _ROOT_MIN_WIDTH
+    lo[0, 0, _DBOX] = d_lo
+    hi[0, 0, _DBOX] = d_hi
+
+    xi0 = np.concatenate((np.asarray(x0, dtype=float), [float(delta_prev)]))
+    return TreeQP(
+        A=A, B=B, c=c, H=H, h=tpl.h, C=Cm, lo=lo, hi=hi, x0=xi0, Bn_prev=Bn_prev, assembler=qp,
+        delta_prev=float(delta_prev),
+    )
+
+
+@dataclass(frozen=True)
+class _Template:
+    """The numbers of a tree QP that depend only on the assembler (built once per ContingencyQP)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    H: np.ndarray
+    h: np.ndarray
+    C: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    qd2: np.ndarray  # (4,) 2 x tracking weights
+    track: np.ndarray  # (M, N+1) 1 where the node has the tracking cost
+
+
+def _template(qp: "ContingencyQP") -> _Template:
+    tpl = getattr(qp, "_tree_template", None)
+    if tpl is None:
+        tpl = _make_template(qp)
+        qp._tree_template = tpl
+    return tpl
+
+
+def _make_template(qp: "ContingencyQP") -> _Template:
+    from cmpc.qp import Role  # local: cmpc.qp imports this module
+
+    N, M = qp.N, qp.n_traj
+    w, prm = qp.weights, qp.params
+    A = np.zeros((M, N, NX, NX))
+    B = np.zeros((M, N, NX, NU))
+    B[:, :, 4, 0] = 1.0  # the state carries the previous steer
+    qd2 = 2.0 * w.q_diag
+    track = np.zeros((M, N + 1))
+    H = np.zeros((M, N + 1, NW, NW))
+    for j, role in enumerate(qp.roles):
+        track[j, 1:] = 1.0 if role is Role.NOMINAL else 0.0
+        track[j, N] = 1.0
+        r = w.r_slew if role is Role.NOMINAL else w.r_slew_contingency
+        if r > 0:  # r (delta^k - delta^(k-1))^2, k = 0..N-1
+            H[j, :N, _D, _D] += 2.0 * r
+            H[j, :N, _DPREV, _DPREV] += 2.0 * r
+            H[j, :N, _D, _DPREV] -= 2.0 * r
+            H[j, :N, _DPREV, _D] -= 2.0 * r
+    H[:, :, np.arange(4), np.arange(4)] += track[..., None] * qd2  # tracking cost on y
+    # Unused inputs: the root's slacks and the last node's steer.
+    for col in (_SS, _SE, _SF):
+        H[:, 0, col, col] += 1.0
+    H[:, N, _D, _D] += 1.0
+    h = np.zeros((M, N + 1, NW))
+    h[:, 1:, _SS] = w.w_stab
+    h[:, 1:, _SE] = w.w_env
+    h[:, 1:, _SF] = w.w_steer
+
+    Cm = np.zeros((M, N + 1, NC, NW))
+    lo = np.full((M, N + 1, NC), -np.inf)
+    hi = np.full((M, N + 1, NC), np.inf)
+    C1 = Cm[:, 1:]
+    C1[:, :, 0, 1], C1[:, :, 1, 1] = 1.0, -1.0  # r
+    C1[:, :, 6, 3], C1[:, :, 7, 3] = 1.0, -1.0  # e
+    # Steer at the end of stage k-1 in the steering envelope: delta^k on FOH stages, else delta^(k-1).
+    dend = np.where(qp.horizon.foh_mask, _D, _DPREV)
+    node = np.arange(N)
+    C1[:, node, 4, dend] -= 1.0
+    C1[:, node, 5, dend] += 1.0
+    C1[:, :, 0:4, _SS] -= 1.0
+    C1[:, :, 4:6, _SF] -= 1.0
+    C1[:, :, 6:8, _SE] -= 1.0
     # Slew and steer bounds at nodes 1..N-1.
     v_dt = prm.delta_rate_max * qp.horizon.dt[: N - 1]
     Cm[:, 1:N, _SLEW, _D] = 1.0
@@ -273,17 +328,7 @@ def build_tree(qp: "ContingencyQP", x0: np.ndarray, delta_prev: float, stages: l
     for i, col in enumerate((_SS, _SE, _SF)):
         Cm[:, 1:, _SLACK0 + i, col] = 1.0
         lo[:, 1:, _SLACK0 + i] = 0.0
-    # The root input's bound, once (branch 0).
-    d_lo, d_hi = qp.root_bounds(delta_prev)
-    if d_hi - d_lo < _ROOT_MIN_WIDTH:  # a fixed command: an interior point needs some room
-        mid = 0.5 * (d_lo + d_hi)
-        d_lo, d_hi = mid - 0.5 * _ROOT_MIN_WIDTH, mid + 0.5 * _ROOT_MIN_WIDTH
-    Cm[0, 0, _DBOX, _D] = 1.0
-    lo[0, 0, _DBOX] = d_lo
-    hi[0, 0, _DBOX] = d_hi
-
-    xi0 = np.concatenate((np.asarray(x0, dtype=float), [float(delta_prev)]))
-    return TreeQP(
-        A=A, B=B, c=c, H=H, h=h, C=Cm, lo=lo, hi=hi, x0=xi0, Bn_prev=Bn_prev, assembler=qp,
-        delta_prev=float(delta_prev),
-    )
+    Cm[0, 0, _DBOX, _D] = 1.0  # the root input's bound (its numbers change every step)
+    for a in (A, B, H, h, Cm, lo, hi):
+        a.flags.writeable = False
+    return _Template(A=A, B=B, H=H, h=h, C=Cm, lo=lo, hi=hi, qd2=qd2, track=track)

@@ -33,7 +33,16 @@ enum {
     TREEQP_NUMERICS = 2,
     TREEQP_BAD_DIMS = 3,
     TREEQP_ACCEPTABLE = 4, /* stopped (round-off or iteration limit) within acc x the tolerances */
+    TREEQP_BAD_DATA = 5,   /* NaN or inf where a number must be finite, NaN in a bound */
 };
+
+/* 1 if the n numbers are all finite. */
+static int all_finite(const double *a, long n)
+{
+    double acc = 0.0;
+    for (long i = 0; i < n; i++) acc += a[i] * 0.0; /* 0 unless a[i] is NaN or inf */
+    return acc == 0.0;
+}
 
 /* Every kernel is inlined into one solver body per set of dimensions, so that for the
  * contingency QP's fixed sizes the compiler sees constant loop bounds and unrolls. */
@@ -811,6 +820,13 @@ int treeqp_solve(int M, int N, int nx, int nu, int nc, const double *A, const do
                  const double *settings, double *info, double *work)
 {
     if (M < 1 || N < 1 || nx < 1 || nu < 1 || nc < 0 || nx + nu > 255) return TREEQP_BAD_DIMS;
+    long nw = nx + nu, nn = N + 1;
+    if (!all_finite(A, (long)M * N * nx * nx) || !all_finite(B, (long)M * N * nx * nu)
+        || !all_finite(c, (long)M * N * nx) || !all_finite(H, (long)M * nn * nw * nw)
+        || !all_finite(h, (long)M * nn * nw) || !all_finite(C, (long)M * nn * nc * nw) || !all_finite(x0, nx))
+        return TREEQP_BAD_DATA;
+    for (long r = 0; r < (long)M * nn * nc; r++)
+        if (isnan(lo[r]) || isnan(hi[r])) return TREEQP_BAD_DATA;
     if (nx == 5 && nu == 4 && nc == 13)
         return solve_5_4_13(M, N, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
     return solve_any(M, N, nx, nu, nc, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);

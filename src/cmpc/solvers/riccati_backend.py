@@ -32,6 +32,7 @@ _STATUS = {
     2: SolveStatus.NUMERICAL_ERROR,
     3: SolveStatus.INVALID_DATA,
     4: SolveStatus.SOLVED,  # within _ACCEPTABLE x the tolerances (round-off stalled the rest)
+    5: SolveStatus.INVALID_DATA,
 }
 
 # Fraction to the boundary of a step: 1 - mu, clipped to [_TAU_MIN, _TAU_MAX].
@@ -70,17 +71,13 @@ def _library() -> ctypes.CDLL:
         if spec is None or spec.origin is None:
             raise ImportError("the C extension cmpc.solvers._treeqp is not built (pip install -e . builds it)")
         lib = ctypes.CDLL(spec.origin)
-        dp = ctypes.POINTER(ctypes.c_double)
         lib.treeqp_work_size.restype = ctypes.c_long
         lib.treeqp_work_size.argtypes = [ctypes.c_int] * 5
         lib.treeqp_solve.restype = ctypes.c_int
-        lib.treeqp_solve.argtypes = [ctypes.c_int] * 5 + [dp] * 18
+        # double* arguments passed as addresses (ndarray.ctypes.data): the cheapest conversion
+        lib.treeqp_solve.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p] * 18
         _lib = lib
     return _lib
-
-
-def _ptr(a: np.ndarray):
-    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
 
 class TreeSolution:
@@ -97,11 +94,13 @@ class TreeSolution:
 def solve_tree_arrays(
     A, B, c, H, h, C, lo, hi, x0, *, w0=None, tol=(1e-9, 1e-9, 1e-10), max_iter=200,
     reg=_REG, tau_min=_TAU_MIN, tau_max=_TAU_MAX, t_min=_T_MIN, mu0=_MU0, acceptable=_ACCEPTABLE, refine_mu=None,
+    workspace: dict | None = None,
 ) -> TreeSolution:
     """Solve a tree QP given as arrays (shapes as in :class:`cmpc.treeqp.TreeQP`, any sizes).
 
     ``tol`` = (primal residual, stationarity residual, mean complementarity), absolute
-    infinity norms. ``w0``: primal start (M, N+1, nx+nu); zeros if None.
+    infinity norms. ``w0``: primal start (M, N+1, nx+nu); zeros if None. ``workspace``: a dict
+    the caller keeps between calls, where the solver's work buffer is kept per problem size.
     """
     M, N, nx, _ = A.shape
     nu = B.shape[3]
@@ -119,11 +118,15 @@ def solve_tree_arrays(
     settings = np.array([tol[0], tol[1], tol[2], reg, tau_min, float(max_iter), t_min, mu0, tau_max, acceptable,
                          _REFINE * tol[2] if refine_mu is None else refine_mu])
     info = np.zeros(4)
-    nwork = lib.treeqp_work_size(M, N, nx, nu, nc)
-    work = np.empty(nwork)
+    key = (M, N, nx, nu, nc)
+    work = None if workspace is None else workspace.get(key)
+    if work is None:
+        work = np.empty(lib.treeqp_work_size(M, N, nx, nu, nc))
+        if workspace is not None:
+            workspace[key] = work
     status = lib.treeqp_solve(
-        M, N, nx, nu, nc, *(_ptr(a) for a in arrs), _ptr(w), _ptr(pi), _ptr(tl), _ptr(tu), _ptr(ll),
-        _ptr(lu), _ptr(settings), _ptr(info), _ptr(work),
+        M, N, nx, nu, nc, *(a.ctypes.data for a in arrs), w.ctypes.data, pi.ctypes.data, tl.ctypes.data,
+        tu.ctypes.data, ll.ctypes.data, lu.ctypes.data, settings.ctypes.data, info.ctypes.data, work.ctypes.data,
     )
     return TreeSolution(status, w, pi, tl, tu, ll, lu, info)
 
@@ -156,6 +159,7 @@ class RiccatiBackend:
         self._flat: QPData | None = None
         self._fallback_backend = None
         self._bad = ""
+        self._workspace: dict = {}
         self.fallbacks = 0  # QPs the fallback solved
         _library()  # fail at construction, not at the first solve, if the extension is missing
 
@@ -163,14 +167,16 @@ class RiccatiBackend:
         self.update(qp)
 
     def update(self, qp: "QPData | TreeQP") -> None:
-        tree = qp if isinstance(qp, TreeQP) else getattr(qp, "tree", None)
+        # qp.tree builds the tree form on first use; an error there propagates (the controller
+        # counts a raising backend as a failed solve), it is not taken for a missing structure.
+        tree = qp if isinstance(qp, TreeQP) else (qp.tree if isinstance(qp, QPData) else None)
         self._flat = qp if isinstance(qp, QPData) else None
         if tree is None:
             self._qp = None
             self._bad = "the riccati backend needs a QP assembled by ContingencyQP (its tree form), got one without"
             return
         self._qp = tree
-        self._bad = "" if tree.finite() else "non-finite QP data"
+        self._bad = ""  # the C solver checks the numbers (INVALID_DATA)
 
     def solve(self, warm_start: np.ndarray | None = None) -> SolveResult:
         if self._qp is None and not self._bad:
@@ -183,10 +189,12 @@ class RiccatiBackend:
         t0 = time.perf_counter()
         sol = solve_tree_arrays(
             qp.A, qp.B, qp.c, qp.H, qp.h, qp.C, qp.lo, qp.hi, qp.x0,
-            tol=(s.eps_abs, tol_d, _MU_FRACTION * s.eps_abs), max_iter=s.max_iter,
+            tol=(s.eps_abs, tol_d, _MU_FRACTION * s.eps_abs), max_iter=s.max_iter, workspace=self._workspace,
         )
         elapsed = time.perf_counter() - t0
         status = _STATUS.get(sol.status, SolveStatus.FAILED)
+        if status is SolveStatus.INVALID_DATA:
+            return SolveResult(status, None, float("nan"), 0, elapsed, message="non-finite QP data")
         if not status.ok:
             failed = SolveResult(
                 status, None, float("nan"), sol.iterations, elapsed,
