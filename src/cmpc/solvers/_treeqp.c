@@ -707,12 +707,7 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
             status = TREEQP_NUMERICS;
             break;
         }
-        /* A pivot lost to round-off: retry with more regularization (the step is then inexact,
-         * the residuals stay exact). */
-        double reg = S.reg;
-        int failed;
-        while ((failed = factor(&d, &D, &W, tl, tu, ll, lu, reg)) && reg < 1e-2) reg *= 100.0;
-        if (failed) {
+        if (factor(&d, &D, &W, tl, tu, ll, lu, S.reg)) { /* only non-finite numbers fail it */
             status = TREEQP_NUMERICS;
             break;
         }

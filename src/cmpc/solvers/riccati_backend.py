@@ -54,12 +54,12 @@ _REG = 1e-10
 # central path: on 103 closed-loop QPs (t_min, mu0) = (1, 1) took 56 iterations at the median
 # and failed 18 times; (0.1, 100) 11 (p95 19), no failure.
 _T_MIN = 0.1
+_MU0 = 100.0
 # Mean complementarity tolerance as a fraction of eps_abs. Measured at eps_abs 1e-8 on the QPs
 # of the first 12 s of ice_turn/cmpc (every 10th) against Clarabel at 1e-10: 0.01 left u0 off by
 # up to 3.1e-5 rad (PIQP at the same settings: 5.2e-6); 0.001 by 2.5e-9 (PIQP 7.1e-9), both
 # objectives within 1.2e-6 (relative), 15.5 iterations on average.
 _MU_FRACTION = 0.001
-_MU0 = 100.0
 
 _lib = None
 
