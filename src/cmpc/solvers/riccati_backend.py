@@ -39,7 +39,7 @@ _STATUS = {
 _TAU_MIN = 0.99
 _TAU_MAX = 0.9999
 # Where round-off stalls the last digits (barrier weights of strongly active rows reach 1e18-1e20,
-# seen on 5 of 1334 QPs of ice_turn/dmpc after the car has left the road) or the iteration limit
+# seen on QPs of DMPC after the car has left the iced road) or the iteration limit
 # is reached, the best iterate within this factor of every tolerance is returned as SOLVED,
 # with a note in the message.
 _ACCEPTABLE = 100.0
@@ -143,9 +143,10 @@ class RiccatiBackend:
     settings : BackendSettings
     fallback : str or None
         Backend that solves the flat QP when the tree solver does not converge (None: report
-        the failure). Measured: 22 of ~15000 closed-loop QPs, all of DMPC after the car had left
-        the iced road at off-nominal radius and speed, where the barrier weights of the last
-        iterations reach 1e20 and the Newton steps lose their accuracy. The result's message
+        the failure). Measured: 34 of 15472 QPs of the four reference runs and the eight at radius
+        +-10 % and speed +-5 %, all of DMPC at 18.15 m after the car had left the iced road, where
+        the barrier weights of the last iterations reach 1e20 and the Newton steps lose their
+        accuracy; none of CMPC. The result's message
         says when the fallback solved a QP; its iterations and time include both solvers.
     """
 
