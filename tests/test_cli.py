@@ -144,7 +144,15 @@ def test_bench_quick_writes_the_spec_json(tmp_path):
         assert rep["baselines"]["cvxpy_clarabel"][kind]["step_ms"]["p50"] > 0
     assert set(rep["scaling"]) == {"horizon", "contingencies"}
     assert all(v > 0 for v in rep["scaling"]["horizon"].values())
+    # The default backend, and PIQP beside it in the same process.
+    from cmpc.solvers import DEFAULT_BACKEND
+
+    assert rep["solver"].startswith(DEFAULT_BACKEND)
+    if DEFAULT_BACKEND != "piqp":
+        alt = rep["alternatives"]["piqp"]
+        assert alt["cmpc"]["step_ms"]["p50"] > 0 and alt["speedup_cmpc_step_p50"] > 0
     assert main(["bench", "--quick", "--out", str(path)]) == 2  # exists, no --force
+    assert main(["bench", "--quick", "--out", str(path), "--force", "--backend", "nope"]) == 2
 
 
 def test_public_python_names_of_the_contract():
