@@ -5,10 +5,12 @@ from setuptools import Extension, setup
 setup(
     ext_modules=[
         # The tree-structured Riccati interior-point QP solver (plain C, called through ctypes).
+        # Optional: where it does not compile, cmpc installs without it and uses PIQP.
         Extension(
             "cmpc.solvers._treeqp",
             sources=["src/cmpc/solvers/_treeqp.c"],
             extra_compile_args=["-O3", "-std=c99"],
+            optional=True,
         )
     ]
 )

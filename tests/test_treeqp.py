@@ -387,3 +387,18 @@ def test_controller_qps_carry_their_tree_form():
     assert out.status is SolveStatus.SOLVED and not out.fallback
     assert seen and all(isinstance(q, QPData) and isinstance(q.tree, TreeQP) for q in seen)
     assert seen[-1].tree is seen[-1].tree  # built once
+
+
+def test_without_the_extension_piqp_is_the_default():
+    """Where the C extension did not build (it is optional), cmpc works on PIQP."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.modules['cmpc.solvers._treeqp'] = None\n"
+        "import cmpc.solvers as s\n"
+        "from cmpc.controller import ControllerConfig\n"
+        "print(s.DEFAULT_BACKEND, ControllerConfig().backend, 'riccati' in s.available_backends())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["piqp", "piqp", "False"]

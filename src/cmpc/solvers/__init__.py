@@ -7,7 +7,6 @@ solver package imports on this machine. The default is chosen by measurement (SP
 from __future__ import annotations
 
 import importlib
-import importlib.util
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -25,10 +24,7 @@ __all__ = [
     "register_backend",
 ]
 
-# cmpc's tree-structured solver when its C extension is built (the package install builds it):
-# on the reference scenario it solved the CMPC QP about 1.5-2x faster than PIQP's sparse solver,
-# measured side by side by ``cmpc bench``. PIQP otherwise.
-DEFAULT_BACKEND = "riccati" if importlib.util.find_spec("cmpc.solvers._treeqp") is not None else "piqp"
+
 REFERENCE_BACKEND = "clarabel"
 
 
@@ -61,6 +57,12 @@ def _importable(module: str) -> bool:
     except ImportError:
         return False
     return True
+
+
+# cmpc's tree-structured solver when its C extension is built (the package install builds it
+# where a C compiler is available): measured side by side by ``cmpc bench``, it solves the CMPC
+# QP of the reference scenario about 1.6x faster than PIQP's sparse solver. PIQP otherwise.
+DEFAULT_BACKEND = "riccati" if _importable("cmpc.solvers._treeqp") else "piqp"
 
 
 def available_backends() -> list[str]:
