@@ -60,6 +60,9 @@ _ROOT_MIN_WIDTH = 1e-9
 class TreeQP:
     """One contingency QP in tree form (arrays row-major, branch-major).
 
+    ``h`` is the assembler's own read-only array (the slack prices do not change); copy it to
+    modify it.
+
     Attributes
     ----------
     A : ndarray, shape (M, N, NX, NX)
