@@ -9,7 +9,7 @@ setup(
         Extension(
             "cmpc.solvers._treeqp",
             sources=["src/cmpc/solvers/_treeqp.c"],
-            extra_compile_args=["-O3", "-std=c99"],
+            extra_compile_args=["-O3"],
             optional=True,
         )
     ]
