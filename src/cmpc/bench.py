@@ -66,37 +66,31 @@ def cpu_name() -> str:
 
 
 def _solver_version(name: str) -> str:
-    if name == "riccati":
-        import importlib.metadata as md
+    import importlib.metadata as md
 
+    if name == "riccati":
         return f"riccati (cmpc {md.version('cmpc')}: tree-structured Riccati interior point, C)"
     try:
-        import importlib.metadata as md
-
         return f"{name} {md.version(name)}"
     except Exception:
         return name
 
 
 class _Recorder:
-    """Wraps ContingencyQP.update and .tree (whichever the backend takes) to keep the numbers of
-    each step (for the CVXPY replay)."""
+    """Wraps ContingencyQP.update to keep the numbers of each step (for the CVXPY replay)."""
 
     def __init__(self, ctrl: CMPCController, keep_every: int):
         self.records = []
+        self._orig = ctrl.qp.update
         self._every = max(1, keep_every)
         self._i = 0
-        for name in ("update", "tree"):
-            setattr(ctrl.qp, name, self._wrap(getattr(ctrl.qp, name)))
+        ctrl.qp.update = self  # type: ignore[method-assign]
 
-    def _wrap(self, orig):
-        def call(x0, delta_prev, stages):
-            if self._i % self._every == 0:
-                self.records.append((np.array(x0), float(delta_prev), stages))
-            self._i += 1
-            return orig(x0, delta_prev, stages)
-
-        return call
+    def __call__(self, x0, delta_prev, stages):
+        if self._i % self._every == 0:
+            self.records.append((np.array(x0), float(delta_prev), stages))
+        self._i += 1
+        return self._orig(x0, delta_prev, stages)
 
 
 def _closed_loop(scenario: Scenario, kind: str, backend: str, t_max: float | None, keep_every: int):

@@ -232,8 +232,6 @@ def linearize(
     would lose all authority in the model (SPEC §3). The affine tire model is the tangent at the
     clipped slip.
     """
-    if not 0.0 < band_fraction < 1.0:
-        raise ValueError(f"fraction must be in (0, 1), got {band_fraction}")
     x = np.asarray(op.x, dtype=float)
     uy, r, dpsi, e = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
     ux = np.asarray(op.ux, dtype=float)

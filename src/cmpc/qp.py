@@ -454,7 +454,7 @@ class ContingencyQP:
         x0_kept, stages_kept = x0.copy(), list(stages)
         return QPData(
             P=self.P, q=q, A=A, b=np.concatenate(b_parts), G=G, h_l=self._h_l, h_u=h_u, x_l=x_l, x_u=x_u,
-            tree_source=lambda: build_tree(self, x0_kept, delta_prev, stages_kept),
+            tree_source=lambda: self.tree(x0_kept, delta_prev, stages_kept),
         )
 
     def tree(self, x0: np.ndarray, delta_prev: float, stages: list[StageData]) -> TreeQP:

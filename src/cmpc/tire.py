@@ -71,11 +71,32 @@ def useful_slip(
     slip is ``atan(t_sl (1 - (1 - fraction)^(1/3)))``. The MPC keeps its operating slip inside this
     band, where the tire still has a useful slope (SPEC §3).
     """
+    _check_fraction(fraction)
+    cap = peak_force(mu, fz, fx)
+    return _band(3.0 * cap / np.asarray(c_alpha, dtype=float), fraction)
+
+
+def _check_fraction(fraction: float) -> None:
     if not 0.0 < fraction < 1.0:
         raise ValueError(f"fraction must be in (0, 1), got {fraction}")
-    cap = peak_force(mu, fz, fx)
-    t_sl = 3.0 * cap / np.asarray(c_alpha, dtype=float)
+
+
+def _band(t_sl: np.ndarray, fraction: float) -> np.ndarray:
+    """Slip where the force reaches ``fraction`` of its peak, from ``t_sl = tan(saturation slip)``."""
     return np.arctan(t_sl * (1.0 - (1.0 - fraction) ** (1.0 / 3.0)))
+
+
+# The brush model's polynomial below saturation, in t = tan(alpha), and its t-derivative; k2 and
+# k3 carry the sliding/peak friction ratio (1 and 1/3 for a single friction). One expression for
+# fiala, fiala_slope and the linearization's _tangent, so that they agree to the bit.
+# t * t * t, not t**3: numpy's vectorized power is not exactly odd (1-ulp differences between
+# t and -t), and the plant's left/right mirror symmetry should hold exactly.
+def _brush_force(t, c, safe, k2, k3):
+    return -c * t + c**2 / (3.0 * safe) * k2 * np.abs(t) * t - c**3 / (9.0 * safe**2) * k3 * (t * t * t)
+
+
+def _brush_dfdt(t, c, safe, k2, k3):
+    return -c + 2.0 * c**2 / (3.0 * safe) * k2 * np.abs(t) - c**3 / (3.0 * safe**2) * k3 * (t * t)
 
 
 def fiala(
@@ -117,14 +138,7 @@ def fiala(
     alpha_sl = np.arctan(3.0 * cap / c)
     k2 = 2.0 - ratio
     k3 = 1.0 - 2.0 * ratio / 3.0
-    # t * t * t, not t**3: numpy's vectorized power is not exactly odd (1-ulp differences between
-    # t and -t), and the plant's left/right mirror symmetry should hold exactly.
-    # (_tangent evaluates the same expressions in the same order: keep the two in step.)
-    linear = (
-        -c * t
-        + c**2 / (3.0 * safe) * k2 * np.abs(t) * t
-        - c**3 / (9.0 * safe**2) * k3 * (t * t * t)
-    )
+    linear = _brush_force(t, c, safe, k2, k3)
     sliding = -ratio * cap * np.sign(alpha)
     force = np.where(np.abs(alpha) < alpha_sl, linear, sliding)
     return np.where(cap > _MIN_CAPACITY, force, 0.0)
@@ -148,8 +162,7 @@ def fiala_slope(
     alpha_sl = np.arctan(3.0 * cap / c)
     k2 = 2.0 - ratio
     k3 = 1.0 - 2.0 * ratio / 3.0
-    # (_tangent evaluates the same expressions in the same order: keep the two in step.)
-    dfdt = -c + 2.0 * c**2 / (3.0 * safe) * k2 * np.abs(t) - c**3 / (3.0 * safe**2) * k3 * (t * t)
+    dfdt = _brush_dfdt(t, c, safe, k2, k3)
     slope = dfdt * (1.0 + t * t)
     slope = np.where(np.abs(alpha) < alpha_sl, slope, 0.0)
     return np.where(cap > _MIN_CAPACITY, slope, 0.0)
@@ -167,27 +180,25 @@ def _tangent(
     polynomial coefficients computed once instead of in each of the three functions. The
     arguments are float arrays of one shape (``fx`` may be the scalar 0.0).
     """
+    _check_fraction(fraction)
     peak = mu * fz
     fx = np.asarray(fx, dtype=float)
     cap = np.sqrt(np.maximum(peak**2 - fx**2, 0.0))
     t_sl = 3.0 * cap / c
-    band = np.arctan(t_sl * (1.0 - (1.0 - fraction) ** (1.0 / 3.0)))
+    band = _band(t_sl, fraction)
     alpha_c = np.minimum(np.maximum(alpha, -band), band)  # np.clip, without its overhead
     alpha_sl = np.arctan(t_sl)
     safe = np.maximum(cap, _MIN_CAPACITY)
     t = np.tan(np.minimum(np.maximum(alpha_c, -1.5), 1.5))
-    abs_t = np.abs(t)
-    tt = t * t
     # Single friction (mu_s = mu): ratio 1, so k2 = 2 - 1 and k3 = 1 - 2/3 as in fiala().
     k2 = 1.0
     k3 = 1.0 - 2.0 / 3.0
-    c2 = c**2
-    linear = -c * t + c2 / (3.0 * safe) * k2 * abs_t * t - c**3 / (9.0 * safe**2) * k3 * (tt * t)
-    dfdt = -c + 2.0 * c2 / (3.0 * safe) * k2 * abs_t - c**3 / (3.0 * safe**2) * k3 * tt
+    linear = _brush_force(t, c, safe, k2, k3)
+    dfdt = _brush_dfdt(t, c, safe, k2, k3)
     inside = np.abs(alpha_c) < alpha_sl
     has_cap = cap > _MIN_CAPACITY
     force = np.where(inside, linear, -cap * np.sign(alpha_c))
     force = np.where(has_cap, force, 0.0)
-    slope = np.where(inside, dfdt * (1.0 + tt), 0.0)
+    slope = np.where(inside, dfdt * (1.0 + t * t), 0.0)
     slope = np.where(has_cap, slope, 0.0)
     return band, alpha_c, force, slope

@@ -180,7 +180,7 @@ def build_tree(qp: "ContingencyQP", x0: np.ndarray, delta_prev: float, stages: l
     Bn = Bn_prev[:, 1:]
 
     # Dynamics.
-    A = tpl.A.copy()
+    A = np.zeros((M, N, NX, NX))
     A[:, :, :4, :4] = Phi
     B = tpl.B.copy()
     B[:, :, :4, 0] = np.einsum("mkij,mkj->mki", Phi, Bn_prev[:, :N]) + Bu
@@ -256,7 +256,6 @@ def build_tree(qp: "ContingencyQP", x0: np.ndarray, delta_prev: float, stages: l
 class _Template:
     """The numbers of a tree QP that depend only on the assembler (built once per ContingencyQP)."""
 
-    A: np.ndarray
     B: np.ndarray
     H: np.ndarray
     h: np.ndarray
@@ -280,7 +279,6 @@ def _make_template(qp: "ContingencyQP") -> _Template:
 
     N, M = qp.N, qp.n_traj
     w, prm = qp.weights, qp.params
-    A = np.zeros((M, N, NX, NX))
     B = np.zeros((M, N, NX, NU))
     B[:, :, 4, 0] = 1.0  # the state carries the previous steer
     qd2 = 2.0 * w.q_diag
@@ -332,6 +330,6 @@ def _make_template(qp: "ContingencyQP") -> _Template:
         Cm[:, 1:, _SLACK0 + i, col] = 1.0
         lo[:, 1:, _SLACK0 + i] = 0.0
     Cm[0, 0, _DBOX, _D] = 1.0  # the root input's bound (its numbers change every step)
-    for a in (A, B, H, h, Cm, lo, hi):
+    for a in (B, H, h, Cm, lo, hi):
         a.flags.writeable = False
-    return _Template(A=A, B=B, H=H, h=h, C=Cm, lo=lo, hi=hi, qd2=qd2, track=track)
+    return _Template(B=B, H=H, h=h, C=Cm, lo=lo, hi=hi, qd2=qd2, track=track)

@@ -24,7 +24,6 @@ __all__ = [
     "register_backend",
 ]
 
-
 REFERENCE_BACKEND = "clarabel"
 
 

@@ -85,41 +85,14 @@ typedef struct {
     unsigned char *bidx; /* (M, N, nu) their indices */
 } Work;
 
-KERNEL long work_doubles(const Dims *d)
+/* The workspace layout, written once: slices of the double buffer buf, then the byte arrays in
+ * the doubles that follow. With buf NULL it only counts; returns the doubles the layout needs. */
+KERNEL long work_map(const Dims *d, double *buf, Work *w)
 {
     long M = d->M, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
     long rows = M * nn * nc;
-    long n = 0;
-    n += M * nn * nw * nw;                  /* Hh */
-    n += 2 * M * nn * nw;                   /* g, rd */
-    n += M * N * nx;                        /* req */
-    n += 10 * rows;                         /* rpl rpu rcl rcu itl itu lof hif ml mh */
-    n += M * nn * nx * nx + M * nn * nx;    /* P p */
-    n += M * nn * nu * nu + M * nn * nu * nx + M * nn * nu; /* L Y y */
-    n += M * nn * nw + M * N * nx;          /* dw dpi */
-    n += 8 * rows;                          /* directions */
-    n += nu * nu + nu;                      /* root */
-    n += nx * nx + nx * nu + nx + nu;       /* tmp */
-    n += rows * nw;                         /* cval */
-    n += M * nn * nw + M * N * nx + 4 * rows; /* best iterate */
-    n += 2 * (M * nn * nw + M * N * nx) + 4 * rows; /* refinement */
-    n += (2 * rows + rows * nw + M * N + M * N * nu + 7) / 8 + 1; /* bytes, in doubles */
-    return n;
-}
-
-long treeqp_work_size(int M, int N, int nx, int nu, int nc)
-{
-    Dims d = {M, N, nx, nu, nc, nx + nu, N + 1};
-    if (M < 1 || N < 1 || nx < 1 || nu < 1 || nc < 0) return -1;
-    return work_doubles(&d);
-}
-
-KERNEL void work_map(const Dims *d, double *buf, Work *w)
-{
-    long M = d->M, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
-    long rows = M * nn * nc;
-    double *q = buf;
-#define TAKE(ptr, count) do { (ptr) = q; q += (count); } while (0)
+    long off = 0;
+#define TAKE(ptr, count) do { if (buf) (ptr) = buf + off; off += (count); } while (0)
     TAKE(w->Hh, M * nn * nw * nw);
     TAKE(w->g, M * nn * nw);
     TAKE(w->rd, M * nn * nw);
@@ -141,7 +114,7 @@ KERNEL void work_map(const Dims *d, double *buf, Work *w)
     TAKE(w->y, M * nn * nu);
     TAKE(w->dw, M * nn * nw);
     TAKE(w->dpi, M * N * nx);
-    TAKE(w->dtl, rows);
+    TAKE(w->dtl, rows); /* the eight direction arrays are contiguous (zeroed together) */
     TAKE(w->dtu, rows);
     TAKE(w->dll, rows);
     TAKE(w->dlu, rows);
@@ -164,16 +137,27 @@ KERNEL void work_map(const Dims *d, double *buf, Work *w)
     TAKE(w->sdw, M * nn * nw);
     TAKE(w->sdpi, M * N * nx);
 #undef TAKE
-    unsigned char *b = (unsigned char *)q;
-    w->act = b;
-    b += rows;
-    w->cnz = b;
-    b += rows;
-    w->cidx = b;
-    b += rows * nw;
-    w->bnz = b;
-    b += M * N;
-    w->bidx = b;
+    long bytes = rows + rows + rows * nw + M * N + M * N * nu; /* act cnz cidx bnz bidx */
+    if (buf) {
+        unsigned char *b = (unsigned char *)(buf + off);
+        w->act = b;
+        b += rows;
+        w->cnz = b;
+        b += rows;
+        w->cidx = b;
+        b += rows * nw;
+        w->bnz = b;
+        b += M * N;
+        w->bidx = b;
+    }
+    return off + (bytes + 7) / 8 + 1;
+}
+
+long treeqp_work_size(int M, int N, int nx, int nu, int nc)
+{
+    Dims d = {M, N, nx, nu, nc, nx + nu, N + 1};
+    if (M < 1 || N < 1 || nx < 1 || nu < 1 || nc < 0) return -1;
+    return work_map(&d, NULL, NULL);
 }
 
 /* ------------------------------------------------------------------ small dense kernels */

@@ -26,13 +26,15 @@ from cmpc.treeqp import TreeQP
 
 __all__ = ["RiccatiBackend", "solve_tree_arrays", "TreeSolution"]
 
+# The C solver's return codes (enum in _treeqp.c).
+_SOLVED, _MAX_ITER, _NUMERICS, _BAD_DIMS, _ACCEPTED, _BAD_DATA = range(6)
 _STATUS = {
-    0: SolveStatus.SOLVED,
-    1: SolveStatus.MAX_ITERATIONS,
-    2: SolveStatus.NUMERICAL_ERROR,
-    3: SolveStatus.INVALID_DATA,
-    4: SolveStatus.SOLVED,  # within _ACCEPTABLE x the tolerances (round-off stalled the rest)
-    5: SolveStatus.INVALID_DATA,
+    _SOLVED: SolveStatus.SOLVED,
+    _MAX_ITER: SolveStatus.MAX_ITERATIONS,
+    _NUMERICS: SolveStatus.NUMERICAL_ERROR,
+    _BAD_DIMS: SolveStatus.INVALID_DATA,
+    _ACCEPTED: SolveStatus.SOLVED,  # within _ACCEPTABLE x the tolerances (round-off stalled the rest)
+    _BAD_DATA: SolveStatus.INVALID_DATA,
 }
 
 # Fraction to the boundary of a step: 1 - mu, clipped to [_TAU_MIN, _TAU_MAX].
@@ -204,7 +206,7 @@ class RiccatiBackend:
             return self._solve_fallback(failed)
         z = qp.to_flat(sol.w)
         note = ""
-        if sol.status == 4:
+        if sol.status == _ACCEPTED:
             note = (f"solved to {_ACCEPTABLE:g}x the tolerances: primal {sol.res_p:.1e}, dual {sol.res_d:.1e}, "
                     f"mu {sol.mu:.1e}")
         return SolveResult(status, z, qp.objective(z), sol.iterations, elapsed, message=note)
