@@ -14,14 +14,20 @@
  * contingency therefore costs one more branch (linear in M and N). Mehrotra predictor-corrector
  * steps; the factorization is shared by the predictor and the corrector.
  *
- * Arrays are row-major and contiguous over (branch, node): A (M,N,nx,nx), B (M,N,nx,nu),
- * c (M,N,nx), H (M,N+1,nw,nw), h (M,N+1,nw), C (M,N+1,nc,nw), lo/hi (M,N+1,nc), nw = nx + nu.
- * The plain C interface (no Python API) is called through ctypes.
+ * Branches are solved in pairs, one per lane of a two-wide vector (GCC vector extensions: SSE2
+ * on x86-64, NEON on aarch64): every operation of the recursion acts on both branches of a pair
+ * at once. An odd last branch is paired with a copy of itself whose weight at the root is 0.
+ *
+ * Arrays given are row-major and contiguous over (branch, node): A (M,N,nx,nx), B (M,N,nx,nu),
+ * c (M,N,nx), H (M,N+1,nw,nw), h (M,N+1,nw), C (M,N+1,nc,nw), lo/hi (M,N+1,nc), nw = nx + nu;
+ * the solver copies them into its workspace with the branch pairs interleaved. The plain C
+ * interface (no Python API) is called through ctypes.
  *
  * Each row keeps a slack and a multiplier per finite side; an absent side has slack,
  * multiplier, inverse slack and residual 0, so the row loops need no branches.
  */
 #include <math.h>
+#include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -51,69 +57,115 @@ static int all_finite(const double *a, long n)
 #define MAXF(a, b) ((a) > (b) ? (a) : (b))
 #define MINF(a, b) ((a) < (b) ? (a) : (b))
 
+/* ------------------------------------------------------------------ two-lane vectors */
+
+typedef double v2 __attribute__((vector_size(16)));
+typedef int64_t m2 __attribute__((vector_size(16))); /* lane masks: all bits set or clear */
+
+KERNEL v2 splat(double s) { return (v2){s, s}; }
+KERNEL v2 vsel(m2 m, v2 a, v2 b) { return (v2)((m & (m2)a) | (~m & (m2)b)); }
+#ifdef __SSE2__
+#include <emmintrin.h>
+KERNEL v2 vmax(v2 a, v2 b) { return (v2)_mm_max_pd((__m128d)a, (__m128d)b); }
+KERNEL v2 vmin(v2 a, v2 b) { return (v2)_mm_min_pd((__m128d)a, (__m128d)b); }
+#else
+KERNEL v2 vmax(v2 a, v2 b) { return vsel((m2)(a > b), a, b); }
+KERNEL v2 vmin(v2 a, v2 b) { return vsel((m2)(a < b), a, b); }
+#endif
+KERNEL v2 vabs(v2 a) { return (v2)((m2)a & (m2){INT64_MAX, INT64_MAX}); }
+KERNEL v2 vsqrt(v2 a) { return (v2){sqrt(a[0]), sqrt(a[1])}; }
+KERNEL double hmax(v2 a) { return MAXF(a[0], a[1]); }
+KERNEL double hmin(v2 a) { return MINF(a[0], a[1]); }
+KERNEL double hsum(v2 a) { return a[0] + a[1]; }
+KERNEL int vfinite(v2 a) { v2 z = a * 0.0; return z[0] == 0.0 && z[1] == 0.0; }
+/* Step bounds: x + t dx >= 0 for t <= 1 / worst, where worst = max(1, -dx / x) over the
+ * slacks and multipliers x (ix = 1 / x, 0 on an absent side). */
+KERNEL v2 vworst(v2 worst, v2 dx, v2 ix) { return vmax(worst, -dx * ix); }
+
 typedef struct {
-    int M, N, nx, nu, nc, nw, nn; /* nn = N + 1 nodes per branch */
+    int M, P, N, nx, nu, nc, nw, nn; /* P = ceil(M / 2) branch pairs, nn = N + 1 nodes */
 } Dims;
 
-/* Workspace: slices of one caller-owned double buffer. */
+/* Workspace: slices of one caller-owned double buffer. Every v2 array is (P, ...) with the two
+ * branches of a pair in the lanes. */
 typedef struct {
-    double *Hh;   /* (M, nn, nw, nw) Hessian with the barrier terms */
-    double *g;    /* (M, nn, nw) right-hand side of the Newton step */
-    double *rd;   /* (M, nn, nw) stationarity residual */
-    double *req;  /* (M, N, nx) dynamics residual */
-    double *rpl, *rpu, *rcl, *rcu; /* (M, nn, nc) primal and complementarity residuals */
-    double *itl, *itu; /* (M, nn, nc) inverse slacks (0 on an absent side) */
-    double *lof, *hif; /* (M, nn, nc) finite bounds (0 on an absent side) */
-    double *ml, *mh;   /* (M, nn, nc) 1 where the side exists, else 0 */
-    double *P;    /* (M, nn, nx, nx) cost-to-go Hessians */
-    double *p;    /* (M, nn, nx) */
-    double *L;    /* (M, nn, nu, nu) Cholesky factors */
-    double *Y;    /* (M, nn, nu, nx) L^-1 S_bar */
-    double *y;    /* (M, nn, nu) */
-    double *dw, *dpi, *dtl, *dtu, *dll, *dlu;
-    double *dtl_a, *dtu_a, *dll_a, *dlu_a; /* predictor directions */
-    double *Lroot; /* (nu, nu) */
-    double *rroot; /* (nu) */
-    double *tmp;   /* scratch: nx*nx + nx*nu + nx + nu */
-    double *cval;  /* (M, nn, nc, nw) nonzeros of each row of C, packed at the row's start */
-    double *bw, *bpi, *bt, *bl; /* best acceptable iterate: w, pi, (tl, tu), (ll, lu) */
-    double *wt, *pit, *tt, *lt, *sdw, *sdpi; /* refinement: trial point, saved direction */
-    unsigned char *act;  /* (M, nn, nc) row has at least one finite side */
-    unsigned char *cnz;  /* (M, nn, nc) nonzeros of the row */
-    unsigned char *cidx; /* (M, nn, nc, nw) their columns */
-    unsigned char *bnz;  /* (M, N) nonzero columns of B */
-    unsigned char *bidx; /* (M, N, nu) their indices */
+    v2 *A, *B, *c, *H, *h; /* the data, interleaved */
+    v2 *w, *pi, *tl, *tu, *ll, *lu; /* the iterate */
+    v2 *wl;   /* (P) weight of each lane at the root: 1, or 0 for the copy of an odd branch */
+    v2 *Hh;   /* (P, nn, nw, nw) Hessian with the barrier terms */
+    v2 *g;    /* (P, nn, nw) right-hand side of the Newton step */
+    v2 *rd;   /* (P, nn, nw) stationarity residual */
+    v2 *req;  /* (P, N, nx) dynamics residual */
+    v2 *rpl, *rpu, *rcl, *rcu; /* (P, nn, nc) primal and complementarity residuals */
+    v2 *itl, *itu; /* (P, nn, nc) inverse slacks (0 on an absent side) */
+    v2 *ill, *ilu; /* (P, nn, nc) inverse multipliers (0 on an absent side) */
+    v2 *lof, *hif; /* (P, nn, nc) finite bounds (0 on an absent side) */
+    v2 *ml, *mh;   /* (P, nn, nc) 1 where the side exists, else 0 */
+    v2 *Pm;   /* (P, nn, nx, nx) cost-to-go Hessians */
+    v2 *p;    /* (P, nn, nx) */
+    v2 *L;    /* (P, nn, nu, nu) Cholesky factors */
+    v2 *Y;    /* (P, nn, nu, nx) L^-1 S_bar */
+    v2 *y;    /* (P, nn, nu) */
+    v2 *dw, *dpi, *dtl, *dtu, *dll, *dlu;
+    v2 *dtl_a, *dtu_a, *dll_a, *dlu_a; /* predictor directions */
+    v2 *Lroot; /* (nu, nu) the root's factor, the same in both lanes */
+    v2 *rroot; /* (nu) */
+    v2 *rsum;  /* (nu) the root input's stationarity residual (sum over branches) */
+    v2 *tmp;   /* scratch: nx*nx + nx*nu + nx + nu */
+    v2 *cval;  /* (P, nn, nc, nw) nonzeros of each row of C, packed at the row's start */
+    v2 *bw, *bpi, *bt, *bl; /* best acceptable iterate: w, pi, (tl, tu), (ll, lu) */
+    v2 *wt, *pit, *tt, *lt, *sdw, *sdpi; /* refinement: trial point, saved direction */
+    unsigned char *act;  /* (P, nn, nc) row has at least one finite side in a lane */
+    unsigned char *cnz;  /* (P, nn, nc) nonzeros of the row (in either lane) */
+    unsigned char *cidx; /* (P, nn, nc, nw) their columns */
+    unsigned char *bnz;  /* (P, N) nonzero columns of B */
+    unsigned char *bidx; /* (P, N, nu) their indices */
 } Work;
 
-/* The workspace layout, written once: slices of the double buffer buf, then the byte arrays in
- * the doubles that follow. With buf NULL it only counts; returns the doubles the layout needs. */
+/* The workspace layout, written once: v2 slices of buf (aligned up to 16 bytes), then the byte
+ * arrays. With buf NULL it only counts; returns the doubles the layout needs. */
 KERNEL long work_map(const Dims *d, double *buf, Work *w)
 {
-    long M = d->M, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
-    long rows = M * nn * nc;
-    long off = 0;
-#define TAKE(ptr, count) do { if (buf) (ptr) = buf + off; off += (count); } while (0)
-    TAKE(w->Hh, M * nn * nw * nw);
-    TAKE(w->g, M * nn * nw);
-    TAKE(w->rd, M * nn * nw);
-    TAKE(w->req, M * N * nx);
+    long P = d->P, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
+    long rows = P * nn * nc;
+    long off = 0; /* in v2 */
+    v2 *base = buf ? (v2 *)(((uintptr_t)buf + 15) & ~(uintptr_t)15) : NULL;
+#define TAKE(ptr, count) do { if (buf) (ptr) = base + off; off += (count); } while (0)
+    TAKE(w->A, P * N * nx * nx);
+    TAKE(w->B, P * N * nx * nu);
+    TAKE(w->c, P * N * nx);
+    TAKE(w->H, P * nn * nw * nw);
+    TAKE(w->h, P * nn * nw);
+    TAKE(w->w, P * nn * nw);
+    TAKE(w->pi, P * N * nx);
+    TAKE(w->tl, rows);
+    TAKE(w->tu, rows);
+    TAKE(w->ll, rows);
+    TAKE(w->lu, rows);
+    TAKE(w->wl, P);
+    TAKE(w->Hh, P * nn * nw * nw);
+    TAKE(w->g, P * nn * nw);
+    TAKE(w->rd, P * nn * nw);
+    TAKE(w->req, P * N * nx);
     TAKE(w->rpl, rows);
     TAKE(w->rpu, rows);
     TAKE(w->rcl, rows);
     TAKE(w->rcu, rows);
     TAKE(w->itl, rows);
     TAKE(w->itu, rows);
+    TAKE(w->ill, rows);
+    TAKE(w->ilu, rows);
     TAKE(w->lof, rows);
     TAKE(w->hif, rows);
     TAKE(w->ml, rows);
     TAKE(w->mh, rows);
-    TAKE(w->P, M * nn * nx * nx);
-    TAKE(w->p, M * nn * nx);
-    TAKE(w->L, M * nn * nu * nu);
-    TAKE(w->Y, M * nn * nu * nx);
-    TAKE(w->y, M * nn * nu);
-    TAKE(w->dw, M * nn * nw);
-    TAKE(w->dpi, M * N * nx);
+    TAKE(w->Pm, P * nn * nx * nx);
+    TAKE(w->p, P * nn * nx);
+    TAKE(w->L, P * nn * nu * nu);
+    TAKE(w->Y, P * nn * nu * nx);
+    TAKE(w->y, P * nn * nu);
+    TAKE(w->dw, P * nn * nw);
+    TAKE(w->dpi, P * N * nx);
     TAKE(w->dtl, rows); /* the eight direction arrays are contiguous (zeroed together) */
     TAKE(w->dtu, rows);
     TAKE(w->dll, rows);
@@ -124,22 +176,23 @@ KERNEL long work_map(const Dims *d, double *buf, Work *w)
     TAKE(w->dlu_a, rows);
     TAKE(w->Lroot, nu * nu);
     TAKE(w->rroot, nu);
+    TAKE(w->rsum, nu);
     TAKE(w->tmp, nx * nx + nx * nu + nx + nu);
     TAKE(w->cval, rows * nw);
-    TAKE(w->bw, M * nn * nw);
-    TAKE(w->bpi, M * N * nx);
+    TAKE(w->bw, P * nn * nw);
+    TAKE(w->bpi, P * N * nx);
     TAKE(w->bt, 2 * rows);
     TAKE(w->bl, 2 * rows);
-    TAKE(w->wt, M * nn * nw);
-    TAKE(w->pit, M * N * nx);
+    TAKE(w->wt, P * nn * nw);
+    TAKE(w->pit, P * N * nx);
     TAKE(w->tt, 2 * rows);
     TAKE(w->lt, 2 * rows);
-    TAKE(w->sdw, M * nn * nw);
-    TAKE(w->sdpi, M * N * nx);
+    TAKE(w->sdw, P * nn * nw);
+    TAKE(w->sdpi, P * N * nx);
 #undef TAKE
-    long bytes = rows + rows + rows * nw + M * N + M * N * nu; /* act cnz cidx bnz bidx */
+    long bytes = rows + rows + rows * nw + P * N + P * N * nu; /* act cnz cidx bnz bidx */
     if (buf) {
-        unsigned char *b = (unsigned char *)(buf + off);
+        unsigned char *b = (unsigned char *)(base + off);
         w->act = b;
         b += rows;
         w->cnz = b;
@@ -147,15 +200,15 @@ KERNEL long work_map(const Dims *d, double *buf, Work *w)
         w->cidx = b;
         b += rows * nw;
         w->bnz = b;
-        b += M * N;
+        b += P * N;
         w->bidx = b;
     }
-    return off + (bytes + 7) / 8 + 1;
+    return 2 * off + (bytes + 7) / 8 + 2; /* + 2: the alignment of buf */
 }
 
 long treeqp_work_size(int M, int N, int nx, int nu, int nc)
 {
-    Dims d = {M, N, nx, nu, nc, nx + nu, N + 1};
+    Dims d = {M, (M + 1) / 2, N, nx, nu, nc, nx + nu, N + 1};
     if (M < 1 || N < 1 || nx < 1 || nu < 1 || nc < 0) return -1;
     return work_map(&d, NULL, NULL);
 }
@@ -166,52 +219,53 @@ long treeqp_work_size(int M, int N, int nx, int nu, int nc)
  * pivots 1/L_jj. A pivot lost to round-off (not above 1e-14 of the diagonal entry it came from:
  * barrier weights near 1e20 at the end of a solve) gets inverse 0, which holds that direction
  * still in this step instead of dividing by noise. 1 if the matrix is not finite. */
-KERNEL int chol(double *a, int n)
+KERNEL int chol(v2 *a, int n)
 {
     for (int j = 0; j < n; j++) {
-        double ajj = a[j * n + j];
-        double s = ajj;
+        v2 ajj = a[j * n + j];
+        v2 s = ajj;
         for (int k = 0; k < j; k++) s -= a[j * n + k] * a[j * n + k];
-        if (!isfinite(s)) return 1;
-        double inv = (s > 1e-14 * fabs(ajj) && s > 0.0) ? 1.0 / sqrt(s) : 0.0;
+        if (!vfinite(s)) return 1;
+        m2 ok = (m2)(s > 1e-14 * vabs(ajj)) & (m2)(s > 0.0);
+        v2 inv = vsel(ok, 1.0 / vsqrt(vmax(s, splat(0.0))), splat(0.0));
         a[j * n + j] = inv;
         for (int i = j + 1; i < n; i++) {
-            double t = a[i * n + j];
+            v2 t = a[i * n + j];
             for (int k = 0; k < j; k++) t -= a[i * n + k] * a[j * n + k];
             a[i * n + j] = t * inv;
         }
-        for (int i = 0; i < j; i++) a[i * n + j] = 0.0;
+        for (int i = 0; i < j; i++) a[i * n + j] = splat(0.0);
     }
     return 0;
 }
 
 /* x <- L^-1 x for the n-vector x (L from chol: inverse pivots on the diagonal). */
-KERNEL void fwd(const double *l, int n, double *x)
+KERNEL void fwd(const v2 *l, int n, v2 *x)
 {
     for (int i = 0; i < n; i++) {
-        double t = x[i];
+        v2 t = x[i];
         for (int k = 0; k < i; k++) t -= l[i * n + k] * x[k];
         x[i] = t * l[i * n + i];
     }
 }
 
 /* x <- L^-T x. */
-KERNEL void bwd(const double *l, int n, double *x)
+KERNEL void bwd(const v2 *l, int n, v2 *x)
 {
     for (int i = n - 1; i >= 0; i--) {
-        double t = x[i];
+        v2 t = x[i];
         for (int k = i + 1; k < n; k++) t -= l[k * n + i] * x[k];
         x[i] = t * l[i * n + i];
     }
 }
 
 /* X <- L^-1 X for the n x m matrix X. */
-KERNEL void fwd_mat(const double *l, int n, double *x, int m)
+KERNEL void fwd_mat(const v2 *l, int n, v2 *x, int m)
 {
     for (int i = 0; i < n; i++) {
-        double inv = l[i * n + i];
+        v2 inv = l[i * n + i];
         for (int c = 0; c < m; c++) {
-            double t = x[i * m + c];
+            v2 t = x[i * m + c];
             for (int k = 0; k < i; k++) t -= l[i * n + k] * x[k * m + c];
             x[i * m + c] = t * inv;
         }
@@ -221,10 +275,6 @@ KERNEL void fwd_mat(const double *l, int n, double *x, int m)
 /* ------------------------------------------------------------------ the solver */
 
 typedef struct {
-    const double *A, *B, *c, *H, *h, *C, *lo, *hi, *x0;
-} Data;
-
-typedef struct {
     double tol_p, tol_d, tol_mu, reg, tau_min;
     int max_iter;
     double t_min, mu0; /* start: slacks at least t_min, multipliers mu0 / slack */
@@ -232,124 +282,125 @@ typedef struct {
     double refine_mu; /* refine the direction once mu is below this */
 } Settings;
 
-#define IDX_NODE(d, j, k) ((long)(j) * (d)->nn + (k))
+#define IDX_NODE(d, p, k) ((long)(p) * (d)->nn + (k))
 #define STALL 5 /* iterations without progress before giving up */
 
 /* Residuals at the iterate (w, pi, t, lambda); returns the complementarity sum. */
-KERNEL double residuals(const Dims *d, const Data *D, const Work *W, const double *w, const double *pi,
-                        const double *tl, const double *tu, const double *ll, const double *lu,
-                        double *res_p, double *res_d)
+KERNEL double residuals(const Dims *d, Work *W, const v2 *w, const v2 *pi, const v2 *tl, const v2 *tu,
+                        const v2 *ll, const v2 *lu, double *res_p, double *res_d)
 {
-    int M = d->M, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
-    double rp = 0.0, rdn = 0.0, comp = 0.0;
-    double guard = 0.0; /* sum of all residuals: NaN or inf shows here (MAXF ignores NaN) */
-    for (int j = 0; j < M; j++) {
+    int P = d->P, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
+    v2 rp = splat(0.0), rdn = splat(0.0), comp = splat(0.0);
+    v2 guard = splat(0.0); /* sum of all residuals: NaN or inf shows here (vmax ignores NaN) */
+    for (int a = 0; a < nu; a++) W->rsum[a] = splat(0.0);
+    for (int j = 0; j < P; j++) {
+        v2 wl = W->wl[j];
+        v2 cj = splat(0.0);
         for (int k = 0; k < nn; k++) {
             long nd = IDX_NODE(d, j, k);
-            const double *Hk = D->H + nd * nw * nw, *hk = D->h + nd * nw, *wk = w + nd * nw;
-            double *rd = W->rd + nd * nw;
+            const v2 *Hk = W->H + nd * nw * nw, *hk = W->h + nd * nw, *wk = w + nd * nw;
+            v2 *rd = W->rd + nd * nw;
             for (int a = 0; a < nw; a++) {
-                double s = hk[a];
+                v2 s = hk[a];
                 for (int b = 0; b < nw; b++) s += Hk[a * nw + b] * wk[b];
                 rd[a] = s;
             }
             if (k < N) { /* + [A' pi_k; B' pi_k] and the dynamics residual */
                 long st = (long)j * N + k;
-                const double *Ak = D->A + st * nx * nx, *Bk = D->B + st * nx * nu;
-                const double *pk = pi + st * nx, *ck = D->c + st * nx, *wn = w + (nd + 1) * nw;
+                const v2 *Ak = W->A + st * nx * nx, *Bk = W->B + st * nx * nu;
+                const v2 *pk = pi + st * nx, *ck = W->c + st * nx, *wn = w + (nd + 1) * nw;
                 const unsigned char *bi = W->bidx + st * nu;
                 int nb = W->bnz[st];
-                double *rq = W->req + st * nx;
+                v2 *rq = W->req + st * nx;
                 for (int a = 0; a < nx; a++) {
-                    double s = 0.0;
+                    v2 s = splat(0.0);
                     for (int b = 0; b < nx; b++) s += Ak[b * nx + a] * pk[b];
                     rd[a] += s;
                 }
                 for (int q = 0; q < nb; q++) {
                     int a = bi[q];
-                    double s = 0.0;
+                    v2 s = splat(0.0);
                     for (int b = 0; b < nx; b++) s += Bk[b * nu + a] * pk[b];
                     rd[nx + a] += s;
                 }
                 for (int a = 0; a < nx; a++) {
-                    double s = ck[a] - wn[a];
+                    v2 s = ck[a] - wn[a];
                     for (int b = 0; b < nx; b++) s += Ak[a * nx + b] * wk[b];
                     for (int q = 0; q < nb; q++) s += Bk[a * nu + bi[q]] * wk[nx + bi[q]];
                     rq[a] = s;
-                    rp = MAXF(rp, fabs(s));
+                    rp = vmax(rp, vabs(s));
                     guard += s;
                 }
             }
             if (k > 0) { /* - pi_{k-1} */
-                const double *pm = pi + ((long)j * N + k - 1) * nx;
+                const v2 *pm = pi + ((long)j * N + k - 1) * nx;
                 for (int a = 0; a < nx; a++) rd[a] -= pm[a];
             }
             for (int i = 0; i < nc; i++) {
                 long r = nd * nc + i;
                 if (!W->act[r]) continue;
-                const double *cv = W->cval + r * nw;
+                const v2 *cv = W->cval + r * nw;
                 const unsigned char *cx = W->cidx + r * nw;
                 int nz = W->cnz[r];
-                double v = 0.0;
+                v2 v = splat(0.0);
                 for (int q = 0; q < nz; q++) v += cv[q] * wk[cx[q]];
-                double a = W->ml[r] * (v - W->lof[r] - tl[r]);
-                double b = W->mh[r] * (W->hif[r] - v - tu[r]);
+                v2 a = W->ml[r] * (v - W->lof[r] - tl[r]);
+                v2 b = W->mh[r] * (W->hif[r] - v - tu[r]);
                 W->rpl[r] = a;
                 W->rpu[r] = b;
-                rp = MAXF(rp, MAXF(fabs(a), fabs(b)));
+                rp = vmax(rp, vmax(vabs(a), vabs(b)));
                 guard += a + b;
-                comp += tl[r] * ll[r] + tu[r] * lu[r];
-                double lam = ll[r] - lu[r];
+                cj += tl[r] * ll[r] + tu[r] * lu[r];
+                v2 lam = ll[r] - lu[r];
                 for (int q = 0; q < nz; q++) rd[cx[q]] -= cv[q] * lam;
             }
+            if (k > 0)
+                for (int a = 0; a < nw; a++) {
+                    rdn = vmax(rdn, vabs(rd[a]));
+                    guard += rd[a];
+                }
         }
+        comp += wl * cj;
+        /* The root input is shared: its stationarity is the sum over branches. */
+        const v2 *r0 = W->rd + IDX_NODE(d, j, 0) * nw;
+        for (int a = 0; a < nu; a++) W->rsum[a] += splat(hsum(wl * r0[nx + a]));
     }
-    /* The root input is shared: its stationarity is the sum over branches (kept in branch 0). */
-    for (int j = 1; j < M; j++) {
-        double *r0 = W->rd + IDX_NODE(d, j, 0) * nw;
-        for (int a = 0; a < nu; a++) W->rd[nx + a] += r0[nx + a];
+    for (int a = 0; a < nu; a++) {
+        rdn = vmax(rdn, vabs(W->rsum[a]));
+        guard += W->rsum[a];
     }
-    for (int j = 0; j < M; j++) {
-        for (int k = (j == 0 ? 0 : 1); k < nn; k++) {
-            const double *rd = W->rd + IDX_NODE(d, j, k) * nw;
-            int a0 = (k == 0) ? nx : 0; /* xi_0 is data */
-            for (int a = a0; a < nw; a++) {
-                rdn = MAXF(rdn, fabs(rd[a]));
-                guard += rd[a];
-            }
-        }
-    }
-    *res_p = isfinite(guard) ? rp : NAN;
-    *res_d = rdn;
-    return comp;
+    *res_p = isfinite(hsum(guard)) ? hmax(rp) : NAN;
+    *res_d = hmax(rdn);
+    return hsum(comp);
 }
 
 /* Inverse slacks, barrier Hessians and the Riccati factorization (matrix part). 0 on success. */
-KERNEL int factor(const Dims *d, const Data *D, Work *W, const double *tl, const double *tu,
-                  const double *ll, const double *lu, double reg)
+KERNEL int factor(const Dims *d, Work *W, const v2 *tl, const v2 *tu, const v2 *ll, const v2 *lu, double reg)
 {
-    int M = d->M, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
-    double *PA = W->tmp;            /* nx*nx */
-    double *PB = PA + nx * nx;      /* nx*nu */
-    for (int j = 0; j < M; j++) {
+    int P = d->P, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
+    v2 *PA = W->tmp;            /* nx*nx */
+    v2 *PB = PA + nx * nx;      /* nx*nu */
+    for (int j = 0; j < P; j++) {
         for (int k = 0; k < nn; k++) {
             long nd = IDX_NODE(d, j, k);
-            double *Hh = W->Hh + nd * nw * nw;
-            memcpy(Hh, D->H + nd * nw * nw, sizeof(double) * nw * nw);
+            v2 *Hh = W->Hh + nd * nw * nw;
+            memcpy(Hh, W->H + nd * nw * nw, sizeof(v2) * nw * nw);
             for (int i = 0; i < nc; i++) {
                 long r = nd * nc + i;
                 if (!W->act[r]) continue;
-                double il = W->ml[r] / (tl[r] + (1.0 - W->ml[r])); /* 0 on an absent side */
-                double iu = W->mh[r] / (tu[r] + (1.0 - W->mh[r]));
+                v2 il = W->ml[r] / (tl[r] + (1.0 - W->ml[r])); /* 0 on an absent side */
+                v2 iu = W->mh[r] / (tu[r] + (1.0 - W->mh[r]));
                 W->itl[r] = il;
                 W->itu[r] = iu;
-                double s = ll[r] * il + lu[r] * iu;
-                const double *cv = W->cval + r * nw;
+                W->ill[r] = W->ml[r] / (ll[r] + (1.0 - W->ml[r]));
+                W->ilu[r] = W->mh[r] / (lu[r] + (1.0 - W->mh[r]));
+                v2 s = ll[r] * il + lu[r] * iu;
+                const v2 *cv = W->cval + r * nw;
                 const unsigned char *cx = W->cidx + r * nw;
                 int nz = W->cnz[r];
                 for (int qa = 0; qa < nz; qa++) {
-                    double sa = s * cv[qa];
-                    double *row = Hh + cx[qa] * nw;
+                    v2 sa = s * cv[qa];
+                    v2 *row = Hh + cx[qa] * nw;
                     for (int qb = 0; qb < nz; qb++) row[cx[qb]] += sa * cv[qb];
                 }
             }
@@ -358,8 +409,8 @@ KERNEL int factor(const Dims *d, const Data *D, Work *W, const double *tl, const
         /* terminal node: eliminate u_N */
         {
             long nd = IDX_NODE(d, j, N);
-            double *Hh = W->Hh + nd * nw * nw;
-            double *L = W->L + nd * nu * nu, *Y = W->Y + nd * nu * nx, *P = W->P + nd * nx * nx;
+            v2 *Hh = W->Hh + nd * nw * nw;
+            v2 *L = W->L + nd * nu * nu, *Y = W->Y + nd * nu * nx, *Pk = W->Pm + nd * nx * nx;
             for (int a = 0; a < nu; a++)
                 for (int b = 0; b < nu; b++) L[a * nu + b] = Hh[(nx + a) * nw + nx + b];
             if (chol(L, nu)) return 1;
@@ -368,23 +419,23 @@ KERNEL int factor(const Dims *d, const Data *D, Work *W, const double *tl, const
             fwd_mat(L, nu, Y, nx);
             for (int a = 0; a < nx; a++)
                 for (int b = 0; b < nx; b++) {
-                    double s = Hh[a * nw + b];
+                    v2 s = Hh[a * nw + b];
                     for (int i = 0; i < nu; i++) s -= Y[i * nx + a] * Y[i * nx + b];
-                    P[a * nx + b] = s;
+                    Pk[a * nx + b] = s;
                 }
         }
         for (int k = N - 1; k >= 0; k--) {
             long nd = IDX_NODE(d, j, k), st = (long)j * N + k;
-            const double *Ak = D->A + st * nx * nx, *Bk = D->B + st * nx * nu;
+            const v2 *Ak = W->A + st * nx * nx, *Bk = W->B + st * nx * nu;
             const unsigned char *bi = W->bidx + st * nu;
             int nb = W->bnz[st];
-            const double *Pn = W->P + (nd + 1) * nx * nx;
-            double *Hh = W->Hh + nd * nw * nw;
-            double *L = W->L + nd * nu * nu, *Y = W->Y + nd * nu * nx, *P = W->P + nd * nx * nx;
+            const v2 *Pn = W->Pm + (nd + 1) * nx * nx;
+            v2 *Hh = W->Hh + nd * nw * nw;
+            v2 *L = W->L + nd * nu * nu, *Y = W->Y + nd * nu * nx, *Pk = W->Pm + nd * nx * nx;
             /* PB = Pn B (nonzero columns of B only) */
             for (int a = 0; a < nx; a++)
                 for (int q = 0; q < nb; q++) {
-                    double s = 0.0;
+                    v2 s = splat(0.0);
                     for (int i = 0; i < nx; i++) s += Pn[a * nx + i] * Bk[i * nu + bi[q]];
                     PB[a * nu + q] = s;
                 }
@@ -393,14 +444,14 @@ KERNEL int factor(const Dims *d, const Data *D, Work *W, const double *tl, const
                 for (int b = 0; b < nu; b++) L[a * nu + b] = Hh[(nx + a) * nw + nx + b];
             for (int qa = 0; qa < nb; qa++)
                 for (int qb = 0; qb < nb; qb++) {
-                    double s = 0.0;
+                    v2 s = splat(0.0);
                     for (int i = 0; i < nx; i++) s += Bk[i * nu + bi[qa]] * PB[i * nu + qb];
                     L[bi[qa] * nu + bi[qb]] += s;
                 }
             if (k == 0) continue; /* the root is factored once, below */
             for (int a = 0; a < nx; a++)
                 for (int b = 0; b < nx; b++) {
-                    double s = 0.0;
+                    v2 s = splat(0.0);
                     for (int i = 0; i < nx; i++) s += Pn[a * nx + i] * Ak[i * nx + b];
                     PA[a * nx + b] = s;
                 }
@@ -410,7 +461,7 @@ KERNEL int factor(const Dims *d, const Data *D, Work *W, const double *tl, const
                 for (int b = 0; b < nx; b++) Y[a * nx + b] = Hh[(nx + a) * nw + b];
             for (int q = 0; q < nb; q++)
                 for (int b = 0; b < nx; b++) {
-                    double s = 0.0;
+                    v2 s = splat(0.0);
                     for (int i = 0; i < nx; i++) s += Bk[i * nu + bi[q]] * PA[i * nx + b];
                     Y[bi[q] * nx + b] += s;
                 }
@@ -418,19 +469,19 @@ KERNEL int factor(const Dims *d, const Data *D, Work *W, const double *tl, const
             /* P = Q + A' Pn A - Y'Y, symmetric */
             for (int a = 0; a < nx; a++)
                 for (int b = a; b < nx; b++) {
-                    double s = Hh[a * nw + b];
+                    v2 s = Hh[a * nw + b];
                     for (int i = 0; i < nx; i++) s += Ak[i * nx + a] * PA[i * nx + b];
                     for (int i = 0; i < nu; i++) s -= Y[i * nx + a] * Y[i * nx + b];
-                    P[a * nx + b] = s;
-                    P[b * nx + a] = s;
+                    Pk[a * nx + b] = s;
+                    Pk[b * nx + a] = s;
                 }
         }
     }
-    /* root: sum of the branches' R_bar at node 0 */
+    /* root: sum of the branches' R_bar at node 0, in both lanes */
     for (int a = 0; a < nu * nu; a++) {
-        double s = 0.0;
-        for (int j = 0; j < M; j++) s += W->L[IDX_NODE(d, j, 0) * nu * nu + a];
-        W->Lroot[a] = s;
+        v2 s = splat(0.0);
+        for (int j = 0; j < P; j++) s += W->wl[j] * W->L[IDX_NODE(d, j, 0) * nu * nu + a];
+        W->Lroot[a] = splat(hsum(s));
     }
     if (chol(W->Lroot, nu)) return 1;
     return 0;
@@ -438,123 +489,123 @@ KERNEL int factor(const Dims *d, const Data *D, Work *W, const double *tl, const
 
 /* Newton direction for the complementarity residuals rc; returns the largest step in (0, 1]
  * that keeps slacks and multipliers non-negative. */
-KERNEL double solve_dir(const Dims *d, const Data *D, Work *W, const double *tl, const double *tu,
-                        const double *ll, const double *lu, const double *rcl, const double *rcu,
-                        double *dtl, double *dtu, double *dll, double *dlu)
+KERNEL double solve_dir(const Dims *d, Work *W, const v2 *ll, const v2 *lu, const v2 *rcl, const v2 *rcu, v2 *dtl, v2 *dtu, v2 *dll, v2 *dlu)
 {
-    int M = d->M, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
-    double *pv = W->tmp;           /* nx */
-    double *rb = pv + nx;          /* nu */
-    /* g = rd + sum_i c_i [(rcl + ll rpl)/tl - (rcu + lu rpu)/tu] */
-    for (int j = 0; j < M; j++)
+    int P = d->P, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
+    v2 *pv = W->tmp;           /* nx */
+    v2 *rb = pv + nx;          /* nu */
+    /* g = rd + sum_i c_i [(rcl + ll rpl)/tl - (rcu + lu rpu)/tu]; the root input's residual is
+     * the sum over branches, held by the first lane */
+    for (int j = 0; j < P; j++)
         for (int k = 0; k < nn; k++) {
             long nd = IDX_NODE(d, j, k);
-            double *g = W->g + nd * nw;
-            memcpy(g, W->rd + nd * nw, sizeof(double) * nw);
-            if (j > 0 && k == 0) /* the root's u residual is held by branch 0 */
-                for (int a = nx; a < nw; a++) g[a] = 0.0;
+            v2 *g = W->g + nd * nw;
+            memcpy(g, W->rd + nd * nw, sizeof(v2) * nw);
+            if (k == 0)
+                for (int a = 0; a < nu; a++) g[nx + a] = (v2){j == 0 ? W->rsum[a][0] : 0.0, 0.0};
             for (int i = 0; i < nc; i++) {
                 long r = nd * nc + i;
                 if (!W->act[r]) continue;
-                double s = (rcl[r] + ll[r] * W->rpl[r]) * W->itl[r] - (rcu[r] + lu[r] * W->rpu[r]) * W->itu[r];
-                const double *cv = W->cval + r * nw;
+                v2 s = (rcl[r] + ll[r] * W->rpl[r]) * W->itl[r] - (rcu[r] + lu[r] * W->rpu[r]) * W->itu[r];
+                const v2 *cv = W->cval + r * nw;
                 const unsigned char *cx = W->cidx + r * nw;
                 int nz = W->cnz[r];
                 for (int q = 0; q < nz; q++) g[cx[q]] += cv[q] * s;
             }
         }
     /* backward sweep (vector part) */
-    for (int a = 0; a < nu; a++) W->rroot[a] = 0.0;
-    for (int j = 0; j < M; j++) {
+    v2 *rr = W->rroot; /* the root sum, reduced over the lanes below */
+    for (int a = 0; a < nu; a++) rr[a] = splat(0.0);
+    for (int j = 0; j < P; j++) {
         {
             long nd = IDX_NODE(d, j, N);
-            const double *g = W->g + nd * nw, *L = W->L + nd * nu * nu, *Y = W->Y + nd * nu * nx;
-            double *y = W->y + nd * nu, *p = W->p + nd * nx;
+            const v2 *g = W->g + nd * nw, *L = W->L + nd * nu * nu, *Y = W->Y + nd * nu * nx;
+            v2 *y = W->y + nd * nu, *p = W->p + nd * nx;
             for (int a = 0; a < nu; a++) y[a] = g[nx + a];
             fwd(L, nu, y);
             for (int a = 0; a < nx; a++) {
-                double s = g[a];
+                v2 s = g[a];
                 for (int i = 0; i < nu; i++) s -= Y[i * nx + a] * y[i];
                 p[a] = s;
             }
         }
         for (int k = N - 1; k >= 0; k--) {
             long nd = IDX_NODE(d, j, k), st = (long)j * N + k;
-            const double *Ak = D->A + st * nx * nx, *Bk = D->B + st * nx * nu;
+            const v2 *Ak = W->A + st * nx * nx, *Bk = W->B + st * nx * nu;
             const unsigned char *bi = W->bidx + st * nu;
             int nb = W->bnz[st];
-            const double *Pn = W->P + (nd + 1) * nx * nx, *pn = W->p + (nd + 1) * nx;
-            const double *rq = W->req + st * nx;
-            const double *g = W->g + nd * nw;
+            const v2 *Pn = W->Pm + (nd + 1) * nx * nx, *pn = W->p + (nd + 1) * nx;
+            const v2 *rq = W->req + st * nx;
+            const v2 *g = W->g + nd * nw;
             for (int a = 0; a < nx; a++) {
-                double s = pn[a];
+                v2 s = pn[a];
                 for (int b = 0; b < nx; b++) s += Pn[a * nx + b] * rq[b];
                 pv[a] = s;
             }
             for (int a = 0; a < nu; a++) rb[a] = g[nx + a];
             for (int q = 0; q < nb; q++) {
-                double s = 0.0;
+                v2 s = splat(0.0);
                 for (int i = 0; i < nx; i++) s += Bk[i * nu + bi[q]] * pv[i];
                 rb[bi[q]] += s;
             }
             if (k == 0) {
-                for (int a = 0; a < nu; a++) W->rroot[a] += rb[a];
+                for (int a = 0; a < nu; a++) rr[a] += W->wl[j] * rb[a];
                 continue;
             }
-            const double *L = W->L + nd * nu * nu, *Y = W->Y + nd * nu * nx;
-            double *y = W->y + nd * nu, *p = W->p + nd * nx;
-            memcpy(y, rb, sizeof(double) * nu);
+            const v2 *L = W->L + nd * nu * nu, *Y = W->Y + nd * nu * nx;
+            v2 *y = W->y + nd * nu, *p = W->p + nd * nx;
+            memcpy(y, rb, sizeof(v2) * nu);
             fwd(L, nu, y);
             for (int a = 0; a < nx; a++) {
-                double s = g[a];
+                v2 s = g[a];
                 for (int i = 0; i < nx; i++) s += Ak[i * nx + a] * pv[i];
                 for (int i = 0; i < nu; i++) s -= Y[i * nx + a] * y[i];
                 p[a] = s;
             }
         }
     }
-    /* root step */
-    double *du0 = rb;
-    for (int a = 0; a < nu; a++) du0[a] = -W->rroot[a];
+    /* root step, the same in both lanes */
+    v2 *du0 = rb;
+    for (int a = 0; a < nu; a++) du0[a] = splat(-hsum(rr[a]));
     fwd(W->Lroot, nu, du0);
     bwd(W->Lroot, nu, du0);
     /* forward sweep, then the row directions of each node */
-    double alpha = 1.0;
-    for (int j = 0; j < M; j++) {
-        double *dw0 = W->dw + IDX_NODE(d, j, 0) * nw;
-        for (int a = 0; a < nx; a++) dw0[a] = 0.0;
+    v2 worst = splat(1.0);
+    for (int j = 0; j < P; j++) {
+        v2 *dw0 = W->dw + IDX_NODE(d, j, 0) * nw;
+        for (int a = 0; a < nx; a++) dw0[a] = splat(0.0);
         for (int a = 0; a < nu; a++) dw0[nx + a] = du0[a];
         for (int k = 0; k < nn; k++) {
             long nd = IDX_NODE(d, j, k);
-            const double *dwk = W->dw + nd * nw;
+            const v2 *dwk = W->dw + nd * nw;
             if (k < N) {
                 long st = (long)j * N + k;
-                const double *Ak = D->A + st * nx * nx, *Bk = D->B + st * nx * nu;
+                const v2 *Ak = W->A + st * nx * nx, *Bk = W->B + st * nx * nu;
                 const unsigned char *bi = W->bidx + st * nu;
                 int nb = W->bnz[st];
-                const double *rq = W->req + st * nx;
-                double *dwn = W->dw + (nd + 1) * nw;
+                const v2 *rq = W->req + st * nx;
+                v2 *dwn = W->dw + (nd + 1) * nw;
                 for (int a = 0; a < nx; a++) {
-                    double s = rq[a];
+                    v2 s = rq[a];
                     for (int b = 0; b < nx; b++) s += Ak[a * nx + b] * dwk[b];
                     for (int q = 0; q < nb; q++) s += Bk[a * nu + bi[q]] * dwk[nx + bi[q]];
                     dwn[a] = s;
                 }
                 /* du_{k+1} = -L^-T (Y dxi + y) */
-                const double *L = W->L + (nd + 1) * nu * nu, *Y = W->Y + (nd + 1) * nu * nx;
-                const double *y = W->y + (nd + 1) * nu;
-                double *du = dwn + nx;
+                const v2 *L = W->L + (nd + 1) * nu * nu, *Y = W->Y + (nd + 1) * nu * nx;
+                const v2 *y = W->y + (nd + 1) * nu;
+                v2 *du = dwn + nx;
                 for (int a = 0; a < nu; a++) {
-                    double s = y[a];
+                    v2 s = y[a];
                     for (int b = 0; b < nx; b++) s += Y[a * nx + b] * dwn[b];
                     du[a] = -s;
                 }
                 bwd(L, nu, du);
                 /* dpi_k = P_{k+1} dxi_{k+1} + p_{k+1} */
-                const double *Pn = W->P + (nd + 1) * nx * nx, *pn = W->p + (nd + 1) * nx;
-                double *dp = W->dpi + st * nx;
+                const v2 *Pn = W->Pm + (nd + 1) * nx * nx, *pn = W->p + (nd + 1) * nx;
+                v2 *dp = W->dpi + st * nx;
                 for (int a = 0; a < nx; a++) {
-                    double s = pn[a];
+                    v2 s = pn[a];
                     for (int b = 0; b < nx; b++) s += Pn[a * nx + b] * dwn[b];
                     dp[a] = s;
                 }
@@ -562,27 +613,102 @@ KERNEL double solve_dir(const Dims *d, const Data *D, Work *W, const double *tl,
             for (int i = 0; i < nc; i++) {
                 long r = nd * nc + i;
                 if (!W->act[r]) continue;
-                const double *cval = W->cval + r * nw;
+                const v2 *cval = W->cval + r * nw;
                 const unsigned char *cx = W->cidx + r * nw;
                 int nz = W->cnz[r];
-                double cv = 0.0;
+                v2 cv = splat(0.0);
                 for (int q = 0; q < nz; q++) cv += cval[q] * dwk[cx[q]];
-                double a = W->ml[r] * (cv + W->rpl[r]);
-                double b = W->mh[r] * (W->rpu[r] - cv);
-                double la = -(rcl[r] + ll[r] * a) * W->itl[r];
-                double lb = -(rcu[r] + lu[r] * b) * W->itu[r];
+                v2 a = W->ml[r] * (cv + W->rpl[r]);
+                v2 b = W->mh[r] * (W->rpu[r] - cv);
+                v2 la = -(rcl[r] + ll[r] * a) * W->itl[r];
+                v2 lb = -(rcu[r] + lu[r] * b) * W->itu[r];
                 dtl[r] = a;
                 dtu[r] = b;
                 dll[r] = la;
                 dlu[r] = lb;
-                if (a < 0.0) alpha = MINF(alpha, -tl[r] / a);
-                if (b < 0.0) alpha = MINF(alpha, -tu[r] / b);
-                if (la < 0.0) alpha = MINF(alpha, -ll[r] / la);
-                if (lb < 0.0) alpha = MINF(alpha, -lu[r] / lb);
+                worst = vworst(worst, a, W->itl[r]);
+                worst = vworst(worst, b, W->itu[r]);
+                worst = vworst(worst, la, W->ill[r]);
+                worst = vworst(worst, lb, W->ilu[r]);
             }
         }
     }
-    return alpha;
+    return 1.0 / hmax(worst);
+}
+
+/* dst (P, size) <- src (M, size): branch 2p + l in lane l of pair p; an odd last branch fills
+ * both lanes of its pair. */
+KERNEL void gather(const Dims *d, v2 *dst, const double *src, long size)
+{
+    for (int j = 0; j < d->P; j++) {
+        const double *s0 = src + 2L * j * size;
+        const double *s1 = 2 * j + 1 < d->M ? s0 + size : s0;
+        v2 *o = dst + (long)j * size;
+        for (long e = 0; e < size; e++) o[e] = (v2){s0[e], s1[e]};
+    }
+}
+
+/* dst (M, size) <- src (P, size), the inverse of gather for the branches that exist. */
+KERNEL void scatter(const Dims *d, double *dst, const v2 *src, long size)
+{
+    for (int j = 0; j < d->M; j++) {
+        const v2 *s = src + (long)(j / 2) * size;
+        double *o = dst + (long)j * size;
+        for (long e = 0; e < size; e++) o[e] = s[e][j % 2];
+    }
+}
+
+/* The data in the workspace: interleaved arrays, masks and finite parts of the bounds, the
+ * packed rows of C and the nonzero columns of B. Returns the number of finite row sides. */
+KERNEL long load(const Dims *d, Work *W, const double *A, const double *B, const double *c, const double *H,
+                 const double *h, const double *C, const double *lo, const double *hi)
+{
+    int P = d->P, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
+    gather(d, W->A, A, (long)N * nx * nx);
+    gather(d, W->B, B, (long)N * nx * nu);
+    gather(d, W->c, c, (long)N * nx);
+    gather(d, W->H, H, (long)nn * nw * nw);
+    gather(d, W->h, h, (long)nn * nw);
+    long m = 0;
+    for (int j = 0; j < P; j++) {
+        int j1 = 2 * j + 1 < d->M ? 2 * j + 1 : 2 * j; /* the branch in lane 1 */
+        W->wl[j] = (v2){1.0, 2 * j + 1 < d->M ? 1.0 : 0.0};
+        for (long q = 0; q < (long)nn * nc; q++) {
+            long r = (long)j * nn * nc + q, r0 = 2L * j * nn * nc + q, r1 = (long)j1 * nn * nc + q;
+            int fl0 = isfinite(lo[r0]) ? 1 : 0, fh0 = isfinite(hi[r0]) ? 1 : 0;
+            int fl1 = isfinite(lo[r1]) ? 1 : 0, fh1 = isfinite(hi[r1]) ? 1 : 0;
+            W->ml[r] = (v2){fl0, fl1};
+            W->mh[r] = (v2){fh0, fh1};
+            W->lof[r] = (v2){fl0 ? lo[r0] : 0.0, fl1 ? lo[r1] : 0.0};
+            W->hif[r] = (v2){fh0 ? hi[r0] : 0.0, fh1 ? hi[r1] : 0.0};
+            W->act[r] = (unsigned char)(fl0 | fh0 | fl1 | fh1);
+            W->rpl[r] = W->rpu[r] = W->itl[r] = W->itu[r] = W->ill[r] = W->ilu[r] = splat(0.0);
+            m += fl0 + fh0 + (j1 != 2 * j ? fl1 + fh1 : 0);
+            int nz = 0;
+            for (int b = 0; b < nw; b++) {
+                v2 v = {C[r0 * nw + b], C[r1 * nw + b]};
+                if (v[0] != 0.0 || v[1] != 0.0) {
+                    W->cval[r * nw + nz] = v;
+                    W->cidx[r * nw + nz] = (unsigned char)b;
+                    nz++;
+                }
+            }
+            W->cnz[r] = (unsigned char)nz;
+        }
+    }
+    for (long st = 0; st < (long)P * N; st++) {
+        int nb = 0;
+        for (int a = 0; a < nu; a++) {
+            int nonzero = 0;
+            for (int i = 0; i < nx; i++) {
+                v2 v = W->B[(st * nx + i) * nu + a];
+                nonzero |= v[0] != 0.0 || v[1] != 0.0;
+            }
+            if (nonzero) W->bidx[st * nu + nb++] = (unsigned char)a;
+        }
+        W->bnz[st] = (unsigned char)nb;
+    }
+    return m;
 }
 
 /*
@@ -593,70 +719,45 @@ KERNEL double solve_dir(const Dims *d, const Data *D, Work *W, const double *tl,
  */
 KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, const double *B, const double *c,
                       const double *H, const double *h, const double *C, const double *lo, const double *hi,
-                      const double *x0, double *w, double *pi, double *tl, double *tu, double *ll, double *lu,
-                      const double *settings, double *info, double *work)
+                      const double *x0, double *w_out, double *pi_out, double *tl_out, double *tu_out,
+                      double *ll_out, double *lu_out, const double *settings, double *info, double *work)
 {
-    Dims d = {M, N, nx, nu, nc, nx + nu, N + 1};
-    Data D = {A, B, c, H, h, C, lo, hi, x0};
+    Dims d = {M, (M + 1) / 2, N, nx, nu, nc, nx + nu, N + 1};
     Settings S = {settings[0], settings[1], settings[2], settings[3], settings[4], (int)settings[5],
                   settings[6], settings[7], settings[8], settings[9], settings[10]};
     Work W;
     work_map(&d, work, &W);
-    int nn = d.nn, nw = d.nw;
-    long nrow = (long)M * nn * nc, nwt = (long)M * nn * nw, npi = (long)M * N * nx;
-    long m = 0; /* number of finite row sides */
-    for (long r = 0; r < nrow; r++) {
-        int fl = isfinite(lo[r]) ? 1 : 0, fh = isfinite(hi[r]) ? 1 : 0;
-        W.ml[r] = fl;
-        W.mh[r] = fh;
-        W.lof[r] = fl ? lo[r] : 0.0;
-        W.hif[r] = fh ? hi[r] : 0.0;
-        W.act[r] = (unsigned char)(fl | fh);
-        W.rpl[r] = W.rpu[r] = W.itl[r] = W.itu[r] = 0.0;
-        m += fl + fh;
-        int nz = 0;
-        for (int b = 0; b < nw; b++) {
-            double v = C[r * nw + b];
-            if (v != 0.0) {
-                W.cval[r * nw + nz] = v;
-                W.cidx[r * nw + nz] = (unsigned char)b;
-                nz++;
-            }
-        }
-        W.cnz[r] = (unsigned char)nz;
-    }
-    for (long st = 0; st < (long)M * N; st++) {
-        int nb = 0;
-        for (int a = 0; a < nu; a++) {
-            int nonzero = 0;
-            for (int i = 0; i < nx; i++) nonzero |= B[(st * nx + i) * nu + a] != 0.0;
-            if (nonzero) W.bidx[st * nu + nb++] = (unsigned char)a;
-        }
-        W.bnz[st] = (unsigned char)nb;
-    }
+    int P = d.P, nn = d.nn, nw = d.nw;
+    long nrow = (long)P * nn * nc, nwt = (long)P * nn * nw, npi = (long)P * N * nx;
+    long m = load(&d, &W, A, B, c, H, h, C, lo, hi); /* number of finite row sides */
+    v2 *w = W.w, *pi = W.pi, *tl = W.tl, *tu = W.tu, *ll = W.ll, *lu = W.lu;
     /* start: xi_0 = x0, one root input, every slack at least t_min, multipliers mu0 / slack */
-    for (int j = 0; j < M; j++) {
-        double *w0 = w + IDX_NODE(&d, j, 0) * nw;
-        memcpy(w0, x0, sizeof(double) * nx);
-        if (j > 0) memcpy(w0 + nx, w + nx, sizeof(double) * nu);
+    gather(&d, w, w_out, (long)nn * nw);
+    for (int j = 0; j < P; j++) {
+        v2 *w0 = w + IDX_NODE(&d, j, 0) * nw;
+        for (int a = 0; a < nx; a++) w0[a] = splat(x0[a]);
+        for (int a = 0; a < nu; a++) w0[nx + a] = splat(w_out[nx + a]);
     }
-    memset(pi, 0, sizeof(double) * (size_t)npi);
+    for (long q = 0; q < npi; q++) pi[q] = splat(0.0);
     for (long r = 0; r < nrow; r++) {
-        const double *cr = C + r * nw, *wk = w + (r / nc) * nw;
-        double v = 0.0;
-        for (int b = 0; b < nw; b++) v += cr[b] * wk[b];
-        tl[r] = tu[r] = ll[r] = lu[r] = 0.0;
-        if (W.ml[r] > 0) { tl[r] = MAXF(v - lo[r], S.t_min); ll[r] = S.mu0 / tl[r]; }
-        if (W.mh[r] > 0) { tu[r] = MAXF(hi[r] - v, S.t_min); lu[r] = S.mu0 / tu[r]; }
+        const v2 *cv = W.cval + r * nw, *wk = w + (r / nc) * nw;
+        const unsigned char *cx = W.cidx + r * nw;
+        v2 v = splat(0.0);
+        for (int q = 0; q < W.cnz[r]; q++) v += cv[q] * wk[cx[q]];
+        v2 ml = W.ml[r], mh = W.mh[r];
+        tl[r] = ml * vmax(v - W.lof[r], splat(S.t_min));
+        tu[r] = mh * vmax(W.hif[r] - v, splat(S.t_min));
+        ll[r] = ml * S.mu0 / (tl[r] + (1.0 - ml));
+        lu[r] = mh * S.mu0 / (tu[r] + (1.0 - mh));
     }
-    for (long r = 0; r < 8 * nrow; r++) W.dtl[r] = 0.0; /* all eight direction arrays */
+    for (long r = 0; r < 8 * nrow; r++) W.dtl[r] = splat(0.0); /* all eight direction arrays */
     double res_p = 0, res_d = 0, mu = 0;
     double best = INFINITY, best_info[3] = {0, 0, 0};
     int it_best = 0, small_steps = 0, it_rd = 0;
     double best_rd = INFINITY;
     int it, status = TREEQP_MAX_ITER;
     for (it = 0; it <= S.max_iter; it++) {
-        double comp = residuals(&d, &D, &W, w, pi, tl, tu, ll, lu, &res_p, &res_d);
+        double comp = residuals(&d, &W, w, pi, tl, tu, ll, lu, &res_p, &res_d);
         mu = m > 0 ? comp / (double)m : 0.0;
         if (!(isfinite(mu) && isfinite(res_p) && isfinite(res_d))) {
             status = TREEQP_NUMERICS;
@@ -673,10 +774,10 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
             best = merit;
             it_best = it;
             best_info[0] = res_p; best_info[1] = res_d; best_info[2] = mu;
-            memcpy(W.bw, w, sizeof(double) * nwt);
-            memcpy(W.bpi, pi, sizeof(double) * npi);
-            memcpy(W.bt, tl, sizeof(double) * nrow); memcpy(W.bt + nrow, tu, sizeof(double) * nrow);
-            memcpy(W.bl, ll, sizeof(double) * nrow); memcpy(W.bl + nrow, lu, sizeof(double) * nrow);
+            memcpy(W.bw, w, sizeof(v2) * nwt);
+            memcpy(W.bpi, pi, sizeof(v2) * npi);
+            memcpy(W.bt, tl, sizeof(v2) * nrow); memcpy(W.bt + nrow, tu, sizeof(v2) * nrow);
+            memcpy(W.bl, ll, sizeof(v2) * nrow); memcpy(W.bl + nrow, lu, sizeof(v2) * nrow);
         }
         if (it == S.max_iter) break;
         /* Stalled: an acceptable iterate has not improved for STALL iterations (round-off rules
@@ -691,7 +792,7 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
             status = TREEQP_NUMERICS;
             break;
         }
-        if (factor(&d, &D, &W, tl, tu, ll, lu, S.reg)) { /* only non-finite numbers fail it */
+        if (factor(&d, &W, tl, tu, ll, lu, S.reg)) { /* only non-finite numbers fail it */
             status = TREEQP_NUMERICS;
             break;
         }
@@ -700,11 +801,13 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
             W.rcl[r] = tl[r] * ll[r];
             W.rcu[r] = tu[r] * lu[r];
         }
-        double a_aff = solve_dir(&d, &D, &W, tl, tu, ll, lu, W.rcl, W.rcu, W.dtl_a, W.dtu_a, W.dll_a, W.dlu_a);
-        double comp_aff = 0.0;
+        double a_aff = solve_dir(&d, &W, ll, lu, W.rcl, W.rcu, W.dtl_a, W.dtu_a, W.dll_a, W.dlu_a);
+        v2 caff = splat(0.0);
         for (long r = 0; r < nrow; r++)
-            comp_aff += (tl[r] + a_aff * W.dtl_a[r]) * (ll[r] + a_aff * W.dll_a[r])
-                        + (tu[r] + a_aff * W.dtu_a[r]) * (lu[r] + a_aff * W.dlu_a[r]);
+            caff += W.wl[r / ((long)nn * nc)]
+                    * ((tl[r] + a_aff * W.dtl_a[r]) * (ll[r] + a_aff * W.dll_a[r])
+                       + (tu[r] + a_aff * W.dtu_a[r]) * (lu[r] + a_aff * W.dlu_a[r]));
+        double comp_aff = hsum(caff);
         double sig = comp > 0 ? comp_aff / comp : 0.0;
         sig = MINF(1.0, sig * sig * sig);
         /* corrector (same factorization) */
@@ -713,7 +816,7 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
             W.rcl[r] = tl[r] * ll[r] + W.dtl_a[r] * W.dll_a[r] - target;
             W.rcu[r] = tu[r] * lu[r] + W.dtu_a[r] * W.dlu_a[r] - target;
         }
-        double a = solve_dir(&d, &D, &W, tl, tu, ll, lu, W.rcl, W.rcu, W.dtl, W.dtu, W.dll, W.dlu);
+        double a = solve_dir(&d, &W, ll, lu, W.rcl, W.rcu, W.dtl, W.dtu, W.dll, W.dlu);
         if (mu < S.refine_mu) {
             /* One step of iterative refinement. Near the end the barrier weights span ~1e20 and
              * the direction loses digits; the residuals are linear, so their value at the full
@@ -721,27 +824,28 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
              * solves for its correction. */
             for (long q = 0; q < nwt; q++) { W.wt[q] = w[q] + W.dw[q]; W.sdw[q] = W.dw[q]; }
             for (long q = 0; q < npi; q++) { W.pit[q] = pi[q] + W.dpi[q]; W.sdpi[q] = W.dpi[q]; }
-            double *tt = W.tt, *lt = W.lt; /* trial slacks and multipliers: (lower, upper) */
+            v2 *tt = W.tt, *lt = W.lt; /* trial slacks and multipliers: (lower, upper) */
             for (long r = 0; r < nrow; r++) {
                 tt[r] = tl[r] + W.dtl[r]; tt[nrow + r] = tu[r] + W.dtu[r];
                 lt[r] = ll[r] + W.dll[r]; lt[nrow + r] = lu[r] + W.dlu[r];
-                W.rcl[r] = W.rcu[r] = 0.0;
+                W.rcl[r] = W.rcu[r] = splat(0.0);
             }
             double e_p, e_d;
-            residuals(&d, &D, &W, W.wt, W.pit, tt, tt + nrow, lt, lt + nrow, &e_p, &e_d);
+            residuals(&d, &W, W.wt, W.pit, tt, tt + nrow, lt, lt + nrow, &e_p, &e_d);
             if (isfinite(e_p) && isfinite(e_d)) {
-                solve_dir(&d, &D, &W, tl, tu, ll, lu, W.rcl, W.rcu, W.dtl_a, W.dtu_a, W.dll_a, W.dlu_a);
+                solve_dir(&d, &W, ll, lu, W.rcl, W.rcu, W.dtl_a, W.dtu_a, W.dll_a, W.dlu_a);
                 for (long q = 0; q < nwt; q++) W.dw[q] += W.sdw[q];
                 for (long q = 0; q < npi; q++) W.dpi[q] += W.sdpi[q];
-                a = 1.0;
+                v2 worst = splat(1.0);
                 for (long r = 0; r < nrow; r++) {
                     W.dtl[r] += W.dtl_a[r]; W.dtu[r] += W.dtu_a[r];
                     W.dll[r] += W.dll_a[r]; W.dlu[r] += W.dlu_a[r];
-                    if (W.dtl[r] < 0.0) a = MINF(a, -tl[r] / W.dtl[r]);
-                    if (W.dtu[r] < 0.0) a = MINF(a, -tu[r] / W.dtu[r]);
-                    if (W.dll[r] < 0.0) a = MINF(a, -ll[r] / W.dll[r]);
-                    if (W.dlu[r] < 0.0) a = MINF(a, -lu[r] / W.dlu[r]);
+                    worst = vworst(worst, W.dtl[r], W.itl[r]);
+                    worst = vworst(worst, W.dtu[r], W.itu[r]);
+                    worst = vworst(worst, W.dll[r], W.ill[r]);
+                    worst = vworst(worst, W.dlu[r], W.ilu[r]);
                 }
+                a = 1.0 / hmax(worst);
             } else {
                 for (long q = 0; q < nwt; q++) W.dw[q] = W.sdw[q];
                 for (long q = 0; q < npi; q++) W.dpi[q] = W.sdpi[q];
@@ -762,13 +866,19 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
         }
     }
     if (status != TREEQP_SOLVED && best < INFINITY) {
-        memcpy(w, W.bw, sizeof(double) * nwt);
-        memcpy(pi, W.bpi, sizeof(double) * npi);
-        memcpy(tl, W.bt, sizeof(double) * nrow); memcpy(tu, W.bt + nrow, sizeof(double) * nrow);
-        memcpy(ll, W.bl, sizeof(double) * nrow); memcpy(lu, W.bl + nrow, sizeof(double) * nrow);
+        memcpy(w, W.bw, sizeof(v2) * nwt);
+        memcpy(pi, W.bpi, sizeof(v2) * npi);
+        memcpy(tl, W.bt, sizeof(v2) * nrow); memcpy(tu, W.bt + nrow, sizeof(v2) * nrow);
+        memcpy(ll, W.bl, sizeof(v2) * nrow); memcpy(lu, W.bl + nrow, sizeof(v2) * nrow);
         res_p = best_info[0]; res_d = best_info[1]; mu = best_info[2];
         status = TREEQP_ACCEPTABLE;
     }
+    scatter(&d, w_out, w, (long)nn * nw);
+    scatter(&d, pi_out, pi, (long)N * nx);
+    scatter(&d, tl_out, tl, (long)nn * nc);
+    scatter(&d, tu_out, tu, (long)nn * nc);
+    scatter(&d, ll_out, ll, (long)nn * nc);
+    scatter(&d, lu_out, lu, (long)nn * nc);
     info[0] = it; info[1] = res_p; info[2] = res_d; info[3] = mu;
     return status;
 }
