@@ -398,6 +398,34 @@ def test_update_rejects_wrong_number_of_trajectories(stage_builder):
         qp.update(np.zeros(4), 0.0, [st])
 
 
+
+def test_update_defers_the_flat_arrays_to_their_first_use(stage_builder, monkeypatch):
+    """``update`` builds neither form; the flat arrays are built once, on first access, and are
+    the QP of the given numbers even after the assembler has moved on to another QP's."""
+    import dataclasses
+
+    qp = make_qp(2)
+    st = [stage_builder(HORIZON, PARAMS, mu=mu) for mu in (0.25, 0.1)]
+    calls = []
+    flat = qp._flat
+    monkeypatch.setattr(qp, "_flat", lambda *a: calls.append(1) or flat(*a))
+    data = qp.update(np.array([0.1, 0.0, 0.02, 0.3]), 0.01, st)
+    assert calls == [] and data.tree is not None and calls == []  # the tree form needs no flat QP
+    q = data.q.copy()
+    assert calls == [1]
+    b, A = data.b.copy(), data.A.toarray()
+    assert calls == [1]  # built once
+    assert data.n == q.size and np.isfinite(data.objective(np.zeros(data.n)))
+    # the same numbers as a QP built eagerly from the same data
+    eager = flat(np.array([0.1, 0.0, 0.02, 0.3]), 0.01, st)
+    np.testing.assert_array_equal(b, eager.b)
+    np.testing.assert_array_equal(A, eager.A.toarray())
+    kept = dataclasses.replace(data, q=2 * q)  # an ordinary QPData from here on
+    np.testing.assert_array_equal(kept.q, 2 * q)
+    np.testing.assert_array_equal(kept.b, b)
+    with pytest.raises(AttributeError, match="no attribute 'missing'"):
+        data.missing
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [

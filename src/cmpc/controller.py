@@ -38,7 +38,7 @@ from enum import Enum
 import numpy as np
 
 from cmpc.model import Horizon, OperatingPoint, discretize, linearize
-from cmpc.qp import ContingencyQP, Role, StageData, TrajectorySolution, Weights
+from cmpc.qp import ContingencyQP, Role, StageBatch, TrajectorySolution, Weights
 from cmpc.road import Road, RoadEdges
 from cmpc.solvers import DEFAULT_BACKEND, BackendSettings, QPBackend, SolveResult, SolveStatus, make_backend
 from cmpc.speed import SpeedProfile
@@ -313,7 +313,7 @@ class CMPCController:
         )
 
     # ------------------------------------------------------------------ model
-    def _stage_data(self, plans: tuple[Plan, ...]) -> list[StageData]:
+    def _stage_data(self, plans: tuple[Plan, ...]) -> StageBatch:
         """Linearize and discretize every trajectory's stages in one batch."""
         cfg = self.config
         n = cfg.horizon.n
@@ -360,20 +360,14 @@ class CMPCController:
             for edges, rows in self._edge_groups:
                 e_lo[rows] = edges.right_at(s_nodes[rows]) + half
                 e_hi[rows] = edges.left_at(s_nodes[rows]) - half
-        out = []
-        for j, plan in enumerate(plans):
-            sl = slice(j * n, (j + 1) * n)
-            out.append(
-                StageData(
-                    disc=disc.take(sl) if m > 1 else disc,
-                    lin=lin.take(sl) if m > 1 else lin,
-                    ux=ux_nodes[j],
-                    mu=np.full(n, plan.mu),
-                    e_lo=e_lo[j],
-                    e_hi=e_hi[j],
-                )
-            )
-        return out
+        def per_trajectory(model):  # (m n, ...) -> (m, n, ...) views
+            return type(model)(*(getattr(model, f).reshape((m, n) + getattr(model, f).shape[1:])
+                                 for f in model.__dataclass_fields__))
+
+        return StageBatch(
+            disc=per_trajectory(disc), lin=per_trajectory(lin), ux=ux_nodes,
+            mu=op.mu.reshape(m, n), e_lo=e_lo, e_hi=e_hi,
+        )
 
     def _stage_curvature(self, s: np.ndarray) -> np.ndarray:
         """Mean path curvature over each stage, ``(psi(s[k+1]) - psi(s[k])) / (s[k+1] - s[k])``.

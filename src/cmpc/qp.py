@@ -21,7 +21,7 @@ computes numbers.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -37,6 +37,7 @@ __all__ = [
     "Role",
     "Weights",
     "StageData",
+    "StageBatch",
     "QPData",
     "TrajectorySolution",
     "ContingencyQP",
@@ -104,12 +105,50 @@ class StageData:
     e_hi: np.ndarray
 
 
+class StageBatch(Sequence):
+    """The stage data of every trajectory of one update, kept as (M, N, ...) arrays.
+
+    The controller linearizes and discretizes all trajectories at once. Kept batched, the tree
+    form reads them without stacking copies; as a sequence it is one :class:`StageData` (views)
+    per trajectory, so it goes wherever a list of StageData does.
+
+    Parameters
+    ----------
+    disc, lin : DiscreteModel, LinearModel
+        Arrays with a leading (trajectory, stage) pair of axes, ``(M, N, ...)``.
+    ux, mu, e_lo, e_hi : ndarray, shape (M, N)
+    """
+
+    def __init__(self, disc: DiscreteModel, lin: LinearModel, ux, mu, e_lo, e_hi):
+        self.disc, self.lin = disc, lin
+        self.ux, self.mu, self.e_lo, self.e_hi = ux, mu, e_lo, e_hi
+        shape = np.shape(ux)
+        for name, a in (("mu", mu), ("e_lo", e_lo), ("e_hi", e_hi), ("disc.Phi", disc.Phi), ("lin.A", lin.A)):
+            if np.shape(a)[:2] != shape or len(shape) != 2:
+                raise ValueError(f"StageBatch: {name} has shape {np.shape(a)}, expected (M, N, ...) = {shape}")
+
+    def __len__(self) -> int:
+        return self.ux.shape[0]
+
+    def __getitem__(self, j):
+        if not isinstance(j, (int, np.integer)):
+            raise TypeError(f"StageBatch indices are integers, got {type(j).__name__}")
+        if not -len(self) <= j < len(self):
+            raise IndexError(f"trajectory {j} out of range for {len(self)}")
+        return StageData(
+            disc=DiscreteModel(*(getattr(self.disc, f)[j] for f in self.disc.__dataclass_fields__)),
+            lin=LinearModel(*(getattr(self.lin, f)[j] for f in self.lin.__dataclass_fields__)),
+            ux=self.ux[j], mu=self.mu[j], e_lo=self.e_lo[j], e_hi=self.e_hi[j],
+        )
+
+
 @dataclass
 class QPData:
     """A QP ``min 1/2 z'Pz + q'z, A z = b, h_l <= G z <= h_u, x_l <= z <= x_u`` (P upper).
 
     A QP assembled by :meth:`ContingencyQP.update` also knows its stage-wise tree form
-    (:attr:`tree`, built on first use), which structure-exploiting backends solve instead.
+    (:attr:`tree`, built on first use), which structure-exploiting backends solve instead; its
+    flat arrays are built on first access (:meth:`deferred`), so a tree solver never pays for them.
     """
 
     P: sp.csc_matrix
@@ -122,6 +161,25 @@ class QPData:
     x_l: np.ndarray
     x_u: np.ndarray
     tree_source: Callable[[], TreeQP] | None = field(default=None, repr=False, compare=False)
+
+    @classmethod
+    def deferred(cls, build: Callable[[], "QPData"], tree_source: Callable[[], TreeQP] | None = None) -> "QPData":
+        """A QPData whose flat arrays are those of ``build()``, called once, on first access."""
+        qp = object.__new__(cls)
+        qp.__dict__["_build"] = build
+        qp.tree_source = tree_source
+        return qp
+
+    def __getattr__(self, name: str):
+        # Only reached for an attribute not set: the flat arrays of a deferred QPData.
+        build = self.__dict__.get("_build")
+        if build is None or name not in _FLAT_FIELDS:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        flat = build()
+        for f in _FLAT_FIELDS:
+            self.__dict__[f] = getattr(flat, f)
+        del self.__dict__["_build"]
+        return self.__dict__[name]
 
     @property
     def n(self) -> int:
@@ -145,6 +203,9 @@ class QPData:
     def full_P(self) -> sp.csc_matrix:
         """The symmetric Hessian."""
         return (self.P + self.P.T - sp.diags(self.P.diagonal())).tocsc()
+
+
+_FLAT_FIELDS = ("P", "q", "A", "b", "G", "h_l", "h_u", "x_l", "x_u")
 
 
 @dataclass(frozen=True)
@@ -394,12 +455,23 @@ class ContingencyQP:
         Returns
         -------
         QPData
-            Its ``P``, ``A``, ``G`` and ``h_l`` are this assembler's own arrays (the fixed
-            patterns are filled in place), so the next ``update`` overwrites them: copy a QPData
-            to keep it.
+            Deferred (:meth:`QPData.deferred`): its tree form and its flat arrays are built on
+            first use. The flat ``P``, ``A``, ``G`` and ``h_l`` are this assembler's own arrays
+            (the fixed patterns are filled in place), so building another QP's overwrites them:
+            copy a QPData to keep it.
         """
         if len(stages) != self.n_traj:
             raise ValueError(f"expected {self.n_traj} trajectories of stage data, got {len(stages)}")
+        x0_kept = np.array(x0, dtype=float)
+        stages_kept = stages if isinstance(stages, StageBatch) else list(stages)
+        delta_prev = float(delta_prev)
+        return QPData.deferred(
+            lambda: self._flat(x0_kept, delta_prev, stages_kept),
+            tree_source=lambda: self.tree(x0_kept, delta_prev, stages_kept),
+        )
+
+    def _flat(self, x0: np.ndarray, delta_prev: float, stages: list[StageData]) -> QPData:
+        """The flat QP of :meth:`update`."""
         N = self.N
         x0 = np.asarray(x0, dtype=float)
         a_vals, b_parts, g_vals = [], [], []
@@ -451,11 +523,7 @@ class ContingencyQP:
         q = self.linear_cost(delta_prev)
         x_l, x_u = self._x_l.copy(), self._x_u.copy()
         x_l[0], x_u[0] = self.root_bounds(delta_prev)
-        x0_kept, stages_kept = x0.copy(), list(stages)
-        return QPData(
-            P=self.P, q=q, A=A, b=np.concatenate(b_parts), G=G, h_l=self._h_l, h_u=h_u, x_l=x_l, x_u=x_u,
-            tree_source=lambda: self.tree(x0_kept, delta_prev, stages_kept),
-        )
+        return QPData(P=self.P, q=q, A=A, b=np.concatenate(b_parts), G=G, h_l=self._h_l, h_u=h_u, x_l=x_l, x_u=x_u)
 
     def tree(self, x0: np.ndarray, delta_prev: float, stages: list[StageData]) -> TreeQP:
         """The QP of :meth:`update`, stage by stage for a tree solver (:mod:`cmpc.treeqp`)."""

@@ -172,11 +172,17 @@ def build_tree(qp: "ContingencyQP", x0: np.ndarray, delta_prev: float, stages: l
     if len(stages) != M:
         raise ValueError(f"expected {M} trajectories of stage data, got {len(stages)}")
     tpl = _template(qp)
-    Phi = np.stack([s.disc.Phi for s in stages])  # (M, N, 4, 4)
-    Bu = np.stack([s.disc.Bu for s in stages])
-    cd = np.stack([s.disc.cd for s in stages])
+    from cmpc.qp import StageBatch  # (cmpc.qp imports this module)
+
+    if isinstance(stages, StageBatch):  # already (M, N, ...) arrays
+        disc, lin, ux, mu, e_lo, e_hi = stages.disc, stages.lin, stages.ux, stages.mu, stages.e_lo, stages.e_hi
+    else:
+        disc = _Stacked([s.disc for s in stages])
+        lin = _Stacked([s.lin for s in stages])
+        ux, mu, e_lo, e_hi = (np.stack([getattr(s, f) for s in stages]) for f in ("ux", "mu", "e_lo", "e_hi"))
+    Phi, Bu, cd = disc.Phi, disc.Bu, disc.cd  # (M, N, 4, 4), (M, N, 4), (M, N, 4)
     Bn_prev = np.zeros((M, N + 1, 4))
-    Bn_prev[:, 1:] = np.stack([s.disc.Bn for s in stages])  # Bn_(k-1) of node k; 0 on the last stage
+    Bn_prev[:, 1:] = disc.Bn  # Bn_(k-1) of node k; 0 on the last stage
     Bn = Bn_prev[:, 1:]
 
     # Dynamics.
@@ -200,8 +206,8 @@ def build_tree(qp: "ContingencyQP", x0: np.ndarray, delta_prev: float, stages: l
     # tire-dependent rows; everything constant is in the template.
     Cm = tpl.C.copy()
     C1 = Cm[:, 1:]
-    inv = 1.0 / np.stack([s.ux for s in stages])  # (M, N)
-    ja = np.stack([s.lin.ja_f for s in stages])  # (M, N, 2)
+    inv = 1.0 / ux  # (M, N)
+    ja = lin.ja_f  # (M, N, 2)
     b_rear = qp.params.b
     bn_uy, bn_r, bn_e = Bn[..., 0], Bn[..., 1], Bn[..., 3]
     C1[:, :, 0, _D] += bn_r
@@ -224,18 +230,18 @@ def build_tree(qp: "ContingencyQP", x0: np.ndarray, delta_prev: float, stages: l
     C1[:, :, 7, _D] -= bn_e
     hi = tpl.hi.copy()
     hi1 = hi[:, 1:]
-    rmax = np.stack([s.mu for s in stages]) * GRAVITY * inv
-    ar = np.stack([s.lin.alpha_r_peak for s in stages])
-    band = np.stack([s.lin.alpha_f_band for s in stages])
-    af0 = np.stack([s.lin.alpha_f0 for s in stages])
+    rmax = mu * GRAVITY * inv
+    ar = lin.alpha_r_peak
+    band = lin.alpha_f_band
+    af0 = lin.alpha_f0
     hi1[:, :, 0] = rmax
     hi1[:, :, 1] = rmax
     hi1[:, :, 2] = ar
     hi1[:, :, 3] = ar
     hi1[:, :, 4] = band - af0
     hi1[:, :, 5] = band + af0
-    hi1[:, :, 6] = np.stack([s.e_hi for s in stages])
-    hi1[:, :, 7] = -np.stack([s.e_lo for s in stages])
+    hi1[:, :, 6] = e_hi
+    hi1[:, :, 7] = -e_lo
     lo = tpl.lo.copy()
     # The root input's bound, once (branch 0).
     d_lo, d_hi = qp.root_bounds(delta_prev)
@@ -250,6 +256,16 @@ def build_tree(qp: "ContingencyQP", x0: np.ndarray, delta_prev: float, stages: l
         A=A, B=B, c=c, H=H, h=tpl.h, C=Cm, lo=lo, hi=hi, x0=xi0, Bn_prev=Bn_prev, assembler=qp,
         delta_prev=float(delta_prev),
     )
+
+
+class _Stacked:
+    """The fields of several stage models (DiscreteModel or LinearModel), each stacked (M, N, ...)."""
+
+    def __init__(self, models: list):
+        self._models = models
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        return np.stack([getattr(m, name) for m in self._models])
 
 
 @dataclass(frozen=True)
