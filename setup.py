@@ -11,6 +11,8 @@ setup(
             sources=["src/cmpc/solvers/_treeqp.c"],
             extra_compile_args=["-O3"],
             optional=True,
-        )
+        ),
+        # The batched matrix exponential of the discretization (cmpc/expm.py has numpy's).
+        Extension("cmpc._expm", sources=["src/cmpc/_expm.c"], extra_compile_args=["-O3"], optional=True),
     ]
 )

@@ -19,7 +19,8 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import root
 
 import cmpc.model
-from cmpc.expm import expm_batched
+import cmpc.expm
+from cmpc.expm import expm_batched, expm_batched_numpy
 from cmpc.model import (
     DiscreteModel,
     Hold,
@@ -367,7 +368,12 @@ def test_discretize_stacked_trajectories_equal_separate_ones():
         assert np.all(both.Bn[part][[0, 1, 3]] == 0.0)  # the last FOH stage of each is ZOH
 
 
-def test_expm_batched_equals_scipy_per_matrix_over_mixed_norms():
+# The C path (where the extension is built) and numpy's, both checked against scipy.
+EXPM_IMPLS = [pytest.param(expm_batched, id="default"), pytest.param(expm_batched_numpy, id="numpy")]
+
+
+@pytest.mark.parametrize("expm_batched", EXPM_IMPLS)
+def test_expm_batched_equals_scipy_per_matrix_over_mixed_norms(expm_batched):
     """One stack with 1-norms from 1e-6 to 1e3: each matrix is scaled and squared by its own
     count (Taylor-18 threshold 1.09), so the stack mixes unscaled and many-times-squared ones."""
     rng = np.random.default_rng(21)
@@ -388,7 +394,8 @@ def test_expm_batched_equals_scipy_per_matrix_over_mixed_norms():
     np.testing.assert_array_equal(expm_batched(M[5:6])[0], E[5])
 
 
-def test_expm_batched_special_inputs():
+@pytest.mark.parametrize("expm_batched", EXPM_IMPLS)
+def test_expm_batched_special_inputs(expm_batched):
     assert expm_batched(np.zeros((0, 7, 7))).shape == (0, 7, 7)
     np.testing.assert_array_equal(expm_batched(np.zeros((3, 4, 4))), np.broadcast_to(np.eye(4), (3, 4, 4)))
     nil = np.zeros((1, 3, 3))
@@ -398,6 +405,36 @@ def test_expm_batched_special_inputs():
         expm_batched(np.full((2, 3, 3), np.nan))
     with pytest.raises(ValueError, match="stack of square matrices"):
         expm_batched(np.zeros((2, 3, 4)))
+    big = np.zeros((2, 3, 3))
+    big[1, 0, 0] = big[1, 1, 0] = 1e308  # finite entries, a column sum that overflows
+    with pytest.raises(ValueError, match="norm overflows"):
+        expm_batched(big)
+    # non-contiguous input (a strided view)
+    M = np.random.default_rng(3).normal(size=(6, 5, 5))[::2]
+    np.testing.assert_allclose(expm_batched(M), expm_batched_numpy(M.copy()), rtol=0, atol=1e-13)
+
+
+@pytest.mark.skipif(cmpc.expm._c_expm is None, reason="the C extension cmpc._expm is not built")
+def test_expm_c_path_agrees_with_numpy_on_discretization_blocks():
+    """The two implementations of one algorithm on the discretization's own 7 x 7 matrices of
+    the reference horizon (norms from ~0.02 to ~10), and on other sizes."""
+    lin = linearize(make_op(np.tile(X_SS, (50, 1)), D_SS, UX, KAPPA, MU_SNOW), P)
+    captured = []
+    real = cmpc.model.expm_batched
+    try:
+        cmpc.model.expm_batched = lambda M: captured.append(M.copy()) or real(M)
+        discretize(lin, Horizon.two_rate())
+    finally:
+        cmpc.model.expm_batched = real
+    (M,) = captured
+    E_c, E_np = expm_batched(M), expm_batched_numpy(M)
+    np.testing.assert_allclose(E_c, E_np, rtol=0, atol=1e-14 * np.abs(E_np).max())
+    rng = np.random.default_rng(5)
+    for m in (1, 2, 4, 9, 16):
+        A = rng.normal(size=(4, m, m))
+        np.testing.assert_allclose(expm_batched(A), expm_batched_numpy(A), rtol=0, atol=1e-12)
+    A = rng.normal(size=(2, 17, 17))  # beyond the C code's size: numpy's path
+    np.testing.assert_allclose(expm_batched(A), np.stack([scipy.linalg.expm(a) for a in A]), rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("n", [3, 0, 49, 51])

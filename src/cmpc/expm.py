@@ -11,15 +11,22 @@ Why Taylor and not the degree-13 Pade approximant of Higham (SIAM J. Matrix Anal
 batched solve alone took 120 us, 45 % of the whole exponential, while a matrix product takes
 5 us; degree-18 Taylor in Paterson-Stockmeyer form costs 7 products and no solve, and its smaller
 threshold (1.09 against 5.37) costs at most three more squarings.
+
+Where the optional C extension ``cmpc._expm`` is built, the same algorithm runs there, one
+matrix at a time (``_expm.c``): on 100 7 x 7 matrices numpy spends most of its time in the
+overhead of its thirty-odd array operations. Both give the exponential to double precision;
+:func:`expm_batched_numpy` is the pure-numpy path.
 """
 
 from __future__ import annotations
 
+import ctypes
+import importlib.util
 import math
 
 import numpy as np
 
-__all__ = ["expm_batched"]
+__all__ = ["expm_batched", "expm_batched_numpy"]
 
 # Largest 1-norm for which the degree-18 Taylor polynomial T(A) has relative backward error
 # ||E||/||A|| <= 2^-53 (T(A) = expm(A + E)): the largest theta with sum_k |c_k| theta^(k-1) <= 2^-53,
@@ -36,6 +43,36 @@ _COEF = np.array(
 )
 
 
+# Largest matrix the C code takes (MAXM in _expm.c); larger ones go through numpy.
+_C_MAX_SIZE = 16
+_NONFINITE = "matrix exponential of a matrix with NaN or inf entries"
+_OVERFLOW = "matrix exponential of a matrix whose norm overflows"
+
+
+def _load_c():
+    spec = importlib.util.find_spec("cmpc._expm")
+    if spec is None or spec.origin is None:
+        return None
+    lib = ctypes.CDLL(spec.origin)
+    fn = lib.cmpc_expm_batched
+    fn.restype = ctypes.c_int
+    fn.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
+    return fn
+
+
+try:
+    _c_expm = _load_c()
+except (ImportError, OSError):  # pragma: no cover - a broken build: numpy does the work
+    _c_expm = None
+
+
+def _checked(M: np.ndarray) -> np.ndarray:
+    M = np.asarray(M, dtype=float)
+    if M.ndim != 3 or M.shape[1] != M.shape[2]:
+        raise ValueError(f"expected a stack of square matrices (n, m, m), got shape {M.shape}")
+    return M
+
+
 def expm_batched(M: np.ndarray) -> np.ndarray:
     """``expm`` of each matrix of a stack.
 
@@ -46,17 +83,32 @@ def expm_batched(M: np.ndarray) -> np.ndarray:
     Returns
     -------
     ndarray, shape (n, m, m)
+
+    Raises
+    ------
+    ValueError
+        If ``M`` is not a stack of square matrices, or holds NaN or inf.
     """
-    M = np.asarray(M, dtype=float)
-    if M.ndim != 3 or M.shape[1] != M.shape[2]:
-        raise ValueError(f"expected a stack of square matrices (n, m, m), got shape {M.shape}")
+    M = _checked(M)
+    n, m, _ = M.shape
+    if _c_expm is None or not 0 < m <= _C_MAX_SIZE:
+        return expm_batched_numpy(M)
+    M = np.ascontiguousarray(M)
+    E = np.empty_like(M)
+    code = _c_expm(n, m, M.ctypes.data, E.ctypes.data)
+    if code:
+        raise ValueError(_NONFINITE if code == 1 else _OVERFLOW)
+    return E
+
+
+def expm_batched_numpy(M: np.ndarray) -> np.ndarray:
+    """:func:`expm_batched` in numpy alone, vectorized over the stack (same algorithm)."""
+    M = _checked(M)
     n, m, _ = M.shape
     # 1-norm of each matrix (largest absolute column sum); NaN or inf anywhere makes it non-finite.
     norm = np.einsum("nij->nj", np.abs(M)).max(axis=-1, initial=0.0)
     if not np.all(np.isfinite(norm)):
-        if not np.all(np.isfinite(M)):
-            raise ValueError("matrix exponential of a matrix with NaN or inf entries")
-        raise ValueError("matrix exponential of a matrix whose norm overflows")
+        raise ValueError(_NONFINITE if not np.all(np.isfinite(M)) else _OVERFLOW)
     if n == 0 or m == 0:
         return np.zeros_like(M)
     # Each matrix halved s times until its norm is <= theta, then squared s times back.

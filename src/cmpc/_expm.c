@@ -1,0 +1,101 @@
+/*
+ * Matrix exponential of each matrix of a stack: the algorithm of cmpc/expm.py (scaling and
+ * squaring with the degree-18 Taylor polynomial in Paterson-Stockmeyer form, each matrix scaled
+ * by its own power of two), one matrix at a time in plain C. numpy's batched version spends most
+ * of its time in the overhead of some thirty array operations on a stack of 100 7 x 7
+ * matrices; here the same arithmetic runs without it. cmpc/expm.py documents the constants.
+ *
+ * Called through ctypes; the importable module only lets the build place the library.
+ */
+#include <math.h>
+#include <string.h>
+
+#include <Python.h>
+
+#define THETA18 1.090863719290036 /* see _THETA18 in cmpc/expm.py */
+#define MAXM 16                   /* largest matrix done on the stack; larger ones are refused */
+
+/* c = a b for m x m row-major matrices (c distinct from a and b). */
+static inline __attribute__((always_inline)) void matmul(int m, const double *a, const double *b, double *restrict c)
+{
+    for (int i = 0; i < m; i++) {
+        double *ci = c + i * m;
+        for (int j = 0; j < m; j++) ci[j] = 0.0;
+        for (int k = 0; k < m; k++) {
+            double aik = a[i * m + k];
+            const double *bk = b + k * m;
+            for (int j = 0; j < m; j++) ci[j] += aik * bk[j];
+        }
+    }
+}
+
+static inline __attribute__((always_inline)) int expm_one(int m, const double *M, double *E)
+{
+    double P1[MAXM * MAXM], P2[MAXM * MAXM], P3[MAXM * MAXM], A4[MAXM * MAXM], T[MAXM * MAXM];
+    int mm = m * m;
+    /* 1-norm (largest absolute column sum); NaN or inf anywhere makes it non-finite */
+    double norm = 0.0, guard = 0.0;
+    for (int j = 0; j < m; j++) {
+        double s = 0.0;
+        for (int i = 0; i < m; i++) s += fabs(M[i * m + j]);
+        guard += s;
+        norm = s > norm ? s : norm;
+    }
+    if (!isfinite(guard)) {
+        for (int q = 0; q < mm; q++)
+            if (!isfinite(M[q])) return 1;
+        return 2;
+    }
+    int s = norm > THETA18 ? (int)ceil(log2(norm / THETA18)) : 0;
+    double scale = ldexp(1.0, -s); /* a power of two: exact */
+    for (int q = 0; q < mm; q++) P1[q] = M[q] * scale;
+    matmul(m, P1, P1, P2);
+    matmul(m, P2, P1, P3);
+    matmul(m, P2, P2, A4);
+    /* T = B0 + A^4 (B1 + A^4 (B2 + A^4 (B3 + A^4 B4))), B_j = sum_i A^i / (4j + i)!, B4 = A^2 / 18! */
+    double c[19], fact = 1.0;
+    for (int k = 0; k <= 18; k++) {
+        fact *= k > 0 ? k : 1; /* k! is exact in a double for k <= 18 */
+        c[k] = 1.0 / fact;    /* so each coefficient is correctly rounded */
+    }
+    double *R = E;
+    for (int q = 0; q < mm; q++) R[q] = c[18] * P2[q] + c[17] * P1[q];
+    for (int i = 0; i < m; i++) R[i * m + i] += c[16];
+    for (int j = 3; j >= 0; j--) {
+        matmul(m, A4, R, T);
+        const double c0 = c[4 * j], c1 = c[4 * j + 1], c2 = c[4 * j + 2], c3 = c[4 * j + 3];
+        for (int q = 0; q < mm; q++) R[q] = T[q] + c1 * P1[q] + c2 * P2[q] + c3 * P3[q];
+        for (int i = 0; i < m; i++) R[i * m + i] += c0;
+    }
+    for (int k = 0; k < s; k++) {
+        matmul(m, R, R, T);
+        memcpy(R, T, sizeof(double) * mm);
+    }
+    return 0;
+}
+
+static __attribute__((noinline)) int expm_7(long n, const double *M, double *E)
+{
+    for (long i = 0; i < n; i++) {
+        int code = expm_one(7, M + i * 49, E + i * 49);
+        if (code) return code;
+    }
+    return 0;
+}
+
+/* expm of each of the n m x m matrices of M into E. 0 on success, 1 if a matrix holds NaN or
+ * inf, 2 if its norm overflows, 3 if m is out of range. */
+int cmpc_expm_batched(long n, int m, const double *M, double *E)
+{
+    if (m < 1 || m > MAXM) return 3;
+    if (m == 7) return expm_7(n, M, E); /* the discretization's augmented matrices */
+    for (long i = 0; i < n; i++) {
+        int code = expm_one(m, M + i * m * m, E + i * m * m);
+        if (code) return code;
+    }
+    return 0;
+}
+
+static struct PyModuleDef expm_module = {PyModuleDef_HEAD_INIT, "_expm", NULL, -1, NULL, NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__expm(void) { return PyModule_Create(&expm_module); }
