@@ -221,6 +221,22 @@ def test_solver_rejects_mismatched_arrays():
     arrays[4] = arrays[4][:, :-1]  # h one node short
     with pytest.raises(ValueError, match="tree QP array h has shape"):
         solve_tree_arrays(*arrays)
+    arrays = _random_tree(np.random.default_rng(0), 2, 3, 2, 1, 2)
+    with pytest.raises(ValueError, match=r"start w0 has shape \(3,\), expected \(2, 4, 3\)"):
+        solve_tree_arrays(*arrays, w0=np.zeros(3))
+
+
+def test_solver_workspace_reuse_gives_the_same_solutions():
+    """The buffers kept in a workspace between solves of different QPs of one size (and of
+    another size in between) leave no trace: each solve equals a solve from scratch."""
+    from cmpc.solvers.riccati_backend import solve_tree_arrays
+
+    rng = np.random.default_rng(7)
+    problems = [_random_tree(rng, 3, 5, 5, 4, 13) for _ in range(3)] + [_random_tree(rng, 2, 4, 3, 2, 4)]
+    fresh = [solve_tree_arrays(*p).w.copy() for p in problems]
+    ws: dict = {}
+    for p, ref in zip(problems + problems[::-1], fresh + fresh[::-1]):
+        np.testing.assert_array_equal(solve_tree_arrays(*p, workspace=ws).w, ref)
 
 
 # ---------------------------------------------------------------------------- the backend

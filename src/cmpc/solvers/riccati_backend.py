@@ -102,7 +102,8 @@ def solve_tree_arrays(
 
     ``tol`` = (primal residual, stationarity residual, mean complementarity), absolute
     infinity norms. ``w0``: primal start (M, N+1, nx+nu); zeros if None. ``workspace``: a dict
-    the caller keeps between calls, where the solver's work buffer is kept per problem size.
+    the caller keeps between calls, where the solver's buffers are kept per problem size; the
+    arrays of the returned solution are then among them, and the next call overwrites them.
     """
     M, N, nx, _ = A.shape
     nu = B.shape[3]
@@ -114,18 +115,24 @@ def solve_tree_arrays(
         if a.shape != s:
             raise ValueError(f"tree QP array {name} has shape {a.shape}, expected {s}")
     lib = _library()
-    w = np.zeros((M, N + 1, nx + nu)) if w0 is None else np.array(w0, dtype=float, order="C")
-    pi = np.zeros((M, N, nx))
-    tl, tu, ll, lu = (np.zeros((M, N + 1, nc)) for _ in range(4))
-    settings = np.array([tol[0], tol[1], tol[2], reg, tau_min, float(max_iter), t_min, mu0, tau_max, acceptable,
-                         _REFINE * tol[2] if refine_mu is None else refine_mu])
-    info = np.zeros(4)
     key = (M, N, nx, nu, nc)
-    work = None if workspace is None else workspace.get(key)
-    if work is None:
-        work = np.empty(lib.treeqp_work_size(M, N, nx, nu, nc))
+    bufs = None if workspace is None else workspace.get(key)
+    if bufs is None:
+        bufs = (
+            np.empty(lib.treeqp_work_size(M, N, nx, nu, nc)), np.empty((M, N + 1, nx + nu)), np.empty((M, N, nx)),
+            *(np.empty((M, N + 1, nc)) for _ in range(4)), np.empty(11), np.empty(4),
+        )
         if workspace is not None:
-            workspace[key] = work
+            workspace[key] = bufs
+    work, w, pi, tl, tu, ll, lu, settings, info = bufs
+    if w0 is None:
+        w.fill(0.0)  # the C solver sets the slacks, multipliers and pi itself
+    elif np.shape(w0) != w.shape:
+        raise ValueError(f"tree QP start w0 has shape {np.shape(w0)}, expected {w.shape}")
+    else:
+        w[...] = w0
+    settings[:] = (tol[0], tol[1], tol[2], reg, tau_min, float(max_iter), t_min, mu0, tau_max, acceptable,
+                   _REFINE * tol[2] if refine_mu is None else refine_mu)
     status = lib.treeqp_solve(
         M, N, nx, nu, nc, *(a.ctypes.data for a in arrs), w.ctypes.data, pi.ctypes.data, tl.ctypes.data,
         tu.ctypes.data, ll.ctypes.data, lu.ctypes.data, settings.ctypes.data, info.ctypes.data, work.ctypes.data,
@@ -163,6 +170,7 @@ class RiccatiBackend:
         self._fallback_backend = None
         self._bad = ""
         self._workspace: dict = {}
+        self._h_max: tuple = (None, 0.0)  # (h, max |h|) of the last QP
         self.fallbacks = 0  # QPs the fallback solved
         _library()  # fail at construction, not at the first solve, if the extension is missing
 
@@ -188,7 +196,9 @@ class RiccatiBackend:
             return SolveResult(SolveStatus.INVALID_DATA, None, float("nan"), 0, 0.0, message=self._bad)
         qp = self._qp
         s = self.settings
-        tol_d = s.eps_abs + s.eps_rel * float(np.max(np.abs(qp.h)))
+        if self._h_max[0] is not qp.h:  # h is the assembler's own array: the same every step
+            self._h_max = (qp.h, float(np.max(np.abs(qp.h))))
+        tol_d = s.eps_abs + s.eps_rel * self._h_max[1]
         t0 = time.perf_counter()
         sol = solve_tree_arrays(
             qp.A, qp.B, qp.c, qp.H, qp.h, qp.C, qp.lo, qp.hi, qp.x0,
