@@ -385,6 +385,37 @@ def test_backend_falls_back_on_the_flat_qp(stage_builder, monkeypatch, ref_setti
     assert be.solve().status is SolveStatus.NUMERICAL_ERROR
 
 
+def test_stage_batch_is_the_list_of_its_stage_data(stage_builder):
+    """A StageBatch gives the tree and the flat QP of the list of StageData it holds, and reads
+    as that list."""
+    from cmpc.model import DiscreteModel, LinearModel
+    from cmpc.qp import StageBatch
+
+    qp = make_qp(3)
+    stages = curved_stages(stage_builder, HORIZON, 3)
+    stack = lambda get: np.stack([get(s) for s in stages])  # noqa: E731
+    batch = StageBatch(
+        disc=DiscreteModel(*(stack(lambda s, f=f: getattr(s.disc, f)) for f in DiscreteModel.__dataclass_fields__)),
+        lin=LinearModel(*(stack(lambda s, f=f: getattr(s.lin, f)) for f in LinearModel.__dataclass_fields__)),
+        ux=stack(lambda s: s.ux), mu=stack(lambda s: s.mu), e_lo=stack(lambda s: s.e_lo), e_hi=stack(lambda s: s.e_hi),
+    )
+    assert len(batch) == 3 and [s.mu[0] for s in batch] == [s.mu[0] for s in stages]
+    np.testing.assert_array_equal(batch[-1].disc.Phi, stages[2].disc.Phi)
+    x0, dprev = np.array([0.1, 0.05, 0.02, -0.3]), 0.01
+    a, b = qp.tree(x0, dprev, batch), qp.tree(x0, dprev, stages)
+    for name in ("A", "B", "c", "H", "h", "C", "lo", "hi", "x0", "Bn_prev"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    fa, fb = qp.update(x0, dprev, batch), qp.update(x0, dprev, stages)
+    np.testing.assert_array_equal(fa.b, fb.b)
+    np.testing.assert_array_equal(fa.h_u, fb.h_u)
+    with pytest.raises(IndexError, match="trajectory 3 out of range for 3"):
+        batch[3]
+    with pytest.raises(TypeError, match="StageBatch indices are integers"):
+        batch[0:2]
+    with pytest.raises(ValueError, match=r"StageBatch: mu has shape \(3, 49\)"):
+        StageBatch(batch.disc, batch.lin, batch.ux, batch.mu[:, 1:], batch.e_lo, batch.e_hi)
+
+
 def test_controller_qps_carry_their_tree_form():
     """The controller's QPs carry their tree form, which the riccati backend solves; a wrapper
     around the backend (as fault injection uses) sees an ordinary QPData."""
