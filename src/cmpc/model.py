@@ -193,8 +193,8 @@ class LinearModel:
     alpha_f_band: np.ndarray  # (N,) useful front slip [rad]
     alpha_r_peak: np.ndarray  # (N,) rear saturation slip [rad]
 
-    def take(self, sl: slice) -> "LinearModel":
-        """The stages ``sl`` of a batch (one trajectory out of several linearized together)."""
+    def take(self, sl: "slice | int") -> "LinearModel":
+        """Index every array by ``sl``: stages of a batch, or one trajectory of (M, N, ...) arrays."""
         return LinearModel(*(getattr(self, f)[sl] for f in self.__dataclass_fields__))
 
 
@@ -207,8 +207,8 @@ class DiscreteModel:
     Bn: np.ndarray  # (N, 4)
     cd: np.ndarray  # (N, 4)
 
-    def take(self, sl: slice) -> "DiscreteModel":
-        """The stages ``sl`` of a batch."""
+    def take(self, sl: "slice | int") -> "DiscreteModel":
+        """Index every array by ``sl`` (as :meth:`LinearModel.take`)."""
         return DiscreteModel(*(getattr(self, f)[sl] for f in self.__dataclass_fields__))
 
 

@@ -123,8 +123,8 @@ class StageBatch(Sequence):
         self.disc, self.lin = disc, lin
         self.ux, self.mu, self.e_lo, self.e_hi = ux, mu, e_lo, e_hi
         shape = np.shape(ux)
-        for name, a in (("mu", mu), ("e_lo", e_lo), ("e_hi", e_hi), ("disc.Phi", disc.Phi), ("lin.A", lin.A)):
-            if np.shape(a)[:2] != shape or len(shape) != 2:
+        for name, a in (("ux", ux), ("mu", mu), ("e_lo", e_lo), ("e_hi", e_hi), ("disc.Phi", disc.Phi), ("lin.A", lin.A)):
+            if len(shape) != 2 or np.shape(a)[:2] != shape:
                 raise ValueError(f"StageBatch: {name} has shape {np.shape(a)}, expected (M, N, ...) = {shape}")
 
     def __len__(self) -> int:
@@ -136,8 +136,7 @@ class StageBatch(Sequence):
         if not -len(self) <= j < len(self):
             raise IndexError(f"trajectory {j} out of range for {len(self)}")
         return StageData(
-            disc=DiscreteModel(*(getattr(self.disc, f)[j] for f in self.disc.__dataclass_fields__)),
-            lin=LinearModel(*(getattr(self.lin, f)[j] for f in self.lin.__dataclass_fields__)),
+            disc=self.disc.take(j), lin=self.lin.take(j),
             ux=self.ux[j], mu=self.mu[j], e_lo=self.e_lo[j], e_hi=self.e_hi[j],
         )
 

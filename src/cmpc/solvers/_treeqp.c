@@ -803,10 +803,11 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
         }
         double a_aff = solve_dir(&d, &W, ll, lu, W.rcl, W.rcu, W.dtl_a, W.dtu_a, W.dll_a, W.dlu_a);
         v2 caff = splat(0.0);
-        for (long r = 0; r < nrow; r++)
-            caff += W.wl[r / ((long)nn * nc)]
-                    * ((tl[r] + a_aff * W.dtl_a[r]) * (ll[r] + a_aff * W.dll_a[r])
-                       + (tu[r] + a_aff * W.dtu_a[r]) * (lu[r] + a_aff * W.dlu_a[r]));
+        long pair_rows = (long)nn * nc;
+        for (int j = 0; j < P; j++)
+            for (long r = j * pair_rows; r < (j + 1) * pair_rows; r++)
+                caff += W.wl[j] * ((tl[r] + a_aff * W.dtl_a[r]) * (ll[r] + a_aff * W.dll_a[r])
+                                   + (tu[r] + a_aff * W.dtu_a[r]) * (lu[r] + a_aff * W.dlu_a[r]));
         double comp_aff = hsum(caff);
         double sig = comp > 0 ? comp_aff / comp : 0.0;
         sig = MINF(1.0, sig * sig * sig);
