@@ -13,6 +13,6 @@ setup(
             optional=True,
         ),
         # The batched matrix exponential of the discretization (cmpc/expm.py has numpy's).
-        Extension("cmpc._expm", sources=["src/cmpc/_expm.c"], extra_compile_args=["-O3"], optional=True),
+        Extension("cmpc.mpc._expm", sources=["src/cmpc/mpc/_expm.c"], extra_compile_args=["-O3"], optional=True),
     ]
 )

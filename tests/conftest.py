@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from cmpc.model import Horizon, OperatingPoint, discretize, linearize
-from cmpc.qp import QPData, StageData
+from cmpc.mpc.ltv import Horizon, OperatingPoint, discretize, linearize
+from cmpc.mpc.qp import QPData, StageData
 from cmpc.solvers import BackendSettings, available_backends, make_backend
-from cmpc.vehicle import VehicleParams
+from cmpc.physics.vehicle import VehicleParams
 
 DATA = Path(__file__).parent / "data"
 INSTANCES_FILE = DATA / "qp_instances.npz"

@@ -156,12 +156,12 @@ def test_bench_quick_writes_the_spec_json(tmp_path):
 
 
 def test_public_python_names_of_the_contract():
-    """SPEC §7: cmpc.simulate and cmpc.scenarios.load, cmpc.tire.fiala, cmpc.vehicle names."""
+    """SPEC §7: cmpc.simulate and cmpc.scenarios.load, cmpc.physics.tire.fiala, cmpc.physics.vehicle names."""
     import cmpc
     import cmpc.scenarios
-    from cmpc.closedloop import simulate
-    from cmpc.tire import fiala  # noqa: F401
-    from cmpc.vehicle import VehicleParams, derivatives  # noqa: F401
+    from cmpc.sim.loop import simulate
+    from cmpc.physics.tire import fiala  # noqa: F401
+    from cmpc.physics.vehicle import VehicleParams, derivatives  # noqa: F401
 
     assert cmpc.simulate is simulate
     assert callable(cmpc.scenarios.load)

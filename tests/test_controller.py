@@ -1,4 +1,4 @@
-"""Tests of the CMPC controller (cmpc.controller) in closed loop on the reference turn.
+"""Tests of the CMPC controller (cmpc.mpc.controller) in closed loop on the reference turn.
 
 (a) A solver failure never crashes the loop: a fake backend registered through
 ``cmpc.solvers.register_backend`` fails on command; the controller falls back on its previous
@@ -17,14 +17,14 @@ import numpy as np
 import pytest
 
 import cmpc.solvers as solvers
-from cmpc.controller import CMPCController, Contingency, ControllerConfig
-from cmpc.qp import ContingencyQP
-from cmpc.road import EdgeOverride, RoadEdges
-from cmpc.scenario import SimConfig, reference_turn
-from cmpc.closedloop import rk4_step, simulate
+from cmpc.mpc.controller import CMPCController, Contingency, ControllerConfig
+from cmpc.mpc.qp import ContingencyQP
+from cmpc.physics.road import EdgeOverride, RoadEdges
+from cmpc.scenarios.scenario import SimConfig, reference_turn
+from cmpc.sim.loop import rk4_step, simulate
 from cmpc.solvers import BackendSettings, SolveResult, SolveStatus, make_backend, register_backend
-from cmpc.speed import longitudinal_force
-from cmpc.vehicle import derivatives, derivatives_axles
+from cmpc.physics.speed import longitudinal_force
+from cmpc.physics.vehicle import derivatives, derivatives_axles
 
 
 # ============================================================================ (a) failures
@@ -222,7 +222,7 @@ def test_qp_bounds_e_by_each_trajectorys_edges(monkeypatch):
 def _rollout(states0: np.ndarray, plans, end_input: np.ndarray, scenario, h: float = 0.002) -> np.ndarray:
     """Roll each plan's inputs through the nonlinear plant; e at the plan's nodes, (S, N+1).
 
-    Inputs as the LTV model has them (cmpc.model): stage k holds delta[k] (ZOH) or ramps
+    Inputs as the LTV model has them (cmpc.mpc.ltv): stage k holds delta[k] (ZOH) or ramps
     delta[k] -> delta[end_input[k]] (FOH). Friction is the plan's own mu on both axles,
     curvature the path's at the rolled-out s, speed held at the profile (the model's known ux).
     """

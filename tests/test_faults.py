@@ -19,8 +19,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cmpc.controller import JUMP_E, JUMP_S, CMPCController
-from cmpc.faults import (
+from cmpc.mpc.controller import JUMP_E, JUMP_S, CMPCController
+from cmpc.sim.faults import (
     FAULT_KINDS,
     MAX_ACTUATOR_DELAY,
     FaultConfig,
@@ -28,11 +28,11 @@ from cmpc.faults import (
     MeasurementFaults,
     SolverFaultInjector,
 )
-from cmpc.model import Horizon
-from cmpc.scenario import Scenario, reference_turn
-from cmpc.closedloop import SimResult, simulate
+from cmpc.mpc.ltv import Horizon
+from cmpc.scenarios.scenario import Scenario, reference_turn
+from cmpc.sim.loop import SimResult, simulate
 from cmpc.solvers import SolveStatus
-from cmpc.vehicle import SLIP_MIN_SPEED
+from cmpc.physics.vehicle import SLIP_MIN_SPEED
 
 TIMING_KEYS = ("solve_ms", "step_ms")
 NOISE = (0.05, 0.05, 0.01, 0.05, 0.05, 0.01)  # [m, m, rad, m/s, m/s, rad/s]

@@ -1,4 +1,4 @@
-"""Proof tests of cmpc.model: the LTV prediction model of SPEC §3.
+"""Proof tests of cmpc.mpc.ltv: the LTV prediction model of SPEC §3.
 
 - ``linearize`` against finite differences of the nonlinear ``mpc_dynamics`` (inside the tire
   band), and against the tangent model at the clipped slip (outside it);
@@ -18,10 +18,10 @@ import scipy.linalg
 from scipy.integrate import solve_ivp
 from scipy.optimize import root
 
-import cmpc.model
-import cmpc.expm
-from cmpc.expm import expm_batched, expm_batched_numpy
-from cmpc.model import (
+import cmpc.mpc.ltv
+import cmpc.mpc.expm
+from cmpc.mpc.expm import expm_batched, expm_batched_numpy
+from cmpc.mpc.ltv import (
     DiscreteModel,
     Hold,
     Horizon,
@@ -30,7 +30,7 @@ from cmpc.model import (
     linearize,
     mpc_dynamics,
 )
-from cmpc.vehicle import SLIP_MIN_SPEED, VehicleParams, normal_loads, slip_angles
+from cmpc.physics.vehicle import SLIP_MIN_SPEED, VehicleParams, normal_loads, slip_angles
 
 P = VehicleParams()
 FZF, FZR = (float(v) for v in normal_loads(P))
@@ -285,7 +285,7 @@ def test_zoh_and_foh_are_exact_for_a_linear_time_invariant_stage(source):
     lin = _vehicle_lti()
     if source == "random":
         A, B, c = _random_lti(rng, 3)
-        lin = cmpc.model.LinearModel(A=A, B=B, c=c, alpha_f0=lin.alpha_f0, ja_f=lin.ja_f,
+        lin = cmpc.mpc.ltv.LinearModel(A=A, B=B, c=c, alpha_f0=lin.alpha_f0, ja_f=lin.ja_f,
                                      alpha_f_band=lin.alpha_f_band, alpha_r_peak=lin.alpha_r_peak)
     # Stage 0 ZOH (20 ms), stage 1 FOH (300 ms, couples delta[1] and delta[2]), stage 2 FOH but
     # last: holds delta[2] (delta[3] is not a variable).
@@ -339,13 +339,13 @@ def test_batched_discretize_equals_per_stage_expm_of_the_spec_blocks():
 
 def test_discretize_is_one_batched_expm(monkeypatch):
     calls = []
-    real = cmpc.model.expm_batched
+    real = cmpc.mpc.ltv.expm_batched
 
     def spy(m):
         calls.append(np.shape(m))
         return real(m)
 
-    monkeypatch.setattr(cmpc.model, "expm_batched", spy)
+    monkeypatch.setattr(cmpc.mpc.ltv, "expm_batched", spy)
     lin = linearize(make_op(np.tile(X_SS, (100, 1)), D_SS, UX, KAPPA, MU_SNOW), P)
     discretize(lin, Horizon.two_rate())  # two trajectories of 50 stages
     assert len(calls) == 1 and calls[0][0] == 100  # SPEC §3: vectorized, not 50 calls
@@ -414,18 +414,18 @@ def test_expm_batched_special_inputs(expm_batched):
     np.testing.assert_allclose(expm_batched(M), expm_batched_numpy(M.copy()), rtol=0, atol=1e-13)
 
 
-@pytest.mark.skipif(cmpc.expm._c_expm is None, reason="the C extension cmpc._expm is not built")
+@pytest.mark.skipif(cmpc.mpc.expm._c_expm is None, reason="the C extension cmpc.mpc._expm is not built")
 def test_expm_c_path_agrees_with_numpy_on_discretization_blocks():
     """The two implementations of one algorithm on the discretization's own 7 x 7 matrices of
     the reference horizon (norms from ~0.02 to ~10), and on other sizes."""
     lin = linearize(make_op(np.tile(X_SS, (50, 1)), D_SS, UX, KAPPA, MU_SNOW), P)
     captured = []
-    real = cmpc.model.expm_batched
+    real = cmpc.mpc.ltv.expm_batched
     try:
-        cmpc.model.expm_batched = lambda M: captured.append(M.copy()) or real(M)
+        cmpc.mpc.ltv.expm_batched = lambda M: captured.append(M.copy()) or real(M)
         discretize(lin, Horizon.two_rate())
     finally:
-        cmpc.model.expm_batched = real
+        cmpc.mpc.ltv.expm_batched = real
     (M,) = captured
     E_c, E_np = expm_batched(M), expm_batched_numpy(M)
     np.testing.assert_allclose(E_c, E_np, rtol=0, atol=1e-14 * np.abs(E_np).max())
@@ -441,7 +441,7 @@ def test_expm_c_path_agrees_with_numpy_on_discretization_blocks():
 def test_discretize_rejects_stage_count_mismatch(n):
     lin = linearize(make_op(np.tile(X_SS, (max(n, 1), 1)), D_SS, UX, KAPPA, MU_SNOW), P)
     if n == 0:
-        lin = cmpc.model.LinearModel(*(np.asarray(v)[:0] for v in vars(lin).values()))
+        lin = cmpc.mpc.ltv.LinearModel(*(np.asarray(v)[:0] for v in vars(lin).values()))
     with pytest.raises(ValueError, match=f"model has {n} stages"):
         discretize(lin, Horizon.two_rate())
 

@@ -1,4 +1,4 @@
-"""Tests of cmpc.plots and cmpc.report on a tiny closed loop (short horizon, 3 s)."""
+"""Tests of cmpc.report.figures and cmpc.report.html on a tiny closed loop (short horizon, 3 s)."""
 
 import base64
 import json
@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from cmpc import plots
-from cmpc.model import Horizon
-from cmpc.report import write_report
-from cmpc.scenario import reference_turn
-from cmpc.closedloop import simulate
-from cmpc.vehicle import VehicleParams
+from cmpc.report import figures as plots
+from cmpc.mpc.ltv import Horizon
+from cmpc.report.html import write_report
+from cmpc.scenarios.scenario import reference_turn
+from cmpc.sim.loop import simulate
+from cmpc.physics.vehicle import VehicleParams
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

@@ -6,8 +6,8 @@ import itertools
 
 import pytest
 
-from cmpc.experiments import REPRODUCE_RUNS, paper_checks, run_key, run_many
-from cmpc.scenario import reference_turn
+from cmpc.campaigns.reproduce import REPRODUCE_RUNS, paper_checks, run_key, run_many
+from cmpc.scenarios.scenario import reference_turn
 from cmpc.scenarios import load
 
 pytestmark = pytest.mark.slow

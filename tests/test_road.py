@@ -1,4 +1,4 @@
-"""Tests of cmpc.road: path geometry, projection, edges, surface and edge excess."""
+"""Tests of cmpc.physics.road: path geometry, projection, edges, surface and edge excess."""
 
 import math
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from cmpc.road import (
+from cmpc.physics.road import (
     Arc,
     Clothoid,
     EdgeOverride,

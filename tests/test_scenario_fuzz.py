@@ -18,12 +18,12 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from cmpc import scenarios
-from cmpc.controller import ControllerConfig
-from cmpc.qp import Weights
-from cmpc.scenario import Scenario, SimConfig
+from cmpc.mpc.controller import ControllerConfig
+from cmpc.mpc.qp import Weights
+from cmpc.scenarios.scenario import Scenario, SimConfig
 from cmpc.scenarios import ScenarioError
 from cmpc.solvers import BackendSettings, available_backends
-from cmpc.vehicle import PlantOptions, VehicleParams
+from cmpc.physics.vehicle import PlantOptions, VehicleParams
 
 SOURCE = "fuzz.toml"
 MIN_BAD_KINDS = 30

@@ -6,13 +6,13 @@ import re
 import pytest
 
 from cmpc import scenarios
-from cmpc.controller import ControllerConfig, Linearization
-from cmpc.model import Hold, Horizon
-from cmpc.qp import Weights
-from cmpc.road import Arc, Clothoid, Straight
-from cmpc.scenario import Scenario, SimConfig, reference_turn
+from cmpc.mpc.controller import ControllerConfig, Linearization
+from cmpc.mpc.ltv import Hold, Horizon
+from cmpc.mpc.qp import Weights
+from cmpc.physics.road import Arc, Clothoid, Straight
+from cmpc.scenarios.scenario import Scenario, SimConfig, reference_turn
 from cmpc.scenarios import ScenarioError
-from cmpc.vehicle import PlantOptions, VehicleParams
+from cmpc.physics.vehicle import PlantOptions, VehicleParams
 
 ARC_END = 50.0 + 16.5 * math.pi / 2  # [m] end of the reference arc
 
@@ -570,7 +570,7 @@ def test_straight_segment_kinds_build_core_objects():
 
 
 def test_builtins_equal_reference_turn_as_whole_objects():
-    from cmpc.scenario import reference_turn
+    from cmpc.scenarios.scenario import reference_turn
     from cmpc.scenarios import load
 
     assert load("snow_turn") == reference_turn(ice=False)

@@ -13,7 +13,7 @@ import pytest
 import scipy.sparse as sp
 
 import cmpc.solvers as solvers
-from cmpc.qp import QPData
+from cmpc.mpc.qp import QPData
 from cmpc.solvers import BackendSettings, QPBackend, SolveStatus, make_backend, register_backend
 
 INF = np.inf

@@ -1,4 +1,4 @@
-"""Tests of cmpc.sweep: the sweep file, its expansion, the executors, the output folder, resume.
+"""Tests of cmpc.campaigns.sweep: the sweep file, its expansion, the executors, the output folder, resume.
 
 Trials are cut short (a 13-stage horizon, 1-1.5 s of simulated time: well under a second of
 work each) so that the process-pool, Dask and kill-and-resume tests stay fast.
@@ -21,9 +21,10 @@ from pathlib import Path
 
 import pytest
 
-from cmpc import cli, sweep
+from cmpc import cli
+from cmpc.campaigns import sweep
 from cmpc.scenarios import builtin_path, from_dict
-from cmpc.sweep import (
+from cmpc.campaigns.sweep import (
     TIMING_COLUMNS,
     Distribution,
     DistKind,

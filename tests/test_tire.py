@@ -1,4 +1,4 @@
-"""Proof tests of cmpc.tire: the Fiala brush tire of SPEC §2 and its refinements.
+"""Proof tests of cmpc.physics.tire: the Fiala brush tire of SPEC §2 and its refinements.
 
 Every check is against an independent statement of the physics (the SPEC §2 formula written out
 here with ``math``, finite differences, closed-form peak values), never against the module itself.
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from reference_formulas import spec_fiala
 
-from cmpc.tire import fiala, fiala_slope, peak_force, saturation_slip, useful_slip
+from cmpc.physics.tire import fiala, fiala_slope, peak_force, saturation_slip, useful_slip
 
 # Default vehicle's axle data (SPEC §2): static front load m g b / L and the cornering stiffnesses.
 FZ_F = 1868.0 * 9.81 * 1.44 / 2.63  # [N]
@@ -256,9 +256,9 @@ def test_useful_slip_rejects_fraction_outside_open_unit_interval(fraction):
 
 @pytest.mark.parametrize("fraction", (0.5, 0.95))
 def test_one_pass_tangent_is_bit_identical_to_the_public_functions(fraction):
-    """cmpc.model.linearize uses tire._tangent; it must give exactly what the public functions
+    """cmpc.mpc.ltv.linearize uses tire._tangent; it must give exactly what the public functions
     give (a consistency check, not physics: the closed loop must not change by a single bit)."""
-    from cmpc.tire import _tangent
+    from cmpc.physics.tire import _tangent
 
     rng = np.random.default_rng(5)
     n = 4000

@@ -1,4 +1,4 @@
-"""Tests of the tree form of the QP (cmpc.treeqp) and of the tree Riccati solver behind the
+"""Tests of the tree form of the QP (cmpc.mpc.tree) and of the tree Riccati solver behind the
 ``riccati`` backend (cmpc.solvers.riccati_backend, C code in _treeqp.c).
 
 Layers: the tree encodes the very QP that ContingencyQP assembles (objective, dynamics and
@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from cmpc.model import Horizon
-from cmpc.qp import ContingencyQP, QPData, Role, StageData, Weights
+from cmpc.mpc.ltv import Horizon
+from cmpc.mpc.qp import ContingencyQP, QPData, Role, StageData, Weights
 from cmpc.solvers import REFERENCE_BACKEND, BackendSettings, SolveStatus, available_backends, make_backend
-from cmpc.treeqp import TreeQP
-from cmpc.vehicle import VehicleParams
+from cmpc.mpc.tree import TreeQP
+from cmpc.physics.vehicle import VehicleParams
 
 pytestmark = pytest.mark.skipif(
     "riccati" not in available_backends(), reason="the C extension cmpc.solvers._treeqp is not built"
@@ -294,8 +294,8 @@ def test_backend_matches_reference_along_a_closed_loop_run(ref_settings):
     relative) above the optimum. So the test holds the tree solver to the objective (no worse
     than the better of the two references, to 1e-6 relative), to feasibility, and to u0 where u0
     is well determined (the median error)."""
-    from cmpc.closedloop import simulate
-    from cmpc.scenario import reference_turn
+    from cmpc.sim.loop import simulate
+    from cmpc.scenarios.scenario import reference_turn
 
     captured = []
     orig = ContingencyQP.update
@@ -388,8 +388,8 @@ def test_backend_falls_back_on_the_flat_qp(stage_builder, monkeypatch, ref_setti
 def test_stage_batch_is_the_list_of_its_stage_data(stage_builder):
     """A StageBatch gives the tree and the flat QP of the list of StageData it holds, and reads
     as that list."""
-    from cmpc.model import DiscreteModel, LinearModel
-    from cmpc.qp import StageBatch
+    from cmpc.mpc.ltv import DiscreteModel, LinearModel
+    from cmpc.mpc.qp import StageBatch
 
     qp = make_qp(3)
     stages = curved_stages(stage_builder, HORIZON, 3)
@@ -419,8 +419,8 @@ def test_stage_batch_is_the_list_of_its_stage_data(stage_builder):
 def test_controller_qps_carry_their_tree_form():
     """The controller's QPs carry their tree form, which the riccati backend solves; a wrapper
     around the backend (as fault injection uses) sees an ordinary QPData."""
-    from cmpc.controller import CMPCController
-    from cmpc.scenario import reference_turn
+    from cmpc.mpc.controller import CMPCController
+    from cmpc.scenarios.scenario import reference_turn
 
     sc = reference_turn(ice=False)
     cfg = dataclasses.replace(sc.controller_config("cmpc"), backend="riccati")
@@ -444,7 +444,7 @@ def test_without_the_extension_piqp_is_the_default():
     code = (
         "import sys; sys.modules['cmpc.solvers._treeqp'] = None\n"
         "import cmpc.solvers as s\n"
-        "from cmpc.controller import ControllerConfig\n"
+        "from cmpc.mpc.controller import ControllerConfig\n"
         "print(s.DEFAULT_BACKEND, ControllerConfig().backend, 'riccati' in s.available_backends())\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

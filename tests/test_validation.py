@@ -6,10 +6,10 @@ import math
 
 import pytest
 
-from cmpc.controller import Contingency, ControllerConfig
-from cmpc.scenario import SimConfig
-from cmpc.speed import ConstantSpeed
-from cmpc.validation import check_int, check_real
+from cmpc.mpc.controller import Contingency, ControllerConfig
+from cmpc.scenarios.scenario import SimConfig
+from cmpc.physics.speed import ConstantSpeed
+from cmpc.checks import check_int, check_real
 
 
 @pytest.mark.parametrize(

@@ -1,4 +1,4 @@
-"""Proof tests of cmpc.vehicle: parameters, validation and the nonlinear plant of SPEC §2.
+"""Proof tests of cmpc.physics.vehicle: parameters, validation and the nonlinear plant of SPEC §2.
 
 The plant is checked against the SPEC §2 equations written out independently here, against the
 linear bicycle model in steady cornering, and against its symmetries.
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from reference_formulas import spec_fiala
 
-from cmpc.closedloop import rk4_step
-from cmpc.vehicle import (
+from cmpc.sim.loop import rk4_step
+from cmpc.physics.vehicle import (
     GRAVITY,
     SLIP_MIN_SPEED,
     PlantOptions,

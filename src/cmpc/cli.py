@@ -42,7 +42,7 @@ def _load_scenario(name_or_path: str):
 
 
 def _open_output(out: Path, force: bool):
-    from cmpc.output import OutputExistsError, atomic_output_dir
+    from cmpc.files import OutputExistsError, atomic_output_dir
 
     try:
         return atomic_output_dir(out, force=force)
@@ -83,14 +83,14 @@ def cmd_scenarios(args) -> int:
             f" ({patches} patch{'es' if patches != 1 else ''}), speed {float(sc.speed.ux_des(0.0)):g} m/s,"
             f" nominal mu {sc.controller.nominal_mu:g}, contingency mu {mus}"
         )
-    from cmpc.sweep import builtin_sweeps
+    from cmpc.campaigns.sweep import builtin_sweeps
 
     print("example sweeps (cmpc sweep NAME --out DIR): " + ", ".join(builtin_sweeps()))
     return EXIT_OK
 
 
 def _write_run_figures(out: Path, results, scenario, prefix: str) -> dict[str, str]:
-    from cmpc import plots
+    from cmpc.report import figures as plots
 
     figs = {}
     name = f"{prefix}_runs.png"
@@ -103,8 +103,8 @@ def _write_run_figures(out: Path, results, scenario, prefix: str) -> dict[str, s
 
 
 def cmd_run(args) -> int:
-    from cmpc.output import write_json, write_timeseries_csv
-    from cmpc.closedloop import simulate
+    from cmpc.files import write_json, write_timeseries_csv
+    from cmpc.sim.loop import simulate
 
     scenario = _load_scenario(args.scenario)
     if args.controller == "cmpc" and not scenario.controller.contingencies:
@@ -124,7 +124,7 @@ def cmd_run(args) -> int:
     t0 = time.perf_counter()
     result = simulate(scenario, args.controller, progress=progress)
     bar.close()
-    from cmpc.experiments import run_key
+    from cmpc.campaigns.reproduce import run_key
 
     key = run_key(scenario.name, result.controller)
     metrics = {"runs": {key: result.metrics}, "wall_time_s": time.perf_counter() - t0}
@@ -133,8 +133,8 @@ def cmd_run(args) -> int:
         write_timeseries_csv(tmp / "timeseries.csv", result)
         figures = {}
         if not args.no_figures:
-            from cmpc import plots
-            from cmpc.report import write_report
+            from cmpc.report import figures as plots
+            from cmpc.report.html import write_report
 
             figures.update(_write_run_figures(tmp, [result], scenario, "run"))
             plots.save(plots.phase_figure(result, scenario), tmp / "phase_plane.png")
@@ -146,8 +146,8 @@ def cmd_run(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from cmpc.experiments import REPRODUCE_RUNS, paper_checks, run_key, run_many
-    from cmpc.output import write_json
+    from cmpc.campaigns.reproduce import REPRODUCE_RUNS, paper_checks, run_key, run_many
+    from cmpc.files import write_json
 
     out = Path(args.out)
     _check_output_free(out, args.force)
@@ -168,8 +168,8 @@ def cmd_reproduce(args) -> int:
     }
     with _open_output(out, args.force) as tmp:
         write_json(tmp / "metrics.json", metrics)
-        from cmpc import plots
-        from cmpc.report import write_report
+        from cmpc.report import figures as plots
+        from cmpc.report.html import write_report
 
         figures: dict[str, str] = {}
         plots.save(plots.fiala_figure(), tmp / "fiala.png")
@@ -194,8 +194,8 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from cmpc.bench import BenchConfig, format_table, run_bench
-    from cmpc.output import write_json
+    from cmpc.bench.run import BenchConfig, format_table, run_bench
+    from cmpc.files import write_json
     from cmpc.solvers import DEFAULT_BACKEND, available_backends
 
     backend = DEFAULT_BACKEND if args.backend is None else args.backend
@@ -227,7 +227,7 @@ def _sweep_table(summary: dict) -> str:
 
 
 def cmd_sweep(args) -> int:
-    from cmpc.sweep import SweepOutputError, SweepSpecError, expand, load_spec, run_sweep
+    from cmpc.campaigns.sweep import SweepOutputError, SweepSpecError, expand, load_spec, run_sweep
 
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")

@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cmpc.controller import CMPCController
-from cmpc.qp import ContingencyQP, QPData
-from cmpc.scenario import reference_turn
-from cmpc.closedloop import simulate
+from cmpc.mpc.controller import CMPCController
+from cmpc.mpc.qp import ContingencyQP, QPData
+from cmpc.scenarios.scenario import reference_turn
+from cmpc.sim.loop import simulate
 from cmpc.solvers import BackendSettings, make_backend
 
 OUT = Path(__file__).with_name("qp_instances.npz")

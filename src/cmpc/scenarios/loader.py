@@ -1,8 +1,8 @@
-"""Scenario files: read, validate and write the TOML form of :class:`cmpc.scenario.Scenario`.
+"""Scenario files: read, validate and write the TOML form of :class:`cmpc.scenarios.scenario.Scenario`.
 
 Data flow: TOML text -> :func:`tomllib.loads` -> plain dicts (or a dict given to
 :func:`from_dict`) -> checked here, key by key -> the core's frozen dataclasses
-(:mod:`cmpc.road`, :mod:`cmpc.controller`, ...) -> ``Scenario``.
+(:mod:`cmpc.physics.road`, :mod:`cmpc.mpc.controller`, ...) -> ``Scenario``.
 The core knows nothing of files; this module knows nothing of simulation.
 
 Every problem raises :class:`ScenarioError` with one line ``"<file>: <key path>: <reason>"``,
@@ -27,7 +27,7 @@ Schema (SPEC §7 plus optional extras; ``[...]`` tables, ``[[...]]`` arrays of t
     [speed]    ux                       # required [m/s], > 0
     [controller]                        # nominal_mu, contingency_mu (required);
                                         # contingency_names, backend, scalar ControllerConfig fields
-    [controller.weights]                # any field of cmpc.qp.Weights
+    [controller.weights]                # any field of cmpc.mpc.qp.Weights
     [controller.horizon]                # n_short, dt_short, n_long, dt_long, long_hold
     [controller.backend_settings]       # any field of cmpc.solvers.BackendSettings
     [[controller.contingency_edges]]    # index (0-based), s_start, s_end, left and/or right
@@ -57,11 +57,11 @@ from enum import Enum
 from importlib import resources
 from typing import Any, NoReturn, TypeVar
 
-from cmpc.controller import Contingency, ControllerConfig
-from cmpc.faults import FaultConfig
-from cmpc.model import Hold, Horizon
-from cmpc.qp import Weights
-from cmpc.road import (
+from cmpc.mpc.controller import Contingency, ControllerConfig
+from cmpc.sim.faults import FaultConfig
+from cmpc.mpc.ltv import Hold, Horizon
+from cmpc.mpc.qp import Weights
+from cmpc.physics.road import (
     Arc,
     Clothoid,
     EdgeOverride,
@@ -73,10 +73,10 @@ from cmpc.road import (
     Straight,
     SurfaceMap,
 )
-from cmpc.scenario import Scenario, SimConfig
+from cmpc.scenarios.scenario import Scenario, SimConfig
 from cmpc.solvers import DEFAULT_BACKEND, BackendSettings, available_backends
-from cmpc.speed import ConstantSpeed
-from cmpc.vehicle import PlantOptions, VehicleParams
+from cmpc.physics.speed import ConstantSpeed
+from cmpc.physics.vehicle import PlantOptions, VehicleParams
 
 __all__ = [
     "ScenarioError",

@@ -884,7 +884,7 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
     return status;
 }
 
-/* One solver body for the contingency QP's sizes (cmpc.treeqp: nx 5, nu 4, nc 13), one for any. */
+/* One solver body for the contingency QP's sizes (cmpc.mpc.tree: nx 5, nu 4, nc 13), one for any. */
 static __attribute__((noinline)) int solve_5_4_13(int M, int N, const double *A, const double *B, const double *c,
                                                    const double *H, const double *h, const double *C,
                                                    const double *lo, const double *hi, const double *x0, double *w,

@@ -8,7 +8,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from cmpc.qp import QPData
+from cmpc.mpc.qp import QPData
 
 __all__ = ["SolveStatus", "SolveResult", "QPBackend", "BackendSettings"]
 

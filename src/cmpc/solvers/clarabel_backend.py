@@ -8,7 +8,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from cmpc.qp import QPData
+from cmpc.mpc.qp import QPData
 from cmpc.solvers.base import BackendSettings, SolveResult, SolveStatus, finite_data
 
 _S = clarabel.SolverStatus

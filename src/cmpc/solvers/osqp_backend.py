@@ -9,7 +9,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from cmpc.qp import QPData
+from cmpc.mpc.qp import QPData
 from cmpc.solvers.base import BackendSettings, SolveResult, SolveStatus, finite_data
 
 _S = osqp.SolverStatus

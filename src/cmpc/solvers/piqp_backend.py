@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import piqp
 
-from cmpc.qp import QPData
+from cmpc.mpc.qp import QPData
 from cmpc.solvers.base import BackendSettings, SolveResult, SolveStatus, finite_data
 
 _STATUS = {

@@ -1,12 +1,12 @@
 """Tree-structured Riccati interior-point backend (cmpc's own C solver, ``_treeqp.c``).
 
 The contingency QP is a tree: one root (the measured state and the shared command) and one
-branch of N stages per trajectory (:mod:`cmpc.treeqp`). A primal-dual interior-point method
+branch of N stages per trajectory (:mod:`cmpc.mpc.tree`). A primal-dual interior-point method
 whose Newton steps are solved by a Riccati recursion along each branch, joined at the root,
 costs O(N) per branch: a contingency adds one branch, not a bigger sparse factorization.
 
-It solves the tree form that a :class:`cmpc.qp.QPData` assembled by ``ContingencyQP.update``
-carries (``qp.tree``), or a :class:`cmpc.treeqp.TreeQP` given directly. A QPData of unknown
+It solves the tree form that a :class:`cmpc.mpc.qp.QPData` assembled by ``ContingencyQP.update``
+carries (``qp.tree``), or a :class:`cmpc.mpc.tree.TreeQP` given directly. A QPData of unknown
 structure (``qp.tree is None``) is reported as ``INVALID_DATA``: a general sparse QP has no
 stages to recurse over.
 """
@@ -21,8 +21,8 @@ from dataclasses import replace
 import numpy as np
 
 from cmpc.solvers.base import BackendSettings, SolveResult, SolveStatus
-from cmpc.qp import QPData
-from cmpc.treeqp import TreeQP
+from cmpc.mpc.qp import QPData
+from cmpc.mpc.tree import TreeQP
 
 __all__ = ["RiccatiBackend", "solve_tree_arrays", "TreeSolution"]
 
@@ -98,7 +98,7 @@ def solve_tree_arrays(
     reg=_REG, tau_min=_TAU_MIN, tau_max=_TAU_MAX, t_min=_T_MIN, mu0=_MU0, acceptable=_ACCEPTABLE, refine_mu=None,
     workspace: dict | None = None,
 ) -> TreeSolution:
-    """Solve a tree QP given as arrays (shapes as in :class:`cmpc.treeqp.TreeQP`, any sizes).
+    """Solve a tree QP given as arrays (shapes as in :class:`cmpc.mpc.tree.TreeQP`, any sizes).
 
     ``tol`` = (primal residual, stationarity residual, mean complementarity), absolute
     infinity norms. ``w0``: primal start (M, N+1, nx+nu); zeros if None. ``workspace``: a dict

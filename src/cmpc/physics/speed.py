@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from cmpc.validation import check_real
-from cmpc.vehicle import VehicleParams
+from cmpc.checks import check_real
+from cmpc.physics.vehicle import VehicleParams
 
 __all__ = ["ConstantSpeed", "SpeedProfile", "longitudinal_force", "DEFAULT_KX"]
 

@@ -37,13 +37,13 @@ from enum import Enum
 
 import numpy as np
 
-from cmpc.model import Horizon, OperatingPoint, discretize, linearize
-from cmpc.qp import ContingencyQP, Role, StageBatch, TrajectorySolution, Weights
-from cmpc.road import Road, RoadEdges
+from cmpc.mpc.ltv import Horizon, OperatingPoint, discretize, linearize
+from cmpc.mpc.qp import ContingencyQP, Role, StageBatch, TrajectorySolution, Weights
+from cmpc.physics.road import Road, RoadEdges
 from cmpc.solvers import DEFAULT_BACKEND, BackendSettings, QPBackend, SolveResult, SolveStatus, make_backend
-from cmpc.speed import SpeedProfile
-from cmpc.validation import check_int, check_real
-from cmpc.vehicle import SLIP_MIN_SPEED, VehicleParams, progress_rate
+from cmpc.physics.speed import SpeedProfile
+from cmpc.checks import check_int, check_real
+from cmpc.physics.vehicle import SLIP_MIN_SPEED, VehicleParams, progress_rate
 
 __all__ = [
     "Contingency",
@@ -197,7 +197,7 @@ class CMPCController:
     params : VehicleParams
     backend_wrapper : callable, optional
         ``wrapper(backend) -> backend`` applied to every backend the controller makes (fault
-        injection: :class:`cmpc.faults.FaultyBackend`).
+        injection: :class:`cmpc.sim.faults.FaultyBackend`).
 
     Attributes
     ----------

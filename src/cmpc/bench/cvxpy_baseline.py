@@ -2,7 +2,7 @@
 
 Two uses: the speed baseline of ``cmpc bench`` (SPEC §8: CVXPY + Clarabel with parameters, so
 canonicalization happens once and each step only sets parameter values), and an independent
-formulation of (5a)-(5f) — written from the paper, not from :mod:`cmpc.qp`'s matrices — whose
+formulation of (5a)-(5f) — written from the paper, not from :mod:`cmpc.mpc.qp`'s matrices — whose
 solution the tests compare with ours.
 """
 
@@ -13,9 +13,9 @@ import time
 import cvxpy as cp
 import numpy as np
 
-from cmpc.model import Horizon
-from cmpc.qp import Role, StageData, Weights
-from cmpc.vehicle import GRAVITY, VehicleParams
+from cmpc.mpc.ltv import Horizon
+from cmpc.mpc.qp import Role, StageData, Weights
+from cmpc.physics.vehicle import GRAVITY, VehicleParams
 
 __all__ = ["CvxpyContingencyQP"]
 

@@ -1,6 +1,6 @@
 """The contingency QP in stage-wise tree form, for structure-exploiting solvers.
 
-:class:`cmpc.qp.ContingencyQP` states the QP over one flat vector ``z``. The same QP is a tree:
+:class:`cmpc.mpc.qp.ContingencyQP` states the QP over one flat vector ``z``. The same QP is a tree:
 one root (the measured state and the shared input ``delta^0``) and one branch of N stages per
 trajectory. :func:`build_tree` writes it stage by stage,
 
@@ -33,10 +33,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from cmpc.vehicle import GRAVITY
+from cmpc.physics.vehicle import GRAVITY
 
 if TYPE_CHECKING:  # pragma: no cover
-    from cmpc.qp import ContingencyQP, StageData
+    from cmpc.mpc.qp import ContingencyQP, StageData
 
 __all__ = ["TreeQP", "build_tree", "NX", "NU", "NC"]
 
@@ -172,7 +172,7 @@ def build_tree(qp: "ContingencyQP", x0: np.ndarray, delta_prev: float, stages: l
     if len(stages) != M:
         raise ValueError(f"expected {M} trajectories of stage data, got {len(stages)}")
     tpl = _template(qp)
-    from cmpc.qp import StageBatch  # (cmpc.qp imports this module)
+    from cmpc.mpc.qp import StageBatch  # (cmpc.mpc.qp imports this module)
 
     if isinstance(stages, StageBatch):  # already (M, N, ...) arrays
         disc, lin, ux, mu, e_lo, e_hi = stages.disc, stages.lin, stages.ux, stages.mu, stages.e_lo, stages.e_hi
@@ -291,7 +291,7 @@ def _template(qp: "ContingencyQP") -> _Template:
 
 
 def _make_template(qp: "ContingencyQP") -> _Template:
-    from cmpc.qp import Role  # local: cmpc.qp imports this module
+    from cmpc.mpc.qp import Role  # local: cmpc.mpc.qp imports this module
 
     N, M = qp.N, qp.n_traj
     w, prm = qp.weights, qp.params

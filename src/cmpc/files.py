@@ -96,7 +96,7 @@ def atomic_output_dir(target: Path, *, force: bool = False):
 
 
 def write_timeseries_csv(path: Path, result) -> None:
-    """Plant-rate time series of a :class:`cmpc.closedloop.SimResult` as CSV."""
+    """Plant-rate time series of a :class:`cmpc.sim.loop.SimResult` as CSV."""
     cols = ["t", "s", "e", "dpsi", "ux", "uy", "r", "delta", "mu_front", "mu_rear"]
     data = np.column_stack([result.t, result.state, result.delta, result.mu_front, result.mu_rear])
     with open(path, "w", newline="") as fh:

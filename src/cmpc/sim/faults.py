@@ -1,13 +1,13 @@
 """Fault injection for closed-loop tests and scenario options (robustness, not physics).
 
-:class:`FaultConfig` says which faults a run injects; :mod:`cmpc.closedloop` applies them:
+:class:`FaultConfig` says which faults a run injects; :mod:`cmpc.sim.loop` applies them:
 
 - **measurement** faults (NaN, jump, Gaussian noise) corrupt the state handed to
-  :meth:`cmpc.controller.CMPCController.step`; the plant itself stays clean;
+  :meth:`cmpc.mpc.controller.CMPCController.step`; the plant itself stays clean;
 - **solver** faults (forced failure, iteration cap) go through :class:`FaultyBackend`, a thin
   wrapper around the controller's real QP backend, driven by a :class:`SolverFaultInjector`;
 - **actuator delay**: the steering command reaches the actuator a whole number of control periods
-  late (a FIFO); the first-order lag is :attr:`cmpc.scenario.SimConfig.actuator_tau`;
+  late (a FIFO); the first-order lag is :attr:`cmpc.scenarios.scenario.SimConfig.actuator_tau`;
 - **friction scale**: the plant's surface friction is multiplied by ``friction_scale`` (the ice
   is slicker than any model thinks); the controller keeps the friction it was configured with.
 
@@ -24,7 +24,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from cmpc.qp import QPData
+from cmpc.mpc.qp import QPData
 from cmpc.solvers import BackendSettings, QPBackend, SolveResult, SolveStatus, make_backend
 
 __all__ = [

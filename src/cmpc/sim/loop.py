@@ -7,7 +7,7 @@ each axle (axle position approximated as ``(s + a cos dpsi, e + a sin dpsi)`` fo
 ``a kappa``), held over one RK4 step. The steering actuator belongs to the plant: it follows the
 command with the rate limit of the vehicle and an optional first-order lag.
 
-Faults (``Scenario.faults``, :mod:`cmpc.faults`) enter between the plant and the controller:
+Faults (``Scenario.faults``, :mod:`cmpc.sim.faults`) enter between the plant and the controller:
 the measurement the controller sees may be NaN, jumped or noisy (the plant state stays clean),
 chosen solves fail or are capped through a backend wrapper, the command may reach the actuator
 whole control periods late, and the plant's surface friction may be scaled. Each kind is counted
@@ -24,12 +24,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from cmpc.controller import CMPCController, ControllerConfig, Plan
-from cmpc.faults import FAULT_KINDS, FaultConfig, MeasurementFaults, SolverFaultInjector, delay_steps
-from cmpc.scenario import Scenario
+from cmpc.mpc.controller import CMPCController, ControllerConfig, Plan
+from cmpc.sim.faults import FAULT_KINDS, FaultConfig, MeasurementFaults, SolverFaultInjector, delay_steps
+from cmpc.scenarios.scenario import Scenario
 from cmpc.solvers import SolveStatus
-from cmpc.speed import longitudinal_force
-from cmpc.vehicle import PlantOptions, VehicleParams, derivatives_axles
+from cmpc.physics.speed import longitudinal_force
+from cmpc.physics.vehicle import PlantOptions, VehicleParams, derivatives_axles
 
 __all__ = ["SimResult", "PlanSnapshot", "simulate", "compute_metrics", "rk4_step", "stats"]
 
@@ -54,7 +54,7 @@ class SimResult:
     ``reinitialized`` (it restarted its plans after a measurement jump). ``delta_cmd`` is the
     controller's command, before any actuator delay. ``resets`` counts the controller's restarts
     after repeated failures during the run; ``faults_injected`` the control steps on which each
-    fault kind of :data:`cmpc.faults.FAULT_KINDS` was injected.
+    fault kind of :data:`cmpc.sim.faults.FAULT_KINDS` was injected.
     """
 
     scenario: str
@@ -129,7 +129,7 @@ def compute_metrics(result: SimResult, scenario: Scenario) -> dict:
     ``fallbacks`` (steps whose command did not come from a new solution, held steps included),
     ``invalid_measurements``, ``reinitializations`` (plans restarted after a measurement jump),
     ``resets`` (controller restarts after repeated failures) and ``faults_injected`` (control
-    steps per fault kind, every kind of :data:`cmpc.faults.FAULT_KINDS` present). Everything but
+    steps per fault kind, every kind of :data:`cmpc.sim.faults.FAULT_KINDS` present). Everything but
     ``solve_ms`` and ``step_ms`` (wall time) is a deterministic function of the scenario.
     """
     st = result.state

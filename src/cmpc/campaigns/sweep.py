@@ -46,7 +46,7 @@ output folder written for another hash.
 A row per trial: ``trial_id``, ``trial``, ``point``, ``sample``, ``controller``, ``status``
 (``"ok"`` or ``"error"``: the run raised; ``error`` has the message), one column per varied
 key (named by its path; arrays and tables as JSON text), every metric of
-:func:`cmpc.closedloop.compute_metrics` (nested tables flattened: ``solve_ms_p50``, ...),
+:func:`cmpc.sim.loop.compute_metrics` (nested tables flattened: ``solve_ms_p50``, ...),
 ``wall_s`` and ``worker``. Wall-clock columns (``wall_s``, ``solve_ms_*``, ``step_ms_*``,
 ``worker``) differ from run to run; every other column is a deterministic function of the sweep
 file (:data:`TIMING_COLUMNS`).
@@ -83,10 +83,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from cmpc.scenario import CONTROLLER_KINDS
+from cmpc.scenarios.scenario import CONTROLLER_KINDS
 from cmpc.scenarios import ScenarioError, builtin_names, from_dict
 from cmpc.scenarios.loader import _did_you_mean, _Doc, _parse_toml
-from cmpc.closedloop import simulate
+from cmpc.sim.loop import simulate
 
 __all__ = [
     "SweepSpecError",
@@ -809,7 +809,7 @@ def _pool_context() -> multiprocessing.context.BaseContext:
     """``forkserver`` where there is one (no fork of a process with threads), else ``spawn``."""
     if "forkserver" in multiprocessing.get_all_start_methods():
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["cmpc.sweep"])  # import numpy, scipy, the solvers once
+        ctx.set_forkserver_preload(["cmpc.campaigns.sweep"])  # import numpy, scipy, the solvers once
         return ctx
     return multiprocessing.get_context("spawn")
 
@@ -947,7 +947,7 @@ def _write_atomic(path: Path, write: Callable[[Any], None], *, durable: bool = F
 
 
 def _write_json(path: Path, data: Any, *, durable: bool = False) -> None:
-    from cmpc.output import to_jsonable
+    from cmpc.files import to_jsonable
 
     text = json.dumps(to_jsonable(data), indent=2, default=str) + "\n"
     _write_atomic(path, lambda fh: fh.write(text.encode("utf-8")), durable=durable)

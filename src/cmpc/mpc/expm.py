@@ -12,7 +12,7 @@ batched solve alone took 120 us, 45 % of the whole exponential, while a matrix p
 5 us; degree-18 Taylor in Paterson-Stockmeyer form costs 7 products and no solve, and its smaller
 threshold (1.09 against 5.37) costs at most three more squarings.
 
-Where the optional C extension ``cmpc._expm`` is built, the same algorithm runs there, one
+Where the optional C extension ``cmpc.mpc._expm`` is built, the same algorithm runs there, one
 matrix at a time (``_expm.c``): on 100 7 x 7 matrices numpy spends most of its time in the
 overhead of its thirty-odd array operations. Both give the exponential to double precision;
 :func:`expm_batched_numpy` is the pure-numpy path.
@@ -50,7 +50,7 @@ _OVERFLOW = "matrix exponential of a matrix whose norm overflows"
 
 
 def _load_c():
-    spec = importlib.util.find_spec("cmpc._expm")
+    spec = importlib.util.find_spec("cmpc.mpc._expm")
     if spec is None or spec.origin is None:
         return None
     lib = ctypes.CDLL(spec.origin)

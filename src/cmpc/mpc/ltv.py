@@ -19,9 +19,9 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-from cmpc.expm import expm_batched
-from cmpc.tire import _tangent
-from cmpc.vehicle import (
+from cmpc.mpc.expm import expm_batched
+from cmpc.physics.tire import _tangent
+from cmpc.physics.vehicle import (
     KINEMATIC_MIN_DENOM,
     SLIP_MIN_SPEED,
     VehicleParams,

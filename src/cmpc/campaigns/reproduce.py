@@ -11,8 +11,8 @@ from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
-from cmpc.scenario import Scenario
-from cmpc.closedloop import SimResult, simulate
+from cmpc.scenarios.scenario import Scenario
+from cmpc.sim.loop import SimResult, simulate
 
 __all__ = ["Check", "run_key", "run_many", "paper_checks", "REPRODUCE_RUNS"]
 

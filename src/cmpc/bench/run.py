@@ -9,7 +9,7 @@ What it measures:
 * DMPC and CMPC on the ice reference scenario in closed loop: per control step the QP solve
   time, the whole step time (shift, linearize, discretize, assemble, solve) and the iterations.
 * A CVXPY + Clarabel baseline: the same QPs (recorded in the CMPC/DMPC runs), written with CVXPY
-  parameters (:mod:`cmpc.cvxpy_qp`) and solved in the same process; its step time is our model
+  parameters (:mod:`cmpc.bench.cvxpy_baseline`) and solved in the same process; its step time is our model
   time of that step plus the parameter update and the CVXPY solve.
 * Scaling of the CMPC step with the number of horizon stages (same 12.2 s look-ahead, finer
   long stages) and with the number of contingencies.
@@ -27,10 +27,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from cmpc.controller import CMPCController, Contingency
-from cmpc.model import Horizon
-from cmpc.scenario import Scenario, reference_turn
-from cmpc.closedloop import simulate, stats
+from cmpc.mpc.controller import CMPCController, Contingency
+from cmpc.mpc.ltv import Horizon
+from cmpc.scenarios.scenario import Scenario, reference_turn
+from cmpc.sim.loop import simulate, stats
 from cmpc.solvers import DEFAULT_BACKEND, available_backends
 
 __all__ = ["BenchConfig", "run_bench", "cpu_name", "format_table"]
@@ -113,7 +113,7 @@ def _run_stats(result) -> dict:
 
 
 def _cvxpy_baseline(ctrl: CMPCController, result, rec: _Recorder, n: int) -> dict:
-    from cmpc.cvxpy_qp import CvxpyContingencyQP
+    from cmpc.bench.cvxpy_baseline import CvxpyContingencyQP
 
     cq = CvxpyContingencyQP(
         ctrl.config.horizon, ctrl.qp.roles, ctrl.config.weights, ctrl.params, ctrl.config.control_period

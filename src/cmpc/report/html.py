@@ -2,7 +2,7 @@
 
 :func:`write_report` writes ONE offline page, ``out_dir/report.html``: inline CSS, no scripts,
 no external fonts or links, every figure embedded as a ``data:image/png;base64`` URI read from
-the PNG files (written before by :mod:`cmpc.plots`). Every string that enters the page is
+the PNG files (written before by :mod:`cmpc.report.figures`). Every string that enters the page is
 HTML-escaped.
 
 Data in: the ``metrics.json`` dictionary (``{"runs": {"<scenario>/<controller>": {...}}}``,

@@ -4,10 +4,10 @@ Every function builds a fresh :class:`matplotlib.figure.Figure` with its own Agg
 returns it; nothing global is touched (no ``pyplot``, no backend switch, no rcParams), so the
 module is safe to import anywhere. :func:`save` writes a figure as PNG.
 
-Data in: :class:`~cmpc.closedloop.SimResult` (plant-rate states ``[s, e, dpsi, ux, uy, r]``,
-control-rate solve data and the kept :class:`~cmpc.closedloop.PlanSnapshot` s, whose plans hold the
+Data in: :class:`~cmpc.sim.loop.SimResult` (plant-rate states ``[s, e, dpsi, ux, uy, r]``,
+control-rate solve data and the kept :class:`~cmpc.sim.loop.PlanSnapshot` s, whose plans hold the
 MPC states ``x = [uy, r, dpsi, e]`` and the progress ``s`` of every node) and the
-:class:`~cmpc.scenario.Scenario` that produced it (road, surface, controller set-up).
+:class:`~cmpc.scenarios.scenario.Scenario` that produced it (road, surface, controller set-up).
 
 Colours follow the paper: closed loop green, nominal horizon blue, contingency horizons red
 (several contingencies in shades from red to orange), ice cyan, road boundary grey.
@@ -27,11 +27,11 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
 
-from cmpc.road import Path, Road
-from cmpc.scenario import Scenario
-from cmpc.closedloop import PlanSnapshot, SimResult
-from cmpc.tire import fiala, saturation_slip, useful_slip
-from cmpc.vehicle import GRAVITY, VehicleParams, normal_loads
+from cmpc.physics.road import Path, Road
+from cmpc.scenarios.scenario import Scenario
+from cmpc.sim.loop import PlanSnapshot, SimResult
+from cmpc.physics.tire import fiala, saturation_slip, useful_slip
+from cmpc.physics.vehicle import GRAVITY, VehicleParams, normal_loads
 
 __all__ = [
     "DPI",

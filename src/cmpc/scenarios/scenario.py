@@ -9,12 +9,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from cmpc.controller import Contingency, ControllerConfig
-from cmpc.faults import FaultConfig, delay_steps
-from cmpc.road import Arc, Path, Road, RoadEdges, Straight, SurfaceMap, FrictionPatch
-from cmpc.speed import ConstantSpeed, SpeedProfile
-from cmpc.validation import check_int, check_real
-from cmpc.vehicle import PlantOptions, VehicleParams
+from cmpc.mpc.controller import Contingency, ControllerConfig
+from cmpc.sim.faults import FaultConfig, delay_steps
+from cmpc.physics.road import Arc, Path, Road, RoadEdges, Straight, SurfaceMap, FrictionPatch
+from cmpc.physics.speed import ConstantSpeed, SpeedProfile
+from cmpc.checks import check_int, check_real
+from cmpc.physics.vehicle import PlantOptions, VehicleParams
 
 __all__ = ["SimConfig", "Scenario", "reference_turn", "CONTROLLER_KINDS"]
 
@@ -48,7 +48,7 @@ class Scenario:
 
     ``controller`` holds the CMPC set-up (its contingencies); :meth:`controller_config` gives the
     DMPC baseline by dropping them. ``faults`` lists the faults a run injects (measurement,
-    solver, actuator delay, plant friction; :mod:`cmpc.faults`); the default injects none.
+    solver, actuator delay, plant friction; :mod:`cmpc.sim.faults`); the default injects none.
     """
 
     name: str

@@ -28,10 +28,10 @@ from enum import Enum
 import numpy as np
 import scipy.sparse as sp
 
-from cmpc.model import DiscreteModel, Horizon, LinearModel
-from cmpc.sparse import FixedPattern
-from cmpc.treeqp import TreeQP, build_tree
-from cmpc.vehicle import GRAVITY, VehicleParams
+from cmpc.mpc.ltv import DiscreteModel, Horizon, LinearModel
+from cmpc.mpc.sparse import FixedPattern
+from cmpc.mpc.tree import TreeQP, build_tree
+from cmpc.physics.vehicle import GRAVITY, VehicleParams
 
 __all__ = [
     "Role",
@@ -186,7 +186,7 @@ class QPData:
 
     @property
     def tree(self) -> TreeQP | None:
-        """The same QP in tree form (:mod:`cmpc.treeqp`), or None for a QP of unknown structure."""
+        """The same QP in tree form (:mod:`cmpc.mpc.tree`), or None for a QP of unknown structure."""
         if self.tree_source is None:
             return None
         cached = self.__dict__.get("_tree")
@@ -525,7 +525,7 @@ class ContingencyQP:
         return QPData(P=self.P, q=q, A=A, b=np.concatenate(b_parts), G=G, h_l=self._h_l, h_u=h_u, x_l=x_l, x_u=x_u)
 
     def tree(self, x0: np.ndarray, delta_prev: float, stages: list[StageData]) -> TreeQP:
-        """The QP of :meth:`update`, stage by stage for a tree solver (:mod:`cmpc.treeqp`)."""
+        """The QP of :meth:`update`, stage by stage for a tree solver (:mod:`cmpc.mpc.tree`)."""
         return build_tree(self, x0, delta_prev, stages)
 
     @property
