@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from cmpc.mpc.ltv import Horizon, OperatingPoint, discretize, linearize
+from cmpc.mpc.ltv import OperatingPoint, discretize, linearize
+from cmpc.config.controller import Horizon
 from cmpc.mpc.qp import QPData, StageData
 from cmpc.solvers import BackendSettings, available_backends, make_backend
 from cmpc.physics.vehicle import VehicleParams

@@ -17,10 +17,12 @@ import numpy as np
 import pytest
 
 import cmpc.solvers as solvers
-from cmpc.mpc.controller import CMPCController, Contingency, ControllerConfig
+from cmpc.mpc.controller import CMPCController
+from cmpc.config.controller import Contingency, ControllerConfig
 from cmpc.mpc.qp import ContingencyQP
 from cmpc.physics.road import EdgeOverride, RoadEdges
-from cmpc.scenarios.scenario import SimConfig, reference_turn
+from cmpc.scenarios.scenario import reference_turn
+from cmpc.config.sim import SimConfig
 from cmpc.sim.loop import rk4_step, simulate
 from cmpc.solvers import BackendSettings, SolveResult, SolveStatus, make_backend, register_backend
 from cmpc.physics.speed import longitudinal_force
@@ -66,7 +68,7 @@ class FlakyBackend:
 @pytest.fixture
 def flaky(monkeypatch) -> Switch:
     """Register the fake backend as ``"flaky"`` for this test only."""
-    monkeypatch.setattr(solvers, "_REGISTRY", dict(solvers._REGISTRY))
+    monkeypatch.setattr(solvers.registry, "_REGISTRY", dict(solvers.registry._REGISTRY))
     switch = Switch()
     register_backend("flaky", lambda **kw: FlakyBackend(switch, **kw))
     return switch

@@ -20,15 +20,9 @@ import numpy as np
 import pytest
 
 from cmpc.mpc.controller import JUMP_E, JUMP_S, CMPCController
-from cmpc.sim.faults import (
-    FAULT_KINDS,
-    MAX_ACTUATOR_DELAY,
-    FaultConfig,
-    FaultyBackend,
-    MeasurementFaults,
-    SolverFaultInjector,
-)
-from cmpc.mpc.ltv import Horizon
+from cmpc.sim.faults import FaultyBackend, MeasurementFaults, SolverFaultInjector
+from cmpc.config.faults import FAULT_KINDS, MAX_ACTUATOR_DELAY, FaultConfig
+from cmpc.config.controller import Horizon
 from cmpc.scenarios.scenario import Scenario, reference_turn
 from cmpc.sim.loop import SimResult, simulate
 from cmpc.solvers import SolveStatus

@@ -21,15 +21,8 @@ from scipy.optimize import root
 import cmpc.mpc.ltv
 import cmpc.mpc.expm
 from cmpc.mpc.expm import expm_batched, expm_batched_numpy
-from cmpc.mpc.ltv import (
-    DiscreteModel,
-    Hold,
-    Horizon,
-    OperatingPoint,
-    discretize,
-    linearize,
-    mpc_dynamics,
-)
+from cmpc.mpc.ltv import DiscreteModel, OperatingPoint, discretize, linearize, mpc_dynamics
+from cmpc.config.controller import Hold, Horizon
 from cmpc.physics.vehicle import SLIP_MIN_SPEED, VehicleParams, normal_loads, slip_angles
 
 P = VehicleParams()

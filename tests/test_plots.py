@@ -11,7 +11,7 @@ import pytest
 from matplotlib.figure import Figure
 
 from cmpc.report import figures as plots
-from cmpc.mpc.ltv import Horizon
+from cmpc.config.controller import Horizon
 from cmpc.report.html import write_report
 from cmpc.scenarios.scenario import reference_turn
 from cmpc.sim.loop import simulate

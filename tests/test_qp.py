@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from cmpc.mpc.ltv import DiscreteModel, Horizon, LinearModel
-from cmpc.mpc.qp import ContingencyQP, QPData, Role, StageData, TrajectorySolution, Weights
+from cmpc.mpc.ltv import DiscreteModel, LinearModel
+from cmpc.config.controller import Horizon
+from cmpc.mpc.qp import ContingencyQP, QPData, Role, StageData, TrajectorySolution
+from cmpc.config.controller import Weights
 from cmpc.solvers import REFERENCE_BACKEND, make_backend
 from cmpc.mpc.sparse import FixedPattern
 from cmpc.physics.vehicle import GRAVITY, VehicleParams

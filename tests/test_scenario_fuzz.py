@@ -18,9 +18,10 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from cmpc import scenarios
-from cmpc.mpc.controller import ControllerConfig
-from cmpc.mpc.qp import Weights
-from cmpc.scenarios.scenario import Scenario, SimConfig
+from cmpc.config.controller import ControllerConfig
+from cmpc.config.controller import Weights
+from cmpc.scenarios.scenario import Scenario
+from cmpc.config.sim import SimConfig
 from cmpc.scenarios import ScenarioError
 from cmpc.solvers import BackendSettings, available_backends
 from cmpc.physics.vehicle import PlantOptions, VehicleParams

@@ -6,11 +6,12 @@ import re
 import pytest
 
 from cmpc import scenarios
-from cmpc.mpc.controller import ControllerConfig, Linearization
-from cmpc.mpc.ltv import Hold, Horizon
-from cmpc.mpc.qp import Weights
+from cmpc.config.controller import ControllerConfig, Linearization
+from cmpc.config.controller import Hold, Horizon
+from cmpc.config.controller import Weights
 from cmpc.physics.road import Arc, Clothoid, Straight
-from cmpc.scenarios.scenario import Scenario, SimConfig, reference_turn
+from cmpc.scenarios.scenario import Scenario, reference_turn
+from cmpc.config.sim import SimConfig
 from cmpc.scenarios import ScenarioError
 from cmpc.physics.vehicle import PlantOptions, VehicleParams
 

@@ -247,7 +247,7 @@ def test_unknown_backend_rejected():
 
 
 def test_register_backend_rejects_bad_name_and_serves_factories(monkeypatch):
-    monkeypatch.setattr(solvers, "_REGISTRY", dict(solvers._REGISTRY))
+    monkeypatch.setattr(solvers.registry, "_REGISTRY", dict(solvers.registry._REGISTRY))
     with pytest.raises(ValueError, match="non-empty string"):
         register_backend("", lambda **kw: None)
     made = []

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from cmpc.mpc.ltv import Horizon
-from cmpc.mpc.qp import ContingencyQP, QPData, Role, StageData, Weights
+from cmpc.config.controller import Horizon
+from cmpc.mpc.qp import ContingencyQP, QPData, Role, StageData
+from cmpc.config.controller import Weights
 from cmpc.solvers import REFERENCE_BACKEND, BackendSettings, SolveStatus, available_backends, make_backend
 from cmpc.mpc.tree import TreeQP
 from cmpc.physics.vehicle import VehicleParams

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from cmpc.mpc.controller import Contingency, ControllerConfig
-from cmpc.scenarios.scenario import SimConfig
+from cmpc.config.controller import Contingency, ControllerConfig
+from cmpc.config.sim import SimConfig
 from cmpc.physics.speed import ConstantSpeed
 from cmpc.checks import check_int, check_real
 

@@ -227,7 +227,13 @@ def _sweep_table(summary: dict) -> str:
 
 
 def cmd_sweep(args) -> int:
-    from cmpc.campaigns.sweep import SweepOutputError, SweepSpecError, expand, load_spec, run_sweep
+    from cmpc.campaigns.sweep import (
+        SweepOutputError,
+        SweepSpecError,
+        expand,
+        load_spec,
+        run_sweep,
+    )
 
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")

@@ -13,8 +13,8 @@ import time
 import cvxpy as cp
 import numpy as np
 
-from cmpc.mpc.ltv import Horizon
-from cmpc.mpc.qp import Role, StageData, Weights
+from cmpc.config.controller import Horizon, Weights
+from cmpc.mpc.qp import Role, StageData
 from cmpc.physics.vehicle import GRAVITY, VehicleParams
 
 __all__ = ["CvxpyContingencyQP"]

@@ -27,8 +27,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from cmpc.mpc.controller import CMPCController, Contingency
-from cmpc.mpc.ltv import Horizon
+from cmpc.config.controller import Contingency, Horizon
+from cmpc.mpc.controller import CMPCController
 from cmpc.scenarios.scenario import Scenario, reference_turn
 from cmpc.sim.loop import simulate, stats
 from cmpc.solvers import DEFAULT_BACKEND, available_backends

@@ -83,7 +83,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from cmpc.scenarios.scenario import CONTROLLER_KINDS
+from cmpc.config.sim import CONTROLLER_KINDS
 from cmpc.scenarios import ScenarioError, builtin_names, from_dict
 from cmpc.scenarios.loader import _did_you_mean, _Doc, _parse_toml
 from cmpc.sim.loop import simulate

@@ -32,23 +32,19 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
-from enum import Enum
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cmpc.mpc.ltv import Horizon, OperatingPoint, discretize, linearize
-from cmpc.mpc.qp import ContingencyQP, Role, StageBatch, TrajectorySolution, Weights
-from cmpc.physics.road import Road, RoadEdges
-from cmpc.solvers import DEFAULT_BACKEND, BackendSettings, QPBackend, SolveResult, SolveStatus, make_backend
+from cmpc.config.controller import ControllerConfig, Linearization
+from cmpc.mpc.ltv import OperatingPoint, discretize, linearize
+from cmpc.mpc.qp import ContingencyQP, Role, StageBatch, TrajectorySolution
+from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile
-from cmpc.checks import check_int, check_real
 from cmpc.physics.vehicle import SLIP_MIN_SPEED, VehicleParams, progress_rate
+from cmpc.solvers import QPBackend, SolveResult, SolveStatus, make_backend
 
 __all__ = [
-    "Contingency",
-    "ControllerConfig",
-    "Linearization",
     "Plan",
     "ControlOutput",
     "CMPCController",
@@ -65,77 +61,6 @@ JUMP_S = 2.0  # progress [m]
 JUMP_E = 1.0  # lateral error [m]
 JUMP_DPSI = 0.35  # heading error [rad] (20 deg)
 
-
-class Linearization(Enum):
-    """Where in each stage the model is linearized (SPEC §3: END or MID; START diverges).
-
-    MID is the default, by measurement: on the iced turn at radius 16.5 m +-10 % and speed
-    5 m/s +-5 % (9 combinations), CMPC linearized at the stage END left the road in 5 of 9
-    (by 1.1-3.5 m, e.g. 1.9 m at 18.15 m / 5 m/s, where the contingency's successive
-    linearization alternated between two plans from step to step); linearized at the MIDDLE it
-    stayed on the road in 8 of 9 and left it by 0.70 m at 14.85 m / 5.25 m/s, where even the
-    widest line needs more friction than ice has (DMPC: 5.37 m). On the nominal radius and
-    speed both give the same outcome.
-    """
-
-    END = "end"
-    MID = "mid"
-    START = "start"
-
-
-@dataclass(frozen=True)
-class Contingency:
-    """One contingency trajectory: the friction it assumes and, optionally, its own road edges.
-
-    ``edges`` replaces the road's edges for this trajectory only (an obstacle that may enter the
-    road narrows it over an s-range).
-    """
-
-    mu: float
-    edges: RoadEdges | None = None
-    name: str = ""
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "mu", check_real("Contingency", "mu", self.mu, gt=0, le=2))
-        if self.edges is not None and not isinstance(self.edges, RoadEdges):
-            raise ValueError(f"Contingency.edges must be a RoadEdges or None, got {type(self.edges).__name__}")
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Everything the controller is built from, apart from the vehicle, road and speed."""
-
-    nominal_mu: float = 0.25
-    contingencies: tuple[Contingency, ...] = ()
-    horizon: Horizon = field(default_factory=Horizon.two_rate)
-    weights: Weights = field(default_factory=Weights)
-    control_period: float = 0.02  # [s]
-    backend: str = DEFAULT_BACKEND
-    backend_settings: BackendSettings = field(default_factory=BackendSettings)
-    band_fraction: float = 0.95  # front slip kept where Fiala reaches this share of its peak
-    linearization: Linearization = Linearization.MID
-    init_iterations: int = 5  # successive linearizations on the first step
-    max_consecutive_failures: int = 5
-    friction_circle: bool = False
-    small_angle_kinematics: bool = False
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "contingencies", tuple(self.contingencies))
-        object.__setattr__(self, "linearization", Linearization(self.linearization))
-        own = "ControllerConfig"
-        object.__setattr__(self, "nominal_mu", check_real(own, "nominal_mu", self.nominal_mu, gt=0, le=2))
-        for c in self.contingencies:
-            if not isinstance(c, Contingency):
-                raise ValueError(f"ControllerConfig.contingencies must hold Contingency objects, got {c!r}")
-        check_real(own, "control_period", self.control_period, gt=0, unit="s")
-        check_real(own, "band_fraction", self.band_fraction, gt=0, lt=1)
-        for name in ("init_iterations", "max_consecutive_failures"):
-            check_int(own, name, getattr(self, name), ge=1)
-
-    @property
-    def kind(self) -> str:
-        """``"dmpc"`` without contingencies, else ``"cmpc"``."""
-        return "cmpc" if self.contingencies else "dmpc"
 
 
 @dataclass(frozen=True)

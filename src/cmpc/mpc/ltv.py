@@ -13,12 +13,11 @@ has ``Bn = 0``; a FOH stage ramps the input linearly from ``delta[k]`` to ``delt
 
 from __future__ import annotations
 
-import math
-import numbers
 from dataclasses import dataclass
-from enum import Enum
 
 import numpy as np
+
+from cmpc.config.controller import Horizon
 from cmpc.mpc.expm import expm_batched
 from cmpc.physics.tire import _tangent
 from cmpc.physics.vehicle import (
@@ -33,8 +32,6 @@ from cmpc.physics.vehicle import (
 __all__ = [
     "NX",
     "STATE_INDEX",
-    "Hold",
-    "Horizon",
     "LinearModel",
     "DiscreteModel",
     "OperatingPoint",
@@ -46,109 +43,6 @@ __all__ = [
 NX = 4
 STATE_INDEX = {"uy": 0, "r": 1, "dpsi": 2, "e": 3}
 
-
-class Hold(Enum):
-    """How the input varies over one horizon stage."""
-
-    ZOH = "zoh"  # constant delta[k] over the stage
-    FOH = "foh"  # linear ramp from delta[k] to delta[k+1]
-
-
-@dataclass(frozen=True)
-class Horizon:
-    """Variable-step prediction horizon.
-
-    Parameters
-    ----------
-    dts : tuple of float, length N
-        Stage lengths [s].
-    holds : tuple of Hold, length N
-        Input hold of each stage.
-    """
-
-    dts: tuple[float, ...]
-    holds: tuple[Hold, ...]
-
-    def __post_init__(self) -> None:
-        raw_dts, raw_holds = tuple(self.dts), tuple(self.holds)
-        for d in raw_dts:
-            if not isinstance(d, numbers.Real) or isinstance(d, (bool, np.bool_)):
-                raise ValueError(f"Horizon.dts must be numbers, got {d!r}")
-        dts = tuple(float(d) for d in raw_dts)
-        holds = []
-        for h in raw_holds:
-            try:
-                holds.append(Hold(h))
-            except ValueError:
-                valid = ", ".join(repr(m.value) for m in Hold)
-                raise ValueError(
-                    f"Horizon.holds must be Hold members ({valid}), got {h!r}"
-                ) from None
-        holds = tuple(holds)
-        object.__setattr__(self, "dts", dts)
-        object.__setattr__(self, "holds", holds)
-        if len(dts) == 0:
-            raise ValueError("Horizon.dts must have at least one stage, got none")
-        if len(holds) != len(dts):
-            raise ValueError(
-                f"Horizon.holds must have one entry per stage ({len(dts)}), got {len(holds)}"
-            )
-        bad = [d for d in dts if not math.isfinite(d) or d <= 0]
-        if bad:
-            raise ValueError(f"Horizon.dts must all be finite and > 0, got {bad[0]}")
-        # Read-only arrays for the per-step code (discretize), built once: the horizon is frozen.
-        dt = np.array(dts)
-        foh = np.array([h is Hold.FOH for h in holds])
-        foh[-1] = False  # the last stage holds delta[N-1]: delta[N] is not a variable
-        for arr in (dt, foh):
-            arr.setflags(write=False)
-        object.__setattr__(self, "_dt", dt)
-        object.__setattr__(self, "_foh", foh)
-
-    @classmethod
-    def two_rate(
-        cls,
-        n_short: int = 10,
-        dt_short: float = 0.02,
-        n_long: int = 40,
-        dt_long: float = 0.3,
-        long_hold: Hold = Hold.FOH,
-    ) -> "Horizon":
-        """Short ZOH stages followed by long stages (default: the paper's 10 x 20 ms + 40 x 300 ms)."""
-        for name, n in (("n_short", n_short), ("n_long", n_long)):
-            if not isinstance(n, int) or isinstance(n, bool) or n < 0:
-                raise ValueError(f"Horizon.{name} must be an integer >= 0, got {n!r}")
-        if n_short + n_long == 0:
-            raise ValueError("Horizon needs n_short + n_long >= 1, got 0 stages")
-        return cls(
-            dts=(dt_short,) * n_short + (dt_long,) * n_long,
-            holds=(Hold.ZOH,) * n_short + (Hold(long_hold),) * n_long,
-        )
-
-    @property
-    def n(self) -> int:
-        """Number of stages N."""
-        return len(self.dts)
-
-    @property
-    def dt(self) -> np.ndarray:
-        """Stage lengths [s], shape (N,)."""
-        return self._dt.copy()
-
-    @property
-    def node_times(self) -> np.ndarray:
-        """Node times relative to the horizon start [s], shape (N+1,)."""
-        return np.concatenate(([0.0], np.cumsum(self.dts)))
-
-    @property
-    def foh_mask(self) -> np.ndarray:
-        """True where a stage couples delta[k] and delta[k+1] (FOH and not the last stage)."""
-        return self._foh.copy()
-
-    @property
-    def length(self) -> float:
-        """Total look-ahead time [s]."""
-        return float(sum(self.dts))
 
 
 @dataclass(frozen=True)

@@ -28,14 +28,14 @@ from enum import Enum
 import numpy as np
 import scipy.sparse as sp
 
-from cmpc.mpc.ltv import DiscreteModel, Horizon, LinearModel
+from cmpc.config.controller import Horizon, Weights
+from cmpc.mpc.ltv import DiscreteModel, LinearModel
 from cmpc.mpc.sparse import FixedPattern
 from cmpc.mpc.tree import TreeQP, build_tree
 from cmpc.physics.vehicle import GRAVITY, VehicleParams
 
 __all__ = [
     "Role",
-    "Weights",
     "StageData",
     "StageBatch",
     "QPData",
@@ -50,33 +50,6 @@ class Role(Enum):
     NOMINAL = "nominal"  # tracking cost at every node, slew cost (5a)
     CONTINGENCY = "contingency"  # terminal tracking cost only (5a)
 
-
-@dataclass(frozen=True)
-class Weights:
-    """Cost weights of (5a)-(5b); defaults are the paper's."""
-
-    q_dpsi: float = 1.0  # heading error [1/rad^2]
-    q_e: float = 1.0  # lateral error [1/m^2]
-    r_slew: float = 0.01  # nominal steer change [1/rad^2]
-    w_stab: float = 50.0  # stability slack [1/unit]
-    w_env: float = 500.0  # environment slack [1/m]
-    w_steer: float = 5000.0  # steering-envelope slack [1/rad] (our addition, see module doc)
-    q_uy: float = 0.0  # optional lateral-speed cost
-    q_r: float = 0.0  # optional yaw-rate cost
-    r_slew_contingency: float = 0.0  # optional contingency steer change (0: paper)
-
-    def __post_init__(self) -> None:
-        for name in self.__dataclass_fields__:
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"Weights.{name} must be a finite number >= 0, got {v!r}")
-        if self.r_slew <= 0:
-            raise ValueError(f"Weights.r_slew must be > 0 (it makes delta^0 unique), got {self.r_slew}")
-
-    @property
-    def q_diag(self) -> np.ndarray:
-        """Diagonal of Q over ``[uy, r, dpsi, e]``."""
-        return np.array([self.q_uy, self.q_r, self.q_dpsi, self.q_e])
 
 
 @dataclass(frozen=True)

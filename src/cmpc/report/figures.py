@@ -28,10 +28,10 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
 
 from cmpc.physics.road import Path, Road
-from cmpc.scenarios.scenario import Scenario
-from cmpc.sim.loop import PlanSnapshot, SimResult
 from cmpc.physics.tire import fiala, saturation_slip, useful_slip
 from cmpc.physics.vehicle import GRAVITY, VehicleParams, normal_loads
+from cmpc.scenarios.scenario import Scenario
+from cmpc.sim.loop import PlanSnapshot, SimResult
 
 __all__ = [
     "DPI",

@@ -57,10 +57,9 @@ from enum import Enum
 from importlib import resources
 from typing import Any, NoReturn, TypeVar
 
-from cmpc.mpc.controller import Contingency, ControllerConfig
-from cmpc.sim.faults import FaultConfig
-from cmpc.mpc.ltv import Hold, Horizon
-from cmpc.mpc.qp import Weights
+from cmpc.config.controller import Contingency, ControllerConfig, Hold, Horizon, Weights
+from cmpc.config.faults import FaultConfig
+from cmpc.config.sim import SimConfig
 from cmpc.physics.road import (
     Arc,
     Clothoid,
@@ -73,10 +72,10 @@ from cmpc.physics.road import (
     Straight,
     SurfaceMap,
 )
-from cmpc.scenarios.scenario import Scenario, SimConfig
-from cmpc.solvers import DEFAULT_BACKEND, BackendSettings, available_backends
 from cmpc.physics.speed import ConstantSpeed
 from cmpc.physics.vehicle import PlantOptions, VehicleParams
+from cmpc.scenarios.scenario import Scenario
+from cmpc.solvers import DEFAULT_BACKEND, BackendSettings, available_backends
 
 __all__ = [
     "ScenarioError",

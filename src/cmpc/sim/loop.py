@@ -24,12 +24,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from cmpc.mpc.controller import CMPCController, ControllerConfig, Plan
-from cmpc.sim.faults import FAULT_KINDS, FaultConfig, MeasurementFaults, SolverFaultInjector, delay_steps
-from cmpc.scenarios.scenario import Scenario
-from cmpc.solvers import SolveStatus
+from cmpc.config.controller import ControllerConfig
+from cmpc.config.faults import FAULT_KINDS, FaultConfig, delay_steps
+from cmpc.mpc.controller import CMPCController, Plan
 from cmpc.physics.speed import longitudinal_force
 from cmpc.physics.vehicle import PlantOptions, VehicleParams, derivatives_axles
+from cmpc.scenarios.scenario import Scenario
+from cmpc.sim.faults import MeasurementFaults, SolverFaultInjector
+from cmpc.solvers import SolveStatus
 
 __all__ = ["SimResult", "PlanSnapshot", "simulate", "compute_metrics", "rk4_step", "stats"]
 

@@ -8,8 +8,9 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
+from cmpc.config.solver import BackendSettings
 from cmpc.mpc.qp import QPData
-from cmpc.solvers.base import BackendSettings, SolveResult, SolveStatus, finite_data
+from cmpc.solvers.base import SolveResult, SolveStatus, finite_data
 
 _S = clarabel.SolverStatus
 _STATUS = {

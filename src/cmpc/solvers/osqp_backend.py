@@ -9,8 +9,9 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from cmpc.config.solver import BackendSettings
 from cmpc.mpc.qp import QPData
-from cmpc.solvers.base import BackendSettings, SolveResult, SolveStatus, finite_data
+from cmpc.solvers.base import SolveResult, SolveStatus, finite_data
 
 _S = osqp.SolverStatus
 # OSQP reports "inaccurate" when it stops at max_iter or the time limit with only 10x looser

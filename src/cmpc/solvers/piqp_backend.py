@@ -8,8 +8,9 @@ from dataclasses import replace
 import numpy as np
 import piqp
 
+from cmpc.config.solver import BackendSettings
 from cmpc.mpc.qp import QPData
-from cmpc.solvers.base import BackendSettings, SolveResult, SolveStatus, finite_data
+from cmpc.solvers.base import SolveResult, SolveStatus, finite_data
 
 _STATUS = {
     piqp.PIQP_SOLVED: SolveStatus.SOLVED,

@@ -20,9 +20,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from cmpc.solvers.base import BackendSettings, SolveResult, SolveStatus
+from cmpc.config.solver import BackendSettings
 from cmpc.mpc.qp import QPData
 from cmpc.mpc.tree import TreeQP
+from cmpc.solvers.base import SolveResult, SolveStatus
 
 __all__ = ["RiccatiBackend", "solve_tree_arrays", "TreeSolution"]
 

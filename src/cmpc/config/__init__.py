@@ -1,0 +1,33 @@
+"""Configuration: what a controller, a solver, a fault set-up and a simulation are built from.
+
+Frozen, validated dataclasses and enums, and nothing that runs: importing these modules loads no
+solver, so reading and checking a scenario stays cheap (``cmpc.scenarios`` builds on this floor).
+"""
+
+from cmpc.config.controller import (
+    Contingency,
+    ControllerConfig,
+    Hold,
+    Horizon,
+    Linearization,
+    Weights,
+)
+from cmpc.config.faults import FAULT_KINDS, MAX_ACTUATOR_DELAY, FaultConfig, delay_steps
+from cmpc.config.sim import CONTROLLER_KINDS, SimConfig
+from cmpc.config.solver import BackendSettings
+
+__all__ = [
+    "BackendSettings",
+    "CONTROLLER_KINDS",
+    "Contingency",
+    "ControllerConfig",
+    "FAULT_KINDS",
+    "FaultConfig",
+    "Hold",
+    "Horizon",
+    "Linearization",
+    "MAX_ACTUATOR_DELAY",
+    "SimConfig",
+    "Weights",
+    "delay_steps",
+]

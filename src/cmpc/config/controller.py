@@ -1,0 +1,221 @@
+"""Cost weights, horizon and controller configuration (paper eqs. 5a-5b, Section III)."""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from cmpc.checks import check_int, check_real
+from cmpc.config.solver import BackendSettings
+from cmpc.physics.road import RoadEdges
+from cmpc.solvers.registry import DEFAULT_BACKEND
+
+__all__ = ["Hold", "Horizon", "Weights", "Linearization", "Contingency", "ControllerConfig"]
+
+
+class Hold(Enum):
+    """How the input varies over one horizon stage."""
+
+    ZOH = "zoh"  # constant delta[k] over the stage
+    FOH = "foh"  # linear ramp from delta[k] to delta[k+1]
+
+
+@dataclass(frozen=True)
+class Horizon:
+    """Variable-step prediction horizon.
+
+    Parameters
+    ----------
+    dts : tuple of float, length N
+        Stage lengths [s].
+    holds : tuple of Hold, length N
+        Input hold of each stage.
+    """
+
+    dts: tuple[float, ...]
+    holds: tuple[Hold, ...]
+
+    def __post_init__(self) -> None:
+        raw_dts, raw_holds = tuple(self.dts), tuple(self.holds)
+        for d in raw_dts:
+            if not isinstance(d, numbers.Real) or isinstance(d, (bool, np.bool_)):
+                raise ValueError(f"Horizon.dts must be numbers, got {d!r}")
+        dts = tuple(float(d) for d in raw_dts)
+        holds = []
+        for h in raw_holds:
+            try:
+                holds.append(Hold(h))
+            except ValueError:
+                valid = ", ".join(repr(m.value) for m in Hold)
+                raise ValueError(
+                    f"Horizon.holds must be Hold members ({valid}), got {h!r}"
+                ) from None
+        holds = tuple(holds)
+        object.__setattr__(self, "dts", dts)
+        object.__setattr__(self, "holds", holds)
+        if len(dts) == 0:
+            raise ValueError("Horizon.dts must have at least one stage, got none")
+        if len(holds) != len(dts):
+            raise ValueError(
+                f"Horizon.holds must have one entry per stage ({len(dts)}), got {len(holds)}"
+            )
+        bad = [d for d in dts if not math.isfinite(d) or d <= 0]
+        if bad:
+            raise ValueError(f"Horizon.dts must all be finite and > 0, got {bad[0]}")
+        # Read-only arrays for the per-step code (discretize), built once: the horizon is frozen.
+        dt = np.array(dts)
+        foh = np.array([h is Hold.FOH for h in holds])
+        foh[-1] = False  # the last stage holds delta[N-1]: delta[N] is not a variable
+        for arr in (dt, foh):
+            arr.setflags(write=False)
+        object.__setattr__(self, "_dt", dt)
+        object.__setattr__(self, "_foh", foh)
+
+    @classmethod
+    def two_rate(
+        cls,
+        n_short: int = 10,
+        dt_short: float = 0.02,
+        n_long: int = 40,
+        dt_long: float = 0.3,
+        long_hold: Hold = Hold.FOH,
+    ) -> "Horizon":
+        """Short ZOH stages followed by long stages (default: the paper's 10 x 20 ms + 40 x 300 ms)."""
+        for name, n in (("n_short", n_short), ("n_long", n_long)):
+            if not isinstance(n, int) or isinstance(n, bool) or n < 0:
+                raise ValueError(f"Horizon.{name} must be an integer >= 0, got {n!r}")
+        if n_short + n_long == 0:
+            raise ValueError("Horizon needs n_short + n_long >= 1, got 0 stages")
+        return cls(
+            dts=(dt_short,) * n_short + (dt_long,) * n_long,
+            holds=(Hold.ZOH,) * n_short + (Hold(long_hold),) * n_long,
+        )
+
+    @property
+    def n(self) -> int:
+        """Number of stages N."""
+        return len(self.dts)
+
+    @property
+    def dt(self) -> np.ndarray:
+        """Stage lengths [s], shape (N,)."""
+        return self._dt.copy()
+
+    @property
+    def node_times(self) -> np.ndarray:
+        """Node times relative to the horizon start [s], shape (N+1,)."""
+        return np.concatenate(([0.0], np.cumsum(self.dts)))
+
+    @property
+    def foh_mask(self) -> np.ndarray:
+        """True where a stage couples delta[k] and delta[k+1] (FOH and not the last stage)."""
+        return self._foh.copy()
+
+    @property
+    def length(self) -> float:
+        """Total look-ahead time [s]."""
+        return float(sum(self.dts))
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Cost weights of (5a)-(5b); defaults are the paper's."""
+
+    q_dpsi: float = 1.0  # heading error [1/rad^2]
+    q_e: float = 1.0  # lateral error [1/m^2]
+    r_slew: float = 0.01  # nominal steer change [1/rad^2]
+    w_stab: float = 50.0  # stability slack [1/unit]
+    w_env: float = 500.0  # environment slack [1/m]
+    w_steer: float = 5000.0  # steering-envelope slack [1/rad] (our addition, see module doc)
+    q_uy: float = 0.0  # optional lateral-speed cost
+    q_r: float = 0.0  # optional yaw-rate cost
+    r_slew_contingency: float = 0.0  # optional contingency steer change (0: paper)
+
+    def __post_init__(self) -> None:
+        for name in self.__dataclass_fields__:
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"Weights.{name} must be a finite number >= 0, got {v!r}")
+        if self.r_slew <= 0:
+            raise ValueError(f"Weights.r_slew must be > 0 (it makes delta^0 unique), got {self.r_slew}")
+
+    @property
+    def q_diag(self) -> np.ndarray:
+        """Diagonal of Q over ``[uy, r, dpsi, e]``."""
+        return np.array([self.q_uy, self.q_r, self.q_dpsi, self.q_e])
+
+
+class Linearization(Enum):
+    """Where in each stage the model is linearized (SPEC §3: END or MID; START diverges).
+
+    MID is the default, by measurement: on the iced turn at radius 16.5 m +-10 % and speed
+    5 m/s +-5 % (9 combinations), CMPC linearized at the stage END left the road in 5 of 9
+    (by 1.1-3.5 m, e.g. 1.9 m at 18.15 m / 5 m/s, where the contingency's successive
+    linearization alternated between two plans from step to step); linearized at the MIDDLE it
+    stayed on the road in 8 of 9 and left it by 0.70 m at 14.85 m / 5.25 m/s, where even the
+    widest line needs more friction than ice has (DMPC: 5.37 m). On the nominal radius and
+    speed both give the same outcome.
+    """
+
+    END = "end"
+    MID = "mid"
+    START = "start"
+
+
+@dataclass(frozen=True)
+class Contingency:
+    """One contingency trajectory: the friction it assumes and, optionally, its own road edges.
+
+    ``edges`` replaces the road's edges for this trajectory only (an obstacle that may enter the
+    road narrows it over an s-range).
+    """
+
+    mu: float
+    edges: RoadEdges | None = None
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mu", check_real("Contingency", "mu", self.mu, gt=0, le=2))
+        if self.edges is not None and not isinstance(self.edges, RoadEdges):
+            raise ValueError(f"Contingency.edges must be a RoadEdges or None, got {type(self.edges).__name__}")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything the controller is built from, apart from the vehicle, road and speed."""
+
+    nominal_mu: float = 0.25
+    contingencies: tuple[Contingency, ...] = ()
+    horizon: Horizon = field(default_factory=Horizon.two_rate)
+    weights: Weights = field(default_factory=Weights)
+    control_period: float = 0.02  # [s]
+    backend: str = DEFAULT_BACKEND
+    backend_settings: BackendSettings = field(default_factory=BackendSettings)
+    band_fraction: float = 0.95  # front slip kept where Fiala reaches this share of its peak
+    linearization: Linearization = Linearization.MID
+    init_iterations: int = 5  # successive linearizations on the first step
+    max_consecutive_failures: int = 5
+    friction_circle: bool = False
+    small_angle_kinematics: bool = False
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "contingencies", tuple(self.contingencies))
+        object.__setattr__(self, "linearization", Linearization(self.linearization))
+        own = "ControllerConfig"
+        object.__setattr__(self, "nominal_mu", check_real(own, "nominal_mu", self.nominal_mu, gt=0, le=2))
+        for c in self.contingencies:
+            if not isinstance(c, Contingency):
+                raise ValueError(f"ControllerConfig.contingencies must hold Contingency objects, got {c!r}")
+        check_real(own, "control_period", self.control_period, gt=0, unit="s")
+        check_real(own, "band_fraction", self.band_fraction, gt=0, lt=1)
+        for name in ("init_iterations", "max_consecutive_failures"):
+            check_int(own, name, getattr(self, name), ge=1)
+
+    @property
+    def kind(self) -> str:
+        """``"dmpc"`` without contingencies, else ``"cmpc"``."""
+        return "cmpc" if self.contingencies else "dmpc"
