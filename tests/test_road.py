@@ -6,18 +6,8 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from cmpc.physics.road import (
-    Arc,
-    Clothoid,
-    EdgeOverride,
-    FrictionPatch,
-    Path,
-    Road,
-    RoadEdges,
-    Segment,
-    Straight,
-    SurfaceMap,
-)
+from cmpc.physics.road import EdgeOverride, FrictionPatch, Road, RoadEdges, SurfaceMap
+from cmpc.physics.path import Arc, Clothoid, Path, Segment, Straight
 
 R_REF = 16.5  # [m] reference turn radius (SPEC §6)
 

@@ -9,7 +9,7 @@ from cmpc import scenarios
 from cmpc.config.controller import ControllerConfig, Linearization
 from cmpc.config.controller import Hold, Horizon
 from cmpc.config.controller import Weights
-from cmpc.physics.road import Arc, Clothoid, Straight
+from cmpc.physics.path import Arc, Clothoid, Straight
 from cmpc.scenarios.scenario import Scenario, reference_turn
 from cmpc.config.sim import SimConfig
 from cmpc.scenarios import ScenarioError

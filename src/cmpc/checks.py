@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import numbers
 
-__all__ = ["check_real", "check_int"]
+__all__ = ["check_real", "check_int", "check_number", "check_mu"]
 
 
 def check_real(
@@ -56,3 +56,39 @@ def check_int(owner: str, name: str, value: object, *, ge: int | None = None) ->
     if ge is not None and value < ge:
         raise ValueError(f"{owner}.{name} must be an integer >= {ge}, got {value}")
     return int(value)
+
+
+def check_number(owner: str, name: str, value: object, *, allow_inf: bool = False) -> float:
+    """``value`` as a float that is not NaN (nor infinite, unless ``allow_inf``).
+
+    Parameters
+    ----------
+    owner, name : str
+        Class and field named in the error message (``"Road.left"``).
+    value : object
+        What the user gave.
+    allow_inf : bool
+        Accept ``+-inf`` (an unbounded interval end).
+
+    Raises
+    ------
+    ValueError
+        ``"<owner>.<name> must be a real number"``, ``"... must not be NaN"`` or
+        ``"... must be finite"``, with the value.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{owner}.{name} must be a real number, got {value!r}")
+    v = float(value)
+    if math.isnan(v):
+        raise ValueError(f"{owner}.{name} must not be NaN, got {v}")
+    if not allow_inf and math.isinf(v):
+        raise ValueError(f"{owner}.{name} must be finite, got {v}")
+    return v
+
+
+def check_mu(owner: str, value: object) -> float:
+    """A friction coefficient in (0, 2], or a ValueError naming ``owner.mu``."""
+    mu = check_number(owner, "mu", value)
+    if not 0.0 < mu <= 2.0:
+        raise ValueError(f"{owner}.mu must be in (0, 2], got {mu}")
+    return mu

@@ -27,7 +27,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
 
-from cmpc.physics.road import Path, Road
+from cmpc.physics.path import Path
+from cmpc.physics.road import Road
 from cmpc.physics.tire import fiala, saturation_slip, useful_slip
 from cmpc.physics.vehicle import GRAVITY, VehicleParams, normal_loads
 from cmpc.scenarios.scenario import Scenario

@@ -60,18 +60,8 @@ from typing import Any, NoReturn, TypeVar
 from cmpc.config.controller import Contingency, ControllerConfig, Hold, Horizon, Weights
 from cmpc.config.faults import FaultConfig
 from cmpc.config.sim import SimConfig
-from cmpc.physics.road import (
-    Arc,
-    Clothoid,
-    EdgeOverride,
-    FrictionPatch,
-    Path,
-    Road,
-    RoadEdges,
-    Segment,
-    Straight,
-    SurfaceMap,
-)
+from cmpc.physics.path import Arc, Clothoid, Path, Segment, Straight
+from cmpc.physics.road import EdgeOverride, FrictionPatch, Road, RoadEdges, SurfaceMap
 from cmpc.physics.speed import ConstantSpeed
 from cmpc.physics.vehicle import PlantOptions, VehicleParams
 from cmpc.scenarios.scenario import Scenario

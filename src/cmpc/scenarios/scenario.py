@@ -12,15 +12,8 @@ from dataclasses import dataclass, field, replace
 from cmpc.config.controller import Contingency, ControllerConfig
 from cmpc.config.faults import FaultConfig, delay_steps
 from cmpc.config.sim import CONTROLLER_KINDS, SimConfig
-from cmpc.physics.road import (
-    Arc,
-    FrictionPatch,
-    Path,
-    Road,
-    RoadEdges,
-    Straight,
-    SurfaceMap,
-)
+from cmpc.physics.path import Arc, Path, Straight
+from cmpc.physics.road import FrictionPatch, Road, RoadEdges, SurfaceMap
 from cmpc.physics.speed import ConstantSpeed, SpeedProfile
 from cmpc.physics.vehicle import PlantOptions, VehicleParams
 
