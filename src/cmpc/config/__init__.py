@@ -14,7 +14,7 @@ from cmpc.config.controller import (
 )
 from cmpc.config.faults import FAULT_KINDS, MAX_ACTUATOR_DELAY, FaultConfig, delay_steps
 from cmpc.config.sim import CONTROLLER_KINDS, SimConfig
-from cmpc.config.solver import BackendSettings
+from cmpc.solvers.settings import BackendSettings
 
 __all__ = [
     "BackendSettings",

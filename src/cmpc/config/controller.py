@@ -10,9 +10,9 @@ from enum import Enum
 import numpy as np
 
 from cmpc.checks import check_int, check_real
-from cmpc.config.solver import BackendSettings
 from cmpc.physics.road import RoadEdges
 from cmpc.solvers.registry import DEFAULT_BACKEND
+from cmpc.solvers.settings import BackendSettings
 
 __all__ = ["Hold", "Horizon", "Weights", "Linearization", "Contingency", "ControllerConfig"]
 

@@ -5,7 +5,6 @@ installed ones (:mod:`~cmpc.solvers.registry`).
 solver package is installed. The default is chosen by measurement (``cmpc bench``).
 """
 
-from cmpc.config.solver import BackendSettings
 from cmpc.solvers.base import QPBackend, SolveResult, SolveStatus
 from cmpc.solvers.registry import (
     DEFAULT_BACKEND,
@@ -14,6 +13,7 @@ from cmpc.solvers.registry import (
     make_backend,
     register_backend,
 )
+from cmpc.solvers.settings import BackendSettings
 
 __all__ = [
     "BackendSettings",

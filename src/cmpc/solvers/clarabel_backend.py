@@ -8,7 +8,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from cmpc.config.solver import BackendSettings
+from cmpc.solvers.settings import BackendSettings
 from cmpc.mpc.qp import QPData
 from cmpc.solvers.base import SolveResult, SolveStatus, finite_data
 

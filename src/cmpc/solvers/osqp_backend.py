@@ -9,7 +9,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from cmpc.config.solver import BackendSettings
+from cmpc.solvers.settings import BackendSettings
 from cmpc.mpc.qp import QPData
 from cmpc.solvers.base import SolveResult, SolveStatus, finite_data
 

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import piqp
 
-from cmpc.config.solver import BackendSettings
+from cmpc.solvers.settings import BackendSettings
 from cmpc.mpc.qp import QPData
 from cmpc.solvers.base import SolveResult, SolveStatus, finite_data
 

@@ -20,7 +20,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from cmpc.config.solver import BackendSettings
+from cmpc.solvers.settings import BackendSettings
 from cmpc.mpc.qp import QPData
 from cmpc.mpc.tree import TreeQP
 from cmpc.solvers.base import SolveResult, SolveStatus

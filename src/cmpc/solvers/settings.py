@@ -1,4 +1,8 @@
-"""Settings common to the QP backends (each maps them to its own)."""
+"""Settings common to the QP backends (each maps them to its own).
+
+Plain configuration: this module imports no solver, so a controller or scenario configuration
+can hold it without loading one.
+"""
 
 from __future__ import annotations
 
