@@ -1,4 +1,6 @@
-"""``cmpc bench``: solve-time and step-time statistics of the controller (SPEC §8).
+"""``cmpc bench``: solve-time and step-time statistics of the controller.
+
+The README's "Speed" section names the report's keys.
 
 A benchmark, not a test: it measures and reports, it never passes or fails on time. All the
 figures of one report come from one process on one machine, so their ratios are meaningful
@@ -143,7 +145,7 @@ def _scaling_horizon(scenario: Scenario, n_stages: int) -> Horizon:
 
 
 def run_bench(config: BenchConfig = BenchConfig(), progress: Callable[[str], None] | None = None) -> dict:
-    """Run every measurement and return the SPEC §8 report as a dict."""
+    """Run every measurement and return the benchmark report as a dict (keys in the README's Speed section)."""
     say = progress or (lambda msg: None)
     with threadpool_limits(limits=1):
         return _run_bench(config, say)

@@ -150,7 +150,9 @@ class Weights:
 
 
 class Linearization(Enum):
-    """Where in each stage the model is linearized (SPEC §3: END or MID; START diverges).
+    """Where in each stage the model is linearized: END or MID; START diverges.
+
+    See docs/design.md, "Prediction model".
 
     MID is the default, by measurement: on the iced turn at radius 16.5 m +-10 % and speed
     5 m/s +-5 % (9 combinations), CMPC linearized at the stage END left the road in 5 of 9

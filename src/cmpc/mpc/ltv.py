@@ -1,9 +1,11 @@
-"""Linear time-varying prediction model of the MPC (paper §III, SPEC §3).
+"""Linear time-varying prediction model of the MPC (paper Section III; docs/design.md,
+"Prediction model").
 
 MPC state ``x = [uy, r, dpsi, e]`` and input ``delta``; speed ``ux``, longitudinal force ``fx``
 and progress ``s`` along the horizon are a known profile. The tire forces and the exact path
-kinematics of SPEC §2 are linearized about an operating point per stage, batched over all
-stages, then discretized with a zero- or first-order hold on each stage's own step length.
+kinematics of the plant (docs/design.md, "Physics") are linearized about an operating point per
+stage, batched over all stages, then discretized with a zero- or first-order hold on each
+stage's own step length.
 
 Array conventions: stage quantities are ``(N, ...)``; node quantities ``(N+1, ...)``.
 Continuous model ``dx/dt = A x + B delta + c`` with ``A (N, 4, 4)``, ``B (N, 4)``, ``c (N, 4)``.
@@ -123,8 +125,8 @@ def linearize(
 
     The operating slips are clipped to the tire's useful band (the slip at which the Fiala
     force reaches ``band_fraction`` of its peak): past the peak the slope is zero and steering
-    would lose all authority in the model (SPEC §3). The affine tire model is the tangent at the
-    clipped slip.
+    would lose all authority in the model (docs/design.md, "Prediction model"). The affine tire
+    model is the tangent at the clipped slip.
     """
     x = np.asarray(op.x, dtype=float)
     uy, r, dpsi, e = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
@@ -221,7 +223,7 @@ def discretize(model: LinearModel, horizon: Horizon) -> DiscreteModel:
     The augmented matrix ``[[A, B, 0, c], [0, 0, 1/dt, 0], [0, 0, 0, 0], [0, 0, 0, 0]] dt``
     (state, input, input ramp, affine term held constant) gives ``Phi``, ``G1`` (input held),
     ``G2`` (input ramp) and the discrete affine term at once; a ZOH stage uses ``G1`` alone, a
-    FOH stage ``(G1 - G2) delta[k] + G2 delta[k+1]`` (SPEC §3).
+    FOH stage ``(G1 - G2) delta[k] + G2 delta[k+1]`` (docs/design.md, Prediction model).
     """
     n = model.A.shape[0]
     if n == 0 or n % horizon.n:

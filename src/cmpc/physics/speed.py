@@ -1,4 +1,4 @@
-"""A-priori speed profile and the longitudinal feedforward-feedback law (SPEC §5).
+"""A-priori speed profile and the longitudinal feedforward-feedback law (docs/design.md, Closed loop).
 
 The MPC steers; the speed is set upstream (paper §III-A, after Funke et al. 2017):
 ``fx = m ax_des(s) + drag + rolling + K_x (ux_des(s) - ux)``.
@@ -16,7 +16,7 @@ from cmpc.physics.vehicle import VehicleParams
 
 __all__ = ["ConstantSpeed", "SpeedProfile", "longitudinal_force", "DEFAULT_KX"]
 
-DEFAULT_KX = 3000.0  # speed feedback gain [N/(m/s)] (Gerdes-lab form, SPEC §5)
+DEFAULT_KX = 3000.0  # speed feedback gain [N/(m/s)] (Gerdes-lab form; docs/design.md, Closed loop)
 
 
 @dataclass(frozen=True)

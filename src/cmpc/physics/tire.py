@@ -8,7 +8,7 @@ separate sliding friction), with ``t = tan(alpha)``::
                                 - C^3/(9 mu^2 fz^2) (1 - 2 mu_s/(3 mu)) t^3
     |alpha| >= alpha_sl:  Fy = -mu_s fz sign(alpha)
 
-With ``mu_s = mu`` (the default) this is the single-friction form of SPEC §2: odd in alpha, slope
+With ``mu_s = mu`` (the default) this is the single-friction form of docs/design.md ("Physics"): odd in alpha, slope
 ``-C`` at zero, peak ``mu fz`` reached with zero slope at ``alpha_sl``.
 
 Friction-circle derating: an axle that also carries a longitudinal force ``fx`` has
@@ -69,7 +69,7 @@ def useful_slip(
 
     Below saturation ``|Fy| / Fy_max = 1 - (1 - t/t_sl)^3`` with ``t_sl = 3 Fy_max / C``, so the
     slip is ``atan(t_sl (1 - (1 - fraction)^(1/3)))``. The MPC keeps its operating slip inside this
-    band, where the tire still has a useful slope (SPEC §3).
+    band, where the tire still has a useful slope (docs/design.md, Prediction model).
     """
     _check_fraction(fraction)
     cap = peak_force(mu, fz, fx)

@@ -1,8 +1,9 @@
 """Vehicle parameters and the nonlinear single-track (bicycle) plant.
 
-Plant state ``[s, e, dpsi, ux, uy, r]`` (SPEC §1). The force equations are the paper's (2d)-(2f);
-the path kinematics are exact (SPEC §2) rather than the small-angle forms (2a)-(2c), which stay
-available through :class:`PlantOptions` for comparison.
+Plant state ``[s, e, dpsi, ux, uy, r]`` (docs/design.md, "Conventions"). The force equations
+are the paper's (2d)-(2f); the path kinematics are exact (docs/design.md, "Physics") rather than
+the small-angle forms (2a)-(2c), which stay available through :class:`PlantOptions` for
+comparison.
 
 Low-speed guard: slip angles are computed with ``max(ux, SLIP_MIN_SPEED)`` in the denominator, so
 a car at standstill has finite slips (and the tires act as a stiff damper on lateral motion). The
@@ -66,7 +67,7 @@ class VehicleParams:
     """Single-track vehicle parameters (SI units).
 
     Defaults are the published parameters of the Stanford Dynamic Design Lab's VW GTI-class
-    test car (SPEC §2); the body width is our choice.
+    test car (docs/design.md, Physics); the body width is our choice.
     """
 
     mass: float = 1868.0  # [kg]
@@ -109,7 +110,7 @@ class VehicleParams:
 class PlantOptions:
     """Modelling options of the plant and of the prediction model's tire forces.
 
-    The defaults are the plant of SPEC §2 exactly (single-mu Fiala, static loads, exact path
+    The defaults are the plant of docs/design.md ("Physics") exactly (single-mu Fiala, static loads, exact path
     kinematics, no derating).
     """
 
@@ -238,7 +239,9 @@ def derivatives(
     mu: ArrayLike,
     kappa: ArrayLike,
 ) -> np.ndarray:
-    """d/dt of ``[s, e, dpsi, ux, uy, r]``: the plant of SPEC §2 with one friction coefficient.
+    """d/dt of ``[s, e, dpsi, ux, uy, r]``: the plant with one friction coefficient.
+
+    The equations are those of docs/design.md, "Physics".
 
     Single-mu Fiala tires, static normal loads, exact path kinematics, no derating.
     See :func:`derivatives_axles` for shapes and the options.

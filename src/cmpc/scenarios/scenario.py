@@ -86,7 +86,7 @@ def reference_turn(
     ice_mu: float = 0.10,
     name: str | None = None,
 ) -> Scenario:
-    """The paper's left-hand 90 deg turn on snow, optionally iced (SPEC §6).
+    """The paper's left-hand 90 deg turn on snow, optionally iced (docs/design.md, Reference scenarios).
 
     Ice covers the whole width and 2 m beyond both edges, from 2 m before the arc to its end.
     """
