@@ -52,6 +52,7 @@ class BenchConfig:
 
     @classmethod
     def quick(cls) -> "BenchConfig":
+        """A configuration that runs in seconds: short runs and two points of each scaling."""
         return cls(t_max=1.0, baseline_steps=3, scaling_t_max=0.4, horizons=(25, 50), contingencies=(1, 2))
 
 
@@ -145,7 +146,20 @@ def _scaling_horizon(scenario: Scenario, n_stages: int) -> Horizon:
 
 
 def run_bench(config: BenchConfig = BenchConfig(), progress: Callable[[str], None] | None = None) -> dict:
-    """Run every measurement and return the benchmark report as a dict (keys in the README's Speed section)."""
+    """Run every measurement and return the benchmark report as a dict.
+
+    Parameters
+    ----------
+    config : BenchConfig
+        Scenario, backend, run lengths and what to measure.
+    progress : callable, optional
+        Called with a short line before each measurement (the CLI prints it).
+
+    Returns
+    -------
+    dict
+        The report that ``cmpc bench --out`` writes (keys in the README's "Speed" section).
+    """
     say = progress or (lambda msg: None)
     with threadpool_limits(limits=1):
         return _run_bench(config, say)

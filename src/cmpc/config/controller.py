@@ -84,7 +84,17 @@ class Horizon:
         dt_long: float = 0.3,
         long_hold: Hold = Hold.FOH,
     ) -> "Horizon":
-        """Short ZOH stages followed by long stages (default: the paper's 10 x 20 ms + 40 x 300 ms)."""
+        """Short ZOH stages followed by long stages (default: the paper's 10 x 20 ms + 40 x 300 ms).
+
+        Parameters
+        ----------
+        n_short, n_long : int
+            Number of short and of long stages (their sum at least 1).
+        dt_short, dt_long : float
+            Their lengths [s].
+        long_hold : Hold
+            Input hold of the long stages (the short ones hold the input constant).
+        """
         for name, n in (("n_short", n_short), ("n_long", n_long)):
             if not isinstance(n, int) or isinstance(n, bool) or n < 0:
                 raise ValueError(f"Horizon.{name} must be an integer >= 0, got {n!r}")

@@ -152,7 +152,15 @@ class FaultConfig:
 
 
 def delay_steps(delay: float, control_period: float) -> int:
-    """Control periods in ``delay`` [s]; a ValueError unless it is a whole number of them."""
+    """Control periods in ``delay`` [s]; a ValueError unless it is a whole number of them.
+
+    Parameters
+    ----------
+    delay : float
+        Actuator delay [s].
+    control_period : float
+        Controller period [s].
+    """
     n = round(delay / control_period)
     if abs(n * control_period - delay) > 1e-9 * max(1.0, delay):
         raise ValueError(

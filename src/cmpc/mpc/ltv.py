@@ -127,6 +127,23 @@ def linearize(
     force reaches ``band_fraction`` of its peak): past the peak the slope is zero and steering
     would lose all authority in the model (docs/design.md, "Prediction model"). The affine tire
     model is the tangent at the clipped slip.
+
+    Parameters
+    ----------
+    op : OperatingPoint
+        Per-stage state, steer, speed, curvature, longitudinal force and friction, shape (N, ...).
+    params : VehicleParams
+    band_fraction : float
+        Share of the Fiala peak that bounds the operating slip, in (0, 1).
+    friction_circle : bool
+        Derate the front axle's lateral capacity by its longitudinal force.
+    small_angle_kinematics : bool
+        Use the paper's small-angle forms (2a)-(2c) instead of the exact kinematics.
+
+    Returns
+    -------
+    LinearModel
+        ``dx/dt = A x + B delta + c`` per stage, with the front-slip model and envelopes.
     """
     x = np.asarray(op.x, dtype=float)
     uy, r, dpsi, e = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
@@ -223,7 +240,18 @@ def discretize(model: LinearModel, horizon: Horizon) -> DiscreteModel:
     The augmented matrix ``[[A, B, 0, c], [0, 0, 1/dt, 0], [0, 0, 0, 0], [0, 0, 0, 0]] dt``
     (state, input, input ramp, affine term held constant) gives ``Phi``, ``G1`` (input held),
     ``G2`` (input ramp) and the discrete affine term at once; a ZOH stage uses ``G1`` alone, a
-    FOH stage ``(G1 - G2) delta[k] + G2 delta[k+1]`` (docs/design.md, Prediction model).
+    FOH stage ``(G1 - G2) delta[k] + G2 delta[k+1]`` (docs/design.md, "Prediction model").
+
+    Parameters
+    ----------
+    model : LinearModel
+        Continuous stages, ``(n * horizon.n, ...)``.
+    horizon : Horizon
+        Stage lengths and holds (repeated for each trajectory).
+
+    Returns
+    -------
+    DiscreteModel
     """
     n = model.A.shape[0]
     if n == 0 or n % horizon.n:
@@ -262,6 +290,16 @@ def mpc_dynamics(
     """Nonlinear MPC-state derivative ``d[uy, r, dpsi, e]/dt`` (exact kinematics, Fiala tires).
 
     The function the LTV model approximates; shapes broadcast over a leading stage axis.
+
+    Parameters
+    ----------
+    x : ndarray, shape (N, 4)
+        ``[uy, r, dpsi, e]``.
+    delta, ux, kappa, mu : ndarray, shape (N,)
+        Steer [rad], speed [m/s], curvature [1/m], friction [-].
+    params : VehicleParams
+    fx : ndarray or float
+        Longitudinal force [N] (friction-circle derating of the front axle when nonzero).
     """
     x = np.asarray(x, dtype=float)
     uy, r, dpsi, e = x[..., 0], x[..., 1], x[..., 2], x[..., 3]

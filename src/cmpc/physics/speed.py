@@ -43,7 +43,21 @@ SpeedProfile = ConstantSpeed
 def longitudinal_force(
     s: float, ux: float, profile: SpeedProfile, params: VehicleParams, kx: float = DEFAULT_KX
 ) -> float:
-    """Drive force [N] of the feedforward-feedback speed law."""
+    """Drive force [N] of the feedforward-feedback speed law ``m ax_des + kx (ux_des - ux)``.
+
+    Parameters
+    ----------
+    s : float
+        Progress [m], where the profile is read.
+    ux : float
+        Measured longitudinal speed [m/s].
+    profile : SpeedProfile
+        Target speed ``ux_des(s)`` and acceleration ``ax_des(s)``.
+    params : VehicleParams
+        Supplies the mass.
+    kx : float
+        Speed feedback gain [N/(m/s)].
+    """
     ux_des = float(profile.ux_des(s))
     ff = params.mass * float(profile.ax_des(s))
     resist = params.drag_coeff * ux_des**2 + params.rolling_resistance

@@ -50,14 +50,32 @@ def _capacity(mu: ArrayLike, fz: ArrayLike, mu_s: ArrayLike | None, fx: ArrayLik
 
 
 def peak_force(mu: ArrayLike, fz: ArrayLike, fx: ArrayLike = 0.0) -> np.ndarray:
-    """Largest lateral force magnitude [N] the tire can produce (``sqrt((mu fz)^2 - fx^2)``)."""
+    """Largest lateral force magnitude [N] the tire can produce (``sqrt((mu fz)^2 - fx^2)``).
+
+    Parameters
+    ----------
+    mu : array_like
+        Peak friction coefficient [-].
+    fz : array_like
+        Normal load [N].
+    fx : array_like, optional
+        Longitudinal force on the same tire [N] (friction-circle derating); clipped to the circle.
+    """
     return _capacity(mu, fz, None, fx)[0]
 
 
 def saturation_slip(
     mu: ArrayLike, fz: ArrayLike, c_alpha: ArrayLike, fx: ArrayLike = 0.0
 ) -> np.ndarray:
-    """Slip angle [rad] at which the Fiala force saturates: ``atan(3 Fy_max / C)``."""
+    """Slip angle [rad] at which the Fiala force saturates: ``atan(3 Fy_max / C)``.
+
+    Parameters
+    ----------
+    mu, fz, c_alpha : array_like
+        Peak friction [-], normal load [N], cornering stiffness [N/rad].
+    fx : array_like, optional
+        Longitudinal force [N] that derates ``Fy_max`` (see :func:`peak_force`).
+    """
     cap = peak_force(mu, fz, fx)
     return np.arctan(3.0 * cap / np.asarray(c_alpha, dtype=float))
 
@@ -69,7 +87,16 @@ def useful_slip(
 
     Below saturation ``|Fy| / Fy_max = 1 - (1 - t/t_sl)^3`` with ``t_sl = 3 Fy_max / C``, so the
     slip is ``atan(t_sl (1 - (1 - fraction)^(1/3)))``. The MPC keeps its operating slip inside this
-    band, where the tire still has a useful slope (docs/design.md, Prediction model).
+    band, where the tire still has a useful slope (docs/design.md, "Prediction model").
+
+    Parameters
+    ----------
+    mu, fz, c_alpha : array_like
+        Peak friction [-], normal load [N], cornering stiffness [N/rad].
+    fraction : float
+        Share of the peak force, in (0, 1).
+    fx : array_like, optional
+        Longitudinal force [N] that derates ``Fy_max`` (see :func:`peak_force`).
     """
     _check_fraction(fraction)
     cap = peak_force(mu, fz, fx)
@@ -153,7 +180,13 @@ def fiala_slope(
     mu_s: ArrayLike | None = None,
     fx: ArrayLike = 0.0,
 ) -> np.ndarray:
-    """Slope ``dFy/dalpha`` [N/rad] of :func:`fiala`; ``-C`` at zero slip, zero past saturation."""
+    """Slope ``dFy/dalpha`` [N/rad] of :func:`fiala`; ``-C`` at zero slip, zero past saturation.
+
+    Parameters
+    ----------
+    alpha, mu, fz, c_alpha, mu_s, fx
+        As in :func:`fiala`.
+    """
     alpha = np.asarray(alpha, dtype=float)
     c = np.asarray(c_alpha, dtype=float)
     cap, ratio, _ = _capacity(mu, fz, mu_s, fx)

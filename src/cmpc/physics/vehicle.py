@@ -135,7 +135,15 @@ DEFAULT_OPTIONS = PlantOptions()
 def normal_loads(
     params: VehicleParams, fx: ArrayLike = 0.0, options: PlantOptions = DEFAULT_OPTIONS
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Front and rear axle normal loads [N]: static, plus longitudinal transfer if enabled."""
+    """Front and rear axle normal loads [N]: static, plus longitudinal transfer if enabled.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    fx : array_like, optional
+        Longitudinal force [N]; shifts load to the rear when ``options`` enables the transfer.
+    options : PlantOptions
+    """
     m, a, b, L = params.mass, params.a, params.b, params.wheelbase
     fzf = np.full(np.shape(fx), m * GRAVITY * b / L)
     fzr = np.full(np.shape(fx), m * GRAVITY * a / L)
@@ -148,7 +156,17 @@ def normal_loads(
 def slip_angles(
     uy: ArrayLike, r: ArrayLike, ux: ArrayLike, delta: ArrayLike, params: VehicleParams
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Front and rear slip angles [rad], paper eqs. (3a)-(3b), with the standstill guard."""
+    """Front and rear slip angles [rad], paper eqs. (3a)-(3b), with the standstill guard.
+
+    Parameters
+    ----------
+    uy, r, ux : array_like
+        Lateral speed [m/s], yaw rate [rad/s], longitudinal speed [m/s] (floored at
+        ``SLIP_MIN_SPEED`` in the denominators).
+    delta : array_like
+        Road-wheel steer [rad].
+    params : VehicleParams
+    """
     ux_safe = np.maximum(np.asarray(ux, dtype=float), SLIP_MIN_SPEED)
     alpha_f = np.arctan((np.asarray(uy) + params.a * np.asarray(r)) / ux_safe) - delta
     alpha_r = np.arctan((np.asarray(uy) - params.b * np.asarray(r)) / ux_safe)
@@ -164,7 +182,19 @@ def axle_forces(
     mu_r: ArrayLike,
     options: PlantOptions = DEFAULT_OPTIONS,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Front and rear lateral axle forces ``(Fyf, Fyr)`` [N] of the Fiala model."""
+    """Front and rear lateral axle forces ``(Fyf, Fyr)`` [N] of the Fiala model.
+
+    Parameters
+    ----------
+    state : array_like, shape (..., 6)
+        ``[s, e, dpsi, ux, uy, r]``.
+    delta, fx : array_like
+        Road-wheel steer [rad] and longitudinal (front, drive) force [N].
+    params : VehicleParams
+    mu_f, mu_r : array_like
+        Friction under the front and rear axle [-].
+    options : PlantOptions
+    """
     state = np.asarray(state, dtype=float)
     ux, uy, r = state[..., 3], state[..., 4], state[..., 5]
     alpha_f, alpha_r = slip_angles(uy, r, ux, delta, params)
@@ -181,7 +211,15 @@ def axle_forces(
 def progress_rate(
     e: ArrayLike, dpsi: ArrayLike, ux: ArrayLike, uy: ArrayLike, kappa: ArrayLike
 ) -> np.ndarray:
-    """Exact progress rate ``ds/dt = (ux cos dpsi - uy sin dpsi) / (1 - kappa e)`` [m/s]."""
+    """Exact progress rate ``ds/dt = (ux cos dpsi - uy sin dpsi) / (1 - kappa e)`` [m/s].
+
+    Parameters
+    ----------
+    e, dpsi, ux, uy : array_like
+        Lateral offset [m], heading error [rad], speeds [m/s].
+    kappa : array_like
+        Path curvature [1/m]; ``1 - kappa e`` is floored at ``KINEMATIC_MIN_DENOM``.
+    """
     denom = np.maximum(1.0 - np.asarray(kappa) * np.asarray(e), KINEMATIC_MIN_DENOM)
     return (ux * np.cos(dpsi) - uy * np.sin(dpsi)) / denom
 
@@ -204,10 +242,13 @@ def derivatives_axles(
         ``[s, e, dpsi, ux, uy, r]``.
     delta, fx : array_like, shape (...)
         Road-wheel steer [rad] and longitudinal (front, drive) force [N].
+    params : VehicleParams
     mu_f, mu_r : array_like, shape (...)
         Friction under the front and rear axle [-].
     kappa : array_like, shape (...)
         Path curvature at the vehicle's progress [1/m].
+    options : PlantOptions
+        Tire and load refinements (sliding friction, friction circle, load transfer).
 
     Returns
     -------
@@ -244,6 +285,22 @@ def derivatives(
     The equations are those of docs/design.md, "Physics".
 
     Single-mu Fiala tires, static normal loads, exact path kinematics, no derating.
-    See :func:`derivatives_axles` for shapes and the options.
+
+    Parameters
+    ----------
+    state : array_like, shape (..., 6)
+        ``[s, e, dpsi, ux, uy, r]``.
+    delta, fx : array_like, shape (...)
+        Road-wheel steer [rad] and longitudinal (front, drive) force [N].
+    params : VehicleParams
+    mu : array_like, shape (...)
+        Friction under both axles [-].
+    kappa : array_like, shape (...)
+        Path curvature at the vehicle's progress [1/m].
+
+    Returns
+    -------
+    ndarray, shape (..., 6)
+        See :func:`derivatives_axles` for the options this form leaves at their defaults.
     """
     return derivatives_axles(state, delta, fx, params, mu, mu, kappa)

@@ -86,9 +86,27 @@ def reference_turn(
     ice_mu: float = 0.10,
     name: str | None = None,
 ) -> Scenario:
-    """The paper's left-hand 90 deg turn on snow, optionally iced (docs/design.md, Reference scenarios).
+    """The paper's left-hand 90 deg turn on snow, optionally iced.
 
-    Ice covers the whole width and 2 m beyond both edges, from 2 m before the arc to its end.
+    Ice covers the whole width and 2 m beyond both edges, from 2 m before the arc to its end
+    (docs/design.md, "Reference scenarios").
+
+    Parameters
+    ----------
+    ice : bool
+        Lay the ice patch over the arc.
+    radius : float
+        Centerline radius of the arc [m] (positive: a left turn).
+    speed : float
+        Constant target speed [m/s].
+    approach, exit_length : float
+        Straight before and after the arc [m].
+    half_width : float
+        Road edges at ``e = +-half_width`` [m].
+    snow_mu, ice_mu : float
+        Friction of the road and of the patch; CMPC's nominal and contingency assume them.
+    name : str, optional
+        Scenario name; ``"snow_turn"`` or ``"ice_turn"`` if not given.
     """
     path = Path([Straight(approach), Arc(radius, math.pi / 2), Straight(exit_length)])
     patches = ()
