@@ -193,7 +193,7 @@ def test_qp_bounds_e_by_each_trajectorys_edges(monkeypatch):
 
     def update(self, *args):
         qp = orig(self, *args)
-        recorded.append((qp.G.copy(), qp.h_u.copy()))
+        recorded.append((qp.G.copy(), qp.h_u.copy(), qp.tree.structure.columns))
         return qp
 
     monkeypatch.setattr(ContingencyQP, "update", update)
@@ -201,7 +201,7 @@ def test_qp_bounds_e_by_each_trajectorys_edges(monkeypatch):
     first = ctrl.step(state, 0.0)
     # Same state and time again: the plan is shifted by zero, so this QP sits at first's s.
     ctrl.step(state, 0.0, first.delta)
-    G, h_u = recorded[-1]
+    G, h_u, columns = recorded[-1]
     G = G.tocsc()
     half = 0.5 * sc.vehicle.width
     N = cfg.horizon.n
@@ -209,7 +209,7 @@ def test_qp_bounds_e_by_each_trajectorys_edges(monkeypatch):
     for j, edges in enumerate((road.edges, cont_edges)):
         s = first.plans[j].s[1:]
         upper, lower = np.empty(N), np.empty(N)
-        for n, c in enumerate(ctrl.qp.layout.x(j, k, 3)):
+        for n, c in enumerate(columns[j, k, 3]):  # the lateral error e of trajectory j at node k
             rows = G.indices[G.indptr[c] : G.indptr[c + 1]]
             coef = G.data[G.indptr[c] : G.indptr[c + 1]]
             assert sorted(coef) == [-1.0, 1.0]
@@ -333,6 +333,6 @@ def test_warm_start_is_the_shifted_plan_for_backends_that_take_one():
     state = np.array([0.0, 0.0, 0.0, 5.0, 0.0, 0.0])
     first = ctrl.step(state, 0.0)
     ctrl.step(state, 0.02, first.delta)
-    assert all(w is not None and w.shape == (ctrl.qp.layout.n,) for w in seen)
+    assert all(w is not None and w.shape == (ctrl.qp.structure.n,) for w in seen)
     # The last warm start carries the first plan's input at t = 0.02 s (node 1 of the plan).
     assert seen[-1][0] == pytest.approx(first.plans[0].delta[1], abs=1e-12)

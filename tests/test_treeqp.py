@@ -1,8 +1,8 @@
-"""Tests of the tree form of the QP (cmpc.mpc.tree) and of the tree Riccati solver behind the
+"""Tests of the tree form of the QP (cmpc.solvers.forms, built by cmpc.mpc.qp) and of the tree Riccati solver behind the
 ``riccati`` backend (cmpc.solvers.riccati_backend, C code in _treeqp.c).
 
-Layers: the tree encodes the very QP that ContingencyQP assembles (objective, dynamics and
-every row, at random points); the C solver on random tree QPs of other sizes against Clarabel on
+Layers: the flat QP derived from the tree is the same QP (objective, dynamics and every row,
+at random points); the C solver on random tree QPs of other sizes against Clarabel on
 an independently flattened QP; the backend on contingency QPs (hand-made and closed-loop ones)
 against the reference; mirror symmetry; bad data and limits as typed statuses.
 """
@@ -19,7 +19,7 @@ from cmpc.config.controller import Horizon
 from cmpc.mpc.qp import ContingencyQP, QPData, Role, StageData
 from cmpc.config.controller import Weights
 from cmpc.solvers import REFERENCE_BACKEND, BackendSettings, SolveStatus, available_backends, make_backend
-from cmpc.mpc.tree import TreeQP
+from cmpc.solvers.forms import TreeQP
 from cmpc.physics.vehicle import VehicleParams
 
 pytestmark = pytest.mark.skipif(
@@ -71,8 +71,7 @@ def feasible_flat_point(qp: ContingencyQP, data: QPData, rng) -> np.ndarray:
     """Random inputs and slacks, states from the flat QP's own equality rows (A z = b)."""
     n = data.n
     z = rng.normal(scale=0.05, size=n)
-    x_cols = np.concatenate([qp.layout.x(j, np.arange(1, qp.N + 1)[:, None], np.arange(4)).ravel()
-                             for j in range(qp.n_traj)])
+    x_cols = data.tree.structure.columns[:, 1:, :5].ravel()  # the stage states: fixed by A z = b
     free = np.setdiff1d(np.arange(n), x_cols)
     A = data.A.tocsc()
     Ax, Af = A[:, x_cols], A[:, free]
@@ -90,7 +89,7 @@ def test_tree_is_the_flat_qp(stage_builder, n_traj, horizon):
     stages = curved_stages(stage_builder, horizon, n_traj)
     x0, dprev = np.array([0.05, -0.02, 0.03, -0.4]), 0.01
     data = qp.update(x0, dprev, stages)
-    tree = qp.tree(x0, dprev, stages)
+    tree = data.tree
     for _ in range(5):
         z = feasible_flat_point(qp, data, rng)
         assert np.abs(data.A @ z - data.b).max() < 1e-10
@@ -343,10 +342,10 @@ def test_backend_statuses(stage_builder):
     be = make_backend("riccati")
     with pytest.raises(RuntimeError, match="before setup"):
         be.solve()
-    flat = dataclasses.replace(qp.update(x0, 0.0, stages), tree_source=None)  # structure unknown
+    flat = dataclasses.replace(qp.update(x0, 0.0, stages), tree=None)  # structure unknown
     be.setup(flat)
     res = be.solve()
-    assert res.status is SolveStatus.INVALID_DATA and "ContingencyQP" in res.message and res.z is None
+    assert res.status is SolveStatus.INVALID_DATA and "tree form" in res.message and res.z is None
     bad = [dataclasses.replace(stages[0], ux=np.full(SMALL.n, np.nan)), stages[1]]
     be.update(qp.tree(x0, 0.0, bad))
     res = be.solve()
@@ -361,7 +360,7 @@ def test_backend_statuses(stage_builder):
 
 def test_backend_falls_back_on_the_flat_qp(stage_builder, monkeypatch, ref_settings, obj_error):
     """Where the tree solver does not converge, the fallback solves the flat QP; the result says
-    so and counts both solvers' iterations. Without a flat QP there is nothing to fall back on."""
+    so and counts both solvers' iterations. Without a fallback the failure is the result."""
     import cmpc.solvers.riccati_backend as rb
 
     qp = make_qp(2)
@@ -382,8 +381,15 @@ def test_backend_falls_back_on_the_flat_qp(stage_builder, monkeypatch, ref_setti
     assert res.status is SolveStatus.SOLVED and "numerical_error" in res.message and "piqp" in res.message
     assert res.iterations > 3 and be.fallbacks == 1
     assert obj_error(res.objective, ref.objective) < 1e-6
-    be.setup(qp.tree(x0, dprev, stages))  # a bare tree: no flat QP to hand over
-    assert be.solve().status is SolveStatus.NUMERICAL_ERROR
+    # A bare tree: the fallback solves its derived flat form (before the flat form was derived
+    # from the tree, a bare tree had none and the failure was the result).
+    be.setup(qp.tree(x0, dprev, stages))
+    res = be.solve()
+    assert res.status is SolveStatus.SOLVED and be.fallbacks == 2
+    assert obj_error(res.objective, ref.objective) < 1e-6
+    alone = make_backend("riccati", fallback=None)
+    alone.setup(qp.tree(x0, dprev, stages))
+    assert alone.solve().status is SolveStatus.NUMERICAL_ERROR
 
 
 def test_stage_batch_is_the_list_of_its_stage_data(stage_builder):
@@ -404,8 +410,9 @@ def test_stage_batch_is_the_list_of_its_stage_data(stage_builder):
     np.testing.assert_array_equal(batch[-1].disc.Phi, stages[2].disc.Phi)
     x0, dprev = np.array([0.1, 0.05, 0.02, -0.3]), 0.01
     a, b = qp.tree(x0, dprev, batch), qp.tree(x0, dprev, stages)
-    for name in ("A", "B", "c", "H", "h", "C", "lo", "hi", "x0", "Bn_prev"):
+    for name in ("A", "B", "c", "H", "h", "C", "lo", "hi", "x0"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    np.testing.assert_array_equal(a.context.Bn_prev, b.context.Bn_prev)
     fa, fb = qp.update(x0, dprev, batch), qp.update(x0, dprev, stages)
     np.testing.assert_array_equal(fa.b, fb.b)
     np.testing.assert_array_equal(fa.h_u, fb.h_u)

@@ -38,7 +38,8 @@ import numpy as np
 
 from cmpc.config.controller import ControllerConfig, Linearization
 from cmpc.mpc.ltv import OperatingPoint, discretize, linearize
-from cmpc.mpc.qp import ContingencyQP, Role, StageBatch, TrajectorySolution
+from cmpc.mpc.plan import Plan
+from cmpc.mpc.qp import ContingencyQP, Role, StageBatch
 from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile
 from cmpc.physics.vehicle import SLIP_MIN_SPEED, VehicleParams, progress_rate
@@ -61,36 +62,6 @@ JUMP_S = 2.0  # progress [m]
 JUMP_E = 1.0  # lateral error [m]
 JUMP_DPSI = 0.35  # heading error [rad] (20 deg)
 
-
-
-@dataclass(frozen=True)
-class Plan:
-    """One trajectory's plan, relative to the time it was made.
-
-    Attributes
-    ----------
-    t : ndarray, shape (N+1,)
-        Node times after ``t0`` [s].
-    x : ndarray, shape (N+1, 4)
-        MPC states ``[uy, r, dpsi, e]``.
-    delta : ndarray, shape (N,)
-        Steer node values [rad].
-    s : ndarray, shape (N+1,)
-        Predicted progress [m].
-    slack_stab, slack_env, slack_steer : ndarray, shape (N,)
-    mu : float
-        Friction this trajectory assumes.
-    """
-
-    t0: float
-    t: np.ndarray
-    x: np.ndarray
-    delta: np.ndarray
-    s: np.ndarray
-    slack_stab: np.ndarray
-    slack_env: np.ndarray
-    slack_steer: np.ndarray
-    mu: float
 
 
 @dataclass(frozen=True)
@@ -342,12 +313,7 @@ class CMPCController:
             t2 = time.perf_counter()
             warm = None
             if getattr(self._backend, "supports_warm_start", False):
-                warm = self.qp.warm_vector(
-                    [
-                        TrajectorySolution(p.x, p.delta, p.slack_stab, p.slack_env, p.slack_steer)
-                        for p in plans
-                    ]
-                )
+                warm = self.qp.warm_vector(plans, qp)
             res = self._backend.solve(warm_start=warm)
         except Exception as exc:  # a backend is a plug-in: its exception is a failed solve
             self._backend_ready = False  # set it up afresh next time
@@ -362,16 +328,10 @@ class CMPCController:
         return res, timings
 
     def _plans_from(self, res, plans, state, t) -> tuple[Plan, ...]:
-        trajs = self.qp.unpack(res.z, _mpc_state(state))
-        s = self._integrate_progress(
-            _stack([tr.x for tr in trajs]), _stack([p.s for p in plans]), float(state[0])
-        )
+        sol = self.qp.unpack(res.z)  # the QP of the last update, which res solves
+        s = self._integrate_progress(sol["x"], _stack([p.s for p in plans]), float(state[0]))
         return tuple(
-            Plan(
-                t, self._t_nodes, tr.x, tr.delta, s[j],
-                tr.slack_stab, tr.slack_env, tr.slack_steer, p.mu,
-            )
-            for j, (tr, p) in enumerate(zip(trajs, plans))
+            Plan.from_solution(sol, j, t0=t, t=self._t_nodes, s=s[j], mu=p.mu) for j, p in enumerate(plans)
         )
 
     def _far_from_plan(self, state: np.ndarray, t: float) -> bool:

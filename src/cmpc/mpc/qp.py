@@ -1,47 +1,71 @@
-"""The contingency QP (paper eqs. 5a-5f, SPEC §4) with a fixed sparsity pattern.
+"""The contingency QP (paper eqs. 5a-5f), declared once, stage by stage.
 
 One nominal trajectory and K >= 0 contingency trajectories share their first input
-``delta^0`` (5f): the shared input is a single decision variable, so (5f) holds exactly. Each
-trajectory has its own dynamics (4b), input and slew bounds (5c), stability envelope (5d),
-steering envelope (front slip inside the tire's useful band, SPEC §3) and environment envelope
-(5e), the state envelopes soft with per-node slacks ``sigma_stab``, ``sigma_env`` priced linearly
-by W (5a-5b).
+``delta^0`` (5f). Each trajectory has its own dynamics (4b), input and slew bounds (5c),
+stability envelope (5d), steering envelope (front slip inside the tire's useful band, see
+docs/design.md, 'Tire band') and environment envelope (5e); the envelopes are soft, with
+per-node slacks priced linearly by W (5a-5b).
 
-Decision vector ``z`` (the layout is fixed by the horizon and K)::
+The QP is a tree (:class:`cmpc.solvers.forms.TreeQP`): one root (the measured state and
+``delta^0``) and one branch of N stages per trajectory. Node k of branch j has
 
-    z = [delta0, traj_0, traj_1, ..., traj_K]
-    traj_j = [x_j^1..x_j^N (4N), delta_j^1..delta_j^(N-1) (N-1), sigma_stab_j^1..N (N),
-              sigma_env_j^1..N (N), sigma_steer_j^1..N (N)]
+- the stage state ``xi_k = [y_k (4), delta^(k-1)]`` and input
+  ``u_k = [delta^k, sigma_stab^k, sigma_env^k, sigma_steer^k]`` (:data:`STAGE_VARIABLES`);
+- the dynamics ``y_(k+1) = Phi_k y_k + (Phi_k Bn_(k-1) + Bu_k) delta^k + cd_k``, with the
+  first-order-hold substitution ``y_k = x^k - Bn_(k-1) delta^k``: a FOH stage couples
+  ``delta^(k+1)`` into ``x^(k+1)``, and in ``y`` the model is causal. Every cost or row on the
+  model state ``x^k`` is one on ``(y_k, delta^k)`` at node k; carrying ``delta^(k-1)`` in the
+  state makes the slew terms stage-local;
+- the costs of its :class:`Role` (tracking, slew, slack prices);
+- one row per entry of :attr:`ContingencyQP.ROW_KINDS` (:class:`RowKind`), two for a soft
+  envelope (its upper and its lower side), then one ``sigma >= 0`` row per slack.
 
-QP form: ``min 1/2 z'Pz + q'z  s.t.  A z = b,  h_l <= G z <= h_u,  x_l <= z <= x_u`` with P
-upper triangular. The structure (and P) is built once; :meth:`ContingencyQP.update` only
-computes numbers.
+The tree form is the one the riccati backend solves; the flat form the sparse backends solve
+is derived from it (:func:`cmpc.solvers.forms.flatten`), so every row is written once, here.
+Adding a constraint kind is one entry of ``ROW_KINDS``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from enum import Enum
+from functools import cached_property
 
 import numpy as np
-import scipy.sparse as sp
 
 from cmpc.config.controller import Horizon, Weights
 from cmpc.mpc.ltv import DiscreteModel, LinearModel
-from cmpc.mpc.sparse import FixedPattern
-from cmpc.mpc.tree import TreeQP, build_tree
+from cmpc.mpc.plan import Plan
 from cmpc.physics.vehicle import GRAVITY, VehicleParams
+from cmpc.solvers.forms import QPData, TreeQP, TreeStructure
 
 __all__ = [
     "Role",
     "StageData",
     "StageBatch",
+    "StageView",
+    "RowKind",
+    "ROW_KINDS",
+    "STAGE_VARIABLES",
     "QPData",
-    "TrajectorySolution",
     "ContingencyQP",
 ]
+
+STAGE_VARIABLES = ("uy", "r", "dpsi", "e", "delta_prev", "delta", "s_stab", "s_env", "s_steer")
+"""Entries of a stage point ``w_k = [xi_k; u_k]``: ``y_k`` (the model state shifted by the FOH
+term), the previous steer, the steer and the three slacks."""
+NX = 5  # stage state: y (4) and the previous steer
+NU = 4  # stage input: steer and three slacks
+NW = NX + NU
+_VAR = {name: i for i, name in enumerate(STAGE_VARIABLES)}
+_X = ("uy", "r", "dpsi", "e")  # entries of the model state x^k (terms on them are substituted)
+_D, _DPREV = _VAR["delta"], _VAR["delta_prev"]
+SLACKS = ("s_stab", "s_env", "s_steer")
+# [rad] Narrowest interval for delta^0: a previous command outside the steer limits pins
+# delta^0 to the limit (lo = hi), which an interior-point method cannot hold exactly.
+_ROOT_MIN_WIDTH = 1e-9
 
 
 class Role(Enum):
@@ -49,7 +73,6 @@ class Role(Enum):
 
     NOMINAL = "nominal"  # tracking cost at every node, slew cost (5a)
     CONTINGENCY = "contingency"  # terminal tracking cost only (5a)
-
 
 
 @dataclass(frozen=True)
@@ -100,6 +123,29 @@ class StageBatch(Sequence):
             if len(shape) != 2 or np.shape(a)[:2] != shape:
                 raise ValueError(f"StageBatch: {name} has shape {np.shape(a)}, expected (M, N, ...) = {shape}")
 
+    @classmethod
+    def of(cls, stages: Sequence[StageData]) -> "StageBatch":
+        """The batch of a sequence of StageData (stacked copies; a StageBatch is returned as is).
+
+        Parameters
+        ----------
+        stages : sequence of StageData
+
+        Returns
+        -------
+        StageBatch
+        """
+        if isinstance(stages, StageBatch):
+            return stages
+
+        def stack(model_cls, get):
+            return model_cls(*(np.stack([getattr(get(s), f) for s in stages]) for f in model_cls.__dataclass_fields__))
+
+        return cls(
+            stack(DiscreteModel, lambda s: s.disc), stack(LinearModel, lambda s: s.lin),
+            *(np.stack([getattr(s, f) for s in stages]) for f in ("ux", "mu", "e_lo", "e_hi")),
+        )
+
     def __len__(self) -> int:
         return self.ux.shape[0]
 
@@ -114,130 +160,151 @@ class StageBatch(Sequence):
         )
 
 
-@dataclass
-class QPData:
-    """A QP ``min 1/2 z'Pz + q'z, A z = b, h_l <= G z <= h_u, x_l <= z <= x_u`` (P upper).
+class StageView:
+    """What the coefficients and bounds of a :class:`RowKind` may read.
 
-    A QP assembled by :meth:`ContingencyQP.update` also knows its stage-wise tree form
-    (:attr:`tree`, built on first use), which structure-exploiting backends solve instead; its
-    flat arrays are built on first access (:meth:`deferred`), so a tree solver never pays for them.
-    """
-
-    P: sp.csc_matrix
-    q: np.ndarray
-    A: sp.csc_matrix
-    b: np.ndarray
-    G: sp.csc_matrix
-    h_l: np.ndarray
-    h_u: np.ndarray
-    x_l: np.ndarray
-    x_u: np.ndarray
-    tree_source: Callable[[], TreeQP] | None = field(default=None, repr=False, compare=False)
-
-    @classmethod
-    def deferred(cls, build: Callable[[], "QPData"], tree_source: Callable[[], TreeQP] | None = None) -> "QPData":
-        """A QPData whose flat arrays are those of ``build()``, called once, on first access."""
-        qp = object.__new__(cls)
-        qp.__dict__["_build"] = build
-        qp.tree_source = tree_source
-        return qp
-
-    def __getattr__(self, name: str):
-        # Only reached for an attribute not set: the flat arrays of a deferred QPData.
-        build = self.__dict__.get("_build")
-        if build is None or name not in _FLAT_FIELDS:
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        flat = build()
-        for f in _FLAT_FIELDS:
-            self.__dict__[f] = getattr(flat, f)
-        del self.__dict__["_build"]
-        return self.__dict__[name]
-
-    @property
-    def n(self) -> int:
-        return int(self.q.size)
-
-    @property
-    def tree(self) -> TreeQP | None:
-        """The same QP in tree form (:mod:`cmpc.mpc.tree`), or None for a QP of unknown structure."""
-        if self.tree_source is None:
-            return None
-        cached = self.__dict__.get("_tree")
-        if cached is None:
-            cached = self.__dict__["_tree"] = self.tree_source()
-        return cached
-
-    def objective(self, z: np.ndarray) -> float:
-        """``1/2 z'Pz + q'z`` with the upper-triangular P."""
-        Pz = self.P @ z + self.P.T @ z - self.P.diagonal() * z
-        return float(0.5 * z @ Pz + self.q @ z)
-
-    def full_P(self) -> sp.csc_matrix:
-        """The symmetric Hessian."""
-        return (self.P + self.P.T - sp.diags(self.P.diagonal())).tocsc()
-
-
-_FLAT_FIELDS = ("P", "q", "A", "b", "G", "h_l", "h_u", "x_l", "x_u")
-
-
-@dataclass(frozen=True)
-class TrajectorySolution:
-    """One trajectory of a QP solution.
+    Parameters
+    ----------
+    params : VehicleParams
+    horizon : Horizon
+    batch : StageBatch or None
+        The update's stage data (None when a fixed kind is evaluated once, at construction).
 
     Attributes
     ----------
-    x : ndarray, shape (N+1, 4)
-        MPC states, ``x[0]`` the measured state.
-    delta : ndarray, shape (N,)
-        Steer node values [rad]; ``delta[0]`` is shared by all trajectories.
-    slack_stab, slack_env, slack_steer : ndarray, shape (N,)
-        Slacks at nodes 1..N of the stability, environment and steering envelopes.
+    params, horizon, batch
+    lin : LinearModel
+        ``batch.lin`` (arrays (M, N, ...)).
     """
 
-    x: np.ndarray
-    delta: np.ndarray
-    slack_stab: np.ndarray
-    slack_env: np.ndarray
-    slack_steer: np.ndarray
-
-
-@dataclass
-class _Layout:
-    N: int
-    n_traj: int
-    per: int = field(init=False)
-
-    def __post_init__(self) -> None:
-        self.per = 4 * self.N + (self.N - 1) + 3 * self.N
+    def __init__(self, params: VehicleParams, horizon: Horizon, batch: StageBatch | None = None):
+        self.params, self.horizon, self.batch = params, horizon, batch
 
     @property
-    def n(self) -> int:
-        return 1 + self.n_traj * self.per
+    def lin(self) -> LinearModel:
+        """The batch's linearization, (M, N, ...) arrays."""
+        return self._batch.lin
 
-    def off(self, j: int) -> int:
-        return 1 + j * self.per
+    @property
+    def _batch(self) -> StageBatch:
+        if self.batch is None:
+            raise ValueError("a RowKind marked fixed read stage data; only the horizon and the parameters are fixed")
+        return self.batch
 
-    def x(self, j: int, k: np.ndarray, i) -> np.ndarray:
-        """Column of state i at node k (1..N)."""
-        return self.off(j) + (np.asarray(k) - 1) * 4 + np.asarray(i)
+    @cached_property
+    def inv_ux(self) -> np.ndarray:
+        """``1 / ux`` at nodes 1..N, (M, N) [s/m]."""
+        return 1.0 / self._batch.ux
 
-    def d(self, j: int, k: np.ndarray) -> np.ndarray:
-        """Column of input at node k (0..N-1); k = 0 is the shared input."""
-        k = np.asarray(k)
-        return np.where(k == 0, 0, self.off(j) + 4 * self.N + (k - 1))
+    @cached_property
+    def r_max(self) -> np.ndarray:
+        """Steady-state yaw-rate limit ``mu g / ux`` at nodes 1..N, (M, N) [rad/s] (5d)."""
+        return self._batch.mu * GRAVITY * self.inv_ux
 
-    def ss(self, j: int, k: np.ndarray) -> np.ndarray:
-        return self.off(j) + 4 * self.N + (self.N - 1) + (np.asarray(k) - 1)
-
-    def se(self, j: int, k: np.ndarray) -> np.ndarray:
-        return self.off(j) + 4 * self.N + (self.N - 1) + self.N + (np.asarray(k) - 1)
-
-    def sf(self, j: int, k: np.ndarray) -> np.ndarray:
-        return self.off(j) + 4 * self.N + (self.N - 1) + 2 * self.N + (np.asarray(k) - 1)
+    @cached_property
+    def slew_max(self) -> np.ndarray:
+        """Steer change allowed over each stage 0..N-2, ``delta_rate_max dt_k``, (N-1,) [rad]."""
+        return self.params.delta_rate_max * self.horizon.dt[: self.horizon.n - 1]
 
 
-# Rows of the node inequality block, per node: r+, r-, beta+, beta-, steer+, steer-, e+, e-
-_NODE_ROWS = 8
+@dataclass(frozen=True)
+class RowKind:
+    """One kind of constraint row, at every node of every trajectory.
+
+    The row is ``lo <= scale * sum(terms) <= hi`` (hard), or, with a slack,
+    ``lo - sigma <= scale * sum(terms) <= hi + sigma`` written as one one-sided row per finite
+    side (upper side first).
+
+    Attributes
+    ----------
+    name : str
+    terms : mapping of str to coefficient
+        Coefficients on the model state ``"uy", "r", "dpsi", "e"`` (the entries of ``x^k``;
+        the assembler applies the FOH substitution), on ``"delta"`` (``delta^k``),
+        ``"delta_prev"`` (``delta^(k-1)``) or ``"delta_end"`` (the steer at the end of stage
+        k-1: ``delta^k`` after a FOH stage, ``delta^(k-1)`` after a ZOH stage). A coefficient is a
+        number or ``f(view) -> (M, N) array``.
+    lo, hi : coefficient or None
+        Bounds of the expression (None: that side is unbounded); ``f(view)`` may return (M, N)
+        arrays, or (N-1,) for ``nodes="inputs"``.
+    slack : str or None
+        The slack that relaxes the row (``"s_stab"``, ``"s_env"``, ``"s_steer"``); None: hard.
+    scale : callable or None
+        ``f(view) -> (M, N)`` multiplying every term (a row ``a (g . x)`` keeps its rounding).
+    nodes : {"states", "inputs"}
+        Nodes 1..N, or nodes 1..N-1 (where ``delta^k`` is a variable).
+    fixed : bool
+        The numbers depend on the horizon and the parameters only: evaluated once.
+    """
+
+    name: str
+    terms: Mapping[str, object]
+    lo: object = None
+    hi: object = None
+    slack: str | None = None
+    scale: Callable[[StageView], np.ndarray] | None = None
+    nodes: str = "states"
+    fixed: bool = False
+
+    def __post_init__(self):
+        bad = [t for t in self.terms if t not in _X + ("delta", "delta_prev", "delta_end")]
+        if bad or not self.terms:
+            raise ValueError(f"RowKind {self.name!r}: terms must name {_X + ('delta', 'delta_prev', 'delta_end')}, got {sorted(self.terms)}")
+        if self.slack is not None and self.slack not in SLACKS:
+            raise ValueError(f"RowKind {self.name!r}: slack must be one of {SLACKS} or None, got {self.slack!r}")
+        if self.nodes not in ("states", "inputs"):
+            raise ValueError(f"RowKind {self.name!r}: nodes must be 'states' or 'inputs', got {self.nodes!r}")
+        if self.lo is None and self.hi is None:
+            raise ValueError(f"RowKind {self.name!r}: needs lo, hi or both")
+        if self.fixed and any(t in _X for t in self.terms):
+            raise ValueError(f"RowKind {self.name!r}: a term on the state changes with the model: not fixed")
+
+    @property
+    def n_rows(self) -> int:
+        """Rows per node: one for a hard row, one per bounded side for a soft one."""
+        if self.slack is None:
+            return 1
+        return int(self.hi is not None) + int(self.lo is not None)
+
+
+def _value(c, view: StageView):
+    return c(view) if callable(c) else c
+
+
+ROW_KINDS: tuple[RowKind, ...] = (
+    # (5d) yaw rate within the steady-state limit mu g / ux.
+    RowKind("yaw_rate", {"r": 1.0}, lo=lambda v: -v.r_max, hi=lambda v: v.r_max, slack="s_stab"),
+    # (5d) rear slip (small angle, (uy - b r) / ux) within the rear tire's peak.
+    RowKind(
+        "rear_slip", {"uy": 1.0, "r": lambda v: -v.params.b}, scale=lambda v: v.inv_ux,
+        lo=lambda v: -v.lin.alpha_r_peak, hi=lambda v: v.lin.alpha_r_peak, slack="s_stab",
+    ),
+    # Front slip, linearized (alpha_f0 + ja_f . x - delta_end), inside the tire's useful band.
+    RowKind(
+        "front_slip", {"uy": lambda v: v.lin.ja_f[..., 0], "r": lambda v: v.lin.ja_f[..., 1], "delta_end": -1.0},
+        lo=lambda v: -v.lin.alpha_f_band - v.lin.alpha_f0, hi=lambda v: v.lin.alpha_f_band - v.lin.alpha_f0,
+        slack="s_steer",
+    ),
+    # (5e) lateral error between this trajectory's edges.
+    RowKind("lateral_error", {"e": 1.0}, lo=lambda v: v.batch.e_lo, hi=lambda v: v.batch.e_hi, slack="s_env"),
+    # (5c) slew: |delta^k - delta^(k-1)| <= delta_rate_max dt_(k-1).
+    RowKind(
+        "steer_rate", {"delta": 1.0, "delta_prev": -1.0}, lo=lambda v: -v.slew_max, hi=lambda v: v.slew_max,
+        nodes="inputs", fixed=True,
+    ),
+    # (5c) steer limit; at the root it is the bound of delta^0 (ContingencyQP.root_bounds).
+    RowKind(
+        "steer_limit", {"delta": 1.0}, lo=lambda v: -v.params.delta_max, hi=lambda v: v.params.delta_max,
+        nodes="inputs", fixed=True,
+    ),
+)
+
+
+@dataclass(frozen=True)
+class _Readback:
+    """What reading a solution back needs beyond the tree: ``x^k = y_k + Bn_prev[k] delta^k``."""
+
+    Bn_prev: np.ndarray  # (M, N+1, 4), zero at the root
 
 
 class ContingencyQP:
@@ -253,7 +320,17 @@ class ContingencyQP:
         Supplies the steer and steer-rate limits and ``b``.
     control_period : float
         Time between two applied commands [s] (the slew bound of ``delta^0``).
+
+    Attributes
+    ----------
+    ROW_KINDS : tuple of RowKind
+        The constraint rows of every node (a subclass may extend it: one entry per kind).
+    end_input : ndarray of int, shape (N,)
+        Index of the steer at the end of each stage (k+1 on FOH stages, k on ZOH stages).
     """
+
+    ROW_KINDS: tuple[RowKind, ...] = ROW_KINDS
+    ROOT_INPUT_ROW = "steer_limit"  # the kind whose root row bounds delta^0
 
     def __init__(
         self,
@@ -270,151 +347,184 @@ class ContingencyQP:
             raise ValueError(f"the QP needs a horizon of at least 2 stages, got {horizon.n}")
         if not (math.isfinite(control_period) and control_period > 0):
             raise ValueError(f"control_period must be > 0, got {control_period}")
+        names = [k.name for k in self.ROW_KINDS]
+        if len(set(names)) != len(names) or self.ROOT_INPUT_ROW not in names:
+            raise ValueError(f"ROW_KINDS need unique names and a {self.ROOT_INPUT_ROW!r} kind, got {names}")
         self.horizon = horizon
         self.roles = roles
         self.weights = weights
         self.params = params
         self.control_period = control_period
-        self.N = N = horizon.n
-        self.layout = _Layout(N, len(roles))
-        self.end_input = np.where(horizon.foh_mask, np.arange(N) + 1, np.arange(N))
-        self._build_equalities()
-        self._build_inequalities()
-        self._build_cost()
-        self._build_bounds()
+        self.N = horizon.n
+        self._foh = horizon.foh_mask  # (N,) True on FOH stages (never the last)
+        self.end_input = np.where(self._foh, np.arange(self.N) + 1, np.arange(self.N))
+        rows, r = {}, 0
+        for kind in self.ROW_KINDS:
+            rows[kind.name] = tuple(range(r, r + kind.n_rows))
+            r += kind.n_rows
+        self._rows = rows  # kind name -> its row indices at a node
+        self._slack_rows = {s: r + i for i, s in enumerate(SLACKS)}
+        self.NC = r + len(SLACKS)
+        self._last: TreeQP | None = None
+        self._template()
 
-    # ------------------------------------------------------------------ structure
     @property
     def n_traj(self) -> int:
+        """Number of trajectories (branches of the tree)."""
         return len(self.roles)
 
-    def _build_equalities(self) -> None:
-        N, L = self.N, self.layout
-        foh = np.nonzero(self.horizon.foh_mask)[0]
-        rows, cols = [], []
-        for j in range(self.n_traj):
-            r0 = j * 4 * N
-            k = np.arange(N)
-            i = np.arange(4)
-            # +I on x^{k+1}
-            rows.append((r0 + 4 * k[:, None] + i).ravel())
-            cols.append(L.x(j, k[:, None] + 1, i).ravel())
-            # -Phi_k on x^k, k >= 1
-            kk = np.arange(1, N)
-            rr = r0 + 4 * kk[:, None, None] + i[None, :, None]
-            cc = L.x(j, kk[:, None, None], i[None, None, :])
-            rr, cc = np.broadcast_arrays(rr, cc)
-            rows.append(rr.ravel())
-            cols.append(cc.ravel())
-            # -Bu_k on delta^k
-            rows.append((r0 + 4 * k[:, None] + i).ravel())
-            cols.append(np.broadcast_to(L.d(j, k)[:, None], (N, 4)).ravel())
-            # -Bn_k on delta^{k+1} (FOH stages)
-            rows.append((r0 + 4 * foh[:, None] + i).ravel())
-            cols.append(np.broadcast_to(L.d(j, foh + 1)[:, None], (foh.size, 4)).ravel())
-        self._foh = foh
-        self._A = FixedPattern(np.concatenate(rows), np.concatenate(cols), (4 * N * self.n_traj, L.n))
+    def rows_of(self, kind: str) -> tuple[int, ...]:
+        """Indices of a row kind's rows among a node's NC rows.
 
-    def _build_inequalities(self) -> None:
-        N, L = self.N, self.layout
-        per_rows = _NODE_ROWS * N + (N - 1)
-        k = np.arange(1, N + 1)
-        rows, cols = [], []
+        Parameters
+        ----------
+        kind : str
+            A name in :attr:`ROW_KINDS`.
 
-        def add(r, c):
-            r, c = np.broadcast_arrays(r, c)
-            rows.append(np.asarray(r).ravel())
-            cols.append(np.asarray(c).ravel())
+        Returns
+        -------
+        tuple of int
+        """
+        return self._rows[kind]
 
-        for j in range(self.n_traj):
-            base = j * per_rows + _NODE_ROWS * (k - 1)
-            uy, r, e = L.x(j, k, 0), L.x(j, k, 1), L.x(j, k, 3)
-            ss, se, sf = L.ss(j, k), L.se(j, k), L.sf(j, k)
-            dend = L.d(j, self.end_input)  # input at the end of stage k-1
-            # r+, r-
-            add(base + 0, r); add(base + 0, ss)
-            add(base + 1, r); add(base + 1, ss)
-            # beta+, beta- (rear slip, small angle)
-            add(base + 2, uy); add(base + 2, r); add(base + 2, ss)
-            add(base + 3, uy); add(base + 3, r); add(base + 3, ss)
-            # steer envelope +, -
-            add(base + 4, uy); add(base + 4, r); add(base + 4, dend); add(base + 4, sf)
-            add(base + 5, uy); add(base + 5, r); add(base + 5, dend); add(base + 5, sf)
-            # environment
-            add(base + 6, e); add(base + 6, se)
-            add(base + 7, e); add(base + 7, se)
-            # slew rows k = 1..N-1
-            ks = np.arange(1, N)
-            srow = j * per_rows + _NODE_ROWS * N + (ks - 1)
-            add(srow, L.d(j, ks)); add(srow, L.d(j, ks - 1))
-        self._per_rows = per_rows
-        self._G = FixedPattern(np.concatenate(rows), np.concatenate(cols), (per_rows * self.n_traj, L.n))
-        # Constant part of h_l (node rows are one-sided).
-        self._h_l = np.full(per_rows * self.n_traj, -np.inf)
-        self._h_u = np.zeros(per_rows * self.n_traj)
-        dt = self.horizon.dt
-        v = self.params.delta_rate_max
-        for j in range(self.n_traj):
-            s0 = j * per_rows + _NODE_ROWS * N
-            self._h_l[s0 : s0 + N - 1] = -v * dt[: N - 1]
-            self._h_u[s0 : s0 + N - 1] = v * dt[: N - 1]
-
-    def _build_cost(self) -> None:
-        N, L, w = self.N, self.layout, self.weights
-        rows, cols, vals = [], [], []
-        qd = w.q_diag
-        k = np.arange(1, N + 1)
-        diag = np.zeros(L.n)
+    # ------------------------------------------------------------------ once per assembler
+    def _template(self) -> None:
+        """The numbers that depend only on the assembler, and the tree's structure."""
+        N, M, NC = self.N, self.n_traj, self.NC
+        w, prm = self.weights, self.params
+        B = np.zeros((M, N, NX, NU))
+        B[:, :, 4, 0] = 1.0  # the state carries the previous steer
+        qd2 = 2.0 * w.q_diag
+        track = np.zeros((M, N + 1))
+        H = np.zeros((M, N + 1, NW, NW))
         for j, role in enumerate(self.roles):
-            nodes = k if role is Role.NOMINAL else np.array([N])
-            for i in range(4):
-                if qd[i] > 0:
-                    diag[L.x(j, nodes, i)] += 2.0 * qd[i]
+            track[j, 1:] = 1.0 if role is Role.NOMINAL else 0.0
+            track[j, N] = 1.0
             r = w.r_slew if role is Role.NOMINAL else w.r_slew_contingency
-            if r > 0:
-                kd = np.arange(N)
-                dcol = L.d(j, kd)
-                diag[dcol] += 2.0 * r  # (delta^k - delta^{k-1})^2, k = 0..N-1
-                diag[dcol[:-1]] += 2.0 * r
-                rows.append(dcol[:-1])
-                cols.append(dcol[1:])
-                vals.append(np.full(N - 1, -2.0 * r))
-        nzd = np.nonzero(diag)[0]
-        rows.append(nzd); cols.append(nzd); vals.append(diag[nzd])
-        rows, cols, vals = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
-        upper_r = np.minimum(rows, cols)
-        upper_c = np.maximum(rows, cols)
-        self.P = sp.csc_matrix((vals, (upper_r, upper_c)), shape=(L.n, L.n))
-        self.P.sum_duplicates()
-        self.P.sort_indices()
-        q = np.zeros(L.n)
-        for j in range(self.n_traj):
-            q[L.ss(j, k)] = w.w_stab
-            q[L.se(j, k)] = w.w_env
-            q[L.sf(j, k)] = w.w_steer
-        self._q0 = q
-        # Coefficient of delta_prev in q (from the slew terms at k = 0).
-        self._q_prev = -2.0 * sum(
-            (w.r_slew if role is Role.NOMINAL else w.r_slew_contingency) for role in self.roles
-        )
+            if r > 0:  # r (delta^k - delta^(k-1))^2, k = 0..N-1
+                H[j, :N, _D, _D] += 2.0 * r
+                H[j, :N, _DPREV, _DPREV] += 2.0 * r
+                H[j, :N, _D, _DPREV] -= 2.0 * r
+                H[j, :N, _DPREV, _D] -= 2.0 * r
+        H[:, :, np.arange(4), np.arange(4)] += track[..., None] * qd2  # tracking cost on y
+        # Unused inputs: the root's slacks and the last node's steer (they solve to zero).
+        for s in SLACKS:
+            H[:, 0, _VAR[s], _VAR[s]] += 1.0
+        H[:, N, _D, _D] += 1.0
+        h = np.zeros((M, N + 1, NW))
+        for s, price in zip(SLACKS, (w.w_stab, w.w_env, w.w_steer)):
+            h[:, 1:, _VAR[s]] = price
 
-    def _build_bounds(self) -> None:
-        N, L = self.N, self.layout
-        x_l = np.full(L.n, -np.inf)
-        x_u = np.full(L.n, np.inf)
-        dmax = self.params.delta_max
-        k = np.arange(1, N + 1)
-        for j in range(self.n_traj):
-            d = L.d(j, np.arange(1, N))
-            x_l[d], x_u[d] = -dmax, dmax
-            x_l[L.ss(j, k)] = 0.0
-            x_l[L.se(j, k)] = 0.0
-            x_l[L.sf(j, k)] = 0.0
-        self._x_l, self._x_u = x_l, x_u
+        C = np.zeros((M, N + 1, NC, NW))
+        lo = np.full((M, N + 1, NC), -np.inf)
+        hi = np.full((M, N + 1, NC), np.inf)
+        view = StageView(prm, self.horizon)
+        for kind in self.ROW_KINDS:
+            if kind.fixed:
+                self._write(kind, C, lo, hi, view, None)
+        for s, row in self._slack_rows.items():
+            C[:, 1:, row, _VAR[s]] = 1.0
+            lo[:, 1:, row] = 0.0
+        root = self._rows[self.ROOT_INPUT_ROW][0]
+        C[0, 0, root, _D] = 1.0  # the root input's bound (its numbers change every step)
+        for a in (B, H, h, C, lo, hi):
+            a.flags.writeable = False
+        self._B, self._H, self._h, self._C, self._lo, self._hi = B, H, h, C, lo, hi
+        self._qd2, self._track = qd2, track
+        self._dynamic = tuple(k for k in self.ROW_KINDS if not k.fixed)
+        self.structure = self._structure()
 
-    # ------------------------------------------------------------------ numbers
-    def update(self, x0: np.ndarray, delta_prev: float, stages: list[StageData]) -> QPData:
-        """QP numbers for one control step.
+    def _structure(self) -> TreeStructure:
+        """Which entries of the tree exist (see :class:`cmpc.solvers.forms.TreeStructure`)."""
+        N, M = self.N, self.n_traj
+        var = np.ones((M, N + 1, NW), dtype=bool)
+        var[:, 0] = False
+        var[:, 0, _D] = True
+        var[:, N, _D] = False
+        foh_node = np.zeros(N + 1, dtype=bool)  # Bn_(k-1) may be nonzero at node k
+        foh_node[1:] = self.horizon.foh_mask
+        A = np.zeros((M, N, NX, NX), dtype=bool)
+        A[:, :, :4, :4] = True
+        B = self._B != 0
+        B[:, :, :4, 0] = True
+        H = self._H != 0
+        tracked = (self._track > 0) & foh_node  # where the tracking cost reaches delta^k
+        H[:, :, 0:4, _D] |= tracked[..., None]
+        H[:, :, _D, 0:4] |= tracked[..., None]
+        H[:, :, _D, _D] |= tracked
+        C = self._C != 0
+        for kind in self._dynamic:
+            nodes = slice(1, N + 1) if kind.nodes == "states" else slice(1, N)
+            for r in self._rows[kind.name]:
+                Ck = C[:, nodes, r]
+                for t in kind.terms:
+                    if t in _X:
+                        Ck[..., _VAR[t]] = True
+                        Ck[..., _D] |= foh_node[nodes]
+                    elif t == "delta_end":
+                        foh = self._foh[: Ck.shape[1]]
+                        Ck[:, foh, _D] = True
+                        Ck[:, ~foh, _DPREV] = True
+                    else:
+                        Ck[..., _VAR[t]] = True
+                if kind.slack is not None:
+                    Ck[..., _VAR[kind.slack]] = True
+        return TreeStructure(var, A, B, H, C)
+
+    def _write(self, kind: RowKind, C, lo, hi, view: StageView, Bn) -> None:
+        """Write one row kind's coefficients and bounds at its nodes (1..N or 1..N-1).
+
+        ``Bn`` (M, N, 4) is ``Bn_(k-1)`` of nodes 1..N: a term ``a x_i^k`` is ``a y_i`` plus
+        ``a Bn_i delta^k`` (None for a fixed kind, which has no state terms).
+        """
+        N = self.N
+        n = N if kind.nodes == "states" else N - 1
+        rows = self._rows[kind.name]
+        E = C[:, 1 : n + 1, rows[0]]  # (M, n, NW): the expression's coefficients
+        scale = None if kind.scale is None else kind.scale(view)[:, :n]
+        sub = None
+        for t, a in kind.terms.items():
+            a = _value(a, view)
+            if isinstance(a, np.ndarray) and a.ndim == 2:
+                a = a[:, :n]
+            if t in _X:
+                i = _VAR[t]
+                E[..., i] = a if scale is None else scale * a
+                part = a * Bn[:, :n, i]
+                sub = part if sub is None else sub + part
+            elif t == "delta_end":
+                foh = self._foh[:n]
+                E[:, foh, _D] += a[:, foh] if np.ndim(a) == 2 else a
+                E[:, ~foh, _DPREV] += a[:, ~foh] if np.ndim(a) == 2 else a
+            else:
+                E[..., _VAR[t]] += a
+        if sub is not None:
+            E[..., _D] += sub if scale is None else scale * sub
+        l_val = None if kind.lo is None else _value(kind.lo, view)
+        h_val = None if kind.hi is None else _value(kind.hi, view)
+        if kind.slack is None:
+            if l_val is not None:
+                lo[:, 1 : n + 1, rows[0]] = l_val
+            if h_val is not None:
+                hi[:, 1 : n + 1, rows[0]] = h_val
+            return
+        r = 0
+        if h_val is not None:
+            hi[:, 1 : n + 1, rows[0]] = h_val
+            r = 1
+        if l_val is not None:
+            # The lower side: -expr - sigma <= -lo (0 - a: a zero coefficient stays +0).
+            if r:
+                np.subtract(0.0, E, out=C[:, 1 : n + 1, rows[1]])
+            else:
+                np.subtract(0.0, E, out=E)
+            hi[:, 1 : n + 1, rows[r]] = -l_val
+        for row in rows:
+            C[:, 1 : n + 1, row, _VAR[kind.slack]] = -1.0
+
+    # ------------------------------------------------------------------ every step
+    def update(self, x0: np.ndarray, delta_prev: float, stages: Sequence[StageData]) -> QPData:
+        """The QP of one control step.
 
         Parameters
         ----------
@@ -422,149 +532,153 @@ class ContingencyQP:
             Measured MPC state.
         delta_prev : float
             Last applied steer [rad] (slew reference ``delta^{-1}``).
-        stages : list of StageData, one per trajectory
+        stages : sequence of StageData (or a StageBatch), one per trajectory
 
         Returns
         -------
         QPData
-            Deferred (:meth:`QPData.deferred`): its tree form and its flat arrays are built on
-            first use. The flat ``P``, ``A``, ``G`` and ``h_l`` are this assembler's own arrays
-            (the fixed patterns are filled in place), so building another QP's overwrites them:
-            copy a QPData to keep it.
+            The flat form, deferred (built on first access, :func:`cmpc.solvers.forms.flatten`),
+            with its tree form as ``tree``. The flat matrices are the structure's own arrays,
+            filled in place, so flattening another update overwrites them: copy a QPData to keep it.
         """
-        if len(stages) != self.n_traj:
-            raise ValueError(f"expected {self.n_traj} trajectories of stage data, got {len(stages)}")
-        x0_kept = np.array(x0, dtype=float)
-        stages_kept = stages if isinstance(stages, StageBatch) else list(stages)
-        delta_prev = float(delta_prev)
-        return QPData.deferred(
-            lambda: self._flat(x0_kept, delta_prev, stages_kept),
-            tree_source=lambda: self.tree(x0_kept, delta_prev, stages_kept),
-        )
+        return self.tree(x0, delta_prev, stages).flat()
 
-    def _flat(self, x0: np.ndarray, delta_prev: float, stages: list[StageData]) -> QPData:
-        """The flat QP of :meth:`update`."""
-        N = self.N
-        x0 = np.asarray(x0, dtype=float)
-        a_vals, b_parts, g_vals = [], [], []
-        h_u = self._h_u.copy()
-        b_rear = self.params.b
-        for j, st in enumerate(stages):
-            d = st.disc
-            a_vals.append(np.ones(4 * N))
-            a_vals.append(-d.Phi[1:].ravel())
-            a_vals.append(-d.Bu.ravel())
-            a_vals.append(-d.Bn[self._foh].ravel())
-            bj = d.cd.copy()
-            bj[0] += d.Phi[0] @ x0
-            b_parts.append(bj.ravel())
-            inv_ux = 1.0 / st.ux
-            ja = st.lin.ja_f  # (N, 2)
-            ones = np.ones(N)
-            # Per node, in the order of _build_inequalities.
-            block = np.stack(
-                [
-                    ones, -ones,
-                    -ones, -ones,
-                    inv_ux, -b_rear * inv_ux, -ones,
-                    -inv_ux, b_rear * inv_ux, -ones,
-                    ja[:, 0], ja[:, 1], -ones, -ones,
-                    -ja[:, 0], -ja[:, 1], ones, -ones,
-                    ones, -ones,
-                    -ones, -ones,
-                ],
-                axis=1,
-            )
-            g_vals.append(_node_major(block))
-            # Slew rows: +1 on delta^k (all k), then -1 on delta^(k-1), in the group-major COO
-            # order of _build_inequalities (interleaving them made the rows delta^k + delta^(k-1)
-            # whenever N - 1 was even).
-            g_vals.append(np.concatenate([np.ones(N - 1), -np.ones(N - 1)]))
-            base = j * self._per_rows + _NODE_ROWS * np.arange(N)
-            rmax = st.mu * GRAVITY * inv_ux
-            h_u[base + 0] = rmax
-            h_u[base + 1] = rmax
-            h_u[base + 2] = st.lin.alpha_r_peak
-            h_u[base + 3] = st.lin.alpha_r_peak
-            h_u[base + 4] = st.lin.alpha_f_band - st.lin.alpha_f0
-            h_u[base + 5] = st.lin.alpha_f_band + st.lin.alpha_f0
-            h_u[base + 6] = st.e_hi
-            h_u[base + 7] = -st.e_lo
-        A = self._A.fill(np.concatenate(a_vals))
-        G = self._G.fill(np.concatenate(g_vals))
-        q = self.linear_cost(delta_prev)
-        x_l, x_u = self._x_l.copy(), self._x_u.copy()
-        x_l[0], x_u[0] = self.root_bounds(delta_prev)
-        return QPData(P=self.P, q=q, A=A, b=np.concatenate(b_parts), G=G, h_l=self._h_l, h_u=h_u, x_l=x_l, x_u=x_u)
+    def tree(self, x0: np.ndarray, delta_prev: float, stages: Sequence[StageData]) -> TreeQP:
+        """The tree form of the QP of one control step (arguments as :meth:`update`).
 
-    def tree(self, x0: np.ndarray, delta_prev: float, stages: list[StageData]) -> TreeQP:
-        """The QP of :meth:`update`, stage by stage for a tree solver (:mod:`cmpc.mpc.tree`)."""
-        return build_tree(self, x0, delta_prev, stages)
+        Returns
+        -------
+        TreeQP
+            Its ``h`` is the assembler's own read-only array (the slack prices do not change).
+        """
+        N, M = self.N, self.n_traj
+        if len(stages) != M:
+            raise ValueError(f"expected {M} trajectories of stage data, got {len(stages)}")
+        batch = StageBatch.of(stages)
+        disc = batch.disc
+        Phi, Bu, cd = disc.Phi, disc.Bu, disc.cd  # (M, N, 4, 4), (M, N, 4), (M, N, 4)
+        Bn_prev = np.zeros((M, N + 1, 4))
+        Bn_prev[:, 1:] = disc.Bn  # Bn_(k-1) of node k; 0 on the last stage
+        Bn = Bn_prev[:, 1:]
 
-    @property
-    def full_P(self) -> sp.csr_matrix:
-        """The symmetric cost Hessian (``P`` holds its upper triangle); built once."""
-        full = self.__dict__.get("_full_P")
-        if full is None:
-            full = self.__dict__["_full_P"] = (self.P + self.P.T - sp.diags(self.P.diagonal())).tocsr()
-        return full
+        # Dynamics.
+        A = np.zeros((M, N, NX, NX))
+        A[:, :, :4, :4] = Phi
+        B = self._B.copy()
+        B[:, :, :4, 0] = np.einsum("mkij,mkj->mki", Phi, Bn_prev[:, :N]) + Bu
+        c = np.zeros((M, N, NX))
+        c[:, :, :4] = cd
 
-    def linear_cost(self, delta_prev: float) -> np.ndarray:
-        """The linear cost ``q`` (slack prices, and the slew term of ``delta^0``)."""
-        q = self._q0.copy()
-        q[0] += self._q_prev * delta_prev
-        return q
+        # Costs: x^k = y_k + Bn_(k-1) delta^k, so the tracking cost x'Qx adds Q Bn to the (y, delta)
+        # entries and Bn'Q Bn to (delta, delta).
+        H = self._H.copy()
+        qb = self._track[:, 1:, None] * Bn * self._qd2  # (M, N, 4), zero where a node has no tracking cost
+        H1 = H[:, 1:]
+        H1[:, :, 0:4, _D] += qb
+        H1[:, :, _D, 0:4] += qb
+        H1[:, :, _D, _D] += np.einsum("mka,mka->mk", qb, Bn)
+
+        # Rows whose numbers change with the stage data.
+        C, lo, hi = self._C.copy(), self._lo.copy(), self._hi.copy()
+        view = StageView(self.params, self.horizon, batch)
+        for kind in self._dynamic:
+            self._write(kind, C, lo, hi, view, Bn)
+        root = self._rows[self.ROOT_INPUT_ROW][0]
+        d_lo, d_hi = self.root_bounds(delta_prev)
+        if d_hi - d_lo < _ROOT_MIN_WIDTH:  # a fixed command: an interior point needs some room
+            mid = 0.5 * (d_lo + d_hi)
+            d_lo, d_hi = mid - 0.5 * _ROOT_MIN_WIDTH, mid + 0.5 * _ROOT_MIN_WIDTH
+        lo[0, 0, root] = d_lo
+        hi[0, 0, root] = d_hi
+
+        xi0 = np.concatenate((np.asarray(x0, dtype=float), [float(delta_prev)]))
+        tree = TreeQP(A=A, B=B, c=c, H=H, h=self._h, C=C, lo=lo, hi=hi, x0=xi0, structure=self.structure,
+                      context=_Readback(Bn_prev))
+        self._last = tree
+        return tree
 
     def root_bounds(self, delta_prev: float) -> tuple[float, float]:
-        """Bounds of the shared input ``delta^0``: steer limit and one control period of slew."""
+        """Bounds of the shared input ``delta^0``: steer limit and one control period of slew.
+
+        Parameters
+        ----------
+        delta_prev : float
+            Last applied steer [rad].
+
+        Returns
+        -------
+        (float, float)
+            Lower and upper bound [rad]; a previous command outside the steer limits gives the
+            limit as both (move toward the limits as fast as allowed).
+        """
         dmax = self.params.delta_max
         step = self.params.delta_rate_max * self.control_period
         lo = max(-dmax, delta_prev - step)
         hi = min(dmax, delta_prev + step)
-        if lo > hi:  # previous command outside the limits: move toward them as fast as allowed
+        if lo > hi:
             lo = hi = float(np.clip(delta_prev, -dmax, dmax))
         return lo, hi
 
-    def unpack(self, z: np.ndarray, x0: np.ndarray) -> list[TrajectorySolution]:
-        """Split a solution vector into one :class:`TrajectorySolution` per trajectory."""
-        N, L = self.N, self.layout
-        out = []
-        k = np.arange(1, N + 1)
-        for j in range(self.n_traj):
-            o = L.off(j)
-            x = np.vstack([np.asarray(x0, dtype=float)[None, :], z[o : o + 4 * N].reshape(N, 4)])
-            delta = z[L.d(j, np.arange(N))]
-            out.append(
-                TrajectorySolution(
-                    x=x,
-                    delta=delta,
-                    slack_stab=z[L.ss(j, k)],
-                    slack_env=z[L.se(j, k)],
-                    slack_steer=z[L.sf(j, k)],
-                )
-            )
-        return out
+    # ------------------------------------------------------------------ solutions
+    def _tree_of(self, qp: "QPData | TreeQP | None") -> TreeQP:
+        tree = self._last if qp is None else (qp if isinstance(qp, TreeQP) else qp.tree)
+        if tree is None or tree.structure is not self.structure:
+            raise ValueError("not a QP of this assembler (build one with update or tree first)")
+        return tree
 
-    def warm_vector(self, trajs: list[TrajectorySolution]) -> np.ndarray:
-        """Inverse of :meth:`unpack` (for warm starts)."""
-        N, L = self.N, self.layout
-        z = np.zeros(L.n)
-        z[0] = trajs[0].delta[0]
-        k = np.arange(1, N + 1)
-        for j, t in enumerate(trajs):
-            o = L.off(j)
-            z[o : o + 4 * N] = t.x[1:].ravel()
-            z[L.d(j, np.arange(1, N))] = t.delta[1:]
-            z[L.ss(j, k)] = t.slack_stab
-            z[L.se(j, k)] = t.slack_env
-            z[L.sf(j, k)] = t.slack_steer
-        return z
+    def unpack(self, z: np.ndarray, qp: "QPData | TreeQP | None" = None) -> dict[str, np.ndarray]:
+        """The trajectories of a solution, as arrays over trajectories.
 
+        Parameters
+        ----------
+        z : ndarray, shape (n,)
+            A flat solution vector (what every backend returns).
+        qp : QPData or TreeQP, optional
+            The QP ``z`` solves (default: the last one this assembler built).
 
-def _node_major(block: np.ndarray) -> np.ndarray:
-    """Reorder per-node coefficient columns into the COO order of ``_build_inequalities``.
+        Returns
+        -------
+        dict of str to ndarray
+            ``"x"`` (M, N+1, 4) model states (``x[:, 0]`` the measured state,
+            ``x^k = y_k + Bn_(k-1) delta^k``), ``"delta"`` (M, N) steer node values (``delta[:, 0]``
+            shared), ``"slack_stab"``, ``"slack_env"``, ``"slack_steer"`` (M, N) at nodes 1..N.
+            :meth:`cmpc.mpc.plan.Plan.from_solution` makes one trajectory's Plan of it.
+        """
+        tree = self._tree_of(qp)
+        w = tree.to_tree(z)
+        N = self.N
+        x = w[:, :, 0:4] + tree.context.Bn_prev * w[:, :, _D, None]
+        x[:, 0] = tree.x0[:4]
+        return {
+            "x": x,
+            "delta": w[:, :N, _D].copy(),
+            **{name: w[:, 1:, _VAR[s]].copy() for name, s in zip(("slack_stab", "slack_env", "slack_steer"), SLACKS)},
+        }
 
-    ``_build_inequalities`` adds, for each entry group (row type, variable), all N nodes at
-    once, so the COO order is group-major: group g's N entries, then group g+1's.
-    """
-    return block.T.ravel()
+    def warm_vector(self, plans: Sequence[Plan], qp: "QPData | TreeQP | None" = None) -> np.ndarray:
+        """The flat vector of a set of plans (for warm starts; inverse of :meth:`unpack`).
+
+        Parameters
+        ----------
+        plans : sequence of Plan, one per trajectory
+            ``plans[0].delta[0]`` is taken as the shared input.
+        qp : QPData or TreeQP, optional
+            The QP to start (default: the last one this assembler built).
+
+        Returns
+        -------
+        ndarray, shape (n,)
+        """
+        tree = self._tree_of(qp)
+        if len(plans) != self.n_traj:
+            raise ValueError(f"expected {self.n_traj} plans, got {len(plans)}")
+        N = self.N
+        w = np.zeros((self.n_traj, N + 1, NW))
+        for j, p in enumerate(plans):
+            w[j, :N, _D] = p.delta
+            w[j, 1:, _DPREV] = p.delta
+            w[j, 1:, 0:4] = p.x[1:] - tree.context.Bn_prev[j, 1:] * w[j, 1:, _D, None]
+            for name, s in zip(("slack_stab", "slack_env", "slack_steer"), SLACKS):
+                w[j, 1:, _VAR[s]] = getattr(p, name)
+        w[:, 0, _D] = plans[0].delta[0]
+        return tree.to_flat(w)

@@ -4,13 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-
-if TYPE_CHECKING:  # pragma: no cover
-    from cmpc.mpc.qp import QPData
+from cmpc.solvers.forms import QPData
 
 __all__ = ["SolveStatus", "SolveResult", "QPBackend"]
 

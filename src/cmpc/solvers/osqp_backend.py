@@ -10,7 +10,7 @@ import osqp
 import scipy.sparse as sp
 
 from cmpc.config.solver import BackendSettings
-from cmpc.mpc.qp import QPData
+from cmpc.solvers.forms import QPData
 from cmpc.solvers.base import SolveResult, SolveStatus, finite_data
 
 _S = osqp.SolverStatus

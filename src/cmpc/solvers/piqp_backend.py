@@ -9,7 +9,7 @@ import numpy as np
 import piqp
 
 from cmpc.config.solver import BackendSettings
-from cmpc.mpc.qp import QPData
+from cmpc.solvers.forms import QPData
 from cmpc.solvers.base import SolveResult, SolveStatus, finite_data
 
 _STATUS = {

@@ -5,10 +5,10 @@ branch of N stages per trajectory (:mod:`cmpc.mpc.tree`). A primal-dual interior
 whose Newton steps are solved by a Riccati recursion along each branch, joined at the root,
 costs O(N) per branch: a contingency adds one branch, not a bigger sparse factorization.
 
-It solves the tree form that a :class:`cmpc.mpc.qp.QPData` assembled by ``ContingencyQP.update``
-carries (``qp.tree``), or a :class:`cmpc.mpc.tree.TreeQP` given directly. A QPData of unknown
-structure (``qp.tree is None``) is reported as ``INVALID_DATA``: a general sparse QP has no
-stages to recurse over.
+It solves a :class:`cmpc.solvers.forms.TreeQP`, given directly or carried by a flat
+:class:`~cmpc.solvers.forms.QPData` (``qp.tree``, as ``ContingencyQP.update`` returns them). A
+QPData of unknown structure (``qp.tree is None``) is reported as ``INVALID_DATA``: a general
+sparse QP has no stages to recurse over. Its fallback solves the flat form of the same tree.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ from dataclasses import replace
 import numpy as np
 
 from cmpc.config.solver import BackendSettings
-from cmpc.mpc.qp import QPData
-from cmpc.mpc.tree import TreeQP
 from cmpc.solvers.base import SolveResult, SolveStatus
+from cmpc.solvers.forms import QPData, TreeQP
+from cmpc.solvers.registry import make_backend
 
 __all__ = ["RiccatiBackend", "solve_tree_arrays", "TreeSolution"]
 
@@ -85,7 +85,17 @@ def _library() -> ctypes.CDLL:
 
 class TreeSolution:
     """Raw output of the C solver: primal ``w`` (M, N+1, nw), dynamics multipliers ``pi``
-    (M, N, nx), slacks and multipliers of the lower/upper row sides (M, N+1, nc)."""
+    (M, N, nx), slacks and multipliers of the lower/upper row sides (M, N+1, nc).
+
+    Attributes
+    ----------
+    status : int
+        The C solver's return code.
+    w, pi, tl, tu, ll, lu : ndarray
+    iterations : int
+    res_p, res_d, mu : float
+        Final primal and stationarity residuals and mean complementarity.
+    """
 
     def __init__(self, status: int, w, pi, tl, tu, ll, lu, info):
         self.status = status
@@ -99,7 +109,7 @@ def solve_tree_arrays(
     reg=_REG, tau_min=_TAU_MIN, tau_max=_TAU_MAX, t_min=_T_MIN, mu0=_MU0, acceptable=_ACCEPTABLE, refine_mu=None,
     workspace: dict | None = None,
 ) -> TreeSolution:
-    """Solve a tree QP given as arrays (shapes as in :class:`cmpc.mpc.tree.TreeQP`, any sizes).
+    """Solve a tree QP given as arrays (shapes as in :class:`cmpc.solvers.forms.TreeQP`, any sizes).
 
     ``tol`` = (primal residual, stationarity residual, mean complementarity), absolute
     infinity norms. ``w0``: primal start (M, N+1, nx+nu); zeros if None. ``workspace``: a dict
@@ -161,7 +171,7 @@ class RiccatiBackend:
     """
 
     name = "riccati"
-    structured = True  # solves ContingencyQP's QPs only (see the module docstring)
+    structured = True  # solves QPs in tree form only (see the module docstring)
 
     def __init__(self, settings: BackendSettings = BackendSettings(), fallback: str | None = "piqp"):
         self.settings = settings
@@ -176,21 +186,48 @@ class RiccatiBackend:
         _library()  # fail at construction, not at the first solve, if the extension is missing
 
     def setup(self, qp: "QPData | TreeQP") -> None:
+        """Take the first QP (a tree solver has no pattern to set up: the same as :meth:`update`).
+
+        Parameters
+        ----------
+        qp : QPData or TreeQP
+            A tree QP, or a flat QP that carries its tree form (``qp.tree``).
+        """
         self.update(qp)
 
     def update(self, qp: "QPData | TreeQP") -> None:
-        # qp.tree builds the tree form on first use; an error there propagates (the controller
-        # counts a raising backend as a failed solve), it is not taken for a missing structure.
+        """Take the next QP.
+
+        Parameters
+        ----------
+        qp : QPData or TreeQP
+            A tree QP, or a flat QP that carries its tree form (``qp.tree``); one without is
+            reported as ``INVALID_DATA`` by :meth:`solve`.
+        """
         tree = qp if isinstance(qp, TreeQP) else (qp.tree if isinstance(qp, QPData) else None)
-        self._flat = qp if isinstance(qp, QPData) else None
         if tree is None:
             self._qp = None
-            self._bad = "the riccati backend needs a QP assembled by ContingencyQP (its tree form), got one without"
+            self._flat = None
+            self._bad = "the riccati backend needs a QP in tree form (a TreeQP, or a QPData with its tree), got one without"
             return
         self._qp = tree
+        self._flat = qp if isinstance(qp, QPData) else tree.flat()  # the fallback's QP, built only if used
         self._bad = ""  # the C solver checks the numbers (INVALID_DATA)
 
     def solve(self, warm_start: np.ndarray | None = None) -> SolveResult:
+        """Solve the QP of the last :meth:`update`.
+
+        Parameters
+        ----------
+        warm_start : ndarray, optional
+            Ignored (an interior-point method starts from its own point).
+
+        Returns
+        -------
+        SolveResult
+            ``z`` in the flat layout (:meth:`cmpc.solvers.forms.TreeQP.to_flat`), ``objective``
+            the flat QP's; a failed solve is handed to the fallback backend, if any.
+        """
         if self._qp is None and not self._bad:
             raise RuntimeError("RiccatiBackend.solve called before setup")
         if self._bad:
@@ -225,8 +262,6 @@ class RiccatiBackend:
     def _solve_fallback(self, failed: SolveResult) -> SolveResult:
         if self.fallback is None or self._flat is None:
             return failed
-        from cmpc.solvers import make_backend  # the registry imports this module
-
         if self._fallback_backend is None:
             self._fallback_backend = make_backend(self.fallback, settings=self.settings)
         be = self._fallback_backend

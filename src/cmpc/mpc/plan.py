@@ -1,0 +1,79 @@
+"""The plan: one trajectory's predicted states and inputs, the controller's memory between steps.
+
+A plan is what a QP solution means to the controller (:meth:`Plan.from_solution` reads one
+trajectory of :meth:`cmpc.mpc.qp.ContingencyQP.unpack`), what the next step shifts and
+linearizes about, and what the simulator logs. It imports numpy only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Plan"]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """One trajectory's plan, relative to the time it was made.
+
+    Attributes
+    ----------
+    t0 : float
+        Time the plan was made [s].
+    t : ndarray, shape (N+1,)
+        Node times after ``t0`` [s].
+    x : ndarray, shape (N+1, 4)
+        MPC states ``[uy, r, dpsi, e]``.
+    delta : ndarray, shape (N,)
+        Steer node values [rad].
+    s : ndarray, shape (N+1,)
+        Predicted progress [m].
+    slack_stab, slack_env, slack_steer : ndarray, shape (N,)
+        Slacks of the stability, environment and steering envelopes at nodes 1..N.
+    mu : float
+        Friction this trajectory assumes.
+    """
+
+    t0: float
+    t: np.ndarray
+    x: np.ndarray
+    delta: np.ndarray
+    s: np.ndarray
+    slack_stab: np.ndarray
+    slack_env: np.ndarray
+    slack_steer: np.ndarray
+    mu: float
+
+    @classmethod
+    def from_solution(
+        cls, solution: Mapping[str, np.ndarray], j: int, *, t0: float, t: np.ndarray, s: np.ndarray, mu: float
+    ) -> "Plan":
+        """Trajectory ``j`` of a QP solution as a plan.
+
+        Parameters
+        ----------
+        solution : mapping of str to ndarray
+            Arrays over trajectories: ``"x"`` (M, N+1, 4), ``"delta"``, ``"slack_stab"``,
+            ``"slack_env"``, ``"slack_steer"`` (M, N) (:meth:`cmpc.mpc.qp.ContingencyQP.unpack`).
+        j : int
+            Trajectory index.
+        t0 : float
+            Time the plan is made [s].
+        t : ndarray, shape (N+1,)
+            Node times after ``t0`` [s].
+        s : ndarray, shape (N+1,)
+            Predicted progress [m] (the solution does not contain it).
+        mu : float
+            Friction the trajectory assumes.
+
+        Returns
+        -------
+        Plan
+        """
+        return cls(
+            t0, t, solution["x"][j], solution["delta"][j], s,
+            solution["slack_stab"][j], solution["slack_env"][j], solution["slack_steer"][j], mu,
+        )
