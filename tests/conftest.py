@@ -17,7 +17,8 @@ import scipy.sparse as sp
 
 from cmpc.mpc.ltv import OperatingPoint, discretize, linearize
 from cmpc.config.controller import Horizon
-from cmpc.mpc.qp import QPData, StageData
+from cmpc.mpc.qp import StageData
+from cmpc.solvers.forms import QPData
 from cmpc.solvers import BackendSettings, available_backends, make_backend
 from cmpc.physics.vehicle import VehicleParams
 

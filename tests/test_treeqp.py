@@ -457,3 +457,41 @@ def test_without_the_extension_piqp_is_the_default():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["piqp", "piqp", "False"]
+
+
+def test_a_new_row_kind_is_one_table_entry(stage_builder, ref_settings, obj_error):
+    """A constraint kind added as one RowKind entry (here a soft heading-error bound) is honoured
+    by the tree solver and by a flat solver of the derived flat form, which agree."""
+    from cmpc.mpc.qp import RowKind
+
+    stages = curved_stages(stage_builder, HORIZON, 2)
+    x0, dprev = np.array([0.05, -0.02, 0.03, -0.4]), 0.01
+    base = make_qp(2)
+    free = _reference(base, x0, dprev, stages, ref_settings)
+    dpsi_free = base.unpack(free.z, base.update(x0, dprev, stages))["x"][..., 2]
+    limit = 0.5 * float(np.max(np.abs(dpsi_free[:, 1:])))
+    assert limit > 1e-3
+
+    class HeadingQP(ContingencyQP):
+        ROW_KINDS = ContingencyQP.ROW_KINDS + (
+            RowKind("heading", {"dpsi": 1.0}, lo=-limit, hi=limit, slack="s_stab"),
+        )
+
+    qp = HeadingQP(HORIZON, (Role.NOMINAL, Role.CONTINGENCY), Weights(), PARAMS, PERIOD)
+    assert qp.NC == base.NC + 2 and qp.rows_of("heading") == (10, 11)
+    data = qp.update(x0, dprev, stages)
+    tree_be = make_backend("riccati", fallback=None)
+    tree_be.setup(data)
+    got = tree_be.solve()
+    ref = make_backend(REFERENCE_BACKEND, settings=ref_settings)
+    ref.setup(data)
+    want = ref.solve()
+    assert got.status.ok and want.status.ok
+    assert got.z[0] == pytest.approx(want.z[0], abs=1e-6)
+    assert obj_error(got.objective, want.objective) < 1e-6
+    for res in (got, want):
+        sol = qp.unpack(res.z, data)
+        dpsi, s_stab = sol["x"][:, 1:, 2], sol["slack_stab"]
+        assert np.max(np.abs(dpsi) - limit - s_stab) < 1e-6  # the new rows hold
+    # ... and they bind: the stability slack or the heading moved against the free solution.
+    assert want.objective > free.objective + 1e-6

@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from cmpc.mpc.controller import CMPCController
-from cmpc.mpc.qp import ContingencyQP, QPData
+from cmpc.mpc.qp import ContingencyQP
+from cmpc.solvers.forms import QPData
 from cmpc.scenarios.scenario import reference_turn
 from cmpc.sim.loop import simulate
 from cmpc.solvers import BackendSettings, make_backend
@@ -54,9 +55,9 @@ def _copy(qp: QPData) -> QPData:
 def record_run(ice: bool, kind: str):
     """Closed-loop run with every step's QP recorded.
 
-    Returns ``(result, {step: (qp, x0, delta_prev)}, the ContingencyQP)``.
+    Returns ``(result, {step: (qp, x0, delta_prev, tree)}, the ContingencyQP)``.
     """
-    recorded: dict[int, tuple[QPData, np.ndarray, float]] = {}
+    recorded: dict[int, tuple[QPData, np.ndarray, float, object]] = {}
     counter = {"step": -1}
     owner: list[ContingencyQP] = []
     orig_update = ContingencyQP.update
@@ -66,7 +67,7 @@ def record_run(ice: bool, kind: str):
         qp = orig_update(self, x0, delta_prev, stages)
         if not owner:
             owner.append(self)
-        recorded[counter["step"]] = (_copy(qp), np.array(x0, dtype=float), float(delta_prev))
+        recorded[counter["step"]] = (_copy(qp), np.array(x0, dtype=float), float(delta_prev), qp.tree)
         return qp
 
     def step(self, *args, **kwargs):
@@ -112,13 +113,13 @@ def main() -> int:
         name = f"{result.scenario}/{kind}"
         steps = choose_steps(result, ice)
         for k in steps:
-            qp, x0, delta_prev = recorded[k]
+            qp, x0, delta_prev, tree = recorded[k]
             ref.setup(qp)
             res = ref.solve()
             if not res.status.ok:
                 raise RuntimeError(f"reference solve failed on {name} step {k}: {res.status} {res.message}")
             z = res.z
-            trajs = cqp.unpack(z, x0)
+            sol = cqp.unpack(z, tree)
             p = f"i{i}_"
             for m in ("P", "A", "G"):
                 mat = getattr(qp, m)
@@ -136,8 +137,8 @@ def main() -> int:
             meta["n_traj"].append(cqp.n_traj)
             meta["delta_prev"].append(delta_prev)
             meta["obj_ref"].append(res.objective)
-            meta["slack_env_max"].append(max(float(np.max(tr.slack_env)) for tr in trajs))
-            meta["slack_stab_max"].append(max(float(np.max(tr.slack_stab)) for tr in trajs))
+            meta["slack_env_max"].append(float(np.max(sol["slack_env"])))
+            meta["slack_stab_max"].append(float(np.max(sol["slack_stab"])))
             print(
                 f"{name:16s} step {k:5d} t = {result.t_ctrl[k]:6.2f} s  iters {res.iterations:3d}  "
                 f"u0 = {z[0]:+.6f}  obj = {res.objective:.6e}  env slack {meta['slack_env_max'][-1]:.3g}"
