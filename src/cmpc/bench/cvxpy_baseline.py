@@ -1,6 +1,6 @@
 """The contingency QP written in CVXPY with parameters, as a careful user would.
 
-Two uses: the speed baseline of ``cmpc bench`` (SPEC §8: CVXPY + Clarabel with parameters, so
+Two uses: the speed baseline of ``cmpc bench`` (CVXPY + Clarabel with parameters, so
 canonicalization happens once and each step only sets parameter values), and an independent
 formulation of (5a)-(5f) — written from the paper, not from :mod:`cmpc.mpc.qp`'s matrices — whose
 solution the tests compare with ours.

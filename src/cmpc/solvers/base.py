@@ -1,4 +1,8 @@
-"""The backend protocol: set up with a pattern, update numbers, solve, get a typed result."""
+"""The backend protocol: set up with a pattern, update numbers, solve, get a typed result.
+
+Backends consume the problem forms of :mod:`cmpc.solvers.forms`; they know nothing of vehicles
+or of the contingency QP's meaning.
+"""
 
 from __future__ import annotations
 
@@ -26,6 +30,7 @@ class SolveStatus(Enum):
 
     @property
     def ok(self) -> bool:
+        """True for ``SOLVED``, the only status with a solution to apply."""
         return self is SolveStatus.SOLVED
 
 
@@ -72,15 +77,58 @@ class QPBackend(Protocol):
 
     name: str
 
-    def setup(self, qp: QPData) -> None: ...
+    def setup(self, qp: QPData) -> None:
+        """Take the first QP; its sparsity pattern stays fixed for every later :meth:`update`.
 
-    def update(self, qp: QPData) -> None: ...
+        Parameters
+        ----------
+        qp : QPData
+            The flat QP (a structured backend reads ``qp.tree`` instead).
+        """
+        ...
 
-    def solve(self, warm_start: np.ndarray | None = None) -> SolveResult: ...
+    def update(self, qp: QPData) -> None:
+        """Take new numbers on the pattern of :meth:`setup`.
+
+        Parameters
+        ----------
+        qp : QPData
+            Same pattern as the QP of :meth:`setup`.
+        """
+        ...
+
+    def solve(self, warm_start: np.ndarray | None = None) -> SolveResult:
+        """Solve the QP of the last :meth:`setup` or :meth:`update`.
+
+        Parameters
+        ----------
+        warm_start : ndarray, shape (n,), optional
+            A primal start (only for a backend with a true ``supports_warm_start``).
+
+        Returns
+        -------
+        SolveResult
+            Never raises for a numerical failure: that is a status.
+
+        Raises
+        ------
+        RuntimeError
+            If called before :meth:`setup`.
+        """
+        ...
 
 
 def finite_data(qp: QPData) -> bool:
-    """True if every number that must be finite is (bounds may be infinite)."""
+    """True if every number that must be finite is (bounds may be infinite).
+
+    Parameters
+    ----------
+    qp : QPData
+
+    Returns
+    -------
+    bool
+    """
     arrays = (qp.P.data, qp.q, qp.A.data, qp.b, qp.G.data)
     if not all(np.all(np.isfinite(a)) for a in arrays):
         return False

@@ -37,9 +37,22 @@ class ClarabelBackend:
         self._qp: QPData | None = None
 
     def setup(self, qp: QPData) -> None:
+        """Take the first QP (see :meth:`cmpc.solvers.base.QPBackend.setup`).
+
+        Parameters
+        ----------
+        qp : QPData
+        """
         self._qp = qp
 
-    update = setup
+    def update(self, qp: QPData) -> None:
+        """Take the next QP (Clarabel is built afresh each solve: the same as :meth:`setup`).
+
+        Parameters
+        ----------
+        qp : QPData
+        """
+        self._qp = qp
 
     def _conic(self, qp: QPData):
         n = qp.n
@@ -56,6 +69,17 @@ class ClarabelBackend:
         return A, b, cones, (gu, gl, xu, xl)
 
     def solve(self, warm_start: np.ndarray | None = None) -> SolveResult:
+        """Solve the current QP (see :meth:`cmpc.solvers.base.QPBackend.solve`).
+
+        Parameters
+        ----------
+        warm_start : ndarray, shape (n,), optional
+            Ignored (an interior-point method starts from its own point).
+
+        Returns
+        -------
+        SolveResult
+        """
         qp = self._qp
         if qp is None:
             raise RuntimeError("ClarabelBackend.solve called before setup")

@@ -1,4 +1,4 @@
-"""OSQP (ADMM) backend, with tolerances tight enough for the controller (SPEC §8: at its
+"""OSQP (ADMM) backend, with tolerances tight enough for the controller (measured: at its
 defaults it was wrong by up to 0.03 rad on this QP)."""
 
 from __future__ import annotations
@@ -48,6 +48,12 @@ class OsqpBackend:
         return M, np.maximum(lo, -1e30), np.minimum(hi, 1e30)
 
     def setup(self, qp: QPData) -> None:
+        """Take the first QP (see :meth:`cmpc.solvers.base.QPBackend.setup`).
+
+        Parameters
+        ----------
+        qp : QPData
+        """
         self._qp = qp
         self._bad = not finite_data(qp)
         if self._bad:
@@ -64,6 +70,12 @@ class OsqpBackend:
         )
 
     def update(self, qp: QPData) -> None:
+        """Take new numbers on the same pattern (see :meth:`cmpc.solvers.base.QPBackend.update`).
+
+        Parameters
+        ----------
+        qp : QPData
+        """
         if self._solver is None:
             self.setup(qp)
             return
@@ -75,6 +87,17 @@ class OsqpBackend:
         self._solver.update(q=qp.q, l=lo, u=hi, Px=sp.triu(qp.P).tocsc().data, Ax=M.data)
 
     def solve(self, warm_start: np.ndarray | None = None) -> SolveResult:
+        """Solve the current QP (see :meth:`cmpc.solvers.base.QPBackend.solve`).
+
+        Parameters
+        ----------
+        warm_start : ndarray, shape (n,), optional
+            Primal start; None starts cold (see the comment in the code).
+
+        Returns
+        -------
+        SolveResult
+        """
         qp = self._qp
         if qp is None:
             raise RuntimeError("OsqpBackend.solve called before setup")

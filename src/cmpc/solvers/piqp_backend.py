@@ -1,4 +1,5 @@
-"""PIQP (proximal interior point, sparse) backend: the default, fastest by measurement (SPEC §8)."""
+"""PIQP (proximal interior point, sparse) backend: the default where the riccati backend's C
+extension is not built (fastest of the sparse solvers by ``cmpc bench``)."""
 
 from __future__ import annotations
 
@@ -54,6 +55,12 @@ class PiqpBackend:
             s.kkt_solver = getattr(piqp, self.kkt_solver)
 
     def setup(self, qp: QPData) -> None:
+        """Take the first QP (see :meth:`cmpc.solvers.base.QPBackend.setup`).
+
+        Parameters
+        ----------
+        qp : QPData
+        """
         self._qp = qp
         self._bad_data = not finite_data(qp)
         if self._bad_data:
@@ -66,6 +73,12 @@ class PiqpBackend:
         self._P_data = qp.P.data.copy()  # the cost Hessian rarely changes: skip resending it
 
     def update(self, qp: QPData) -> None:
+        """Take new numbers on the same pattern (see :meth:`cmpc.solvers.base.QPBackend.update`).
+
+        Parameters
+        ----------
+        qp : QPData
+        """
         self._qp = qp
         self._bad_data = not finite_data(qp)
         if self._bad_data:
@@ -83,6 +96,17 @@ class PiqpBackend:
         self._updated = True
 
     def solve(self, warm_start: np.ndarray | None = None) -> SolveResult:
+        """Solve the current QP (see :meth:`cmpc.solvers.base.QPBackend.solve`).
+
+        Parameters
+        ----------
+        warm_start : ndarray, shape (n,), optional
+            Ignored (an interior-point method starts from its own point).
+
+        Returns
+        -------
+        SolveResult
+        """
         if self._qp is None:
             raise RuntimeError("PiqpBackend.solve called before setup")
         if self._bad_data or self._solver is None:

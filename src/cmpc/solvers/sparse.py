@@ -49,10 +49,21 @@ class FixedPattern:
 
     @property
     def nnz(self) -> int:
+        """Number of entries of the pattern (explicit zeros included)."""
         return int(self.rows.size)
 
     def fill(self, values: np.ndarray) -> sp.csc_matrix:
-        """Write ``values`` (COO entry order) into the matrix in place and return it."""
+        """Write ``values`` (COO entry order) into the matrix in place and return it.
+
+        Parameters
+        ----------
+        values : ndarray, shape (nnz,)
+
+        Returns
+        -------
+        scipy.sparse.csc_matrix
+            The pattern's own matrix (the same object every call).
+        """
         values = np.asarray(values, dtype=float)
         if values.shape != (self.nnz,):
             raise ValueError(f"expected {self.nnz} values, got shape {values.shape}")
