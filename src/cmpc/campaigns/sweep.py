@@ -85,7 +85,9 @@ import numpy as np
 
 from cmpc.config.sim import CONTROLLER_KINDS
 from cmpc.scenarios import ScenarioError, builtin_names, from_dict
-from cmpc.scenarios.loader import _did_you_mean, _Doc, _parse_toml
+from cmpc.scenarios.document import Doc as _Doc
+from cmpc.scenarios.document import did_you_mean as _did_you_mean
+from cmpc.scenarios.document import parse_toml as _parse_toml
 from cmpc.sim.loop import simulate
 
 __all__ = [
