@@ -21,8 +21,10 @@ from pathlib import Path
 
 import pytest
 
+import cmpc
 from cmpc import cli
 from cmpc.campaigns import sweep
+from cmpc.campaigns.sweep import trials as sweep_trials
 from cmpc.scenarios import builtin_path, from_dict
 from cmpc.campaigns.sweep import (
     TIMING_COLUMNS,
@@ -46,7 +48,7 @@ pa = pytest.importorskip("pyarrow")
 pq = pytest.importorskip("pyarrow.parquet")
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-SRC = Path(sweep.__file__).resolve().parents[1]
+SRC = Path(cmpc.__file__).resolve().parents[1]  # the folder that holds the cmpc package
 
 SHORT = """
 [set]
@@ -319,7 +321,7 @@ def test_run_trial_turns_an_exception_into_an_error_row(monkeypatch):
     def boom(scenario, controller):
         raise RuntimeError("solver exploded\nbadly")
 
-    monkeypatch.setattr(sweep, "simulate", boom)
+    monkeypatch.setattr(sweep_trials, "simulate", boom)  # what run_trial calls
     row = run_trial(ice_doc(), "cmpc")
     assert row["status"] == "error"
     assert row["error"] == "RuntimeError: solver exploded\\nbadly"

@@ -1,4 +1,4 @@
-"""The ``cmpc`` command line (SPEC §7).
+"""The ``cmpc`` command line: reproduce, run, sweep, bench, scenarios.
 
 Exit codes: 0 success; 1 the command ran but an expected outcome failed (``reproduce`` checks;
 ``sweep`` trials that could not be run, see ``--resume``); 2 bad input (a one-line message on stderr, no traceback).

@@ -1,6 +1,8 @@
-"""Writing results so that nothing is lost or half-written.
+"""Writing results so that nothing is lost or half-written: the one atomic writer of cmpc.
 
-An output folder is built in a temporary sibling folder and moved into place with one
+A file is written through :func:`write_atomic` (a temporary sibling, then one ``rename``): a
+reader, or the next run after a killed one, sees the old file or the complete new one. An
+output folder is built in a temporary sibling folder and moved into place with one
 ``rename`` when complete: a run that is killed leaves either its complete results or none. An
 existing folder is never overwritten silently: the caller asks for ``force`` (the old folder is
 then replaced only once the new one is complete).
@@ -12,14 +14,24 @@ import csv
 import json
 import math
 import os
+import secrets
 import shutil
 import tempfile
+from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
+from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["OutputExistsError", "atomic_output_dir", "write_json", "write_timeseries_csv", "to_jsonable"]
+__all__ = [
+    "OutputExistsError",
+    "atomic_output_dir",
+    "write_atomic",
+    "write_json",
+    "write_timeseries_csv",
+    "to_jsonable",
+]
 
 
 class OutputExistsError(ValueError):
@@ -27,7 +39,13 @@ class OutputExistsError(ValueError):
 
 
 def to_jsonable(obj):
-    """Plain JSON types for numpy scalars/arrays, enums and non-finite floats (as null)."""
+    """Plain JSON types for numpy scalars/arrays, enums and non-finite floats (as null).
+
+    Parameters
+    ----------
+    obj : object
+        A value, possibly nested in dicts, lists and tuples; dict keys become strings.
+    """
     if isinstance(obj, dict):
         return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -46,17 +64,33 @@ def to_jsonable(obj):
     return obj
 
 
-def write_json(path: Path, data) -> None:
-    """Write JSON atomically (temporary file in the same folder, then rename)."""
+def write_atomic(path: str | os.PathLike, write: Callable[[IO[bytes]], Any], *,
+                 durable: bool = False) -> None:
+    """Write a file through ``write(fileobj)`` in a temporary sibling, then rename it into place.
+
+    A reader, or the next run after a killed one, sees the old file or the complete new one,
+    never a part. A writer killed before the rename leaves a hidden ``.<name>.<pid>-<hex>.tmp``
+    sibling behind (never read as a result).
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write; its folder must exist. The file's mode is ``0o666`` less the umask.
+    write : callable
+        Called once with the open binary file.
+    durable : bool
+        Also flush the file to the disk (``fsync``) before the rename. That only matters if the
+        machine itself goes down.
+    """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    tmp = str(path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp"))
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies
     try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(to_jsonable(data), fh, indent=2, sort_keys=True)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+            if durable:
+                fh.flush()
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -64,9 +98,35 @@ def write_json(path: Path, data) -> None:
         raise
 
 
+def write_json(path: str | os.PathLike, data: Any, *, sort_keys: bool = True, durable: bool = True) -> None:
+    """Write ``data`` as indented JSON (:func:`to_jsonable` first) with :func:`write_atomic`.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write.
+    data : object
+        The content; what JSON cannot hold after :func:`to_jsonable` is written as its ``str``.
+    sort_keys : bool
+        Sort the keys of every table (``metrics.json``); False keeps the insertion order
+        (a sweep's ``summary.json``, which reads top-down).
+    durable : bool
+        Flush to the disk before the rename (see :func:`write_atomic`).
+    """
+    text = json.dumps(to_jsonable(data), indent=2, sort_keys=sort_keys, default=str) + "\n"
+    write_atomic(path, lambda fh: fh.write(text.encode("utf-8")), durable=durable)
+
+
 @contextmanager
 def atomic_output_dir(target: Path, *, force: bool = False):
     """Yield a temporary folder that becomes ``target`` when the block completes.
+
+    Parameters
+    ----------
+    target : path-like
+        The output folder.
+    force : bool
+        Replace ``target`` if it exists (only once the new folder is complete).
 
     Raises
     ------
@@ -96,7 +156,15 @@ def atomic_output_dir(target: Path, *, force: bool = False):
 
 
 def write_timeseries_csv(path: Path, result) -> None:
-    """Plant-rate time series of a :class:`cmpc.sim.loop.SimResult` as CSV."""
+    """Plant-rate time series of a :class:`cmpc.sim.loop.SimResult` as CSV.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write.
+    result : SimResult
+        The closed-loop run.
+    """
     cols = ["t", "s", "e", "dpsi", "ux", "uy", "r", "delta", "mu_front", "mu_rear"]
     data = np.column_stack([result.t, result.state, result.delta, result.mu_front, result.mu_rear])
     with open(path, "w", newline="") as fh:

@@ -1,4 +1,4 @@
-"""The paper's experiments: snow and ice x DMPC and CMPC, and the outcome checks (SPEC §6).
+"""The paper's experiments: snow and ice x DMPC and CMPC, and the outcome checks (paper Section IV).
 
 The checks compare measured metrics with the outcome the paper reports; they are evaluated,
 never assumed: a run that misses one is reported as failed in ``metrics.json`` and the report.
@@ -8,31 +8,51 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
+from cmpc.campaigns.pool import LocalPool
 from cmpc.scenarios.scenario import Scenario
 from cmpc.sim.loop import SimResult, simulate
 
-__all__ = ["Check", "run_key", "run_many", "paper_checks", "REPRODUCE_RUNS"]
+__all__ = ["Check", "run_key", "run_many", "paper_checks", "iter_checks", "REPRODUCE_RUNS"]
 
+# (built-in scenario, controller) of `cmpc reproduce`, snow first as in the paper.
 REPRODUCE_RUNS = (("snow_turn", "dmpc"), ("snow_turn", "cmpc"), ("ice_turn", "dmpc"), ("ice_turn", "cmpc"))
 
 
 @dataclass(frozen=True)
 class Check:
-    """One expected outcome and whether the measured metrics meet it."""
+    """One expected outcome and whether the measured metrics meet it.
+
+    Attributes
+    ----------
+    name : str
+        The outcome, as the report lists it.
+    passed : bool
+        Whether the measured metrics meet it.
+    detail : str
+        The measured numbers and the threshold.
+    """
 
     name: str
     passed: bool
     detail: str
 
     def as_dict(self) -> dict:
+        """``{"name", "passed", "detail"}`` (as ``metrics.json`` holds it)."""
         return {"name": self.name, "passed": self.passed, "detail": self.detail}
 
 
 def run_key(scenario_name: str, controller: str) -> str:
-    """The ``metrics.json`` key of a run: ``"<scenario>/<controller>"``."""
+    """The ``metrics.json`` key of a run: ``"<scenario>/<controller>"``.
+
+    Parameters
+    ----------
+    scenario_name : str
+        The scenario's name.
+    controller : str
+        ``"dmpc"`` or ``"cmpc"``.
+    """
     return f"{scenario_name}/{controller}"
 
 
@@ -49,8 +69,23 @@ def run_many(
 ) -> list[SimResult]:
     """Run closed-loop experiments, in parallel processes when ``workers > 1``.
 
-    Results come back in the order of ``jobs``; ``on_done(index, result)`` is called as each
-    one finishes.
+    The processes are a :class:`cmpc.campaigns.pool.LocalPool`, the pool sweeps use. Results
+    come back in the order of ``jobs``; ``on_done(index, result)`` is called as each one
+    finishes.
+
+    Parameters
+    ----------
+    jobs : sequence of (Scenario, str)
+        The scenario and the controller of each run.
+    workers : int, optional
+        Processes (default: one per job, at most the number of cores); 1 runs in this process.
+    on_done : callable, optional
+        Called with the job's index and its result as each run finishes.
+
+    Raises
+    ------
+    Exception
+        The first error of a run (the other runs are stopped).
     """
     jobs = list(jobs)
     if workers is None:
@@ -62,15 +97,20 @@ def run_many(
             if on_done:
                 on_done(i, results[i])
         return results  # type: ignore[return-value]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(_run, job): i for i, job in enumerate(jobs)}
-        from concurrent.futures import as_completed
-
-        for fut in as_completed(futures):
-            i = futures[fut]
-            results[i] = fut.result()
+    pool = LocalPool(workers, preload=("cmpc.campaigns.reproduce",))
+    futures = {pool.submit(_run, job, key=f"cmpc-run-{i}"): i for i, job in enumerate(jobs)}
+    try:
+        for fut, result, error in pool.as_completed(list(futures)):
+            if error is not None:
+                raise error
+            i = futures.pop(fut)
+            results[i] = result
             if on_done:
-                on_done(i, results[i])
+                on_done(i, result)
+    except BaseException:
+        pool.close(pending=list(futures))
+        raise
+    pool.close()
     return results  # type: ignore[return-value]
 
 
@@ -79,10 +119,19 @@ def _get(runs: dict, key: str) -> dict | None:
 
 
 def paper_checks(runs: dict[str, dict], snow: str = "snow_turn", ice: str = "ice_turn") -> list[Check]:
-    """The outcome of paper §IV as checks on measured metrics (thresholds of SPEC §6 / the
-    reproduce issue): snow inside the road for both, DMPC on the centerline, CMPC wide before the
-    turn; on ice DMPC off the road, CMPC at most 0.3 m beyond it and a quarter of DMPC's excess;
-    no solver failures."""
+    """The outcome of the paper's Section IV as checks on measured metrics.
+
+    Snow: both controllers inside the road, DMPC on the centerline, CMPC wide before the turn
+    (at least three times DMPC's deviation). Ice: DMPC off the road, CMPC at most 0.3 m beyond
+    it and at most a quarter of DMPC's excess. No solver failures.
+
+    Parameters
+    ----------
+    runs : dict
+        Run key (:func:`run_key`) -> metrics.
+    snow, ice : str
+        The names of the snow and the ice scenario.
+    """
     out: list[Check] = []
     sd, sc = _get(runs, run_key(snow, "dmpc")), _get(runs, run_key(snow, "cmpc"))
     idm, icm = _get(runs, run_key(ice, "dmpc")), _get(runs, run_key(ice, "cmpc"))
@@ -151,4 +200,11 @@ def paper_checks(runs: dict[str, dict], snow: str = "snow_turn", ice: str = "ice
 
 
 def iter_checks(checks: Iterable[Check]) -> list[dict]:
+    """The checks as plain dicts (:meth:`Check.as_dict`).
+
+    Parameters
+    ----------
+    checks : iterable of Check
+        The checks.
+    """
     return [c.as_dict() for c in checks]

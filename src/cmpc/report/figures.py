@@ -9,20 +9,20 @@ control-rate solve data and the kept :class:`~cmpc.sim.loop.PlanSnapshot` s, who
 MPC states ``x = [uy, r, dpsi, e]`` and the progress ``s`` of every node) and the
 :class:`~cmpc.scenarios.scenario.Scenario` that produced it (road, surface, controller set-up).
 
+The shared canvas, PNG writer and colours are in :mod:`cmpc.report.canvas`, the time-series
+diagnostics in :mod:`cmpc.report.timeseries` and the sweep figures in
+:mod:`cmpc.report.sweep_figures`; this module re-exports the first two's public names.
+
 Colours follow the paper: closed loop green, nominal horizon blue, contingency horizons red
 (several contingencies in shades from red to orange), ice cyan, road boundary grey.
 """
 
 from __future__ import annotations
 
-import inspect
 import math
-import os
 from collections.abc import Sequence
 
 import numpy as np
-from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
@@ -31,6 +31,19 @@ from cmpc.physics.road import Path, Road
 from cmpc.physics.tire import fiala, saturation_slip, useful_slip
 from cmpc.physics.vehicle import GRAVITY, VehicleParams, normal_loads
 from cmpc.scenarios.scenario import Scenario
+from cmpc.report.canvas import (
+    CLOSED_LOOP,
+    DPI,
+    ICE,
+    NOMINAL,
+    ROAD,
+    check_results,
+    contingency_colors,
+    new_figure,
+    save,
+    scenarios_for,
+)
+from cmpc.report.timeseries import solve_time_figure, timeseries_figure
 from cmpc.sim.loop import PlanSnapshot, SimResult
 
 __all__ = [
@@ -49,72 +62,6 @@ __all__ = [
     "pick_snapshots",
     "stability_envelope",
 ]
-
-DPI = 130  # PNG resolution [dots per inch]
-CLOSED_LOOP = "#2ca02c"  # green
-NOMINAL = "#1f5fd6"  # blue
-ICE = "#5fd3e8"  # cyan
-ROAD = "#8c8c8c"  # grey
-# matplotlib >= 3.10 spells horizontal box plots orientation="horizontal" (vert= is deprecated).
-_HORIZONTAL_BOX = (
-    {"orientation": "horizontal"} if "orientation" in inspect.signature(Axes.boxplot).parameters else {"vert": False}
-)
-_RUN_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
-
-
-def contingency_colors(k: int) -> list[str]:
-    """``k`` shades from red to orange for the contingency horizons (pure red when ``k = 1``)."""
-    if k <= 0:
-        return []
-    reds = ("#d62728", "#f26b1d", "#f5a300", "#b3001b", "#ff8c69")
-    return [reds[i % len(reds)] for i in range(k)]
-
-
-def _figure(width: float, height: float, layout: str | None = "constrained") -> Figure:
-    fig = Figure(figsize=(width, height), layout=layout)
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def save(fig: Figure, path: str | os.PathLike, dpi: int = DPI) -> str:
-    """Write ``fig`` as a PNG file and return the path as a string."""
-    path = os.fspath(path)
-    if not path.lower().endswith(".png"):
-        raise ValueError(f"save writes PNG files; the path must end in .png, got {path!r}")
-    parent = os.path.dirname(path)
-    if parent:
-        os.makedirs(parent, exist_ok=True)
-    FigureCanvasAgg(fig)  # always render with Agg, whatever canvas the figure had
-    fig.savefig(path, dpi=dpi, format="png")
-    return path
-
-
-def _check_results(results: Sequence[SimResult], labels: Sequence[str] | None, name: str) -> list[str]:
-    if isinstance(results, SimResult):
-        raise ValueError(f"{name} takes a list of SimResult, got a single SimResult")
-    if len(results) == 0:
-        raise ValueError(f"{name} needs at least one SimResult, got none")
-    for i, r in enumerate(results):
-        if not isinstance(r, SimResult):
-            raise ValueError(f"{name}: results[{i}] must be a SimResult, got {type(r).__name__}")
-    if labels is None:
-        return [f"{r.scenario}/{r.controller}" for r in results]
-    labels = [str(x) for x in labels]
-    if len(labels) != len(results):
-        raise ValueError(f"{name}: need one label per result ({len(results)}), got {len(labels)}")
-    return labels
-
-
-def _scenarios_for(results: Sequence[SimResult], scenario, name: str) -> list[Scenario | None]:
-    if scenario is None or isinstance(scenario, Scenario):
-        return [scenario] * len(results)
-    scs = list(scenario)
-    if len(scs) != len(results):
-        raise ValueError(f"{name}: need one scenario per result ({len(results)}), got {len(scs)}")
-    for i, sc in enumerate(scs):
-        if not isinstance(sc, Scenario):
-            raise ValueError(f"{name}: scenario[{i}] must be a Scenario, got {type(sc).__name__}")
-    return scs
 
 
 # --------------------------------------------------------------------------------------------
@@ -142,7 +89,7 @@ def fiala_figure(
     fzf, _ = normal_loads(params)
     fzf = float(fzf)
     alpha = np.radians(np.linspace(0.0, alpha_max_deg, 601))
-    fig = _figure(6.4, 4.0)
+    fig = new_figure(6.4, 4.0)
     ax = fig.add_subplot(1, 1, 1)
     colors = ("#333333", NOMINAL, "#d62728", "#9467bd", "#ff7f0e")
     for i, (mu, label) in enumerate(zip(mus, labels)):
@@ -334,14 +281,14 @@ def road_figure(
         Stretch of the path to draw [m]; default from 30 m before the turn (or the first
         snapshot) to the end of the run or of the farthest horizon drawn.
     """
-    labels = _check_results(results, titles, "road_figure")
-    scenarios = _scenarios_for(results, scenario, "road_figure")
+    labels = check_results(results, titles, "road_figure")
+    scenarios = scenarios_for(results, scenario, "road_figure")
     if any(sc is None for sc in scenarios):
         raise ValueError("road_figure needs the scenario of every run, got None")
     if not isinstance(node_stride, int) or node_stride < 1:
         raise ValueError(f"node_stride must be an integer >= 1, got {node_stride!r}")
     n = len(results)
-    fig = _figure(6.0 * n, 6.7, layout=None)  # resized to the data's aspect ratio below
+    fig = new_figure(6.0 * n, 6.7, layout=None)  # resized to the data's aspect ratio below
     axes = fig.subplots(1, n, squeeze=False, sharex=True, sharey=True)[0]
     n_cont = max((len(p.plans) - 1 for r in results for p in r.plans), default=0)
     colors = contingency_colors(max(n_cont, 1))
@@ -488,7 +435,7 @@ def phase_figure(
     mus = (scenario.controller.nominal_mu,) + tuple(c.mu for c in scenario.controller.contingencies)
     colors = contingency_colors(max(len(mus) - 1, 1))
 
-    fig = _figure(6.4, 5.2)
+    fig = new_figure(6.4, 5.2)
     ax = fig.add_subplot(1, 1, 1)
     handles = []
     for j, mu in enumerate(mus):
@@ -530,141 +477,4 @@ def phase_figure(
     ax.set_ylabel("yaw rate r [rad/s]")
     ax.grid(True, alpha=0.25)
     ax.legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.9)
-    return fig
-
-
-# --------------------------------------------------------------------------------------------
-# diagnostics
-
-
-def _low_mu_ranges(scenario: Scenario) -> list[tuple[float, float]]:
-    base = scenario.road.surface.mu
-    return [(p.s_start, p.s_end) for p in scenario.road.surface.patches if p.mu < base]
-
-
-def timeseries_figure(
-    results: Sequence[SimResult],
-    labels: Sequence[str] | None = None,
-    scenario: Scenario | Sequence[Scenario] | None = None,
-    *,
-    x_axis: str = "s",
-) -> Figure:
-    """Stacked diagnostics of several runs against progress ``s`` [m] or time ``t`` [s].
-
-    Panels (top to bottom): steer angle [deg] (applied solid, commanded dotted); lateral error
-    ``e`` [m] with the limits of the CG, ``left - w/2`` and ``right + w/2`` (grey, needs the
-    scenario); the largest stability and environment slack of each control step's plans (solid
-    and dashed, symmetric-log scale so that small and large slacks both show); the friction under
-    the front axle. Low-friction patches are shaded cyan when plotting against ``s``.
-    """
-    labels = _check_results(results, labels, "timeseries_figure")
-    scenarios = _scenarios_for(results, scenario, "timeseries_figure")
-    if x_axis not in ("s", "t"):
-        raise ValueError(f"x_axis must be 's' or 't', got {x_axis!r}")
-    fig = _figure(8.0, 9.0)
-    axes = fig.subplots(4, 1, sharex=True)
-    ax_d, ax_e, ax_sl, ax_mu = axes
-    shaded: set[tuple[float, float]] = set()
-    limits: set[tuple[float, ...]] = set()
-    run_handles = []
-    for k, (r, sc, label) in enumerate(zip(results, scenarios, labels)):
-        c = _RUN_COLORS[k % len(_RUN_COLORS)]
-        run_handles.append(Line2D([], [], color=c, lw=1.6, label=label))
-        s = r.state[:, 0]
-        xs = s if x_axis == "s" else r.t
-        xc = np.interp(r.t_ctrl, r.t, s) if x_axis == "s" else r.t_ctrl
-        ax_d.plot(xs, np.degrees(r.delta), color=c, lw=1.2)
-        if r.delta_cmd.size:
-            ax_d.step(xc, np.degrees(r.delta_cmd), where="post", color=c, lw=0.7, ls=":")
-        ax_e.plot(xs, r.state[:, 1], color=c, lw=1.3)
-        if sc is not None:
-            half = 0.5 * sc.vehicle.width
-            left, right = sc.road.edges.left_at(s) - half, sc.road.edges.right_at(s) + half
-            key = (x_axis, float(xs[0]), float(xs[-1]), float(left.min()), float(left.max()),
-                   float(right.min()), float(right.max()))
-            if key not in limits:  # the same road twice: draw its limits once
-                limits.add(key)
-                ax_e.plot(xs, left, color=ROAD, lw=1.2, zorder=1)
-                ax_e.plot(xs, right, color=ROAD, lw=1.2, zorder=1)
-            if x_axis == "s":
-                for rng in _low_mu_ranges(sc):
-                    if rng not in shaded:
-                        shaded.add(rng)
-                        for ax in axes:
-                            ax.axvspan(rng[0], rng[1], color=ICE, alpha=0.25, lw=0, zorder=0)
-        if r.slack_stab_max.size:
-            ax_sl.plot(xc, r.slack_stab_max, color=c, lw=1.0)
-            ax_sl.plot(xc, r.slack_env_max, color=c, lw=1.0, ls="--")
-        ax_mu.plot(xs, r.mu_front, color=c, lw=1.3)
-    extra = [Patch(facecolor=ICE, alpha=0.25, label="low friction (patch)")] if shaded else []
-    fig.legend(handles=run_handles + extra, loc="outside upper center", ncol=min(len(run_handles) + len(extra), 5),
-               fontsize=8, frameon=False)
-    ax_d.set_ylabel("steer δ [deg]")
-    ax_d.legend(handles=[Line2D([], [], color="k", lw=1.2, label="applied"),
-                         Line2D([], [], color="k", lw=0.7, ls=":", label="commanded")],
-                fontsize=8, loc="lower left", framealpha=0.9)
-    ax_e.set_ylabel("lateral error e [m]")
-    if limits:
-        ax_e.legend(handles=[Line2D([], [], color=ROAD, lw=1.2, label="CG limits (edge ∓ w/2)")],
-                    fontsize=8, loc="lower left", framealpha=0.9)
-    ax_sl.set_ylabel("max slack")
-    ax_sl.set_yscale("symlog", linthresh=1e-2)
-    ax_sl.set_ylim(bottom=0.0)
-    ax_sl.legend(handles=[Line2D([], [], color="k", lw=1.0, label="stability [rad, rad/s]"),
-                          Line2D([], [], color="k", lw=1.0, ls="--", label="environment [m]")],
-                 fontsize=8, loc="upper left", framealpha=0.9)
-    ax_mu.set_ylabel("μ front axle")
-    ax_mu.set_ylim(bottom=0.0)
-    ax_mu.set_xlabel("progress s [m]" if x_axis == "s" else "time t [s]")
-    for ax in axes:
-        ax.grid(True, alpha=0.25)
-    return fig
-
-
-def solve_time_figure(results: Sequence[SimResult], labels: Sequence[str] | None = None) -> Figure:
-    """Per-step QP solve time and whole-step time of each run, and their distributions.
-
-    Left: ``step_ms`` (line) and ``solve_ms`` (dots) against time, log scale (the first step,
-    with its extra successive linearizations, is far above the rest). Right: horizontal box plots
-    per run and kind (box p25-p75 with the median, whiskers p5-p95, a cross at the maximum).
-    """
-    labels = _check_results(results, labels, "solve_time_figure")
-    fig = _figure(11.0, 4.6)
-    ax_t, ax_b = fig.subplots(1, 2, width_ratios=(1.6, 1.0))
-    data, names, cols = [], [], []
-    for k, (r, label) in enumerate(zip(results, labels)):
-        c = _RUN_COLORS[k % len(_RUN_COLORS)]
-        ax_t.plot(r.t_ctrl, r.step_ms, color=c, lw=0.6, alpha=0.8)
-        ax_t.plot(r.t_ctrl, r.solve_ms, ".", color=c, ms=1.5, alpha=0.5)
-        for vals, kind in ((r.solve_ms, "solve"), (r.step_ms, "step")):
-            v = np.asarray(vals, dtype=float)
-            data.append(v[v > 0] if np.any(v > 0) else np.full(1, np.nan))
-            names.append(f"{label}  {kind}")
-            cols.append(c)
-    ax_t.set_yscale("log")
-    ax_t.set_xlabel("time t [s]")
-    ax_t.set_ylabel("time per control step [ms]")
-    ax_t.set_title("per control step (log scale)", fontsize=8)
-    ax_t.grid(True, which="both", alpha=0.2)
-    handles = [Line2D([], [], color=_RUN_COLORS[k % len(_RUN_COLORS)], lw=1.5, label=lab)
-               for k, lab in enumerate(labels)]
-    handles += [Line2D([], [], color="k", lw=0.6, label="whole step"),
-                Line2D([], [], color="k", ls="", marker=".", ms=5, label="QP solve")]
-    ax_t.legend(handles=handles, fontsize=7, ncol=2, loc="upper right", framealpha=0.9)
-    pos = np.arange(len(data))[::-1]  # first run on top
-    bp = ax_b.boxplot(data, positions=pos, widths=0.6, whis=(5, 95), showfliers=False, patch_artist=True,
-                      **_HORIZONTAL_BOX)
-    for box, c in zip(bp["boxes"], cols):
-        box.set_facecolor(c)
-        box.set_alpha(0.35)
-    for median in bp["medians"]:
-        median.set_color("black")
-    for p, d, c in zip(pos, data, cols):
-        if np.all(np.isfinite(d)):
-            ax_b.plot(float(np.max(d)), p, "x", color=c, ms=5)
-    ax_b.set_yticks(pos, names, fontsize=7)
-    ax_b.set_xscale("log")
-    ax_b.set_xlabel("time per control step [ms]")
-    ax_b.set_title("box p25-p75 | median, whiskers p5-p95, × max", fontsize=8)
-    ax_b.grid(True, axis="x", which="both", alpha=0.2)
     return fig

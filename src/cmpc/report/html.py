@@ -6,7 +6,8 @@ the PNG files (written before by :mod:`cmpc.report.figures`). Every string that 
 HTML-escaped.
 
 Data in: the ``metrics.json`` dictionary (``{"runs": {"<scenario>/<controller>": {...}}}``,
-SPEC §7), the figure files by name, optional notes, checks and captions.
+the keys of :func:`cmpc.sim.loop.compute_metrics`), the figure files by name, optional notes,
+checks and captions.
 """
 
 from __future__ import annotations
