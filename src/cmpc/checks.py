@@ -27,6 +27,26 @@ def check_real(
 
     The message states the allowed range, as an interval when both ends are bounded
     (``"must be in (0, 2]"``), with ``unit`` after it.
+
+    Parameters
+    ----------
+    owner : str
+        The class that checks (``"VehicleParams"``).
+    name : str
+        The field.
+    value : object
+        The given value.
+    gt, ge : float, optional
+        Lower bound, exclusive or inclusive (give at most one).
+    lt, le : float, optional
+        Upper bound, exclusive or inclusive (give at most one).
+    unit : str
+        Shown after the bound in the message.
+
+    Raises
+    ------
+    ValueError
+        ``"<owner>.<name> must be ..., got <value>"``.
     """
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
@@ -50,7 +70,24 @@ def check_real(
 
 
 def check_int(owner: str, name: str, value: object, *, ge: int | None = None) -> int:
-    """``value`` as an int (not a bool), at least ``ge``, or a ValueError naming ``owner.name``."""
+    """``value`` as an int (not a bool), at least ``ge``, or a ValueError naming ``owner.name``.
+
+    Parameters
+    ----------
+    owner : str
+        The class that checks.
+    name : str
+        The field.
+    value : object
+        The given value.
+    ge : int, optional
+        The smallest allowed value.
+
+    Raises
+    ------
+    ValueError
+        ``"<owner>.<name> must be an integer ..., got <value>"``.
+    """
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ValueError(f"{owner}.{name} must be an integer, got {value!r}")
     if ge is not None and value < ge:

@@ -71,6 +71,18 @@ def _metrics_table(runs: dict) -> str:
 
 # ---------------------------------------------------------------------------------- commands
 def cmd_scenarios(args) -> int:
+    """``cmpc scenarios``: list the built-in scenarios and example sweeps.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit code.
+    """
     from cmpc.scenarios import builtin_names, load
 
     for name in builtin_names():
@@ -103,6 +115,18 @@ def _write_run_figures(out: Path, results, scenario, prefix: str) -> dict[str, s
 
 
 def cmd_run(args) -> int:
+    """``cmpc run``: one closed-loop run; metrics, time series, figures and report.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit code.
+    """
     from cmpc.files import write_json, write_timeseries_csv
     from cmpc.sim.loop import simulate
 
@@ -146,6 +170,18 @@ def cmd_run(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
+    """``cmpc reproduce``: the paper's four experiments, the outcome checks, figures and report.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit code: 1 if a check failed.
+    """
     from cmpc.campaigns.reproduce import REPRODUCE_RUNS, paper_checks, run_key, run_many
     from cmpc.files import write_json
 
@@ -194,6 +230,18 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    """``cmpc bench``: the solve-time and step-time benchmark, as a JSON report.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit code.
+    """
     from cmpc.bench.run import BenchConfig, format_table, run_bench
     from cmpc.files import write_json
     from cmpc.solvers import DEFAULT_BACKEND, available_backends
@@ -227,6 +275,18 @@ def _sweep_table(summary: dict) -> str:
 
 
 def cmd_sweep(args) -> int:
+    """``cmpc sweep``: run a sweep file's trials in parallel; table, summary and figures.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit code: 1 if trials could not be run (their worker failed).
+    """
     from cmpc.campaigns.sweep import (
         SweepOutputError,
         SweepSpecError,
@@ -295,6 +355,7 @@ def cmd_sweep(args) -> int:
 
 # ---------------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``cmpc`` and its sub-commands (bad input raises a one-line error)."""
     from cmpc import __version__
 
     p = _Parser(prog="cmpc", description="Contingency Model Predictive Control for automated vehicles.")
@@ -341,6 +402,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run ``cmpc`` with ``argv``; return the exit code (0 ok, 1 an outcome failed, 2 bad input).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default: ``sys.argv[1:]``).
+    """
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

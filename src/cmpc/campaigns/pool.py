@@ -18,6 +18,8 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures import as_completed as _futures_as_completed
 from typing import Any
 
+from cmpc.checks import check_int
+
 __all__ = ["LocalPool", "pool_context", "exit_with_driver", "DEFAULT_PRELOAD"]
 
 DEFAULT_PRELOAD = ("cmpc.sim.loop",)  # numpy, scipy, the controller and the solvers
@@ -85,9 +87,7 @@ class LocalPool:
     """
 
     def __init__(self, workers: int | None = None, *, preload: Sequence[str] = DEFAULT_PRELOAD) -> None:
-        n = (os.cpu_count() or 1) if workers is None else workers
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+        n = (os.cpu_count() or 1) if workers is None else check_int("LocalPool", "workers", workers, ge=1)
         self.workers = n
         self.description = f"local process pool, {n} worker{'s' if n != 1 else ''}"
         watchdog = {"initializer": exit_with_driver, "initargs": (os.getpid(),)} if os.name == "posix" else {}

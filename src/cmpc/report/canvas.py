@@ -42,7 +42,13 @@ RUN_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", 
 
 
 def contingency_colors(k: int) -> list[str]:
-    """``k`` shades from red to orange for the contingency horizons (pure red when ``k = 1``)."""
+    """``k`` shades from red to orange for the contingency horizons (pure red when ``k = 1``).
+
+    Parameters
+    ----------
+    k : int
+        The number of contingencies (0 gives none).
+    """
     if k <= 0:
         return []
     reds = ("#d62728", "#f26b1d", "#f5a300", "#b3001b", "#ff8c69")

@@ -79,6 +79,17 @@ def fiala_figure(
     The force is drawn as ``-Fy`` (positive for positive slip) in kN over ``0..alpha_max_deg``;
     a dot marks each curve's saturation slip ``atan(3 mu fz_f / C_f)`` (the peak) and a tick the
     useful-slip band edge (95 % of the peak) that the MPC's steering envelope keeps to.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The vehicle (front cornering stiffness and static front load).
+    mus : sequence of float
+        Friction coefficients, one curve each.
+    labels : sequence of str
+        One label per curve.
+    alpha_max_deg : float
+        The largest slip angle drawn [deg].
     """
     if len(mus) != len(labels):
         raise ValueError(f"fiala_figure: need one label per mu ({len(mus)}), got {len(labels)}")
@@ -148,6 +159,15 @@ def pick_snapshots(result: SimResult, path: Path, n: int = 5) -> list[PlanSnapsh
     Targets (for a path with a curved part from ``s0`` to ``s1``): ``s0 - 25``, ``s0 - 12``,
     ``s0``, then evenly inside the turn; on a straight path evenly over the run. Each target takes
     the snapshot whose start progress is nearest; duplicates are dropped.
+
+    Parameters
+    ----------
+    result : SimResult
+        The run (its kept plan snapshots).
+    path : Path
+        The road's centerline (where its curved part is).
+    n : int
+        How many snapshots.
     """
     snaps = [p for p in result.plans if p.plans]
     if not snaps or n <= 0:
@@ -364,6 +384,15 @@ def stability_envelope(mu: float, ux: float, params: VehicleParams) -> np.ndarra
 
     ``|r| <= mu g / ux`` and ``|beta - b r / ux| <= alpha_r_peak`` with
     ``alpha_r_peak = atan(3 mu fz_r / C_r)`` and the static rear load ``fz_r = m g a / L``.
+
+    Parameters
+    ----------
+    mu : float
+        The friction coefficient of the envelope.
+    ux : float
+        The longitudinal speed [m/s], > 0.
+    params : VehicleParams
+        The vehicle.
     """
     if not (math.isfinite(ux) and ux > 0):
         raise ValueError(f"stability_envelope needs ux > 0 m/s, got {ux!r}")

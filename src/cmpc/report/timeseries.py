@@ -45,6 +45,17 @@ def timeseries_figure(
     scenario); the largest stability and environment slack of each control step's plans (solid
     and dashed, symmetric-log scale so that small and large slacks both show); the friction under
     the front axle. Low-friction patches are shaded cyan when plotting against ``s``.
+
+    Parameters
+    ----------
+    results : sequence of SimResult
+        The runs.
+    labels : sequence of str, optional
+        One label per run (default ``"<scenario>/<controller>"``).
+    scenario : Scenario or sequence of Scenario, optional
+        The scenario of all runs, or of each (for the road limits and the patches).
+    x_axis : {"s", "t"}
+        Progress [m] or time [s] on the horizontal axis.
     """
     labels = check_results(results, labels, "timeseries_figure")
     scenarios = scenarios_for(results, scenario, "timeseries_figure")
@@ -116,6 +127,13 @@ def solve_time_figure(results: Sequence[SimResult], labels: Sequence[str] | None
     Left: ``step_ms`` (line) and ``solve_ms`` (dots) against time, log scale (the first step,
     with its extra successive linearizations, is far above the rest). Right: horizontal box plots
     per run and kind (box p25-p75 with the median, whiskers p5-p95, a cross at the maximum).
+
+    Parameters
+    ----------
+    results : sequence of SimResult
+        The runs.
+    labels : sequence of str, optional
+        One label per run (default ``"<scenario>/<controller>"``).
     """
     labels = check_results(results, labels, "solve_time_figure")
     fig = new_figure(11.0, 4.6)

@@ -59,7 +59,13 @@ class ScenarioError(ValueError):
 
 
 def one_line(text: str) -> str:
-    """Escape control characters and line breaks, so a message is exactly one line."""
+    """Escape control characters and line breaks, so a message is exactly one line.
+
+    Parameters
+    ----------
+    text : str
+        The message.
+    """
     return LINE_BREAKS.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), text)
 
 
@@ -119,7 +125,17 @@ def type_name(value: object) -> str:
 
 
 def show_value(value: object, limit: int = 60, depth: int = 0) -> str:
-    """A short TOML-like rendering of a value for messages (at most ``limit`` characters)."""
+    """A short TOML-like rendering of a value for messages (at most ``limit`` characters).
+
+    Parameters
+    ----------
+    value : object
+        The value (arrays and tables show their first four entries, two levels deep).
+    limit : int
+        Longer renderings are cut, ending in ``...``.
+    depth : int
+        The nesting level (for the recursion).
+    """
     if isinstance(value, (list, dict)):
         opening, closing = ("[", "]") if isinstance(value, list) else ("{", "}")
         if depth >= 2:
@@ -152,14 +168,28 @@ def got_value(value: object) -> str:
 
 
 def quote_text(text: str) -> str:
-    """``'text'`` for messages (a TOML basic string if it holds quotes or control characters)."""
+    """``'text'`` for messages (a TOML basic string if it holds quotes or control characters).
+
+    Parameters
+    ----------
+    text : str
+        A name or a value.
+    """
     if "'" in text or LINE_BREAKS.search(text):
         return toml_string(text)
     return f"'{text}'"
 
 
 def closest(word: str, choices: Iterable[str]) -> str | None:
-    """The closest of ``choices`` to ``word`` (difflib), if any is close."""
+    """The closest of ``choices`` to ``word`` (difflib), if any is close.
+
+    Parameters
+    ----------
+    word : str
+        What the file gave.
+    choices : iterable of str
+        The names it could have meant (compared as given, then ignoring case).
+    """
     choices = list(choices)
     match = difflib.get_close_matches(word, choices, n=1, cutoff=0.6)
     if match:
@@ -204,7 +234,15 @@ def unknown_key(key: str, allowed: Sequence[str]) -> str:
 
 
 def core_reason(err: Exception, owner: str | None = None) -> str:
-    """The message of a core ValueError, without its ``Owner.field`` prefix when redundant."""
+    """The message of a core ValueError, without its ``Owner.field`` prefix when redundant.
+
+    Parameters
+    ----------
+    err : Exception
+        The error of a core constructor.
+    owner : str, optional
+        The class name; its ``"<owner>.<field> "`` prefix is dropped (the key path says it).
+    """
     msg = str(err) or type(err).__name__
     if owner is not None and msg.startswith(owner + "."):
         msg = _OWNER_FIELD.sub("", msg, count=1)
