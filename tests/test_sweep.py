@@ -606,3 +606,54 @@ def test_one_grid_key_draws_a_line_and_no_grid_draws_no_map(tmp_path):
     assert "grid_map" not in s and "paired" in s
     (tmp_path / "none").mkdir()
     assert "edge_excess_map.png" not in write_figures(tmp_path / "none", [_row(0, "dmpc", 0.0)], s, none)
+
+
+# --------------------------------------------------------------------------------------------
+# shared ground: the one process pool and the one atomic writer
+
+
+def _short_scenario():
+    doc = ice_doc()
+    doc["controller"]["horizon"] = {"n_short": 3, "n_long": 10}
+    doc["simulation"] = {"t_max": 0.5}
+    return from_dict(doc, source="short")
+
+
+def test_reproduce_runs_on_the_sweeps_process_pool_in_job_order():
+    from cmpc.campaigns.reproduce import run_many
+
+    sc = _short_scenario()
+    jobs = [(sc, "dmpc"), (sc, "cmpc")]
+    done: list[int] = []
+    parallel = run_many(jobs, workers=2, on_done=lambda i, r: done.append(i))
+    serial = run_many(jobs, workers=1)
+    assert sorted(done) == [0, 1]
+    assert [r.controller for r in parallel] == ["dmpc", "cmpc"]
+    for p, s in zip(parallel, serial):  # a worker process computes the same run, bit for bit
+        assert p.state.tobytes() == s.state.tobytes()
+        assert p.metrics["max_edge_excess_m"] == s.metrics["max_edge_excess_m"]
+
+
+def test_a_failing_run_in_the_pool_raises_its_error():
+    from cmpc.campaigns.reproduce import run_many
+
+    sc = _short_scenario()
+    with pytest.raises(ValueError, match="controller must be one of"):
+        run_many([(sc, "dmpc"), (sc, "no-such-controller")], workers=2)
+
+
+def test_the_atomic_writer_keeps_the_old_file_when_writing_fails(tmp_path):
+    from cmpc.files import write_atomic, write_json
+
+    target = tmp_path / "summary.json"
+    write_json(target, {"b": 1, "a": float("nan")}, sort_keys=False)
+    assert target.read_text() == '{\n  "b": 1,\n  "a": null\n}\n'  # insertion order, NaN as null
+
+    def broken(fh):
+        fh.write(b"half a fi")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        write_atomic(target, broken)
+    assert json.loads(target.read_text()) == {"a": None, "b": 1}
+    assert [p.name for p in tmp_path.iterdir()] == ["summary.json"]  # no temporary file left

@@ -5,7 +5,7 @@ Data flow: sweep file (TOML) -> :class:`SweepSpec` (checked key by key) -> :func
 -> an :class:`Executor` (a local process pool, or a Dask cluster) runs :func:`run_trial` on each
 -> one row per trial, written as its own Parquet part file the moment it arrives -> at the end
 ``trials.parquet`` (all rows), ``summary.json`` and PNG figures. The core (simulation) knows
-nothing of sweeps; this module knows nothing of the command line.
+nothing of sweeps; this package knows nothing of the command line.
 
 The package is split by job: :mod:`~cmpc.campaigns.sweep.spec` (the sweep file, its key
 paths in :mod:`~cmpc.campaigns.sweep.paths`, the distributions),

@@ -21,7 +21,6 @@ _PATH_PIECE = re.compile(r"([A-Za-z0-9_-]+)((?:\[[0-9]+\])*)")
 _INDEX = re.compile(r"\[([0-9]+)\]")
 
 
-
 def parse_path(text: str) -> tuple[str | int, ...]:
     """``"surface.patches[0].mu"`` -> ``("surface", "patches", 0, "mu")``.
 

@@ -82,7 +82,7 @@ __all__ = [
 DEFAULT_SUCCESS_EDGE_EXCESS_M = 0.3  # [m] the ice outcome threshold of `cmpc reproduce` (paper Section IV)
 MAX_TRIALS = 1_000_000  # trials one sweep file may expand to
 
-_SPEC_KEYS = ("name", "description", "base", "controllers", "seed", "success_edge_excess_m",
+_TOP_KEYS = ("name", "description", "base", "controllers", "seed", "success_edge_excess_m",
               "set", "grid", "random")
 _NAME = re.compile(r"[A-Za-z0-9_-]+")
 
@@ -418,8 +418,8 @@ def _check_keys(spec: SpecDoc, base: dict, fixed: dict[str, Any], grid: dict, ra
 
 def _read_values(spec: SpecDoc, data: dict, default_name: str, base_dir: Path) -> SweepSpec:
     for key in data:
-        if key not in _SPEC_KEYS:
-            hint = did_you_mean(key, _SPEC_KEYS) or "; expected one of: " + ", ".join(_SPEC_KEYS)
+        if key not in _TOP_KEYS:
+            hint = did_you_mean(key, _TOP_KEYS) or "; expected one of: " + ", ".join(_TOP_KEYS)
             spec.fail(format_key(key), "unknown key" + hint)
     name, description, seed, threshold = _read_scalars(spec, data, default_name)
     if "base" not in data:
