@@ -1,10 +1,11 @@
-"""Reading a document: messages that name the file and the key, and typed access to its tables.
+"""Reading a document: messages that name the file and the key, the file itself, TOML text.
 
 The scenario loader and the sweep-file reader (:mod:`cmpc.campaigns.sweep.spec`) share these
 helpers, so that every problem in a file a user wrote reads the same way: one line,
 ``"<file>: <key path>: <reason>"``, with the offending value shown short and a suggestion when
-a close name exists (typed access to the tables: :mod:`cmpc.scenarios.tables`). The TOML spelling of keys and scalars (:func:`toml_string`,
-:func:`toml_scalar`) lives here too, since messages quote values the way the file writes them.
+a close name exists. Typed access to the tables is in :mod:`cmpc.scenarios.tables`. The TOML
+spelling of keys and scalars (:func:`toml_string`, :func:`toml_scalar`) lives here too, since
+messages quote values the way the file writes them.
 """
 
 from __future__ import annotations

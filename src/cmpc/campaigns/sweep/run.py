@@ -39,7 +39,8 @@ _PRELOAD = ("cmpc.campaigns.sweep.trials",)
 
 
 
-def write_figures(out: str | os.PathLike, rows: Sequence[dict], summary: dict, spec: SweepSpec) -> dict[str, str]:
+def write_figures(out: str | os.PathLike, rows: Sequence[dict], summary: dict,
+                  spec: SweepSpec) -> dict[str, str]:
     """Write a sweep's figures as PNG into ``out`` (:mod:`cmpc.report.sweep_figures`).
 
     Parameters

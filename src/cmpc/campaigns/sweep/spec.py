@@ -23,11 +23,11 @@ The sweep file::
     "controller.horizon.n_long" = {integers = [40, 60]}   # [low, high], both included
 
 A key is a path into the scenario document (:mod:`cmpc.scenarios.loader` lists its keys;
-:mod:`cmpc.campaigns.sweep.paths`):
-names joined by ``.``, array entries as ``[i]``. Quote it (TOML reads an unquoted ``a.b`` as
-nested tables; that is accepted too, and a table in ``[set]`` sets its keys one by one). A
-missing table on the way is created; an array entry must exist in the base. ``[set]`` applies first, then the grid, then the random draws; within
-the grid and the random draws no key may contain another.
+:mod:`cmpc.campaigns.sweep.paths` reads them): names joined by ``.``, array entries as ``[i]``.
+Quote it (TOML reads an unquoted ``a.b`` as nested tables; that is accepted too, and a table in
+``[set]`` sets its keys one by one). A missing table on the way is created; an array entry must
+exist in the base. ``[set]`` applies first, then the grid, then the random draws; within the
+grid and the random draws no key may contain another.
 
 A file is read key by key with the scenario loader's document helpers
 (:mod:`cmpc.scenarios.document`); every problem is a :class:`SweepSpecError` with one line
