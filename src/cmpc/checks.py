@@ -124,7 +124,15 @@ def check_number(owner: str, name: str, value: object, *, allow_inf: bool = Fals
 
 
 def check_mu(owner: str, value: object) -> float:
-    """A friction coefficient in (0, 2], or a ValueError naming ``owner.mu``."""
+    """A friction coefficient in (0, 2], or a ValueError naming ``owner.mu``.
+
+    Parameters
+    ----------
+    owner : str
+        Class named in the error message.
+    value : object
+        What the user gave.
+    """
     mu = check_number(owner, "mu", value)
     if not 0.0 < mu <= 2.0:
         raise ValueError(f"{owner}.mu must be in (0, 2], got {mu}")

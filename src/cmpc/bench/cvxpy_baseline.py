@@ -106,7 +106,17 @@ class CvxpyContingencyQP:
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
     def set(self, x0: np.ndarray, delta_prev: float, stages: list[StageData]) -> None:
-        """Set the parameter values of one control step (same inputs as ContingencyQP.update)."""
+        """Set the parameter values of one control step (same inputs as ContingencyQP.update).
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (4,)
+            Measured MPC state.
+        delta_prev : float
+            Last applied steer [rad].
+        stages : list of StageData
+            One per trajectory.
+        """
         p = self.params
         self.d_prev.value = float(delta_prev)
         step = p.delta_rate_max * self.control_period

@@ -411,7 +411,12 @@ class ContingencyQP:
         return self.tree(x0, delta_prev, stages).flat()
 
     def tree(self, x0: np.ndarray, delta_prev: float, stages: Sequence[StageData]) -> TreeQP:
-        """The tree form of the QP of one control step (arguments as :meth:`update`).
+        """The tree form of the QP of one control step.
+
+        Parameters
+        ----------
+        x0, delta_prev, stages
+            As in :meth:`update`.
 
         Returns
         -------

@@ -38,7 +38,16 @@ _REGISTRY: dict[str, "_Entry | Callable[..., QPBackend]"] = {
 
 
 def register_backend(name: str, factory: Callable[..., QPBackend]) -> None:
-    """Make a user-supplied backend available under ``name``."""
+    """Make a user-supplied backend available under ``name``.
+
+    Parameters
+    ----------
+    name : str
+        The name a scenario's ``[controller] backend`` or ``make_backend`` uses.
+    factory : callable
+        ``factory(**kwargs) -> QPBackend``; ``make_backend`` passes its keyword arguments
+        (``settings=``) on.
+    """
     if not isinstance(name, str) or not name:
         raise ValueError(f"backend name must be a non-empty string, got {name!r}")
     _REGISTRY[name] = factory

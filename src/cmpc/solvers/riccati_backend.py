@@ -115,6 +115,26 @@ def solve_tree_arrays(
     infinity norms. ``w0``: primal start (M, N+1, nx+nu); zeros if None. ``workspace``: a dict
     the caller keeps between calls, where the solver's buffers are kept per problem size; the
     arrays of the returned solution are then among them, and the next call overwrites them.
+
+    Parameters
+    ----------
+    A, B, c, H, h, C, lo, hi, x0 : ndarray
+        The tree QP (shapes as in :class:`cmpc.solvers.forms.TreeQP`).
+    w0 : ndarray, optional
+        Primal start.
+    tol : tuple of 3 float
+        Primal, stationarity and complementarity tolerances.
+    max_iter : int
+        Iteration limit.
+    reg, tau_min, tau_max, t_min, mu0, acceptable, refine_mu : float
+        Interior-point settings; the module's constants say what each does and why its
+        default was chosen.
+    workspace : dict, optional
+        Buffers kept between calls.
+
+    Returns
+    -------
+    TreeSolution
     """
     M, N, nx, _ = A.shape
     nu = B.shape[3]
