@@ -499,6 +499,264 @@ def test_a_killed_sweep_resumes_without_losing_or_repeating_trials(tmp_path, cap
 
 
 # --------------------------------------------------------------------------------------------
+# a Dask cluster on loopback that loses a worker, or the sweep's client
+
+
+LOSS_SPEC = """
+base = "ice_turn"
+controllers = ["dmpc", "cmpc"]
+seed = 7
+[set]
+"controller.horizon.n_short" = 3
+"controller.horizon.n_long" = 10
+"simulation.t_max" = 1.5
+"simulation.dt_plant" = 0.01
+[grid]
+"speed.ux" = [4.75, 5.0, 5.25]
+[random]
+samples = 2
+"simulation.e0" = {normal = [0.0, 0.05]}
+"""
+CLUSTER_START_S = 90.0  # bound on the scheduler's and a worker's start-up
+SWEEP_S = 240.0  # bound on one sweep of LOSS_SPEC (12 trials of about a second each)
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")]),
+            "OPENBLAS_NUM_THREADS": "1"}
+
+
+class LoopbackCluster:
+    """A Dask scheduler and single-threaded workers on 127.0.0.1, each its own OS process.
+
+    Workers run without a nanny, so a killed worker stays dead (a lost machine); every process
+    has its own session, and :meth:`close` kills them all (their logs are in ``folder``).
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.address = ""
+        self.client = None
+
+    def _spawn(self, name: str, args: list[str]) -> subprocess.Popen:
+        log = open(self.folder / f"{name}.log", "wb")  # noqa: SIM115 - closed with the process
+        proc = subprocess.Popen([sys.executable, "-m", *args], env=_env(), stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+        log.close()  # the child holds its own descriptor
+        self.procs[name] = proc
+        return proc
+
+    def start(self, n_workers: int) -> None:
+        from distributed import Client
+
+        info = self.folder / "scheduler.json"
+        sched = self._spawn("scheduler", ["distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+                                          "--no-dashboard", "--scheduler-file", str(info)])
+        deadline = time.monotonic() + CLUSTER_START_S
+        while not info.exists():
+            assert sched.poll() is None, f"the scheduler exited: {self.log('scheduler')}"
+            assert time.monotonic() < deadline, "the scheduler did not start in time"
+            time.sleep(0.1)
+        while not self.address:
+            try:
+                self.address = json.loads(info.read_text())["address"]
+            except (ValueError, KeyError):  # being written
+                time.sleep(0.1)
+        assert self.address.startswith("tcp://127.0.0.1:")
+        for i in range(n_workers):
+            self._spawn(f"worker{i}", ["distributed.cli.dask_worker", self.address, "--nthreads", "1",
+                                       "--no-nanny", "--host", "127.0.0.1", "--no-dashboard", "--name", f"worker{i}"])
+        self.client = Client(self.address, timeout=CLUSTER_START_S, set_as_default=False)
+        self.client.wait_for_workers(n_workers, timeout=CLUSTER_START_S)
+
+    def log(self, name: str) -> str:
+        return (self.folder / f"{name}.log").read_text(errors="replace")[-2000:]
+
+    def workers(self) -> dict[str, tuple[str, int]]:
+        """Worker address -> (name, pid) of the workers the scheduler knows."""
+        infos = self.client.scheduler_info(n_workers=-1)["workers"]
+        return {addr: (info["name"], self.procs[info["name"]].pid) for addr, info in infos.items()}
+
+    def computed(self) -> dict[str, int]:
+        """Trial id -> how many times the scheduler saw its task finish (processing -> memory)."""
+        def count(dask_scheduler):
+            out: dict[str, int] = {}
+            for t in dask_scheduler.transition_log:
+                if t.start == "processing" and t.finish == "memory":
+                    out[str(t.key)] = out.get(str(t.key), 0) + 1
+            return out
+
+        return {_key_trial(k): n for k, n in self.client.run_on_scheduler(count).items()}
+
+    def close(self) -> None:
+        try:
+            if self.client is not None:
+                self.client.close(timeout=10)
+        finally:
+            for proc in self.procs.values():
+                if proc.poll() is None:
+                    try:
+                        os.killpg(proc.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                proc.wait(timeout=30)
+
+
+@pytest.fixture
+def loopback_cluster(tmp_path):
+    pytest.importorskip("distributed")
+    folder = tmp_path / "cluster"
+    folder.mkdir()
+    cluster = LoopbackCluster(folder)
+    try:
+        cluster.start(2)
+        yield cluster
+    finally:
+        cluster.close()
+
+
+def _sweep_process(spec_file: Path, out: Path, address: str, *extra: str) -> subprocess.Popen:
+    log = open(out.parent / f"{out.name}-client.log", "ab")  # noqa: SIM115 - closed below
+    try:
+        return subprocess.Popen([sys.executable, "-m", "cmpc.cli", "sweep", str(spec_file), "--out", str(out),
+                                 "--scheduler", address, "--no-figures", *extra], env=_env(), stdout=log,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+    finally:
+        log.close()
+
+
+def _parts(out: Path) -> dict[str, tuple[int, int]]:
+    return {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (out / "trials").glob("part-*.parquet")}
+
+
+def _assert_every_trial_once(out: Path, expected: list[str]) -> list[dict]:
+    """The finished folder holds each expected trial exactly once: parts, table and summary."""
+    assert sorted(_parts(out)) == sorted(f"part-{i}.parquet" for i in expected)  # none missing or extra
+    assert not list((out / "trials").glob(".*.tmp"))
+    rows = pq.read_table(out / "trials.parquet").to_pylist()
+    ids = [r["trial_id"] for r in rows]
+    assert len(ids) == len(set(ids)), "a trial is in the table twice"
+    assert sorted(ids) == sorted(expected), "the table misses trials or has others"
+    assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows if r["status"] != "ok"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["trials"], summary["done"], summary["errors"], summary["lost"]) == (len(expected),) * 2 + (0, 0)
+    assert sum(c["trials"] for c in summary["controllers"].values()) == len(expected)
+    assert json.loads((out / "sweep.json").read_text())["status"] == "complete"
+    return rows
+
+
+def _wait_for(what: str, ready, proc: subprocess.Popen, timeout: float = SWEEP_S) -> None:
+    deadline = time.monotonic() + timeout
+    while not ready():
+        assert proc.poll() is None, f"the sweep ended before {what}"
+        assert time.monotonic() < deadline, f"timed out waiting until {what}"
+        time.sleep(0.05)
+
+
+def _key_trial(key: str) -> str:
+    return key.split("-", 3)[3]  # cmpc-trial-<hash8>-<trial_id>
+
+
+@pytest.mark.slow
+def test_a_sweep_survives_a_killed_dask_worker(tmp_path, loopback_cluster):
+    cluster = loopback_cluster
+    spec_file = write(tmp_path, LOSS_SPEC)
+    expected = [t.trial_id for t in expand(load_spec(spec_file))]
+    assert len(expected) == 12
+    out = tmp_path / "out"
+    workers = cluster.workers()
+    proc = _sweep_process(spec_file, out, cluster.address)
+    try:
+        # Kill a worker once some, not all, trials are done: one that has finished a trial
+        # (its result delivered and written) and is running another.
+        victim: dict = {}
+
+        def busy_worker_after_three() -> bool:
+            if len(_parts(out)) < 3:
+                return False
+            finished = {r["worker"].rsplit(":", 1)[1] for r in read_rows(out)}
+            for addr, keys in cluster.client.processing().items():
+                if keys and str(workers[addr][1]) in finished:
+                    victim.update(address=addr, keys=[_key_trial(k) for k in keys])
+                    return True
+            return False
+
+        _wait_for("a worker had finished a trial and was running another", busy_worker_after_three, proc)
+        name, pid = workers[victim["address"]]
+        os.kill(pid, signal.SIGKILL)
+        done_at_kill = len(_parts(out))
+        assert done_at_kill < len(expected), "the kill came too late: every trial was done"
+        assert proc.wait(timeout=SWEEP_S) == cli.EXIT_OK, cluster.log(name)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+    printed = (tmp_path / "out-client.log").read_text()
+    assert f"{len(expected)} trials run, 0 found done" in printed, printed
+
+    rows = _assert_every_trial_once(out, expected)
+    left = cluster.workers()
+    assert [n for n, _ in left.values()] == [n for n, _ in workers.values() if n != name]  # it stayed dead
+    survivor = f":{next(iter(left.values()))[1]}"
+    by_id = {r["trial_id"]: r for r in rows}
+    # The trials the killed worker held (but had not finished) ran again, on the other worker.
+    held = [by_id[i]["worker"] for i in victim["keys"]]
+    assert all(w.endswith((survivor, f":{pid}")) for w in held), (victim, held)
+    rerun = [i for i, w in zip(victim["keys"], held) if w.endswith(survivor)]
+    assert rerun, f"no trial was in flight on the killed worker ({victim}, {held})"
+    # No trial ran twice: those whose rows came from the killed worker were not run again after
+    # it died (a delivered result is not recomputed). A result lost on its way from the dying
+    # worker would be a reason to run one again; then its row is the other worker's.
+    computed = cluster.computed()
+    from_victim = [i for i, r in by_id.items() if r["worker"].endswith(f":{pid}")]
+    assert from_victim and all(computed.get(i) == 1 for i in from_victim), (from_victim, computed)
+    assert all(computed.get(i) in (1, 2) for i in expected), computed
+    print(f"\nworker loss: killed {name} (pid {pid}) with {done_at_kill} of {len(expected)} "
+          f"trials done, holding {len(victim['keys'])}; {len(rerun)} of them ran again on the other worker; "
+          f"runs per trial: {sorted(computed.values())}")
+
+
+@pytest.mark.slow
+def test_a_sweep_resumes_on_a_dask_cluster_after_its_client_is_killed(tmp_path, loopback_cluster):
+    cluster = loopback_cluster
+    spec_file = write(tmp_path, LOSS_SPEC)
+    expected = [t.trial_id for t in expand(load_spec(spec_file))]
+    out = tmp_path / "out"
+    proc = _sweep_process(spec_file, out, cluster.address)
+    try:
+        _wait_for("three trials were done", lambda: len(_parts(out)) >= 3, proc)
+        os.kill(proc.pid, signal.SIGKILL)  # the client only: `kill -9 PID`
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+    before = _parts(out)
+    assert 3 <= len(before) < len(expected), "the kill came too late to test resume"
+    assert not (out / "trials.parquet").exists()
+    assert len(read_rows(out)) == len(before)  # every part that exists is complete
+    assert len(cluster.workers()) == 2  # the cluster is unharmed
+
+    again = _sweep_process(spec_file, out, cluster.address, "--resume")
+    try:
+        assert again.wait(timeout=SWEEP_S) == cli.EXIT_OK, (tmp_path / "out-client.log").read_text()
+    finally:
+        if again.poll() is None:
+            os.killpg(again.pid, signal.SIGKILL)
+            again.wait(timeout=30)
+    printed = (tmp_path / "out-client.log").read_text()
+    assert f"{len(expected) - len(before)} trials run, {len(before)} found done" in printed, printed
+    after = _parts(out)
+    assert {k: after[k] for k in before} == before  # finished trials were not run again
+    _assert_every_trial_once(out, expected)
+    assert json.loads((out / "sweep.json").read_text())["resumed"] == 1
+    print(f"\nclient loss: killed the client with {len(before)} of {len(expected)} trials done; "
+          f"--resume ran the other {len(expected) - len(before)}; runs per trial on the cluster: "
+          f"{sorted(cluster.computed().values())}")
+
+
+# --------------------------------------------------------------------------------------------
 # the output folder (nothing is run)
 
 

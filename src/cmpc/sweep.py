@@ -903,7 +903,12 @@ class DaskCluster:
         # round trip per result; the loop is this client's (there is no default client).
         done = as_completed(list(futures), loop=self._client.loop, with_results=True, raise_errors=False)
         for fut, value in done:
-            if fut.status == "error":  # value: (type, exception, traceback)
+            failed = fut.status == "error"  # value: (type, exception, traceback)
+            # The value is here: let the scheduler forget the task. Held to the end of the sweep,
+            # a finished task whose worker dies is run again (the scheduler recomputes lost
+            # results that a client still wants), taking a worker for a row already written.
+            fut.release()
+            if failed:
                 yield fut, None, value[1]
             elif isinstance(value, BaseException):  # cancelled
                 yield fut, None, value
