@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cmpc.scenarios import ScenarioError, loads
+from cmpc.scenarios import ScenarioError, dumps, loads
 
 BASE = """
 name = "f"
@@ -45,6 +45,8 @@ friction_scale = 0.8
     assert f.iteration_cap == 2 and f.iteration_cap_steps == (9,)
     assert f.jump[1] == 0.5 and f.noise_std[1] == 0.01 and f.seed == 3
     assert f.actuator_delay == 0.04 and f.friction_scale == 0.8
+    assert loads(dumps(sc)) == sc  # written back, the faults table is kept
+    assert "[faults]" not in dumps(loads(BASE))  # and only when there are faults
 
 
 @pytest.mark.parametrize(

@@ -1199,4 +1199,7 @@ def dumps(scenario: Scenario) -> str:
     table("vehicle", _changed(scenario.vehicle, _VEHICLE_FIELDS))
     table("plant", _changed(scenario.plant, _PLANT_FIELDS))
     table("simulation", _changed(scenario.sim, _SIM_FIELDS))
+    no_faults = FaultConfig()
+    table("faults", {k: list(v) if isinstance(v, tuple) else v for k in _FAULT_KEYS
+                     if (v := getattr(scenario.faults, k)) != getattr(no_faults, k)})
     return "\n".join(lines) + "\n"
