@@ -75,8 +75,8 @@ def test_a_5km_random_road_runs_clean_in_bounded_memory():
     assert path.length >= LENGTH_M - 1e-6
     assert 5.0 <= speed <= 15.0
     radii = [seg["arc_radius"] for seg in doc["road"]["segments"] if "arc_radius" in seg]
-    assert min(r for r in radii if r > 0) < 200.0 and max(r for r in radii if r < 0) > -200.0
-    assert min(abs(r) for r in radii) >= 15.0
+    assert any(r > 0 for r in radii) and any(r < 0 for r in radii)  # left and right turns
+    assert 15.0 <= min(abs(r) for r in radii) and max(abs(r) for r in radii) <= 200.0
     assert doc["surface"]["patches"] and any(doc["faults"]["noise_std"])
 
     gc.collect()
