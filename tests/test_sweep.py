@@ -562,6 +562,7 @@ class LoopbackCluster:
             try:
                 self.address = json.loads(info.read_text())["address"]
             except (ValueError, KeyError):  # being written
+                assert time.monotonic() < deadline, "the scheduler did not write its address in time"
                 time.sleep(0.1)
         assert self.address.startswith("tcp://127.0.0.1:")
         for i in range(n_workers):
@@ -575,16 +576,17 @@ class LoopbackCluster:
 
     def workers(self) -> dict[str, tuple[str, int]]:
         """Worker address -> (name, pid) of the workers the scheduler knows."""
-        infos = self.client.scheduler_info(n_workers=-1)["workers"]
-        return {addr: (info["name"], self.procs[info["name"]].pid) for addr, info in infos.items()}
+        names = self.client.run_on_scheduler(
+            lambda dask_scheduler: {addr: ws.name for addr, ws in dask_scheduler.workers.items()})
+        return {addr: (name, self.procs[name].pid) for addr, name in names.items()}
 
     def computed(self) -> dict[str, int]:
         """Trial id -> how many times the scheduler saw its task finish (processing -> memory)."""
         def count(dask_scheduler):
             out: dict[str, int] = {}
-            for t in dask_scheduler.transition_log:
-                if t.start == "processing" and t.finish == "memory":
-                    out[str(t.key)] = out.get(str(t.key), 0) + 1
+            for t in dask_scheduler.transition_log:  # (key, start, finish, ...)
+                if str(t[0]).startswith("cmpc-trial-") and (t[1], t[2]) == ("processing", "memory"):
+                    out[str(t[0])] = out.get(str(t[0]), 0) + 1
             return out
 
         return {_key_trial(k): n for k, n in self.client.run_on_scheduler(count).items()}
