@@ -8,9 +8,10 @@ memory that does not grow beyond what the run records.
 
 Run time: the plant step is 10 ms (``simulation.dt_plant``, the coarsest the scenario file
 allows; RK4 on the tire dynamics stays accurate there, see below) instead of the default 2 ms:
-the plant's Python RK4 then takes 2 of the 10 substeps per control period and a 5 km run fits
-in about three minutes on this project's 2-core machine. The controller is untouched: the
-paper's horizon (10 x 20 ms + 40 x 300 ms), control every 20 ms.
+the plant's Python RK4 then takes 2 substeps per control period instead of 10 (1 km: 49 s at
+2 ms, 30 s at 10 ms). The 5 km run took 130 s of CPU on this project's 2-core AMD EPYC machine
+(24,886 control steps at the drawn 10.1 m/s). The controller is untouched: the paper's horizon
+(10 x 20 ms + 40 x 300 ms), control every 20 ms.
 
 Run it alone and see its report with ``pytest tests/test_soak.py -m slow -s``.
 """
@@ -87,9 +88,9 @@ def test_a_5km_random_road_runs_clean_in_bounded_memory():
         if fraction >= 0.1 * (len(samples) + 1):
             samples.append((fraction, _rss()))
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     result = simulate(scenario, "cmpc", progress=progress)  # an exception here is a crash
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     gc.collect()
     rss_end = _rss()
     recorded = _recorded_bytes(result)
@@ -103,7 +104,7 @@ def test_a_5km_random_road_runs_clean_in_bounded_memory():
           f"|R| {min(abs(r) for r in radii):.1f}-{max(abs(r) for r in radii):.1f} m), "
           f"{len(doc['surface']['patches'])} patches, speed {speed:.3f} m/s, dt_plant {DT_PLANT} s")
     print(f"soak: distance {distance:.1f} m, completed {m['completed']}, {m['steps']} control steps, "
-          f"wall {wall:.1f} s ({1e3 * wall / m['steps']:.2f} ms a step; controller step p50 "
+          f"wall {wall:.1f} s, CPU {cpu:.1f} s ({1e3 * wall / m['steps']:.2f} ms a step; controller step p50 "
           f"{m['step_ms']['p50']:.2f} ms, p95 {m['step_ms']['p95']:.2f}, max {m['step_ms']['max']:.1f})")
     print(f"soak: non-finite commands {bad_cmd}, non-finite applied steer {bad_applied}, "
           f"solver failures {m['solver_failures']}, fallbacks {m['fallbacks']}, resets {m['resets']}, "
