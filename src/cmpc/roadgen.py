@@ -249,8 +249,9 @@ def random_road(
         angle = math.radians(_uniform(rng, angles))
         arc = radius * angle
         back_to_straight = rng.random() < straight_p
+        exit_ = clothoid_length(k_new, 0.0, _uniform(rng, (clo_lo, clo_hi)))
         straight = _uniform(rng, straights)
-        unit = entry + arc + (clothoid_length(k_new, 0.0, clo_hi) + straight if back_to_straight else 0.0)
+        unit = entry + arc + (exit_ + straight if back_to_straight else 0.0)
         if used + unit + longest_close + lead_out > length:
             break
         segments.append({"clothoid": entry, "kappa_start": kappa, "kappa_end": k_new})
@@ -258,13 +259,12 @@ def random_road(
         used += entry + arc
         kappa = k_new
         if back_to_straight:
-            close = clothoid_length(k_new, 0.0, clo_hi)
-            segments.append({"clothoid": close, "kappa_start": k_new, "kappa_end": 0.0})
+            segments.append({"clothoid": exit_, "kappa_start": k_new, "kappa_end": 0.0})
             segments.append({"straight": straight})
-            used += close + straight
+            used += exit_ + straight
             kappa = 0.0
-    if kappa != 0.0:
-        close = clothoid_length(kappa, 0.0, clo_hi)
+    if kappa != 0.0:  # no longer than longest_close: |kappa| <= 1 / r_lo
+        close = clothoid_length(kappa, 0.0, _uniform(rng, (clo_lo, clo_hi)))
         segments.append({"clothoid": close, "kappa_start": kappa, "kappa_end": 0.0})
         used += close
     segments.append({"straight": length - used})  # >= lead_out by the check in the loop
