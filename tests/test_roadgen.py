@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 
-from cmpc.road import Arc, Clothoid, Straight
 from cmpc.roadgen import DEFAULT_MARGIN, DEFAULT_NOISE_STD, max_sharpness, min_radius, random_road
 from cmpc.scenarios import dumps, from_dict, loads
 from cmpc.vehicle import GRAVITY, VehicleParams
@@ -20,6 +19,19 @@ def path_of(doc: dict):
     return from_dict(doc, source="random road").road.path
 
 
+def kind(segment) -> str:
+    """``"Straight"``, ``"Arc"`` or ``"Clothoid"`` (by class name: the module may move)."""
+    return type(segment).__name__
+
+
+def arcs(path) -> list:
+    return [g for g in path.segments if kind(g) == "Arc"]
+
+
+def clothoids(path) -> list:
+    return [g for g in path.segments if kind(g) == "Clothoid"]
+
+
 @pytest.fixture(scope="module")
 def roads() -> list[dict]:
     return [random_road(seed, 5000.0) for seed in SEEDS]
@@ -29,8 +41,8 @@ def test_length_is_exact_and_the_road_starts_and_ends_straight(roads):
     for seed, doc in zip(SEEDS, roads):
         path = path_of(doc)
         assert path.length == pytest.approx(5000.0, abs=1e-9)
-        assert isinstance(path.segments[0], Straight) and path.segments[0].length == 30.0
-        assert isinstance(path.segments[-1], Straight) and path.segments[-1].length >= 30.0 - 1e-9
+        assert kind(path.segments[0]) == "Straight" and path.segments[0].length == 30.0
+        assert kind(path.segments[-1]) == "Straight" and path.segments[-1].length >= 30.0 - 1e-9
     for length in (300.0, 1234.5, 10000.0):
         assert path_of(random_road(3, length)).length == pytest.approx(length, abs=1e-9)
 
@@ -45,7 +57,7 @@ def test_curvature_is_continuous_at_every_joint(roads):
         # Sampled along the road: curvature changes by no more than the sharpest clothoid allows.
         s = np.linspace(0.0, path.length, 200_001)
         k = path.curvature(s)
-        sharpest = max(abs(g.sharpness) for g in segs if isinstance(g, Clothoid))
+        sharpest = max(abs(g.sharpness) for g in clothoids(path))
         assert np.max(np.abs(np.diff(k))) <= sharpest * (s[1] - s[0]) * (1 + 1e-9)
 
 
@@ -54,25 +66,24 @@ def test_every_turn_is_drivable_at_the_speed_on_the_nominal_surface(roads):
         path = path_of(doc)
         v, mu = doc["speed"]["ux"], doc["surface"]["mu"]
         assert 5.0 <= v <= 15.0
-        arcs = [g for g in path.segments if isinstance(g, Arc)]
-        radii = np.array([abs(g.radius) for g in arcs])
+        radii = np.array([abs(g.radius) for g in arcs(path)])
         assert radii.min() >= max(15.0, min_radius(v, mu)) and radii.max() <= 200.0
         # The largest lateral acceleration anywhere (clothoids included) stays within the margin.
         kmax = 1.0 / path.min_radius
         assert v**2 * kmax <= DEFAULT_MARGIN * mu * GRAVITY * (1 + 1e-12)
         # Clothoids change curvature slowly enough for the steering rate limit.
         limit = max_sharpness(v)
-        assert all(abs(g.sharpness) <= limit * (1 + 1e-12) for g in path.segments if isinstance(g, Clothoid))
+        assert all(abs(g.sharpness) <= limit * (1 + 1e-12) for g in clothoids(path))
 
 
 def test_both_directions_appear_and_radii_spread_over_the_range(roads):
     radii = []
     for doc in roads:
-        signed = [g.radius for g in path_of(doc).segments if isinstance(g, Arc)]
+        signed = [g.radius for g in arcs(path_of(doc))]
         assert any(r > 0 for r in signed) and any(r < 0 for r in signed)
         radii.extend(abs(r) for r in signed)
     slow = random_road(0, 5000.0, speed=5.0)  # 5 m/s on mu 0.25: every radius of 15-200 m drives
-    tight = [abs(g.radius) for g in path_of(slow).segments if isinstance(g, Arc)]
+    tight = [abs(g.radius) for g in arcs(path_of(slow))]
     assert min(tight) < 20.0 and max(tight) > 150.0
     assert max(radii) > 150.0
 
@@ -118,12 +129,12 @@ def test_the_document_survives_toml():
 
 def test_a_slippery_surface_or_high_speed_raises_the_tightest_radius():
     doc = random_road(4, 5000.0, speed=15.0, mu=0.25)
-    radii = [abs(g.radius) for g in path_of(doc).segments if isinstance(g, Arc)]
+    radii = [abs(g.radius) for g in arcs(path_of(doc))]
     assert min(radii) >= 15.0**2 / (0.7 * 0.25 * GRAVITY)  # 131 m
     stiff = VehicleParams(delta_rate_max=math.radians(5.0))
     gentle = random_road(4, 5000.0, speed=15.0, vehicle=stiff)
     assert all(abs(g.sharpness) <= max_sharpness(15.0, stiff) * (1 + 1e-12)
-               for g in path_of(gentle).segments if isinstance(g, Clothoid))
+               for g in clothoids(path_of(gentle)))
 
 
 @pytest.mark.parametrize("kwargs, message", [

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cmpc.closedloop import simulate
+from cmpc import simulate
 from cmpc.roadgen import random_road
 from cmpc.scenarios import from_dict
 from cmpc.vehicle import VehicleParams
