@@ -10,8 +10,8 @@ Run time: the plant step is 10 ms (``simulation.dt_plant``, the coarsest the sce
 allows; RK4 on the tire dynamics stays accurate there, see below) instead of the default 2 ms:
 the plant's Python RK4 then takes 2 substeps per control period instead of 10 (a 1 km run of
 this generator, seed 1: 49 s of wall time at 2 ms, 30 s at 10 ms, max edge excess 2.957 m and
-2.996 m). The 5 km run took 132 s of CPU on this project's 2-core AMD EPYC machine
-(24,845 control steps at the drawn 10.1 m/s). The controller is untouched: the paper's horizon
+2.996 m). The 5 km run took 117-132 s of CPU on this project's 2-core AMD EPYC machine
+(24,845 control steps at the drawn 10.1 m/s; 169 s of wall time at a load of about 2). The controller is untouched: the paper's horizon
 (10 x 20 ms + 40 x 300 ms), control every 20 ms.
 
 Run it alone and see its report with ``pytest tests/test_soak.py -m slow -s``.
