@@ -55,6 +55,7 @@ __all__ = [
     "VEHICLE_FIELDS",
     "PLANT_FIELDS",
     "SIM_FIELDS",
+    "FAULT_KEYS",
 ]
 
 MAX_PATH_LENGTH = 1e5  # [m] total centerline length (the path keeps a ~1 m seed grid)
@@ -385,13 +386,13 @@ _TOP_KEYS = ("name", "description", "road", "surface", "speed", "controller", "v
 
 _FAULT_INT_LISTS = ("solver_fail_steps", "iteration_cap_steps", "nan_steps", "jump_steps")
 _FAULT_VECTORS = ("jump", "noise_std")
-_FAULT_KEYS = _FAULT_INT_LISTS + _FAULT_VECTORS + ("iteration_cap", "seed", "actuator_delay",
+FAULT_KEYS = _FAULT_INT_LISTS + _FAULT_VECTORS + ("iteration_cap", "seed", "actuator_delay",
                                                    "friction_scale")
 
 
 def _read_faults(doc: Doc, top: Table) -> FaultConfig:
     """The optional ``[faults]`` table (fault injection for robustness studies)."""
-    table = top.table("faults", _FAULT_KEYS)
+    table = top.table("faults", FAULT_KEYS)
     if table is None:
         return FaultConfig()
     values: dict[str, Any] = {}

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from cmpc.config.controller import Hold, Horizon
+from cmpc.config.faults import FaultConfig
 from cmpc.physics.road import EdgeOverride
 from cmpc.physics.path import Arc, Straight
 from cmpc.physics.speed import ConstantSpeed
@@ -18,6 +19,7 @@ from cmpc.scenarios.document import format_key, toml_scalar, toml_string, toml_v
 from cmpc.scenarios.fields import Field
 from cmpc.scenarios.scenario import Scenario
 from cmpc.scenarios.sections import (
+    FAULT_KEYS,
     CONTROLLER_FIELDS,
     PLANT_FIELDS,
     SETTINGS_FIELDS,
@@ -175,4 +177,7 @@ def dumps(scenario: Scenario) -> str:
     table("vehicle", _changed(scenario.vehicle, VEHICLE_FIELDS))
     table("plant", _changed(scenario.plant, PLANT_FIELDS))
     table("simulation", _changed(scenario.sim, SIM_FIELDS))
+    no_faults = FaultConfig()
+    table("faults", {k: list(v) if isinstance(v, tuple) else v for k in FAULT_KEYS
+                     if (v := getattr(scenario.faults, k)) != getattr(no_faults, k)})
     return "\n".join(lines) + "\n"
