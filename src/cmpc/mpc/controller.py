@@ -1,13 +1,20 @@
 """Receding-horizon CMPC/DMPC controller: one measured state in, one steer command out.
 
-Each step (SPEC §3-§5): shift the previous plan of every trajectory by the elapsed time
-(interpolating in time, not by index), linearize each stage about the shifted plan's state in
-the MIDDLE of the stage (mean of its two nodes) with the mean of the stage's start and end input,
-discretize (batched ZOH/FOH), update the QP's numbers and solve. ``delta^0`` is shared by all trajectories; it is the command.
+Each step is the receding-horizon loop (the paper's Sec. III, eqs. (4a)-(5f); docs/design.md,
+"Prediction model"):
 
-A failed solve never applies garbage: the controller falls back to the previous plan's input at
-this time (rate limited), counts the failure, and after ``max_consecutive_failures`` in a row
-drops its plans and starts again from a fresh guess.
+1. **Shift.** The previous plan of every trajectory is shifted to this step's time (interpolated
+   in time, not by index), or a fresh guess is made on the first step, after a restart and after a
+   measurement jump (:class:`cmpc.mpc.prediction.Predictor`).
+2. **Predict.** Every trajectory is linearized and discretized about its guess, by default in
+   the middle of each stage (mean of its two nodes, mean of its start and end input), all stages
+   of all trajectories in one batch (:meth:`cmpc.mpc.prediction.Predictor.stages`).
+3. **Solve.** The contingency QP (:mod:`cmpc.mpc.qp`) takes the new numbers and the backend
+   solves it; ``delta^0`` is shared by all trajectories: it is the command. The first step
+   repeats predict and solve ``init_iterations`` times, about each new solution.
+4. **Fall back.** A failed solve never applies garbage: the controller falls back to the previous
+   plan's input at this time (rate limited), counts the failure, and after
+   ``max_consecutive_failures`` in a row drops its plans and starts again from a fresh guess.
 
 Hardening (nothing numerical raises out of :meth:`CMPCController.step`):
 
@@ -36,12 +43,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cmpc.config.controller import ControllerConfig, Linearization
-from cmpc.mpc.ltv import OperatingPoint, discretize, linearize
-from cmpc.mpc.qp import ContingencyQP, Role, StageBatch, TrajectorySolution
+from cmpc.config.controller import ControllerConfig
+from cmpc.mpc.prediction import Predictor, mpc_state
+from cmpc.mpc.qp import ContingencyQP, Role, TrajectorySolution
 from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile
-from cmpc.physics.vehicle import SLIP_MIN_SPEED, VehicleParams, progress_rate
+from cmpc.physics.vehicle import VehicleParams
 from cmpc.solvers import QPBackend, SolveResult, SolveStatus, make_backend
 
 __all__ = [
@@ -60,7 +67,6 @@ __all__ = [
 JUMP_S = 2.0  # progress [m]
 JUMP_E = 1.0  # lateral error [m]
 JUMP_DPSI = 0.35  # heading error [rad] (20 deg)
-
 
 
 @dataclass(frozen=True)
@@ -95,7 +101,30 @@ class Plan:
 
 @dataclass(frozen=True)
 class ControlOutput:
-    """What one controller step returns."""
+    """What one controller step returns.
+
+    Attributes
+    ----------
+    delta : float
+        The command [rad].
+    status : SolveStatus
+        Status of the step's last solve (``INVALID_DATA`` on a held step).
+    plans : tuple of Plan
+        The controller's plans after the step, nominal first, then the contingencies (empty
+        before a first solve).
+    fallback : bool
+        True when the command came from the previous plan, not a new solution.
+    iterations : int
+        Backend iterations, summed over the step's solves.
+    solve_time, step_time : float
+        Backend solve time and the whole step's time (shift, predict, assemble, solve) [s].
+    timings : dict of str to float
+        Time per phase: ``"model"`` (prediction), ``"assemble"``, ``"solve"`` [s].
+    invalid_measurement : bool
+        The measured state was not finite: the command was held.
+    reinitialized : bool
+        The measurement jumped away from the plan: the plans started afresh.
+    """
 
     delta: float  # command [rad]
     status: SolveStatus
@@ -122,10 +151,16 @@ class CMPCController:
     params : VehicleParams
     backend_wrapper : callable, optional
         ``wrapper(backend) -> backend`` applied to every backend the controller makes (fault
-        injection: :class:`cmpc.sim.faults.FaultyBackend`).
+        injection: :class:`cmpc.sim.solver_faults.FaultyBackend`).
 
     Attributes
     ----------
+    predictor : Predictor
+        Builds the guesses and the stage data of the QP (:mod:`cmpc.mpc.prediction`).
+    qp : ContingencyQP
+        The contingency QP, updated with new numbers each solve.
+    mus, edges : tuple
+        Friction and road edges of each trajectory, nominal first.
     failures, resets, invalid_measurements, reinitializations : int
         Failed solves, restarts after ``max_consecutive_failures``, steps held on a non-finite
         measurement, plan re-initializations after a measurement jump (since construction).
@@ -147,14 +182,10 @@ class CMPCController:
         self.params = params
         roles = (Role.NOMINAL,) + (Role.CONTINGENCY,) * len(config.contingencies)
         self.qp = ContingencyQP(config.horizon, roles, config.weights, params, config.control_period)
-        self.mus = (config.nominal_mu,) + tuple(c.mu for c in config.contingencies)
-        self.edges = (road.edges,) + tuple(c.edges or road.edges for c in config.contingencies)
-        self._t_nodes = config.horizon.node_times
-        self._t_nodes.setflags(write=False)  # shared by every plan
-        self._dt = config.horizon.dt  # stage lengths [s], (N,)
-        self._end_input = self.qp.end_input
-        # Trajectories that share an edges object get their bounds in one evaluation.
-        self._edge_groups = _groups(self.edges)
+        self.predictor = Predictor(config, road, speed, params, end_input=self.qp.end_input)
+        self.mus = self.predictor.mus
+        self.edges = self.predictor.edges
+        self._t_nodes = self.predictor.node_times  # read-only, shared by every plan
         self.failures = 0
         self.consecutive_failures = 0
         self.resets = 0
@@ -177,6 +208,7 @@ class CMPCController:
         self._delta_prev = last
 
     def _make_backend(self) -> QPBackend:
+        """A fresh backend of the configured kind, wrapped if a wrapper is installed."""
         backend = make_backend(self.config.backend, settings=self.config.backend_settings)
         return backend if self.backend_wrapper is None else self.backend_wrapper(backend)
 
@@ -188,151 +220,48 @@ class CMPCController:
 
     @property
     def plans(self) -> tuple[Plan, ...] | None:
+        """The plans of the last successful solve (nominal first), or None before one."""
         return self._plans
 
     @property
     def n_trajectories(self) -> int:
+        """Number of trajectories (1 + number of contingencies)."""
         return len(self.mus)
 
-    # ------------------------------------------------------------------ guesses and shifts
+    # ------------------------------------------------------------------ shift
     def _initial_plans(self, state: np.ndarray, t: float, delta_now: float) -> tuple[Plan, ...]:
-        """Steady-state cornering along the path at the target speed: a first operating point."""
-        s0 = float(state[0])
-        ux = max(float(state[3]), SLIP_MIN_SPEED)  # standstill: progress guess at the floor speed
-        s = s0 + ux * self._t_nodes
-        kappa = self.road.path.curvature(s)
-        p = self.params
-        ux_des = self.speed.ux_des(s)
-        delta_ss = p.wheelbase * kappa + p.understeer_gradient * ux_des**2 * kappa
-        delta_ss = np.clip(delta_ss, -p.delta_max, p.delta_max)
-        # Steady-state cornering of the linear bicycle model on the path (e = 0).
-        r_ss = kappa * ux_des
-        fyr = p.mass * kappa * ux_des**2 * p.a / p.wheelbase
-        uy_ss = p.b * r_ss - ux_des * fyr / p.cr
-        x = np.zeros((s.size, 4))
-        x[:, 0] = uy_ss
-        x[:, 1] = r_ss
-        x[:, 2] = -np.arctan(uy_ss / np.maximum(ux_des, SLIP_MIN_SPEED))  # standstill guard
-        x[0] = _mpc_state(state)
-        delta = delta_ss[:-1].copy()
-        delta[0] = delta_now
+        """One fresh guess (steady-state cornering along the path) for every trajectory."""
+        x, delta, s = self.predictor.initial_guess(state, delta_now)
         n = self.config.horizon.n
         return tuple(
             Plan(t, self._t_nodes, x, delta, s, np.zeros(n), np.zeros(n), np.zeros(n), mu)
             for mu in self.mus
         )
 
-    def _shift(self, plan: Plan, t: float, state: np.ndarray) -> Plan:
-        """The plan re-sampled on the horizon's nodes starting at ``t`` (hold past its end)."""
-        tau = (t - plan.t0) + self._t_nodes
-        x = np.column_stack([np.interp(tau, plan.t, plan.x[:, i]) for i in range(4)])
-        x[0] = _mpc_state(state)
-        delta = np.interp(tau[:-1], plan.t[:-1], plan.delta)
-        s = np.interp(tau, plan.t, plan.s)
-        beyond = tau > plan.t[-1]
-        if np.any(beyond):
-            s[beyond] = plan.s[-1] + (tau[beyond] - plan.t[-1]) * self.speed.ux_des(plan.s[-1])
-        s = s + (float(state[0]) - s[0])  # anchor at the measured progress
-        return Plan(
-            t, self._t_nodes, x, delta, s, plan.slack_stab, plan.slack_env, plan.slack_steer, plan.mu
-        )
+    def _guess(self, state: np.ndarray, t: float, delta_prev: float):
+        """Shift: the plans to linearize about, and how many solves to run from them.
 
-    # ------------------------------------------------------------------ model
-    def _stage_data(self, plans: tuple[Plan, ...]) -> StageBatch:
-        """Linearize and discretize every trajectory's stages in one batch."""
-        cfg = self.config
-        n = cfg.horizon.n
-        m = len(plans)
-        # All trajectories at once: (trajectory, node, ...) arrays.
-        X = _stack([p.x for p in plans])
-        S = _stack([p.s for p in plans])
-        D = _stack([p.delta for p in plans])
-        if cfg.linearization is Linearization.END:
-            x_op, s_op = X[:, 1:], S[:, 1:]
-            d_op = D[:, self._end_input]
-        elif cfg.linearization is Linearization.MID:
-            x_op, s_op = 0.5 * (X[:, 1:] + X[:, :-1]), 0.5 * (S[:, 1:] + S[:, :-1])
-            d_op = 0.5 * (D + D[:, self._end_input])
-        else:
-            x_op, s_op, d_op = X[:, :-1], S[:, :-1], D
-        op = OperatingPoint(
-            x=x_op.reshape(m * n, 4),
-            delta=d_op.reshape(m * n),
-            ux=self.speed.ux_des(s_op).reshape(m * n),
-            kappa=self._stage_curvature(S).reshape(m * n),
-            fx=np.zeros(m * n),
-            mu=np.repeat([p.mu for p in plans], n),
-        )
-        lin = linearize(
-            op,
-            self.params,
-            band_fraction=cfg.band_fraction,
-            friction_circle=cfg.friction_circle,
-            small_angle_kinematics=cfg.small_angle_kinematics,
-        )
-        disc = discretize(lin, cfg.horizon)
-        half = 0.5 * self.params.width
-        s_nodes = S[:, 1:]
-        # The QP's stability rows divide by ux (mu g / ux, uy/ux - b r/ux): floored at
-        # SLIP_MIN_SPEED so a profile that stops the car stays finite.
-        ux_nodes = np.maximum(self.speed.ux_des(s_nodes), SLIP_MIN_SPEED)
-        if len(self._edge_groups) == 1:  # every trajectory has the road's edges
-            edges = self._edge_groups[0][0]
-            e_lo = edges.right_at(s_nodes) + half
-            e_hi = edges.left_at(s_nodes) - half
-        else:
-            e_lo, e_hi = np.empty((m, n)), np.empty((m, n))
-            for edges, rows in self._edge_groups:
-                e_lo[rows] = edges.right_at(s_nodes[rows]) + half
-                e_hi[rows] = edges.left_at(s_nodes[rows]) - half
-        def per_trajectory(model):  # (m n, ...) -> (m, n, ...) views
-            return type(model)(*(getattr(model, f).reshape((m, n) + getattr(model, f).shape[1:])
-                                 for f in model.__dataclass_fields__))
-
-        return StageBatch(
-            disc=per_trajectory(disc), lin=per_trajectory(lin), ux=ux_nodes,
-            mu=op.mu.reshape(m, n), e_lo=e_lo, e_hi=e_hi,
-        )
-
-    def _stage_curvature(self, s: np.ndarray) -> np.ndarray:
-        """Mean path curvature over each stage, ``(psi(s[k+1]) - psi(s[k])) / (s[k+1] - s[k])``.
-
-        ``s`` is ``(..., N+1)`` node progress; the result ``(..., N)``.
-
-        A 300 ms stage covers 1.5 m at 5 m/s; where the curvature jumps inside a stage (the
-        start of an arc), its value at one point would turn the predicted heading by the wrong
-        amount. The mean makes the stage's path heading change exact.
+        Returns ``(shifted, plans, iterations, reinitialized)``: ``shifted`` is the previous
+        plans shifted to ``t`` (None before a first solve), the fall-back of a failed step.
+        ``plans`` is ``shifted``, or a fresh guess (solved ``init_iterations`` times) on the first
+        step and after a measurement jump.
         """
-        path = self.road.path
-        psi = path.heading(s)
-        ds = np.diff(s)
-        tiny = np.abs(ds) < 1e-6
-        if not tiny.any():  # the usual case: the car moves along every stage
-            return np.diff(psi) / ds
-        mid = path.curvature(0.5 * (s[..., 1:] + s[..., :-1]))
-        return np.where(tiny, mid, np.diff(psi) / np.where(tiny, 1.0, ds))
-
-    def _integrate_progress(self, x: np.ndarray, s_guess: np.ndarray, s0: float) -> np.ndarray:
-        """Progress along solved plans (trapezoidal, curvature at the guessed progress).
-
-        ``x`` is ``(..., N+1, 4)``, ``s_guess`` ``(..., N+1)``; returns ``(..., N+1)``.
-        """
-        ux = self.speed.ux_des(s_guess)
-        kappa = self.road.path.curvature(s_guess)
-        sdot = progress_rate(x[..., 3], x[..., 2], ux, x[..., 0], kappa)
-        ds = 0.5 * (sdot[..., 1:] + sdot[..., :-1]) * self._dt
-        s = np.empty(s_guess.shape)
-        s[..., 0] = s0 + 0.0
-        s[..., 1:] = s0 + np.cumsum(ds, axis=-1)
-        return s
+        if self._plans is None:
+            return None, self._initial_plans(state, t, delta_prev), self.config.init_iterations, False
+        shifted = tuple(self.predictor.shift(pl, t, state) for pl in self._plans)
+        if self._far_from_plan(state, t):
+            self.reinitializations += 1
+            return shifted, self._initial_plans(state, t, delta_prev), self.config.init_iterations, True
+        return shifted, shifted, 1, False
 
     # ------------------------------------------------------------------ step
     def _solve_once(self, plans, state, t, delta_prev):
+        """Predict about ``plans`` and solve the QP once: ``(result, timings)``; never raises."""
         timings = {}
         t0 = time.perf_counter()
-        stages = self._stage_data(plans)
+        stages = self.predictor.stages(plans)
         t1 = time.perf_counter()
-        qp = self.qp.update(_mpc_state(state), delta_prev, stages)
+        qp = self.qp.update(mpc_state(state), delta_prev, stages)
         try:
             if self._backend_ready:
                 self._backend.update(qp)
@@ -361,11 +290,52 @@ class CMPCController:
         timings["solve"] = t3 - t2
         return res, timings
 
+    def _solve(self, plans, state, t, delta_prev, iterations):
+        """Predict and solve ``iterations`` times, each about the last solution.
+
+        Returns ``(result, plans, timings, iterations)``: the last solve's result (None if none
+        ran), the plans of the last successful solve (the guesses if none succeeded), the summed
+        phase timings and the summed backend iterations. Stops at the first failed solve.
+        """
+        res = None
+        timings = {"model": 0.0, "assemble": 0.0, "solve": 0.0}
+        total_iters = 0
+        for _ in range(iterations):
+            res, tm = self._solve_once(plans, state, t, delta_prev)
+            for k in timings:
+                timings[k] += tm[k]
+            total_iters += res.iterations
+            if not res.status.ok:
+                break
+            plans = self._plans_from(res, plans, state, t)
+        return res, plans, timings, total_iters
+
+    def _accept(self, plans: tuple[Plan, ...]) -> float:
+        """Keep the new plans; their shared first steer is the command."""
+        self._plans = plans
+        self.consecutive_failures = 0
+        return float(plans[0].delta[0])
+
+    def _fall_back(self, shifted: tuple[Plan, ...] | None, delta_prev: float) -> float:
+        """A failed step: the shifted plans' input at this time (or the applied steer); restart
+        after ``max_consecutive_failures`` failures in a row."""
+        self.failures += 1
+        self.consecutive_failures += 1
+        if shifted is not None:
+            command = float(shifted[0].delta[0])
+            self._plans = shifted
+        else:
+            command = delta_prev
+        if self.consecutive_failures >= self.config.max_consecutive_failures:
+            self.resets += 1
+            self.consecutive_failures = 0
+            self._restart()
+        return command
+
     def _plans_from(self, res, plans, state, t) -> tuple[Plan, ...]:
-        trajs = self.qp.unpack(res.z, _mpc_state(state))
-        s = self._integrate_progress(
-            _stack([tr.x for tr in trajs]), _stack([p.s for p in plans]), float(state[0])
-        )
+        """The new plans of a solved QP, with their progress integrated along the path."""
+        trajs = self.qp.unpack(res.z, mpc_state(state))
+        s = self.predictor.integrate_progress([tr.x for tr in trajs], [p.s for p in plans], float(state[0]))
         return tuple(
             Plan(
                 t, self._t_nodes, tr.x, tr.delta, s[j],
@@ -398,7 +368,7 @@ class CMPCController:
         return _clip(command, -p.delta_max, p.delta_max)
 
     def step(self, state: np.ndarray, t: float, delta_applied: float | None = None) -> ControlOutput:
-        """One control step.
+        """One control step: shift, predict, solve, fall back (see the module notes).
 
         Parameters
         ----------
@@ -416,6 +386,11 @@ class CMPCController:
         ValueError
             If ``state`` does not have shape (6,) or ``t`` is not finite (caller errors, not
             measurement faults).
+
+        Returns
+        -------
+        ControlOutput
+            The rate-limited command and what the step did.
         """
         t_start = time.perf_counter()
         state = np.asarray(state, dtype=float)
@@ -431,52 +406,13 @@ class CMPCController:
         if not np.all(np.isfinite(state)):
             return self._hold(delta_prev, t_start)
 
-        reinitialized = False
-        old = None
-        if self._plans is None:
-            plans = self._initial_plans(state, t, delta_prev)
-            iterations = self.config.init_iterations
-        else:
-            old = tuple(self._shift(pl, t, state) for pl in self._plans)
-            if self._far_from_plan(state, t):
-                self.reinitializations += 1
-                reinitialized = True
-                plans = self._initial_plans(state, t, delta_prev)
-                iterations = self.config.init_iterations
-            else:
-                plans = old
-                iterations = 1
-
-        res = None
-        timings = {"model": 0.0, "assemble": 0.0, "solve": 0.0}
-        total_iters = 0
-        for _ in range(iterations):
-            res, tm = self._solve_once(plans, state, t, delta_prev)
-            for k in timings:
-                timings[k] += tm[k]
-            total_iters += res.iterations
-            if not res.status.ok:
-                break
-            plans = self._plans_from(res, plans, state, t)
-
+        # Shift the plans to this time (or guess afresh), predict and solve, or fall back.
+        shifted, plans, iterations, reinitialized = self._guess(state, t, delta_prev)
+        res, plans, timings, total_iters = self._solve(plans, state, t, delta_prev, iterations)
         if res is not None and res.status.ok:
-            self._plans = plans
-            self.consecutive_failures = 0
-            command = float(plans[0].delta[0])
-            fallback = False
+            command, fallback = self._accept(plans), False
         else:
-            self.failures += 1
-            self.consecutive_failures += 1
-            fallback = True
-            if old is not None:
-                command = float(old[0].delta[0])
-                self._plans = old
-            else:
-                command = delta_prev
-            if self.consecutive_failures >= self.config.max_consecutive_failures:
-                self.resets += 1
-                self.consecutive_failures = 0
-                self._restart()
+            command, fallback = self._fall_back(shifted, delta_prev), True
         command = self._limit(command, delta_prev)
         self._delta_prev = command
         step_time = time.perf_counter() - t_start
@@ -511,27 +447,9 @@ class CMPCController:
         )
 
 
-def _mpc_state(state: np.ndarray) -> np.ndarray:
-    """``[uy, r, dpsi, e]`` from the plant state ``[s, e, dpsi, ux, uy, r]``."""
-    return np.array([state[4], state[5], state[2], state[1]], dtype=float)
-
-
 def _clip(value: float, lo: float, hi: float) -> float:
     """``float(np.clip(value, lo, hi))`` for Python floats (``lo <= hi``), without numpy's overhead.
 
     NaN stays NaN, as with np.clip.
     """
     return min(max(value, lo), hi)
-
-
-def _stack(arrays: list[np.ndarray]) -> np.ndarray:
-    """``np.stack(arrays)``; a view (no copy) for a single array."""
-    return arrays[0][None] if len(arrays) == 1 else np.stack(arrays)
-
-
-def _groups(items: tuple) -> list[tuple[object, np.ndarray]]:
-    """``[(item, indices)]`` for the distinct objects of ``items`` (by identity), in order."""
-    groups: dict[int, tuple[object, list[int]]] = {}
-    for i, item in enumerate(items):
-        groups.setdefault(id(item), (item, []))[1].append(i)
-    return [(item, np.array(idx)) for item, idx in groups.values()]
