@@ -23,7 +23,8 @@ from cmpc.mpc.qp import ContingencyQP
 from cmpc.physics.road import EdgeOverride, RoadEdges
 from cmpc.scenarios.scenario import reference_turn
 from cmpc.config.sim import SimConfig
-from cmpc.sim.loop import rk4_step, simulate
+from cmpc.sim.loop import simulate
+from cmpc.sim.plant import rk4_step
 from cmpc.solvers import BackendSettings, SolveResult, SolveStatus, make_backend, register_backend
 from cmpc.physics.speed import longitudinal_force
 from cmpc.physics.vehicle import derivatives, derivatives_axles

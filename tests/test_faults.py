@@ -20,11 +20,13 @@ import numpy as np
 import pytest
 
 from cmpc.mpc.controller import JUMP_E, JUMP_S, CMPCController
-from cmpc.sim.faults import FaultyBackend, MeasurementFaults, SolverFaultInjector
+from cmpc.sim.sensors import MeasurementFaults
+from cmpc.sim.solver_faults import FaultyBackend, SolverFaultInjector
 from cmpc.config.faults import FAULT_KINDS, MAX_ACTUATOR_DELAY, FaultConfig
 from cmpc.config.controller import Horizon
 from cmpc.scenarios.scenario import Scenario, reference_turn
-from cmpc.sim.loop import SimResult, simulate
+from cmpc.sim.loop import simulate
+from cmpc.sim.result import SimResult
 from cmpc.solvers import SolveStatus
 from cmpc.physics.vehicle import SLIP_MIN_SPEED
 

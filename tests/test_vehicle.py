@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from reference_formulas import spec_fiala
 
-from cmpc.sim.loop import rk4_step
+from cmpc.sim.plant import rk4_step
 from cmpc.physics.vehicle import (
     GRAVITY,
     SLIP_MIN_SPEED,

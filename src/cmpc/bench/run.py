@@ -30,7 +30,8 @@ from threadpoolctl import threadpool_limits
 from cmpc.config.controller import Contingency, Horizon
 from cmpc.mpc.controller import CMPCController
 from cmpc.scenarios.scenario import Scenario, reference_turn
-from cmpc.sim.loop import simulate, stats
+from cmpc.sim.loop import simulate
+from cmpc.sim.metrics import stats
 from cmpc.solvers import DEFAULT_BACKEND, available_backends
 
 __all__ = ["BenchConfig", "run_bench", "cpu_name", "format_table"]

@@ -1,19 +1,11 @@
-"""Fault injection for closed-loop tests and scenario options (robustness, not physics).
+"""Solver faults: forced failures and iteration caps, injected around the controller's backend.
 
-:class:`FaultConfig` says which faults a run injects; :mod:`cmpc.sim.loop` applies them:
-
-- **measurement** faults (NaN, jump, Gaussian noise) corrupt the state handed to
-  :meth:`cmpc.mpc.controller.CMPCController.step`; the plant itself stays clean;
-- **solver** faults (forced failure, iteration cap) go through :class:`FaultyBackend`, a thin
-  wrapper around the controller's real QP backend, driven by a :class:`SolverFaultInjector`;
-- **actuator delay**: the steering command reaches the actuator a whole number of control periods
-  late (a FIFO); the first-order lag is :attr:`cmpc.scenarios.scenario.SimConfig.actuator_tau`;
-- **friction scale**: the plant's surface friction is multiplied by ``friction_scale`` (the ice
-  is slicker than any model thinks); the controller keeps the friction it was configured with.
-
-Steps are control-step indices, 0 being the first call of the controller in a run. Everything
-here is deterministic: noise comes from ``numpy.random.default_rng(seed)``, one draw of six
-numbers per control step, so two runs with the same configuration are bit-identical.
+The controller makes a new backend whenever it resets, so the schedule lives in a
+:class:`SolverFaultInjector` shared by every backend it wraps: the closed loop installs
+:meth:`SolverFaultInjector.wrap` as the controller's backend wrapper and sets
+:attr:`SolverFaultInjector.step` before each control step. Each wrapped backend is a
+:class:`FaultyBackend`. Steps are control-step indices, 0 being the first call of the controller
+in a run.
 """
 
 from __future__ import annotations
@@ -24,69 +16,27 @@ import numpy as np
 
 from cmpc.config.faults import FaultConfig
 from cmpc.mpc.qp import QPData
-from cmpc.physics.vehicle import STATE_NAMES
-from cmpc.solvers import (
-    BackendSettings,
-    QPBackend,
-    SolveResult,
-    SolveStatus,
-    make_backend,
-)
+from cmpc.solvers import BackendSettings, QPBackend, SolveResult, SolveStatus, make_backend
 
-__all__ = [
-    "SolverFaultInjector",
-    "FaultyBackend",
-    "MeasurementFaults",
-]
-
-
-class MeasurementFaults:
-    """Corrupts the measured state, control step by control step (NaN, jump, noise).
-
-    The noise generator draws six standard normals every step whether or not noise is added,
-    so the noise sequence does not depend on the other faults. ``counts`` holds the steps on
-    which each kind was applied (noise is not counted on a NaN step, which hides it).
-    """
-
-    def __init__(self, config: FaultConfig):
-        self.config = config
-        self._rng = np.random.default_rng(config.seed)
-        self._std = np.asarray(config.noise_std)
-        self._jump = np.asarray(config.jump)
-        self._nan = frozenset(config.nan_steps)
-        self._jumps = frozenset(config.jump_steps)
-        self.counts = {"nan": 0, "jump": 0, "noise": 0}
-
-    def measure(self, state: np.ndarray, step: int) -> np.ndarray:
-        """The measurement the controller sees at control step ``step``, shape (6,)."""
-        z = self._rng.standard_normal(len(STATE_NAMES))
-        y = np.array(state, dtype=float)
-        if step in self._nan:
-            self.counts["nan"] += 1
-            return np.full(len(STATE_NAMES), np.nan)
-        if self.config.noisy:
-            y = y + self._std * z
-            self.counts["noise"] += 1
-        if step in self._jumps:
-            y = y + self._jump
-            self.counts["jump"] += 1
-        return y
+__all__ = ["SolverFaultInjector", "FaultyBackend"]
 
 
 class SolverFaultInjector:
     """Which control step's solves fail or are capped; shared by every backend it wraps.
 
-    The controller makes a new backend when it resets, so the schedule lives here, not in the
-    backend: install :meth:`wrap` as the controller's backend wrapper and set :attr:`step` before
-    each control step.
-
     Parameters
     ----------
     config : FaultConfig
+        ``solver_fail_steps``, ``iteration_cap`` and ``iteration_cap_steps`` are used.
     backend : str
         Registry name of the real backend (to build the capped one).
     settings : BackendSettings
         The real backend's settings; the capped backend has ``max_iter = config.iteration_cap``.
+
+    Attributes
+    ----------
+    step : int
+        The current control step (-1 before the first); set by the closed loop.
     """
 
     def __init__(self, config: FaultConfig, backend: str, settings: BackendSettings = BackendSettings()):
@@ -99,14 +49,18 @@ class SolverFaultInjector:
         self._injected: dict[str, set[int]] = {"solver_fail": set(), "iteration_cap": set()}
 
     def fail_now(self) -> bool:
+        """True if solves of the current step are forced to fail."""
         return self.step in self._fail
 
     def cap_now(self) -> bool:
+        """True if solves of the current step run with the iteration cap (every step when
+        ``iteration_cap_steps`` is empty)."""
         if self.config.iteration_cap is None:
             return False
         return not self._cap_steps or self.step in self._cap_steps
 
     def record(self, kind: str) -> None:
+        """Note that a fault of ``kind`` (``"solver_fail"`` or ``"iteration_cap"``) hit the current step."""
         self._injected[kind].add(self.step)
 
     @property
@@ -115,13 +69,20 @@ class SolverFaultInjector:
         return {k: len(v) for k, v in self._injected.items()}
 
     def make_capped(self) -> QPBackend:
-        """A fresh real backend with the iteration cap."""
+        """A fresh real backend with the iteration cap.
+
+        Raises
+        ------
+        ValueError
+            If the configuration has no iteration cap.
+        """
         cap = self.config.iteration_cap
         if cap is None:
             raise ValueError("SolverFaultInjector.make_capped needs FaultConfig.iteration_cap, got None")
         return make_backend(self.backend, settings=replace(self.settings, max_iter=cap))
 
-    def wrap(self, inner: QPBackend) -> "FaultyBackend":
+    def wrap(self, inner: QPBackend) -> FaultyBackend:
+        """The backend wrapper to install on the controller: ``inner`` behind this schedule."""
         return FaultyBackend(inner, self)
 
 
@@ -131,6 +92,13 @@ class FaultyBackend:
     On a forced-failure step ``solve`` returns ``SolveStatus.FAILED`` without calling ``inner``;
     on a capped step it solves the same QP with a second backend whose ``max_iter`` is capped
     (so it returns ``MAX_ITERATIONS`` when the cap is too low).
+
+    Parameters
+    ----------
+    inner : QPBackend
+        The real backend.
+    injector : SolverFaultInjector
+        The schedule.
     """
 
     def __init__(self, inner: QPBackend, injector: SolverFaultInjector):
@@ -143,14 +111,27 @@ class FaultyBackend:
         self._capped_ready = False
 
     def setup(self, qp: QPData) -> None:
+        """Set up the real backend with ``qp`` (kept for a capped solve)."""
         self._qp = qp
         self.inner.setup(qp)
 
     def update(self, qp: QPData) -> None:
+        """Update the real backend with ``qp``'s numbers (kept for a capped solve)."""
         self._qp = qp
         self.inner.update(qp)
 
     def solve(self, warm_start: np.ndarray | None = None) -> SolveResult:
+        """Solve, unless this step's solves fail; capped on a capped step.
+
+        Parameters
+        ----------
+        warm_start : ndarray, optional
+            Passed on to the backend that solves.
+
+        Returns
+        -------
+        SolveResult
+        """
         inj = self.injector
         if inj.fail_now():
             inj.record("solver_fail")

@@ -1,0 +1,118 @@
+"""Metrics of closed-loop runs: the one place runs, sweeps and the benchmark compute them.
+
+:func:`compute_metrics` turns a :class:`cmpc.sim.result.SimResult` into the flat-ish dict written
+to ``metrics.json`` (its keys are part of the public contract); :func:`stats` is the summary
+``{"mean", "p50", "p95", "max"}`` of a sample used for the timing entries and everywhere else a
+sample is summarized.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from cmpc.config.faults import FAULT_KINDS
+from cmpc.scenarios.scenario import Scenario
+from cmpc.sim.result import SimResult
+
+__all__ = ["compute_metrics", "stats"]
+
+
+def stats(values: ArrayLike) -> dict[str, float]:
+    """Mean, median, 95th percentile and maximum of a sample.
+
+    Parameters
+    ----------
+    values : array_like
+        The sample (flattened); may be empty.
+
+    Returns
+    -------
+    dict
+        ``{"mean", "p50", "p95", "max"}`` as floats (linear-interpolated percentiles); all zeros
+        for an empty sample.
+    """
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return {"mean": 0.0, "p50": 0.0, "p95": 0.0, "max": 0.0}
+    return {
+        "mean": float(np.mean(v)),
+        "p50": float(np.percentile(v, 50)),
+        "p95": float(np.percentile(v, 95)),
+        "max": float(np.max(v)),
+    }
+
+
+def _per_step(flags: np.ndarray, n: int) -> np.ndarray:
+    """A per-control-step flag array of length n (zeros if the result predates the field)."""
+    flags = np.asarray(flags, dtype=bool)
+    return flags if flags.size == n else np.zeros(n, dtype=bool)
+
+
+def compute_metrics(result: SimResult, scenario: Scenario) -> dict:
+    """The metrics of one run.
+
+    Parameters
+    ----------
+    result : SimResult
+        The run's time series.
+    scenario : Scenario
+        The scenario it ran (road edges and vehicle width for the edge excess).
+
+    Returns
+    -------
+    dict
+        Tracking and handling: ``completed`` (reached the end of the path),
+        ``max_edge_excess_m`` (largest distance by which the body, CG -/+ half the width, lay
+        beyond a road edge; 0 if never), ``max_abs_e_m``, ``rms_e_m``, ``min_e_m``, ``max_e_m``,
+        ``max_abs_beta_rad`` (body slip ``atan2(uy, ux)``), ``max_abs_r_radps``,
+        ``max_abs_delta_rad`` (applied steer), ``max_slack_stab``, ``max_slack_env``, ``steps``
+        (control steps) and ``duration_s``.
+
+        Robustness: ``solver_failures`` (solves that did not return ``SOLVED``, forced ones
+        included; a step held on a non-finite measurement attempts no solve and is not one),
+        ``fallbacks`` (steps whose command did not come from a new solution, held steps
+        included), ``invalid_measurements``, ``reinitializations`` (plans restarted after a
+        measurement jump), ``resets`` (controller restarts after repeated failures) and
+        ``faults_injected`` (control steps per fault kind, every kind of
+        :data:`cmpc.config.faults.FAULT_KINDS` present).
+
+        Cost: ``solve_ms``, ``step_ms`` and ``iterations``, each a :func:`stats` dict.
+        Everything but ``solve_ms`` and ``step_ms`` (wall time) is a deterministic function of
+        the scenario.
+    """
+    st = result.state
+    s, e = st[:, 0], st[:, 1]
+    excess = scenario.road.edge_excess(s, e, scenario.vehicle.width)
+    beta = np.arctan2(st[:, 4], np.maximum(st[:, 3], 1e-3))
+    n_ctrl = len(result.status)
+    invalid = _per_step(result.invalid_measurement, n_ctrl)
+    reinit = _per_step(result.reinitialized, n_ctrl)
+    # A held step on a non-finite measurement is not a solver failure (no solve was attempted).
+    failures = int(sum(1 for x, bad in zip(result.status, invalid) if not x.ok and not bad))
+    injected = dict.fromkeys(FAULT_KINDS, 0)
+    injected.update(result.faults_injected)
+    return {
+        "completed": bool(result.completed),
+        "max_edge_excess_m": float(np.max(excess)) if excess.size else 0.0,
+        "max_abs_e_m": float(np.max(np.abs(e))),
+        "rms_e_m": float(np.sqrt(np.mean(e**2))),
+        "min_e_m": float(np.min(e)),
+        "max_e_m": float(np.max(e)),
+        "max_abs_beta_rad": float(np.max(np.abs(beta))),
+        "max_abs_r_radps": float(np.max(np.abs(st[:, 5]))),
+        "max_abs_delta_rad": float(np.max(np.abs(result.delta))),
+        "solver_failures": failures,
+        "fallbacks": int(np.sum(result.fallback)),
+        "invalid_measurements": int(np.sum(invalid)),
+        "reinitializations": int(np.sum(reinit)),
+        "resets": int(result.resets),
+        "faults_injected": {k: int(v) for k, v in injected.items()},
+        "solve_ms": stats(result.solve_ms),
+        "step_ms": stats(result.step_ms),
+        "iterations": stats(result.iterations),
+        "max_slack_stab": float(np.max(result.slack_stab_max)) if result.slack_stab_max.size else 0.0,
+        "max_slack_env": float(np.max(result.slack_env_max)) if result.slack_env_max.size else 0.0,
+        "steps": int(result.t_ctrl.size),
+        "duration_s": float(result.t[-1]),
+    }
