@@ -76,7 +76,7 @@ def flaky(monkeypatch) -> Switch:
 
 
 class Plant:
-    """The nonlinear plant of SPEC §2 on snow, RK4 at 2 ms, steer applied as commanded."""
+    """The nonlinear plant (docs/design.md, "Physics") on snow, RK4 at 2 ms, steer applied as commanded."""
 
     def __init__(self, scenario, e0: float):
         self.sc = scenario

@@ -1,7 +1,8 @@
-"""Proof tests of cmpc.physics.vehicle: parameters, validation and the nonlinear plant of SPEC §2.
+"""Proof tests of cmpc.physics.vehicle: parameters, validation and the nonlinear plant.
 
-The plant is checked against the SPEC §2 equations written out independently here, against the
-linear bicycle model in steady cornering, and against its symmetries.
+The plant is checked against its equations (paper (2d)-(2f) with exact path kinematics;
+docs/design.md, "Physics") written out independently here, against the linear bicycle model in
+steady cornering, and against its symmetries.
 """
 
 import math
@@ -29,7 +30,7 @@ P = VehicleParams()
 
 
 def spec_derivatives(state, delta, fx, mu, kappa, small_angle=False):
-    """SPEC §2 plant (paper (2d)-(2f), exact kinematics; or paper (2a)-(2c)), scalar."""
+    """The plant (paper (2d)-(2f), exact kinematics; or paper (2a)-(2c)), scalar."""
     s, e, dpsi, ux, uy, r = (float(v) for v in state)
     m, iz, a, b = 1868.0, 3049.0, 1.19, 1.44
     L = a + b
