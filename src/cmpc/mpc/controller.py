@@ -44,7 +44,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from cmpc.config.controller import ControllerConfig
-from cmpc.mpc.prediction import Predictor, mpc_state
+from cmpc.mpc.prediction import Predictor
+from cmpc.mpc.prediction import mpc_state as _mpc_state
 from cmpc.mpc.qp import ContingencyQP, Role, TrajectorySolution
 from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile
@@ -254,14 +255,14 @@ class CMPCController:
             return shifted, self._initial_plans(state, t, delta_prev), self.config.init_iterations, True
         return shifted, shifted, 1, False
 
-    # ------------------------------------------------------------------ step
+    # ------------------------------------------------------------------ predict and solve
     def _solve_once(self, plans, state, t, delta_prev):
         """Predict about ``plans`` and solve the QP once: ``(result, timings)``; never raises."""
         timings = {}
         t0 = time.perf_counter()
         stages = self.predictor.stages(plans)
         t1 = time.perf_counter()
-        qp = self.qp.update(mpc_state(state), delta_prev, stages)
+        qp = self.qp.update(_mpc_state(state), delta_prev, stages)
         try:
             if self._backend_ready:
                 self._backend.update(qp)
@@ -290,6 +291,18 @@ class CMPCController:
         timings["solve"] = t3 - t2
         return res, timings
 
+    def _plans_from(self, res, plans, state, t) -> tuple[Plan, ...]:
+        """The new plans of a solved QP, with their progress integrated along the path."""
+        trajs = self.qp.unpack(res.z, _mpc_state(state))
+        s = self.predictor.integrate_progress([tr.x for tr in trajs], [p.s for p in plans], float(state[0]))
+        return tuple(
+            Plan(
+                t, self._t_nodes, tr.x, tr.delta, s[j],
+                tr.slack_stab, tr.slack_env, tr.slack_steer, p.mu,
+            )
+            for j, (tr, p) in enumerate(zip(trajs, plans))
+        )
+
     def _solve(self, plans, state, t, delta_prev, iterations):
         """Predict and solve ``iterations`` times, each about the last solution.
 
@@ -310,6 +323,7 @@ class CMPCController:
             plans = self._plans_from(res, plans, state, t)
         return res, plans, timings, total_iters
 
+    # ------------------------------------------------------------------ accept or fall back
     def _accept(self, plans: tuple[Plan, ...]) -> float:
         """Keep the new plans; their shared first steer is the command."""
         self._plans = plans
@@ -332,18 +346,7 @@ class CMPCController:
             self._restart()
         return command
 
-    def _plans_from(self, res, plans, state, t) -> tuple[Plan, ...]:
-        """The new plans of a solved QP, with their progress integrated along the path."""
-        trajs = self.qp.unpack(res.z, mpc_state(state))
-        s = self.predictor.integrate_progress([tr.x for tr in trajs], [p.s for p in plans], float(state[0]))
-        return tuple(
-            Plan(
-                t, self._t_nodes, tr.x, tr.delta, s[j],
-                tr.slack_stab, tr.slack_env, tr.slack_steer, p.mu,
-            )
-            for j, (tr, p) in enumerate(zip(trajs, plans))
-        )
-
+    # ------------------------------------------------------------------ hardening
     def _far_from_plan(self, state: np.ndarray, t: float) -> bool:
         """True if the measurement jumped away from the nominal plan's prediction for time ``t``."""
         plan = self._plans[0]
@@ -367,6 +370,7 @@ class CMPCController:
             command = _clip(command, last - step_lim, last + step_lim)
         return _clip(command, -p.delta_max, p.delta_max)
 
+    # ------------------------------------------------------------------ step
     def step(self, state: np.ndarray, t: float, delta_applied: float | None = None) -> ControlOutput:
         """One control step: shift, predict, solve, fall back (see the module notes).
 
