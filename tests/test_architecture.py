@@ -7,6 +7,7 @@ imported at run time. docs/design.md ("Layout") explains the floors these tests 
 from __future__ import annotations
 
 import ast
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -24,8 +25,8 @@ FLOORS = [
     {"scenarios"},
     {"mpc"},
     {"sim"},
-    {"campaigns", "bench"},
     {"report"},
+    {"campaigns", "bench"},
     {"cli", "__init__"},
 ]
 
@@ -206,13 +207,13 @@ def test_functions_with_parameters_document_them():
 
 
 def test_sources_cite_only_the_paper_or_the_repository():
+    # The design document the code cites is docs/design.md; "SPEC.toml" is a CLI placeholder.
+    cite = re.compile(r"\bSPEC\b(?!\.toml)")
     cites = []
-    for m, path in MODULES.items():
+    for path in sorted(PACKAGE.rglob("*")):
+        if path.suffix not in (".py", ".c", ".toml"):
+            continue
         for i, line in enumerate(path.read_text().splitlines(), 1):
-            if "SPEC" in line:
-                cites.append(f"{path.relative_to(PACKAGE.parent)}:{i}")
-    for path in (PACKAGE.parent / "cmpc").rglob("*.c"):
-        for i, line in enumerate(path.read_text().splitlines(), 1):
-            if "SPEC" in line:
+            if cite.search(line):
                 cites.append(f"{path.relative_to(PACKAGE.parent)}:{i}")
     assert not cites, "citations of a document outside the repository:\n" + "\n".join(cites)

@@ -156,7 +156,7 @@ def atomic_output_dir(target: Path, *, force: bool = False):
 
 
 def write_timeseries_csv(path: Path, result) -> None:
-    """Plant-rate time series of a :class:`cmpc.sim.loop.SimResult` as CSV.
+    """Plant-rate time series of a :class:`cmpc.sim.result.SimResult` as CSV.
 
     Parameters
     ----------

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 from cmpc.campaigns.pool import LocalPool
 from cmpc.scenarios.scenario import Scenario
-from cmpc.sim.loop import SimResult, simulate
+from cmpc.sim.loop import simulate
+from cmpc.sim.result import SimResult
 
 __all__ = ["Check", "run_key", "run_many", "paper_checks", "iter_checks", "REPRODUCE_RUNS"]
 

@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 
 from cmpc.files import write_atomic
 from cmpc.scenarios.scenario import Scenario
-from cmpc.sim.loop import SimResult
+from cmpc.sim.result import SimResult
 
 __all__ = [
     "DPI",

@@ -4,7 +4,7 @@ Every function builds a fresh :class:`matplotlib.figure.Figure` with its own Agg
 returns it; nothing global is touched (no ``pyplot``, no backend switch, no rcParams), so the
 module is safe to import anywhere. :func:`save` writes a figure as PNG.
 
-Data in: :class:`~cmpc.sim.loop.SimResult` (plant-rate states ``[s, e, dpsi, ux, uy, r]``,
+Data in: :class:`~cmpc.sim.result.SimResult` (plant-rate states ``[s, e, dpsi, ux, uy, r]``,
 control-rate solve data and the kept :class:`~cmpc.sim.loop.PlanSnapshot` s, whose plans hold the
 MPC states ``x = [uy, r, dpsi, e]`` and the progress ``s`` of every node) and the
 :class:`~cmpc.scenarios.scenario.Scenario` that produced it (road, surface, controller set-up).
@@ -45,7 +45,7 @@ from cmpc.report.canvas import (
     scenarios_for,
 )
 from cmpc.report.timeseries import solve_time_figure, timeseries_figure
-from cmpc.sim.loop import PlanSnapshot, SimResult
+from cmpc.sim.result import PlanSnapshot, SimResult
 
 __all__ = [
     "DPI",

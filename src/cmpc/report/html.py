@@ -6,7 +6,7 @@ the PNG files (written before by :mod:`cmpc.report.figures`). Every string that 
 HTML-escaped.
 
 Data in: the ``metrics.json`` dictionary (``{"runs": {"<scenario>/<controller>": {...}}}``,
-the keys of :func:`cmpc.sim.loop.compute_metrics`), the figure files by name, optional notes,
+the keys of :func:`cmpc.sim.metrics.compute_metrics`), the figure files by name, optional notes,
 checks and captions.
 """
 

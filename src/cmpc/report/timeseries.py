@@ -16,7 +16,7 @@ from matplotlib.patches import Patch
 
 from cmpc.report.canvas import ICE, ROAD, RUN_COLORS, check_results, new_figure, scenarios_for
 from cmpc.scenarios.scenario import Scenario
-from cmpc.sim.loop import SimResult
+from cmpc.sim.result import SimResult
 
 __all__ = ["timeseries_figure", "solve_time_figure"]
 

@@ -26,7 +26,7 @@ class Scenario:
 
     ``controller`` holds the CMPC set-up (its contingencies); :meth:`controller_config` gives the
     DMPC baseline by dropping them. ``faults`` lists the faults a run injects (measurement,
-    solver, actuator delay, plant friction; :mod:`cmpc.sim.faults`); the default injects none.
+    solver, actuator delay, plant friction; :mod:`cmpc.config.faults`); the default injects none.
     """
 
     name: str

@@ -3,7 +3,7 @@
 A row per trial: ``trial_id``, ``trial``, ``point``, ``sample``, ``controller``, ``status``
 (``"ok"`` or ``"error"``: the run raised; ``error`` has the message), one column per varied
 key (named by its path; arrays and tables as JSON text), every metric of
-:func:`cmpc.sim.loop.compute_metrics` (nested tables flattened: ``solve_ms_p50``, ...),
+:func:`cmpc.sim.metrics.compute_metrics` (nested tables flattened: ``solve_ms_p50``, ...),
 ``wall_s`` and ``worker``. Wall-clock columns (:data:`TIMING_COLUMNS`) differ from run to run;
 every other column is a deterministic function of the sweep file.
 """

@@ -14,7 +14,7 @@ import numpy as np
 
 from cmpc.campaigns.sweep.spec import SweepSpec
 from cmpc.campaigns.sweep.trials import cell
-from cmpc.sim.loop import stats  # the one metrics module; after the sim split: cmpc.sim.metrics
+from cmpc.sim.metrics import stats
 
 __all__ = ["summarize"]
 

@@ -177,7 +177,7 @@ def flatten_metrics(metrics: dict, prefix: str = "") -> dict[str, Any]:
     Parameters
     ----------
     metrics : dict
-        A run's metrics (:attr:`cmpc.sim.loop.SimResult.metrics`).
+        A run's metrics (:attr:`cmpc.sim.result.SimResult.metrics`).
     prefix : str
         Put before every column name.
     """
