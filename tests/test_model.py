@@ -16,7 +16,7 @@ import pytest
 from reference_formulas import spec_fiala
 import scipy.linalg
 from scipy.integrate import solve_ivp
-from scipy.optimize import root
+from steady_state import NoSteadyTurn, rear_branch_residual, steady_cornering
 
 import cmpc.model
 import cmpc.expm
@@ -75,25 +75,65 @@ def assert_close_scaled(got, expected, rtol, atol):
     assert np.all(err <= atol), f"worst excess {np.max(err):.3e} over atol {atol:.1e}"
 
 
-def steady_cornering(ux=UX, mu=MU_SNOW, kappa=KAPPA):
-    """Steady state of ``mpc_dynamics`` on a constant-curvature path with e = 0: (x, delta)."""
-
-    def residual(z):
-        uy, r, delta, dpsi = z
-        return mpc_dynamics(np.array([uy, r, dpsi, 0.0]), delta, ux, kappa, mu, P)
-
-    sol = root(residual, [0.0, ux * kappa, 0.05, 0.0], tol=1e-14)
-    uy, r, delta, dpsi = sol.x
-    x = np.array([uy, r, dpsi, 0.0])
-    assert np.max(np.abs(residual(sol.x))) < 1e-12
-    return x, float(delta)
-
-
-X_SS, D_SS = steady_cornering()
+X_SS, D_SS = steady_cornering(UX, MU_SNOW, KAPPA, P)
 
 
 def slips(x, delta, ux=UX):
     return np.array(slip_angles(x[..., 0], x[..., 1], ux, delta, P))
+
+
+# -- the steady turn the tests linearize about ----------------------------------------------------
+
+
+def test_reference_steady_turn_is_the_physical_one():
+    """The reference operating point is the car's steady snow turn, not just any root.
+
+    Its slips are inside the band (computed here from the Fiala formula, independently of
+    cmpc.tire), |delta| < delta_max, it yaws and steers left with r = kappa |v|, and the steer is
+    the linear bicycle model's ``L kappa + K ay`` to within the tire's softening. Here
+    ay = 62 % of mu g and ``L kappa = 0.159``, ``K ay = 0.0065`` rad; a tire softer than C by
+    20 % on both axles raises the understeer term by 25 %, 1 % of delta: 3 % bounds it.
+    Measured: delta / delta_lin - 1 = +0.92 %. The non-physical root once returned by
+    ``scipy.optimize.root`` (delta = -0.59 rad) fails every one of these checks.
+    """
+    af, ar = slips(X_SS, D_SS)
+    assert abs(af) < spec_band(MU_SNOW, FZF, P.cf) and abs(ar) < spec_band(MU_SNOW, FZR, P.cr)
+    assert 0.0 < D_SS < P.delta_max
+    uy, r, dpsi, e = X_SS
+    v = math.hypot(UX, uy)
+    assert r == pytest.approx(KAPPA * v, rel=1e-12) and e == 0.0
+    assert dpsi == pytest.approx(-math.atan(uy / UX), rel=1e-12)
+    assert np.max(np.abs(mpc_dynamics(X_SS, D_SS, UX, KAPPA, MU_SNOW, P))) < 1e-12
+    ay = r * UX
+    delta_lin = P.wheelbase * KAPPA + P.understeer_gradient * ay
+    assert D_SS == pytest.approx(delta_lin, rel=0.03)
+    assert D_SS > delta_lin  # the softer tire needs more steer, never less
+
+
+@pytest.mark.parametrize(
+    "ux, mu, kappa",
+    [(UX, MU_SNOW, KAPPA), (UX, MU_SNOW, -KAPPA), (10.0, 0.9, -1 / 30), (15.0, 0.9, 1 / 200),
+     (5.0, 0.1, 1 / 200), (8.0, MU_SNOW, 0.0)],
+)
+def test_steady_turn_equation_has_one_root_in_the_band(ux, mu, kappa):
+    """The scalar equation the steady state solves is strictly monotone over the band: the
+    bracketed root is the only steady turn with the rear slip inside it."""
+    h, (lo, hi) = rear_branch_residual(ux, mu, kappa, P)
+    grid = np.linspace(lo, hi, 2001)
+    values = np.array([h(a) for a in grid])
+    assert np.all(np.diff(values) < 0)
+    x, delta = steady_cornering(ux, mu, kappa, P)  # asserts physicality itself
+    # Mirror symmetry: the right turn is the left turn mirrored.
+    xm, dm = steady_cornering(ux, mu, -kappa, P)
+    np.testing.assert_allclose(xm, -x, rtol=1e-12, atol=1e-15)
+    assert dm == pytest.approx(-delta, rel=1e-12, abs=1e-15)
+
+
+def test_steady_turn_beyond_the_band_is_reported_not_solved():
+    """A turn that needs more force than the band gives raises instead of returning a root
+    with saturated tires (15 m/s on a 15 m radius on asphalt needs 1.5 g)."""
+    with pytest.raises(NoSteadyTurn, match="no steady turn"):
+        steady_cornering(15.0, 0.9, 1 / 15, P)
 
 
 # -- linearize ------------------------------------------------------------------------------------
