@@ -11,14 +11,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import os
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from hypothesis import settings as hypothesis_settings
 
 from cmpc.model import Horizon, OperatingPoint, discretize, linearize
 from cmpc.qp import QPData, StageData
 from cmpc.solvers import BackendSettings, available_backends, make_backend
 from cmpc.vehicle import VehicleParams
+
+# Property tests draw the same examples on every run (a test that passes on one machine passes
+# on all with the same locked versions); HYPOTHESIS_PROFILE=explore draws new ones, to look for
+# bugs rather than to gate a change.
+hypothesis_settings.register_profile("repeatable", derandomize=True, database=None)
+hypothesis_settings.register_profile("explore", derandomize=False)
+hypothesis_settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
 DATA = Path(__file__).parent / "data"
 INSTANCES_FILE = DATA / "qp_instances.npz"

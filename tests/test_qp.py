@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from qp_checks import assert_optimal
 import scipy.sparse as sp
 
 from cmpc.model import DiscreteModel, Horizon, LinearModel
@@ -32,13 +33,18 @@ def make_qp(n_traj: int, horizon: Horizon = HORIZON, weights: Weights = Weights(
 
 @pytest.fixture
 def solve(ref_settings):
-    """Solve a QPData with the reference backend at eps 1e-10; returns z."""
+    """Solve a QPData with the reference backend at eps 1e-10; returns z, certified optimal.
+
+    The structural tests compare optima of different QPs; each solution is checked to satisfy
+    the KKT conditions (qp_checks.assert_optimal), so none of them is merely where the solver
+    stopped.
+    """
 
     def run(data: QPData) -> np.ndarray:
         be = make_backend(REFERENCE_BACKEND, settings=ref_settings)
         be.setup(data)
         res = be.solve()
-        assert res.status.ok, res.message
+        assert_optimal(data, res)
         return res.z
 
     return run

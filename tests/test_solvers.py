@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from qp_checks import assert_optimal, kkt_residuals
 import scipy.sparse as sp
 
 import cmpc.solvers as solvers
@@ -121,38 +122,49 @@ def test_reference_solutions_are_consistent(qp_instances):
     assert max(i.slack_env_max for i in qp_instances if i.run == "ice_turn/cmpc") > 0.01
 
 
-def _kkt(qp: QPData, res) -> dict[str, float]:
-    """Residuals of the KKT conditions in the convention of SolveResult.
+def _tilted(qp: QPData, j: int, eps: float) -> QPData:
+    """The same QP with ``eps z_j`` added to the objective."""
+    q = qp.q.copy()
+    q[j] += eps
+    return QPData(P=qp.P, q=q, A=qp.A, b=qp.b, G=qp.G, h_l=qp.h_l, h_u=qp.h_u, x_l=qp.x_l, x_u=qp.x_u)
 
-    Stationarity ``P z + q + A'y_eq + G'y_ineq + y_box = 0`` with ``y > 0`` on an active upper
-    side and ``y < 0`` on an active lower side; complementarity ``y (h_u - Gz) = 0`` where
-    ``y > 0`` and ``y (h_l - Gz) = 0`` where ``y < 0`` (likewise for the bounds); no multiplier on
-    an infinite side. Dual quantities are scaled by ``1 + max|q| + max|y|`` (the slack prices
-    make multipliers of order 1e4).
+
+@pytest.mark.slow
+def test_reference_solutions_are_the_unique_optimum(qp_instances, ref_settings):
+    """The stored reference is the QP's optimum and its first input the only optimal one.
+
+    It was where Clarabel stopped when the file was made; re-solved now, the reference backend
+    must return a certified optimum (KKT residuals, :mod:`qp_checks`) with the stored objective
+    and u0. The slacks are priced linearly, so an optimal face with many points is possible: a
+    tilt ``+-eps u0`` of the objective moves the solution to the two ends of such a face, so the
+    spread of u0 under the two tilts does not shrink with eps there. Where u0 is unique it is
+    ``2 eps / curvature`` and shrinks with eps. Measured: spread / eps = 36 (u0 free, the
+    objective's curvature in u0 is 0.055) or 0 to roundoff (u0 on its slew bound); 10x smaller
+    at eps 10x smaller on every instance.
     """
-    z = res.z
-    Gz = qp.G @ z
-    y_all = np.concatenate([res.y_eq, res.y_ineq, res.y_box])
-    scale = 1.0 + np.max(np.abs(qp.q)) + np.max(np.abs(y_all))
-    stat = qp.full_P() @ z + qp.q + qp.A.T @ res.y_eq + qp.G.T @ res.y_ineq + res.y_box
+    be = make_backend(solvers.REFERENCE_BACKEND, settings=ref_settings)
 
-    def comp(y, v, lo, hi):
-        fin_hi, fin_lo = np.isfinite(hi), np.isfinite(lo)
-        up = np.where((y > 0) & fin_hi, y * (np.where(fin_hi, hi, 0.0) - v), 0.0)
-        dn = np.where((y < 0) & fin_lo, -y * (v - np.where(fin_lo, lo, 0.0)), 0.0)
-        wrong_side = np.concatenate([y[(y > 0) & ~fin_hi], -y[(y < 0) & ~fin_lo]])
-        return max(np.max(np.abs(up)), np.max(np.abs(dn))), float(np.max(wrong_side, initial=0.0))
+    def u0_spread(qp: QPData, eps: float) -> float:
+        u0 = []
+        for sign in (1.0, -1.0):
+            be.setup(_tilted(qp, 0, sign * eps))
+            tilted = be.solve()
+            assert tilted.status.ok
+            u0.append(tilted.z[0])
+        return u0[1] - u0[0]  # minimizing +eps u0 gives the smaller u0
 
-    c_g, w_g = comp(res.y_ineq, Gz, qp.h_l, qp.h_u)
-    c_b, w_b = comp(res.y_box, z, qp.x_l, qp.x_u)
-    return {
-        "eq": float(np.max(np.abs(qp.A @ z - qp.b))),
-        "ineq": float(max(np.max(Gz - qp.h_u), np.max(qp.h_l - Gz), 0.0)),
-        "box": float(max(np.max(z - qp.x_u), np.max(qp.x_l - z), 0.0)),
-        "stationarity": float(np.max(np.abs(stat)) / scale),
-        "complementarity": max(c_g, c_b) / scale,
-        "wrong_side": max(w_g, w_b) / scale,
-    }
+    worst = 0.0
+    for inst in qp_instances:
+        be.setup(inst.qp)
+        res = be.solve()
+        assert_optimal(inst.qp, res, label=inst.label)
+        assert abs(res.z[0] - inst.z_ref[0]) < 1e-7, inst.label
+        assert res.objective == pytest.approx(inst.obj_ref, rel=1e-8, abs=1e-10), inst.label
+        wide, narrow = u0_spread(inst.qp, 1e-5), u0_spread(inst.qp, 1e-6)
+        assert wide > -1e-12 and narrow > -1e-12, (inst.label, wide, narrow)
+        assert narrow <= 0.2 * wide + 1e-11, (inst.label, wide, narrow)  # unique u0
+        worst = max(worst, narrow)
+    print(f"\nreference u0 spread under +-1e-6 u0 tilts: max {worst:.2e} rad")
 
 
 def test_kkt_residuals_small(new_backend, backend_name, backend_tol, qp_instances):
@@ -167,7 +179,7 @@ def test_kkt_residuals_small(new_backend, backend_name, backend_tol, qp_instance
         res = _solve(be, inst.qp)
         if not res.status.ok:
             continue
-        for k, v in _kkt(inst.qp, res).items():
+        for k, v in kkt_residuals(inst.qp, res).items():
             if v > worst.get(k, (-1.0, ""))[0]:
                 worst[k] = (v, inst.label)
     assert worst, "no instance solved"

@@ -13,6 +13,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from qp_checks import assert_optimal
 import scipy.sparse as sp
 
 from cmpc.model import Horizon
@@ -202,7 +203,8 @@ def test_solver_matches_reference_on_random_trees(M, N, nx, nu, nc, ref_settings
         flat = _flatten(*arrays)
         ref.setup(flat)
         r = ref.solve()
-        assert r.status.ok
+        assert_optimal(flat, r)  # the reference is the optimum (unique: H is positive definite)
+        assert np.linalg.eigvalsh(arrays[3]).min() > 0.0
         sol = solve_tree_arrays(*arrays, tol=(1e-10, 1e-10, 1e-12))
         assert sol.status in (0, 4), sol.status
         np.testing.assert_allclose(sol.w[0, 0, nx:], r.z[:nu], atol=1e-6)
@@ -241,10 +243,12 @@ def test_solver_workspace_reuse_gives_the_same_solutions():
 
 # ---------------------------------------------------------------------------- the backend
 def _reference(qp: ContingencyQP, x0, dprev, stages, ref_settings):
+    """The reference solution, certified optimal (KKT) so that the comparison is to the optimum."""
+    data = qp.update(x0, dprev, stages)
     be = make_backend(REFERENCE_BACKEND, settings=ref_settings)
-    be.setup(qp.update(x0, dprev, stages))
+    be.setup(data)
     r = be.solve()
-    assert r.status.ok
+    assert_optimal(data, r)
     return r
 
 

@@ -28,6 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/: the shared QP checks
+from qp_checks import assert_optimal  # noqa: E402
+
 from cmpc.controller import CMPCController
 from cmpc.qp import ContingencyQP, QPData
 from cmpc.scenario import reference_turn
@@ -117,6 +120,9 @@ def main() -> int:
             res = ref.solve()
             if not res.status.ok:
                 raise RuntimeError(f"reference solve failed on {name} step {k}: {res.status} {res.message}")
+            # Store only a certified optimum (KKT residuals), not merely where Clarabel stopped;
+            # tests/test_solvers.py also checks that its u0 is the unique optimal one.
+            assert_optimal(qp, res, label=f"{name}@{k}")
             z = res.z
             trajs = cqp.unpack(z, x0)
             p = f"i{i}_"
