@@ -58,7 +58,7 @@ test-fast: setup-test
 # Refresh the locks from PyPI (wheels only, for both architectures). The demo lock is the test
 # lock's subset that the plain install needs, at the same versions.
 lock: $(BIN)/python
-	$(BIN)/python -m pip install --quiet --isolated --index-url $(PYPI) uv==$(UV_VERSION)
+	$(BIN)/python -m pip install --quiet --isolated --disable-pip-version-check --index-url $(PYPI) uv==$(UV_VERSION)
 	@set -e; for arch in $(LOCK_ARCHES); do \
 		plat=$$arch-manylinux_2_28; test_lock=$(LOCK_DIR)/test-py311-linux-$$arch.txt; \
 		$(UV_COMPILE) $(if $(UPGRADE),--upgrade) --python-platform $$plat --extra test \
@@ -81,7 +81,7 @@ test-floor:
 define range_test
 	rm -rf $(1)
 	$(PYTHON) -m venv $(1)
-	$(1)/bin/python -m pip install --quiet --isolated --index-url $(PYPI) uv==$(UV_VERSION)
+	$(1)/bin/python -m pip install --quiet --isolated --disable-pip-version-check --index-url $(PYPI) uv==$(UV_VERSION)
 	UV_NO_CONFIG=1 $(1)/bin/uv pip install --quiet --python $(1)/bin/python --index-url $(PYPI) \
 		--resolution $(2) -e ".[test]"
 	@echo "== $(2) versions tested (Python $$($(1)/bin/python -c 'import platform; print(platform.python_version())'), $(ARCH)):"
