@@ -28,6 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/: the shared QP checks
+from qp_checks import assert_optimal  # noqa: E402
+
 from cmpc.mpc.controller import CMPCController
 from cmpc.mpc.qp import ContingencyQP
 from cmpc.solvers.forms import QPData
@@ -118,6 +121,9 @@ def main() -> int:
             res = ref.solve()
             if not res.status.ok:
                 raise RuntimeError(f"reference solve failed on {name} step {k}: {res.status} {res.message}")
+            # Store only a certified optimum (KKT residuals), not merely where Clarabel stopped;
+            # tests/test_solvers.py also checks that its u0 is the unique optimal one.
+            assert_optimal(qp, res, label=f"{name}@{k}")
             z = res.z
             sol = cqp.unpack(z, tree)
             p = f"i{i}_"
