@@ -15,12 +15,11 @@ LOCK_DIR := requirements
 TEST_LOCK := $(LOCK_DIR)/test-py311-linux-$(ARCH).txt
 DEMO_LOCK := $(LOCK_DIR)/demo-py311-linux-$(ARCH).txt
 LOCK_ARCHES := x86_64 aarch64
-PYPI := https://pypi.org/simple
 UV_VERSION := 0.13.15
 # `make lock` leaves the versions the locks already pin unless asked: `make lock UPGRADE=1`.
 UPGRADE ?=
 UV_COMPILE := UV_NO_CONFIG=1 $(BIN)/uv pip compile --quiet --python-version 3.11 \
-	--only-binary :all: --generate-hashes --index-url $(PYPI) --custom-compile-command "make lock"
+	--only-binary :all: --generate-hashes --custom-compile-command "make lock"
 
 .PHONY: setup setup-test demo test test-fast test-latest test-floor lock clean
 
@@ -58,7 +57,7 @@ test-fast: setup-test
 # Refresh the locks from PyPI (wheels only, for both architectures). The demo lock is the test
 # lock's subset that the plain install needs, at the same versions.
 lock: $(BIN)/python
-	$(BIN)/python -m pip install --quiet --isolated --disable-pip-version-check --index-url $(PYPI) uv==$(UV_VERSION)
+	$(BIN)/python -m pip install --quiet --isolated --disable-pip-version-check uv==$(UV_VERSION)
 	@set -e; for arch in $(LOCK_ARCHES); do \
 		plat=$$arch-manylinux_2_28; test_lock=$(LOCK_DIR)/test-py311-linux-$$arch.txt; \
 		$(UV_COMPILE) $(if $(UPGRADE),--upgrade) --python-platform $$plat --extra test \
@@ -81,8 +80,8 @@ test-floor:
 define range_test
 	rm -rf $(1)
 	$(PYTHON) -m venv $(1)
-	$(1)/bin/python -m pip install --quiet --isolated --disable-pip-version-check --index-url $(PYPI) uv==$(UV_VERSION)
-	UV_NO_CONFIG=1 $(1)/bin/uv pip install --quiet --python $(1)/bin/python --index-url $(PYPI) \
+	$(1)/bin/python -m pip install --quiet --isolated --disable-pip-version-check uv==$(UV_VERSION)
+	UV_NO_CONFIG=1 $(1)/bin/uv pip install --quiet --python $(1)/bin/python \
 		--resolution $(2) -e ".[test]"
 	@echo "== $(2) versions tested (Python $$($(1)/bin/python -c 'import platform; print(platform.python_version())'), $(ARCH)):"
 	@UV_NO_CONFIG=1 $(1)/bin/uv pip freeze --python $(1)/bin/python --exclude-editable
