@@ -323,14 +323,13 @@ class CMPCController:
         )
 
     def _limit(self, command: float, delta_prev: float) -> float:
-        """Rate-limit about the applied steer, then about the last command, then the steer limit."""
-        p = self.params
-        step_lim = p.delta_rate_max * self.config.control_period
-        command = _clip(float(command), delta_prev - step_lim, delta_prev + step_lim)
+        """Keep the command in the steer window of the applied steer, then of the last command."""
+        period = self.config.control_period
+        command = _clip(float(command), *self.params.steer_window(delta_prev, period))
         last = self._delta_prev
         if last is not None:  # the command stream itself is rate limited, whatever the actuator did
-            command = _clip(command, last - step_lim, last + step_lim)
-        return _clip(command, -p.delta_max, p.delta_max)
+            command = _clip(command, *self.params.steer_window(last, period))
+        return command
 
     # ------------------------------------------------------------------ step
     def step(self, state: np.ndarray, t: float, delta_applied: float | None = None) -> ControlOutput:

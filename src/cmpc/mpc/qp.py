@@ -483,13 +483,7 @@ class ContingencyQP:
             Lower and upper bound [rad]; a previous command outside the steer limits gives the
             limit as both (move toward the limits as fast as allowed).
         """
-        dmax = self.params.delta_max
-        step = self.params.delta_rate_max * self.control_period
-        lo = max(-dmax, delta_prev - step)
-        hi = min(dmax, delta_prev + step)
-        if lo > hi:
-            lo = hi = float(np.clip(delta_prev, -dmax, dmax))
-        return lo, hi
+        return self.params.steer_window(float(delta_prev), self.control_period)
 
     # ------------------------------------------------------------------ solutions
     def _tree_of(self, qp: "QPData | TreeQP | None") -> TreeQP:

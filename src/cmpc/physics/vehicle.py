@@ -105,6 +105,33 @@ class VehicleParams:
         m, a, b, L = self.mass, self.a, self.b, self.wheelbase
         return m * (b / (L * self.cf) - a / (L * self.cr))
 
+    def steer_window(self, delta_prev: float, dt: float) -> tuple[float, float]:
+        """The steer angles reachable in ``dt`` from ``delta_prev`` within the rate and angle limits.
+
+        The one statement of the steering limits that the QP's bound on ``delta^0`` and the
+        controller's clamp of its command stream share.
+
+        Parameters
+        ----------
+        delta_prev : float
+            Steer the move starts from [rad].
+        dt : float
+            Time the move may take [s].
+
+        Returns
+        -------
+        (float, float)
+            Lower and upper steer [rad]. From outside the angle limits, more than one move away,
+            both are the nearest limit (the move goes toward it as fast as allowed).
+        """
+        dmax = self.delta_max
+        step = self.delta_rate_max * dt
+        lo = max(-dmax, delta_prev - step)
+        hi = min(dmax, delta_prev + step)
+        if lo > hi:
+            lo = hi = min(max(delta_prev, -dmax), dmax)
+        return lo, hi
+
 
 @dataclass(frozen=True)
 class PlantOptions:
