@@ -247,7 +247,8 @@ def test_useful_slip_reaches_the_fraction_of_the_peak(fraction, mu, share):
 
 @pytest.mark.parametrize("fraction", (0.0, 1.0, -0.1, 1.5, float("nan")))
 def test_useful_slip_rejects_fraction_outside_open_unit_interval(fraction):
-    with pytest.raises(ValueError, match=r"fraction must be in \(0, 1\), got"):
+    # NaN is named as not finite (cmpc.checks.check_real), a number outside as out of range.
+    with pytest.raises(ValueError, match=r"useful_slip\.fraction must be (in \(0, 1\)|finite), got"):
         useful_slip(0.25, FZ_F, C_F, fraction)
 
 

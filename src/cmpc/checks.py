@@ -9,7 +9,19 @@ from __future__ import annotations
 import math
 import numbers
 
-__all__ = ["check_real", "check_int", "check_number", "check_mu"]
+import numpy as np
+
+__all__ = ["is_real", "is_int", "check_real", "check_int", "check_number", "check_mu", "check_positive", "check_nonnegative"]
+
+
+def is_real(value: object) -> bool:
+    """True for a real number that is not a bool (``True`` is an ``int``; numpy scalars count)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def is_int(value: object) -> bool:
+    """True for an integer that is not a bool (numpy integers count)."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
 
 
 def check_real(
@@ -137,3 +149,37 @@ def check_mu(owner: str, value: object) -> float:
     if not 0.0 < mu <= 2.0:
         raise ValueError(f"{owner}.mu must be in (0, 2], got {mu}")
     return mu
+
+
+def check_positive(owner: str, name: str, value: object) -> float:
+    """A finite number > 0, or a ValueError naming ``owner.name``.
+
+    Parameters
+    ----------
+    owner, name : str
+        Class and field named in the message.
+    value : object
+        What the user gave.
+    """
+    if not is_real(value):
+        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{owner}.{name} must be a finite number > 0, got {value}")
+    return float(value)
+
+
+def check_nonnegative(owner: str, name: str, value: object) -> float:
+    """A finite number >= 0, or a ValueError naming ``owner.name``.
+
+    Parameters
+    ----------
+    owner, name : str
+        Class and field named in the message.
+    value : object
+        What the user gave.
+    """
+    if not is_real(value):
+        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
+    if not math.isfinite(value) or value < 0:
+        raise ValueError(f"{owner}.{name} must be finite and >= 0, got {value}")
+    return float(value)

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, fields
 
-import numpy as np
-
+from cmpc.checks import is_int, is_real
 from cmpc.physics.vehicle import STATE_NAMES
 
 __all__ = ["FAULT_KINDS", "MAX_ACTUATOR_DELAY", "FaultConfig", "delay_steps"]
@@ -31,20 +29,12 @@ MAX_ACTUATOR_DELAY = 1.0  # [s] longest steering delay accepted (bounds the FIFO
 _NX = len(STATE_NAMES)  # plant state [s, e, dpsi, ux, uy, r]
 
 
-def _is_int(v: object) -> bool:
-    return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
-
-
-def _is_real(v: object) -> bool:
-    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
-
-
 def _steps(name: str, value: object) -> tuple[int, ...]:
     if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
         raise ValueError(f"FaultConfig.{name} must be a sequence of control-step indices, got {value!r}")
     out = tuple(value)
     for k in out:
-        if not _is_int(k) or k < 0:
+        if not is_int(k) or k < 0:
             raise ValueError(f"FaultConfig.{name} must hold integers >= 0, got {k!r}")
     out = tuple(int(k) for k in out)
     if len(set(out)) != len(out):
@@ -60,7 +50,7 @@ def _vector6(name: str, value: object, *, nonnegative: bool) -> tuple[float, ...
     if len(out) != _NX:
         raise ValueError(f"FaultConfig.{name} must have 6 entries [s, e, dpsi, ux, uy, r], got {len(out)}")
     for v in out:
-        if not _is_real(v) or not math.isfinite(v) or (nonnegative and v < 0):
+        if not is_real(v) or not math.isfinite(v) or (nonnegative and v < 0):
             need = "finite numbers >= 0" if nonnegative else "finite numbers"
             raise ValueError(f"FaultConfig.{name} must hold {need}, got {v!r}")
     return tuple(float(v) for v in out)
@@ -114,19 +104,19 @@ class FaultConfig:
         object.__setattr__(self, "jump", _vector6("jump", self.jump, nonnegative=False))
         object.__setattr__(self, "noise_std", _vector6("noise_std", self.noise_std, nonnegative=True))
         cap = self.iteration_cap
-        if cap is not None and (not _is_int(cap) or cap < 1):
+        if cap is not None and (not is_int(cap) or cap < 1):
             raise ValueError(f"FaultConfig.iteration_cap must be an integer >= 1 or None, got {cap!r}")
         if cap is None and self.iteration_cap_steps:
             raise ValueError(
                 f"FaultConfig.iteration_cap_steps {self.iteration_cap_steps!r} need an iteration_cap, got None"
             )
-        if not _is_int(self.seed) or self.seed < 0:
+        if not is_int(self.seed) or self.seed < 0:
             raise ValueError(f"FaultConfig.seed must be an integer >= 0, got {self.seed!r}")
         d = self.actuator_delay
-        if not _is_real(d) or not math.isfinite(d) or not 0 <= d <= MAX_ACTUATOR_DELAY:
+        if not is_real(d) or not math.isfinite(d) or not 0 <= d <= MAX_ACTUATOR_DELAY:
             raise ValueError(f"FaultConfig.actuator_delay must be in [0, {MAX_ACTUATOR_DELAY}] s, got {d!r}")
         fs = self.friction_scale
-        if not _is_real(fs) or not math.isfinite(fs) or not 0 < fs <= 2:
+        if not is_real(fs) or not math.isfinite(fs) or not 0 < fs <= 2:
             raise ValueError(f"FaultConfig.friction_scale must be in (0, 2], got {fs!r}")
         object.__setattr__(self, "seed", int(self.seed))
         object.__setattr__(self, "actuator_delay", float(d))

@@ -24,6 +24,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from cmpc.checks import check_real
+
 __all__ = ["fiala", "fiala_slope", "saturation_slip", "useful_slip", "peak_force"]
 
 # Smallest lateral capacity [N] treated as nonzero; below it the tire carries no lateral force.
@@ -98,14 +100,9 @@ def useful_slip(
     fx : array_like, optional
         Longitudinal force [N] that derates ``Fy_max`` (see :func:`peak_force`).
     """
-    _check_fraction(fraction)
+    check_real("useful_slip", "fraction", fraction, gt=0, lt=1)
     cap = peak_force(mu, fz, fx)
     return _band(3.0 * cap / np.asarray(c_alpha, dtype=float), fraction)
-
-
-def _check_fraction(fraction: float) -> None:
-    if not 0.0 < fraction < 1.0:
-        raise ValueError(f"fraction must be in (0, 1), got {fraction}")
 
 
 def _band(t_sl: np.ndarray, fraction: float) -> np.ndarray:
@@ -213,7 +210,7 @@ def _tangent(
     polynomial coefficients computed once instead of in each of the three functions. The
     arguments are float arrays of one shape (``fx`` may be the scalar 0.0).
     """
-    _check_fraction(fraction)
+    check_real("linearize", "band_fraction", fraction, gt=0, lt=1)
     peak = mu * fz
     fx = np.asarray(fx, dtype=float)
     cap = np.sqrt(np.maximum(peak**2 - fx**2, 0.0))

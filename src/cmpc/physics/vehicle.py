@@ -14,12 +14,12 @@ the centre of curvature has no defined progress rate).
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from cmpc.checks import check_nonnegative, check_positive, is_real
 from cmpc.physics.tire import fiala
 
 __all__ = [
@@ -41,25 +41,6 @@ GRAVITY = 9.81  # [m/s^2]
 SLIP_MIN_SPEED = 0.5  # [m/s] speed floor in slip-angle denominators (standstill guard)
 KINEMATIC_MIN_DENOM = 0.05  # [-] floor of (1 - kappa e) in the progress rate
 STATE_NAMES = ("s", "e", "dpsi", "ux", "uy", "r")
-
-
-def _is_number(value: object) -> bool:
-    """A real number that is not a bool (``True`` is an ``int`` in Python; numpy scalars count)."""
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
-def _check_finite_positive(owner: str, name: str, value: float) -> None:
-    if not _is_number(value):
-        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{owner}.{name} must be a finite number > 0, got {value}")
-
-
-def _check_finite_nonnegative(owner: str, name: str, value: float) -> None:
-    if not _is_number(value):
-        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
-    if not math.isfinite(value) or value < 0:
-        raise ValueError(f"{owner}.{name} must be finite and >= 0, got {value}")
 
 
 @dataclass(frozen=True)
@@ -87,9 +68,9 @@ class VehicleParams:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name in ("drag_coeff", "rolling_resistance"):
-                _check_finite_nonnegative("VehicleParams", f.name, value)
+                check_nonnegative("VehicleParams", f.name, value)
             else:
-                _check_finite_positive("VehicleParams", f.name, value)
+                check_positive("VehicleParams", f.name, value)
             object.__setattr__(self, f.name, float(value))  # numpy scalars -> plain float
         if self.delta_max >= math.pi / 2:
             raise ValueError(f"VehicleParams.delta_max must be < pi/2 rad, got {self.delta_max}")
@@ -148,7 +129,7 @@ class PlantOptions:
 
     def __post_init__(self) -> None:
         r = self.sliding_ratio
-        if not _is_number(r) or not math.isfinite(r) or not 0.0 < r <= 1.0:
+        if not is_real(r) or not math.isfinite(r) or not 0.0 < r <= 1.0:
             raise ValueError(f"PlantOptions.sliding_ratio must be in (0, 1], got {r!r}")
         for name in ("friction_circle", "weight_transfer", "small_angle_kinematics"):
             value = getattr(self, name)
