@@ -186,14 +186,22 @@ def test_the_controller_predicts_with_its_predictor(turn, monkeypatch):
     ctrl = CMPCController(turn.controller_config("cmpc"), turn.road, turn.speed, turn.vehicle)
     seen = []
     real = Predictor.stages
-    monkeypatch.setattr(Predictor, "stages", lambda self, plans: (seen.append(plans), real(self, plans))[1])
+    delta0 = []
+    monkeypatch.setattr(
+        Predictor, "stages",
+        lambda self, plans, d0=None: (seen.append(plans), delta0.append(d0), real(self, plans, d0))[2],
+    )
     state = np.array([10.0, 0.0, 0.0, UX, 0.0, 0.0])
     first = ctrl.step(state, 0.0)
     assert len(seen) == ctrl.config.init_iterations  # a first step linearizes repeatedly
-    ctrl.step(state, 0.02, first.delta)
+    second = ctrl.step(state, 0.02, first.delta)
     assert len(seen) == ctrl.config.init_iterations + 1
     expected = tuple(ctrl.predictor.shift(p, 0.02, state) for p in first.plans)
     for got, want in zip(seen[-1], expected):
         np.testing.assert_array_equal(got.x, want.x)
         np.testing.assert_array_equal(got.s, want.s)
         np.testing.assert_array_equal(got.delta, want.delta)
+    # Stage 0's steer: the applied steer until there are two commands, then their mean.
+    assert delta0[0] == 0.0 and delta0[-1] == first.delta
+    ctrl.step(state, 0.04, 0.3)
+    assert delta0[-1] == 0.5 * (first.delta + second.delta)

@@ -101,11 +101,21 @@ class CvxpyContingencyQP:
             if r_slew > 0:
                 cost += r_slew * (cp.sum_squares(delta[1:] - delta[:-1]) + cp.square(delta0 - self.d_prev))
             cost += w.w_stab * cp.sum(ss) + w.w_env * cp.sum(se) + w.w_steer * cp.sum(sf)
+            # Proximal term r (delta^k - ref^k)^2, k = 1..n_prox, as (s delta^k - s ref^k)^2 with
+            # s = sqrt(r) or 0 (no reference): a parameter times a variable keeps the problem DPP.
+            n_prox = min(w.prox_stages, N - 1)
+            if role is Role.CONTINGENCY and w.r_prox_contingency > 0 and n_prox > 0:
+                P["prox_s"] = cp.Parameter(nonneg=True, name=f"prox_s{j}")
+                P["prox_sref"] = cp.Parameter(n_prox, name=f"prox_sref{j}")
+                cost += cp.sum_squares(P["prox_s"] * D[:n_prox] - P["prox_sref"])
             self.per.append(P)
+        self.r_prox = w.r_prox_contingency
         cons += [delta0 >= self.d_lo, delta0 <= self.d_hi]
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
-    def set(self, x0: np.ndarray, delta_prev: float, stages: list[StageData]) -> None:
+    def set(
+        self, x0: np.ndarray, delta_prev: float, stages: list[StageData], prox_ref: np.ndarray | None = None
+    ) -> None:
         """Set the parameter values of one control step (same inputs as ContingencyQP.update).
 
         Parameters
@@ -116,13 +126,22 @@ class CvxpyContingencyQP:
             Last applied steer [rad].
         stages : list of StageData
             One per trajectory.
+        prox_ref : ndarray, shape (trajectories, N), optional
+            Steer of the linearization point: the contingencies' proximal reference (None: no
+            proximal term).
         """
         p = self.params
         self.d_prev.value = float(delta_prev)
         step = p.delta_rate_max * self.control_period
         self.d_lo.value = max(-p.delta_max, delta_prev - step)
         self.d_hi.value = min(p.delta_max, delta_prev + step)
-        for P, st in zip(self.per, stages):
+        for j, (P, st) in enumerate(zip(self.per, stages)):
+            if "prox_s" in P:
+                on = prox_ref is not None
+                n_prox = P["prox_sref"].shape[0]
+                P["prox_s"].value = float(np.sqrt(self.r_prox)) if on else 0.0
+                ref = np.asarray(prox_ref, dtype=float)[j, 1 : 1 + n_prox] if on else np.zeros(n_prox)
+                P["prox_sref"].value = P["prox_s"].value * ref
             for k in range(1, self.N):
                 P["Phi"][k].value = st.disc.Phi[k]
             P["phi0x0"].value = st.disc.Phi[0] @ np.asarray(x0, dtype=float)

@@ -90,11 +90,12 @@ class _Recorder:
         self._i = 0
         ctrl.qp.update = self  # type: ignore[method-assign]
 
-    def __call__(self, x0, delta_prev, stages):
+    def __call__(self, x0, delta_prev, stages, prox_ref=None):
         if self._i % self._every == 0:
-            self.records.append((np.array(x0), float(delta_prev), stages))
+            ref = None if prox_ref is None else np.array(prox_ref)
+            self.records.append((np.array(x0), float(delta_prev), stages, ref))
         self._i += 1
-        return self._orig(x0, delta_prev, stages)
+        return self._orig(x0, delta_prev, stages, prox_ref)
 
 
 def _closed_loop(scenario: Scenario, kind: str, backend: str, t_max: float | None, keep_every: int):
@@ -125,9 +126,9 @@ def _cvxpy_baseline(ctrl: CMPCController, result, rec: _Recorder, n: int) -> dic
     records = rec.records[:n]
     model_ms = np.asarray(result.step_ms) - np.asarray(result.solve_ms)  # our non-solve part
     steps, solves = [], []
-    for i, (x0, dprev, stages) in enumerate(records):
+    for i, (x0, dprev, stages, prox_ref) in enumerate(records):
         t0 = time.perf_counter()
-        cq.set(x0, dprev, stages)
+        cq.set(x0, dprev, stages, prox_ref)
         status, d0, _ = cq.solve()
         elapsed = (time.perf_counter() - t0) * 1e3
         solves.append(elapsed)

@@ -10,6 +10,7 @@ from cmpc.config.controller import (
     Hold,
     Horizon,
     Linearization,
+    Stage0Steer,
     Weights,
 )
 from cmpc.config.faults import FAULT_KINDS, MAX_ACTUATOR_DELAY, FaultConfig, delay_steps
@@ -28,6 +29,7 @@ __all__ = [
     "Linearization",
     "MAX_ACTUATOR_DELAY",
     "SimConfig",
+    "Stage0Steer",
     "Weights",
     "delay_steps",
 ]

@@ -14,7 +14,7 @@ from cmpc.physics.road import RoadEdges
 from cmpc.solvers.registry import DEFAULT_BACKEND
 from cmpc.solvers.settings import BackendSettings
 
-__all__ = ["Hold", "Horizon", "Weights", "Linearization", "Contingency", "ControllerConfig"]
+__all__ = ["Hold", "Horizon", "Weights", "Linearization", "Stage0Steer", "Contingency", "ControllerConfig"]
 
 
 class Hold(Enum):
@@ -144,6 +144,11 @@ class Weights:
     q_uy: float = 0.0  # optional lateral-speed cost
     q_r: float = 0.0  # optional yaw-rate cost
     r_slew_contingency: float = 0.0  # optional contingency steer change (0: paper)
+    # Proximal term r (delta^k - delta_lin^k)^2 on contingency inputs k = 1..prox_stages, delta_lin
+    # the linearization point (cmpc's addition, 0: the paper's cost); see docs/design.md,
+    # "Steering smoothness".
+    r_prox_contingency: float = 10000.0  # [1/rad^2]
+    prox_stages: int = 10  # inputs after the shared one that the proximal term covers
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
@@ -152,6 +157,8 @@ class Weights:
                 raise ValueError(f"Weights.{name} must be a finite number >= 0, got {v!r}")
         if self.r_slew <= 0:
             raise ValueError(f"Weights.r_slew must be > 0 (it makes delta^0 unique), got {self.r_slew}")
+        if not isinstance(self.prox_stages, int):
+            raise ValueError(f"Weights.prox_stages must be an integer >= 0, got {self.prox_stages!r}")
 
     @property
     def q_diag(self) -> np.ndarray:
@@ -176,6 +183,21 @@ class Linearization(Enum):
     END = "end"
     MID = "mid"
     START = "start"
+
+
+class Stage0Steer(Enum):
+    """The steer of every trajectory's stage-0 operating point (``delta^0`` is one variable).
+
+    See docs/design.md, "Steering smoothness". LAST_TWO is the default: each plan's own shifted
+    value (PLAN) differs between the trajectories and alternated with the command, and so did
+    the stage-0 tire slope, a period-2 loop through the linearization; the applied steer alone
+    (APPLIED) still moves with the command; the mean of the last two commands is constant on a
+    period-2 alternation.
+    """
+
+    LAST_TWO = "last_two"  # mean of the last two commands (the applied steer until there are two)
+    APPLIED = "applied"  # the applied steer
+    PLAN = "plan"  # each trajectory's shifted plan (its previous delta^1)
 
 
 @dataclass(frozen=True)
@@ -213,10 +235,16 @@ class ControllerConfig:
     max_consecutive_failures: int = 5
     friction_circle: bool = False
     small_angle_kinematics: bool = False
+    stage0_steer: Stage0Steer = Stage0Steer.LAST_TWO
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "contingencies", tuple(self.contingencies))
         object.__setattr__(self, "linearization", Linearization(self.linearization))
+        try:
+            object.__setattr__(self, "stage0_steer", Stage0Steer(self.stage0_steer))
+        except ValueError:
+            valid = ", ".join(repr(m.value) for m in Stage0Steer)
+            raise ValueError(f"ControllerConfig.stage0_steer must be one of {valid}, got {self.stage0_steer!r}") from None
         own = "ControllerConfig"
         object.__setattr__(self, "nominal_mu", check_real(own, "nominal_mu", self.nominal_mu, gt=0, le=2))
         for c in self.contingencies:

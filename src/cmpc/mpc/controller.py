@@ -43,7 +43,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cmpc.config.controller import ControllerConfig
+from cmpc.config.controller import ControllerConfig, Stage0Steer
 from cmpc.mpc.plan import Plan
 from cmpc.mpc.prediction import Predictor
 from cmpc.mpc.prediction import mpc_state as _mpc_state
@@ -172,6 +172,7 @@ class CMPCController:
         self._backend = self._make_backend()
         self._backend_ready = False
         self._delta_prev: float | None = None
+        self._delta_prev2: float | None = None  # the command before the last one
 
     def _restart(self) -> None:
         """Reset after repeated failures, keeping the last command (the rate limit's reference)."""
@@ -231,9 +232,11 @@ class CMPCController:
         """Predict about ``plans`` and solve the QP once: ``(result, timings)``; never raises."""
         timings = {}
         t0 = time.perf_counter()
-        stages = self.predictor.stages(plans)
+        stages = self.predictor.stages(plans, self._stage0_steer(delta_prev))
         t1 = time.perf_counter()
-        qp = self.qp.update(_mpc_state(state), delta_prev, stages)
+        # The proximal term's reference is the steer the stages were linearized about.
+        prox_ref = np.stack([p.delta for p in plans])
+        qp = self.qp.update(_mpc_state(state), delta_prev, stages, prox_ref)
         try:
             if self._backend_ready:
                 self._backend.update(qp)
@@ -256,6 +259,15 @@ class CMPCController:
         timings["assemble"] = t2 - t1
         timings["solve"] = t3 - t2
         return res, timings
+
+    def _stage0_steer(self, delta_prev: float) -> float | None:
+        """The steer of the stage-0 operating point (``ControllerConfig.stage0_steer``)."""
+        choice = self.config.stage0_steer
+        if choice is Stage0Steer.PLAN:
+            return None
+        if choice is Stage0Steer.LAST_TWO and self._delta_prev is not None and self._delta_prev2 is not None:
+            return 0.5 * (self._delta_prev + self._delta_prev2)
+        return delta_prev
 
     def _plans_from(self, res, plans, state, t) -> tuple[Plan, ...]:
         """The new plans of a solved QP, with their progress integrated along the path."""
@@ -380,6 +392,7 @@ class CMPCController:
         else:
             command, fallback = self._fall_back(shifted, delta_prev), True
         command = self._limit(command, delta_prev)
+        self._delta_prev2 = self._delta_prev
         self._delta_prev = command
         step_time = time.perf_counter() - t_start
         return ControlOutput(
@@ -399,6 +412,7 @@ class CMPCController:
         self.invalid_measurements += 1
         last = self._delta_prev if self._delta_prev is not None else delta_prev
         command = float(np.clip(last, -self.params.delta_max, self.params.delta_max))
+        self._delta_prev2 = self._delta_prev
         self._delta_prev = command
         return ControlOutput(
             delta=command,

@@ -192,7 +192,7 @@ class Predictor:
         return replace(plan, t0=t, t=self.node_times, x=x, delta=delta, s=s)
 
     # ------------------------------------------------------------------ model
-    def stages(self, plans: Sequence[Any]) -> StageBatch:
+    def stages(self, plans: Sequence[Any], delta0: float | None = None) -> StageBatch:
         """Linearize and discretize every trajectory's stages about its plan, in one batch.
 
         Parameters
@@ -200,6 +200,11 @@ class Predictor:
         plans : sequence of Plan
             One guess per trajectory, nominal first (``len(plans) == n_trajectories``), on this
             step's nodes (``x (N+1, 4)``, ``delta (N,)``, ``s (N+1,)``, ``mu``).
+        delta0 : float, optional
+            The steer of every trajectory's stage-0 operating point in place of each plan's
+            own ``delta[0]`` (``delta^0`` is one variable; the controller chooses it by
+            ``ControllerConfig.stage0_steer``, see docs/design.md, "Steering smoothness").
+            None: each plan's own.
 
         Returns
         -------
@@ -218,6 +223,9 @@ class Predictor:
         X = _stack([p.x for p in plans])
         S = _stack([p.s for p in plans])
         D = _stack([p.delta for p in plans])
+        if delta0 is not None:
+            D = D.copy()  # a single plan's stack is a view of its array
+            D[:, 0] = delta0
         if cfg.linearization is Linearization.END:
             x_op, s_op = X[:, 1:], S[:, 1:]
             d_op = D[:, self._end_input]

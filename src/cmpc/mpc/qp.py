@@ -16,7 +16,8 @@ The QP is a tree (:class:`cmpc.solvers.forms.TreeQP`): one root (the measured st
   ``delta^(k+1)`` into ``x^(k+1)``, and in ``y`` the model is causal. Every cost or row on the
   model state ``x^k`` is one on ``(y_k, delta^k)`` at node k; carrying ``delta^(k-1)`` in the
   state makes the slew terms stage-local;
-- the costs of its :class:`Role` (tracking, slew, slack prices);
+- the costs of its :class:`Role` (tracking, slew, slack prices; for a contingency, with a
+  reference given, the proximal term on its first inputs, docs/design.md, "Steering smoothness");
 - one row per entry of :attr:`ContingencyQP.ROW_KINDS` (:class:`RowKind`), two for a soft
   envelope (its upper and its lower side), then one ``sigma >= 0`` row per slack.
 
@@ -298,6 +299,12 @@ class ContingencyQP:
             a.flags.writeable = False
         self._B, self._H, self._h, self._C, self._lo, self._hi = B, H, h, C, lo, hi
         self._qd2, self._track = qd2, track
+        # Proximal term: 2 r per node where it applies (contingency inputs 1..prox_stages).
+        prox = np.zeros((M, N + 1))
+        prox[:, 1 : min(w.prox_stages, N - 1) + 1] = 2.0 * w.r_prox_contingency
+        prox[[role is not Role.CONTINGENCY for role in self.roles]] = 0.0
+        prox.flags.writeable = False
+        self._prox2 = prox
         self._dynamic = tuple(k for k in self.ROW_KINDS if not k.fixed)
         self.structure = self._structure()
 
@@ -318,7 +325,7 @@ class ContingencyQP:
         tracked = (self._track > 0) & foh_node  # where the tracking cost reaches delta^k
         H[:, :, 0:4, _D] |= tracked[..., None]
         H[:, :, _D, 0:4] |= tracked[..., None]
-        H[:, :, _D, _D] |= tracked
+        H[:, :, _D, _D] |= tracked | (self._prox2 > 0)
         C = self._C != 0
         for kind in self._dynamic:
             nodes = slice(1, N + 1) if kind.nodes == "states" else slice(1, N)
@@ -390,7 +397,9 @@ class ContingencyQP:
             C[:, 1 : n + 1, row, _VAR[kind.slack]] = -1.0
 
     # ------------------------------------------------------------------ every step
-    def update(self, x0: np.ndarray, delta_prev: float, stages: Sequence[StageData]) -> QPData:
+    def update(
+        self, x0: np.ndarray, delta_prev: float, stages: Sequence[StageData], prox_ref: np.ndarray | None = None
+    ) -> QPData:
         """The QP of one control step.
 
         Parameters
@@ -400,6 +409,11 @@ class ContingencyQP:
         delta_prev : float
             Last applied steer [rad] (slew reference ``delta^{-1}``).
         stages : sequence of StageData (or a StageBatch), one per trajectory
+        prox_ref : ndarray, shape (M, N), optional
+            Steer node values the stages were linearized about: the reference of the
+            contingencies' proximal term ``r_prox_contingency sum_(k=1..prox_stages) (delta^k -
+            prox_ref^k)^2`` (:class:`~cmpc.config.controller.Weights`). None: no proximal term
+            (the paper's cost).
 
         Returns
         -------
@@ -408,20 +422,23 @@ class ContingencyQP:
             with its tree form as ``tree``. The flat matrices are the structure's own arrays,
             filled in place, so flattening another update overwrites them: copy a QPData to keep it.
         """
-        return self.tree(x0, delta_prev, stages).flat()
+        return self.tree(x0, delta_prev, stages, prox_ref).flat()
 
-    def tree(self, x0: np.ndarray, delta_prev: float, stages: Sequence[StageData]) -> TreeQP:
+    def tree(
+        self, x0: np.ndarray, delta_prev: float, stages: Sequence[StageData], prox_ref: np.ndarray | None = None
+    ) -> TreeQP:
         """The tree form of the QP of one control step.
 
         Parameters
         ----------
-        x0, delta_prev, stages
+        x0, delta_prev, stages, prox_ref
             As in :meth:`update`.
 
         Returns
         -------
         TreeQP
-            Its ``h`` is the assembler's own read-only array (the slack prices do not change).
+            Its ``h`` is the assembler's own read-only array (the slack prices do not change),
+            or a copy with the proximal term's linear part.
         """
         N, M = self.N, self.n_traj
         if len(stages) != M:
@@ -449,6 +466,7 @@ class ContingencyQP:
         H1[:, :, 0:4, _D] += qb
         H1[:, :, _D, 0:4] += qb
         H1[:, :, _D, _D] += np.einsum("mka,mka->mk", qb, Bn)
+        h = self._h if prox_ref is None else self._proximal(H, prox_ref)
 
         # Rows whose numbers change with the stage data.
         C, lo, hi = self._C.copy(), self._lo.copy(), self._hi.copy()
@@ -464,10 +482,23 @@ class ContingencyQP:
         hi[0, 0, root] = d_hi
 
         xi0 = np.concatenate((np.asarray(x0, dtype=float), [float(delta_prev)]))
-        tree = TreeQP(A=A, B=B, c=c, H=H, h=self._h, C=C, lo=lo, hi=hi, x0=xi0, structure=self.structure,
+        tree = TreeQP(A=A, B=B, c=c, H=H, h=h, C=C, lo=lo, hi=hi, x0=xi0, structure=self.structure,
                       context=_Readback(Bn_prev))
         self._last = tree
         return tree
+
+    def _proximal(self, H: np.ndarray, prox_ref: np.ndarray) -> np.ndarray:
+        """Add the proximal term's quadratic part to ``H`` (in place); ``h`` with its linear part."""
+        ref = np.asarray(prox_ref, dtype=float)
+        if ref.shape != (self.n_traj, self.N) or not np.all(np.isfinite(ref)):
+            raise ValueError(f"prox_ref must be finite, shape (trajectories, N) = {(self.n_traj, self.N)}, "
+                             f"got shape {ref.shape}")
+        if not self._prox2.any():
+            return self._h
+        H[:, :, _D, _D] += self._prox2
+        h = self._h.copy()
+        h[:, : self.N, _D] -= self._prox2[:, : self.N] * ref
+        return h
 
     def root_bounds(self, delta_prev: float) -> tuple[float, float]:
         """Bounds of the shared input ``delta^0``: steer limit and one control period of slew.

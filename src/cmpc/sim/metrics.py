@@ -3,10 +3,13 @@
 :func:`compute_metrics` turns a :class:`cmpc.sim.result.SimResult` into the flat-ish dict written
 to ``metrics.json`` (its keys are part of the public contract); :func:`stats` is the summary
 ``{"mean", "p50", "p95", "max"}`` of a sample used for the timing entries and everywhere else a
-sample is summarized.
+sample is summarized. :func:`steer_reversals` counts the direction changes of a command series
+(docs/design.md, "Steering smoothness").
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -15,7 +18,13 @@ from cmpc.config.faults import FAULT_KINDS
 from cmpc.scenarios.scenario import Scenario
 from cmpc.sim.result import SimResult
 
-__all__ = ["compute_metrics", "stats"]
+__all__ = ["compute_metrics", "stats", "steer_reversals", "REVERSAL_FRACTION"]
+
+# A steering reversal counts where both moves around it exceed this share of the slew limit per
+# control period (20 deg/s x 20 ms / 4 = 0.1 deg for the default vehicle): a period-2 chatter at
+# the slew limit draws a solid band of such reversals in the command trace, smaller wiggles are
+# below what a steering actuator resolves.
+REVERSAL_FRACTION = 0.25
 
 
 def stats(values: ArrayLike) -> dict[str, float]:
@@ -41,6 +50,38 @@ def stats(values: ArrayLike) -> dict[str, float]:
         "p95": float(np.percentile(v, 95)),
         "max": float(np.max(v)),
     }
+
+
+def steer_reversals(command: ArrayLike, threshold: float) -> int:
+    """Steps where a command series changes direction with both moves larger than ``threshold``.
+
+    Step ``i`` counts when ``d_i = c_i - c_(i-1)`` and ``d_(i+1) = c_(i+1) - c_i`` have opposite
+    signs and ``|d_i| > threshold`` and ``|d_(i+1)| > threshold``.
+
+    Parameters
+    ----------
+    command : array_like, shape (n,)
+        One command per control step.
+    threshold : float
+        Move size, in the command's unit (finite, >= 0).
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    ValueError
+        If ``command`` is not one-dimensional or ``threshold`` is not a finite number >= 0.
+    """
+    c = np.asarray(command, dtype=float)
+    if c.ndim != 1:
+        raise ValueError(f"command must be a 1-D series, got shape {c.shape}")
+    if not (isinstance(threshold, (int, float)) and math.isfinite(threshold) and threshold >= 0):
+        raise ValueError(f"threshold must be a finite move size >= 0, got {threshold!r}")
+    d = np.diff(c)
+    before, after = d[:-1], d[1:]
+    return int(np.sum((before * after < 0) & (np.abs(before) > threshold) & (np.abs(after) > threshold)))
 
 
 def _per_step(flags: np.ndarray, n: int) -> np.ndarray:
@@ -69,6 +110,11 @@ def compute_metrics(result: SimResult, scenario: Scenario) -> dict:
         ``max_abs_delta_rad`` (applied steer), ``max_slack_stab``, ``max_slack_env``, ``steps``
         (control steps) and ``duration_s``.
 
+        Steering smoothness of the command (:func:`steer_reversals`, threshold
+        ``REVERSAL_FRACTION`` of the slew limit per control period): ``steer_reversals``,
+        ``steer_reversals_per_100m`` (per 100 m of progress; NaN without progress) and
+        ``steer_tv_deg_per_100m`` (total variation ``sum |c_i - c_(i-1)|`` in degrees per 100 m).
+
         Robustness: ``solver_failures`` (solves that did not return ``SOLVED``, forced ones
         included; a step held on a non-finite measurement attempts no solve and is not one),
         ``fallbacks`` (steps whose command did not come from a new solution, held steps
@@ -92,6 +138,12 @@ def compute_metrics(result: SimResult, scenario: Scenario) -> dict:
     failures = int(sum(1 for x, bad in zip(result.status, invalid) if not x.ok and not bad))
     injected = dict.fromkeys(FAULT_KINDS, 0)
     injected.update(result.faults_injected)
+    cmd = np.asarray(result.delta_cmd, dtype=float)
+    veh = scenario.vehicle
+    reversals = steer_reversals(cmd, REVERSAL_FRACTION * veh.delta_rate_max * scenario.controller.control_period)
+    travelled = float(s[-1] - s[0]) if s.size else 0.0
+    per_100m = 100.0 / travelled if travelled > 0 else math.nan
+    tv_deg = math.degrees(float(np.sum(np.abs(np.diff(cmd))))) if cmd.size > 1 else 0.0
     return {
         "completed": bool(result.completed),
         "max_edge_excess_m": float(np.max(excess)) if excess.size else 0.0,
@@ -102,6 +154,9 @@ def compute_metrics(result: SimResult, scenario: Scenario) -> dict:
         "max_abs_beta_rad": float(np.max(np.abs(beta))),
         "max_abs_r_radps": float(np.max(np.abs(st[:, 5]))),
         "max_abs_delta_rad": float(np.max(np.abs(result.delta))),
+        "steer_reversals": reversals,
+        "steer_reversals_per_100m": reversals * per_100m,
+        "steer_tv_deg_per_100m": tv_deg * per_100m,
         "solver_failures": failures,
         "fallbacks": int(np.sum(result.fallback)),
         "invalid_measurements": int(np.sum(invalid)),

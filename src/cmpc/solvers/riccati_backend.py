@@ -254,7 +254,7 @@ class RiccatiBackend:
             return SolveResult(SolveStatus.INVALID_DATA, None, float("nan"), 0, 0.0, message=self._bad)
         qp = self._qp
         s = self.settings
-        if self._h_max[0] is not qp.h:  # h is the assembler's own array: the same every step
+        if self._h_max[0] is not qp.h:  # often the assembler's own array, the same every step
             self._h_max = (qp.h, float(np.max(np.abs(qp.h))))
         tol_d = s.eps_abs + s.eps_rel * self._h_max[1]
         t0 = time.perf_counter()
