@@ -361,13 +361,18 @@ def test_bounds_of_inputs_and_slacks():
     assert 0 < data.x_u[0] - data.x_l[0] <= 1.1e-9
 
 
+@pytest.mark.parametrize("proximal", [False, True], ids=["paper", "proximal"])
 @pytest.mark.parametrize(
     "weights",
-    [Weights(), Weights(q_uy=0.3, q_r=0.7, q_e=2.0, r_slew=0.05, r_slew_contingency=0.02)],
-    ids=["paper", "options"],
+    [Weights(), Weights(q_uy=0.3, q_r=0.7, q_e=2.0, r_slew=0.05, r_slew_contingency=0.02, prox_stages=4)],
+    ids=["default", "options"],
 )
-def test_objective_is_the_cost_of_5a(weights):
-    """``1/2 z'Pz + q'z`` plus the constant ``r delta_prev^2`` is (5a) written out."""
+def test_objective_is_the_cost_of_5a(weights, proximal):
+    """``1/2 z'Pz + q'z`` plus its constant is (5a) written out.
+
+    With a proximal reference, plus ``r_prox_contingency sum_(k=1..prox_stages) (delta^k -
+    ref^k)^2`` for each contingency; without one, the paper's cost alone.
+    """
     rng = np.random.default_rng(4)
     n_traj = 3
     qp = make_qp(n_traj, HORIZON, weights)
@@ -375,7 +380,8 @@ def test_objective_is_the_cost_of_5a(weights):
     stages = [_random_stage(rng, HORIZON) for _ in range(n_traj)]
     trajs = [_trajectory(rng, st, HORIZON, x0, 0.04) for st in stages]
     dp = -0.03
-    data = qp.update(x0, dp, stages)
+    prox_ref = rng.normal(scale=0.05, size=(n_traj, HORIZON.n)) if proximal else None
+    data = qp.update(x0, dp, stages, prox_ref)
     z = qp.warm_vector(trajs, data)
     qd = weights.q_diag
     J = 0.0
@@ -390,6 +396,10 @@ def test_objective_is_the_cost_of_5a(weights):
         const += r * dp**2
         J += weights.w_stab * t.slack_stab.sum() + weights.w_env * t.slack_env.sum()
         J += weights.w_steer * t.slack_steer.sum()
+        if proximal and not nominal:
+            kp = slice(1, weights.prox_stages + 1)
+            J += weights.r_prox_contingency * float(np.sum((t.delta[kp] - prox_ref[j, kp]) ** 2))
+            const += weights.r_prox_contingency * float(np.sum(prox_ref[j, kp] ** 2))
     assert data.objective(z) + const == pytest.approx(J, rel=1e-12)
     # full_P is the symmetric Hessian of the same quadratic.
     Pf = data.full_P()

@@ -89,8 +89,10 @@ def test_tree_is_the_flat_qp(stage_builder, n_traj, horizon):
     qp = make_qp(n_traj, horizon, Weights(r_slew_contingency=0.003, q_r=0.1))
     stages = curved_stages(stage_builder, horizon, n_traj)
     x0, dprev = np.array([0.05, -0.02, 0.03, -0.4]), 0.01
-    data = qp.update(x0, dprev, stages)
+    prox_ref = rng.normal(scale=0.05, size=(n_traj, horizon.n))  # the proximal term's reference
+    data = qp.update(x0, dprev, stages, prox_ref)
     tree = data.tree
+    assert (n_traj > 1) == (tree.h is not qp.tree(x0, dprev, stages).h)  # the term is a contingency's
     for _ in range(5):
         z = feasible_flat_point(qp, data, rng)
         assert np.abs(data.A @ z - data.b).max() < 1e-10
@@ -99,7 +101,8 @@ def test_tree_is_the_flat_qp(stage_builder, n_traj, horizon):
         dyn, viol = tree_rows(tree, w)
         assert dyn < 1e-12  # flat-feasible => tree-feasible dynamics
         assert viol == pytest.approx(flat_violation(data, z), abs=1e-12)
-        # Tree cost = flat objective + the constant slew term of the root
+        # Tree cost = flat objective + the constant slew term of the root (the proximal term's
+        # constant r ref^2 is in neither)
         M, N1 = w.shape[:2]
         cost = sum(0.5 * w[j, k] @ tree.H[j, k] @ w[j, k] + tree.h[j, k] @ w[j, k]
                    for j in range(M) for k in range(N1))
