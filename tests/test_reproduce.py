@@ -31,6 +31,21 @@ def test_all_runs_complete_the_path(reproduce_runs):
     assert all(m["completed"] for m in reproduce_runs.values())
 
 
+def test_the_command_does_not_chatter(reproduce_runs):
+    """Reversals (> 0.1 deg both ways) per 100 m of progress (docs/design.md, "Steering
+    smoothness"). The paper's cost alone gave CMPC 178 (snow) and 83 (ice): the command
+    alternated at the slew limit.
+
+    Measured with the stage-0 operating point and the proximal term: CMPC 5.6 / 2.4, DMPC 0.8 /
+    3.2. The bound, 10 per 100 m, is a regression bound, not the goal of 2 per 100 m, which
+    CMPC on snow and DMPC on ice (2.4 with the paper's cost too) do not meet.
+    """
+    per_100m = {key: m["steer_reversals_per_100m"] for key, m in reproduce_runs.items()}
+    assert all(v <= 10.0 for v in per_100m.values()), per_100m
+    # Smoothness is not bought with a frozen wheel: the command still turns the car.
+    assert all(m["steer_tv_deg_per_100m"] >= 20.0 for m in reproduce_runs.values())
+
+
 def test_cmpc_swings_wide_to_the_right_then_inside(reproduce_runs):
     snow = reproduce_runs["snow_turn/cmpc"]
     # Outside-inside-outside: right of the path (e < 0) before the turn, left of it inside.

@@ -299,12 +299,11 @@ class ContingencyQP:
             a.flags.writeable = False
         self._B, self._H, self._h, self._C, self._lo, self._hi = B, H, h, C, lo, hi
         self._qd2, self._track = qd2, track
-        # Proximal term: 2 r per node where it applies (contingency inputs 1..prox_stages).
-        prox = np.zeros((M, N + 1))
-        prox[:, 1 : min(w.prox_stages, N - 1) + 1] = 2.0 * w.r_prox_contingency
-        prox[[role is not Role.CONTINGENCY for role in self.roles]] = 0.0
-        prox.flags.writeable = False
-        self._prox2 = prox
+        # Proximal term 2 r on the contingencies' inputs 1..prox_stages (the branches after the
+        # nominal one), as slices: it is added every step.
+        n_prox = min(w.prox_stages, N - 1) if w.r_prox_contingency > 0 and M > 1 else 0
+        self._prox_at = (slice(1, M), slice(1, n_prox + 1)) if n_prox else None
+        self._prox2 = 2.0 * w.r_prox_contingency
         self._dynamic = tuple(k for k in self.ROW_KINDS if not k.fixed)
         self.structure = self._structure()
 
@@ -325,7 +324,9 @@ class ContingencyQP:
         tracked = (self._track > 0) & foh_node  # where the tracking cost reaches delta^k
         H[:, :, 0:4, _D] |= tracked[..., None]
         H[:, :, _D, 0:4] |= tracked[..., None]
-        H[:, :, _D, _D] |= tracked | (self._prox2 > 0)
+        H[:, :, _D, _D] |= tracked
+        if self._prox_at is not None:
+            H[self._prox_at + (_D, _D)] = True
         C = self._C != 0
         for kind in self._dynamic:
             nodes = slice(1, N + 1) if kind.nodes == "states" else slice(1, N)
@@ -490,14 +491,17 @@ class ContingencyQP:
     def _proximal(self, H: np.ndarray, prox_ref: np.ndarray) -> np.ndarray:
         """Add the proximal term's quadratic part to ``H`` (in place); ``h`` with its linear part."""
         ref = np.asarray(prox_ref, dtype=float)
-        if ref.shape != (self.n_traj, self.N) or not np.all(np.isfinite(ref)):
-            raise ValueError(f"prox_ref must be finite, shape (trajectories, N) = {(self.n_traj, self.N)}, "
-                             f"got shape {ref.shape}")
-        if not self._prox2.any():
+        if ref.shape != (self.n_traj, self.N):
+            raise ValueError(f"prox_ref must have shape (trajectories, N) = {(self.n_traj, self.N)}, got {ref.shape}")
+        if self._prox_at is None:
             return self._h
-        H[:, :, _D, _D] += self._prox2
+        branches, nodes = self._prox_at
+        used = ref[branches, nodes]
+        if not math.isfinite(used.sum()):
+            raise ValueError("prox_ref must be finite where the proximal term applies")
+        H[branches, nodes, _D, _D] += self._prox2
         h = self._h.copy()
-        h[:, : self.N, _D] -= self._prox2[:, : self.N] * ref
+        h[branches, nodes, _D] -= self._prox2 * used
         return h
 
     def root_bounds(self, delta_prev: float) -> tuple[float, float]:
