@@ -8,9 +8,12 @@ Each step is the receding-horizon loop (the paper's Sec. III, eqs. (4a)-(5f); do
    measurement jump (:class:`cmpc.mpc.prediction.Predictor`).
 2. **Predict.** Every trajectory is linearized and discretized about its guess, by default in
    the middle of each stage (mean of its two nodes, mean of its start and end input), all stages
-   of all trajectories in one batch (:meth:`cmpc.mpc.prediction.Predictor.stages`).
+   of all trajectories in one batch (:meth:`cmpc.mpc.prediction.Predictor.stages`). Stage 0's
+   steer, one variable for all trajectories, is linearized at the mean of the last two commands
+   by default (``ControllerConfig.stage0_steer``; docs/design.md, "Steering smoothness").
 3. **Solve.** The contingency QP (:mod:`cmpc.mpc.qp`) takes the new numbers and the backend
-   solves it; ``delta^0`` is shared by all trajectories: it is the command. The first step
+   solves it; ``delta^0`` is shared by all trajectories: it is the command. The plans' steer is
+   the reference of the contingencies' proximal term (``Weights.r_prox_contingency``). The first step
    repeats predict and solve ``init_iterations`` times, about each new solution.
 4. **Fall back.** A failed solve never applies garbage: the controller falls back to the previous
    plan's input at this time (rate limited), counts the failure, and after
