@@ -299,10 +299,12 @@ class ContingencyQP:
             a.flags.writeable = False
         self._B, self._H, self._h, self._C, self._lo, self._hi = B, H, h, C, lo, hi
         self._qd2, self._track = qd2, track
-        # Proximal term 2 r on the contingencies' inputs 1..prox_stages (the branches after the
-        # nominal one), as slices: it is added every step.
-        n_prox = min(w.prox_stages, N - 1) if w.r_prox_contingency > 0 and M > 1 else 0
-        self._prox_at = (slice(1, M), slice(1, n_prox + 1)) if n_prox else None
+        # Proximal term 2 r on the contingencies' inputs 1..prox_stages; added every step, so the
+        # branches are a slice where they follow the nominal one (the usual order).
+        cont = [j for j, role in enumerate(self.roles) if role is Role.CONTINGENCY]
+        n_prox = min(w.prox_stages, N - 1) if w.r_prox_contingency > 0 and cont else 0
+        branches = slice(1, M) if cont == list(range(1, M)) else np.array(cont)
+        self._prox_at = (branches, slice(1, n_prox + 1)) if n_prox else None
         self._prox2 = 2.0 * w.r_prox_contingency
         self._dynamic = tuple(k for k in self.ROW_KINDS if not k.fixed)
         self.structure = self._structure()
