@@ -198,7 +198,14 @@ class Contingency:
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Everything the controller is built from, apart from the vehicle, road and speed."""
+    """Everything the controller is built from, apart from the vehicle, road and speed.
+
+    ``contingency_probability`` (one ``P_i`` in (0, 1) per contingency, sum < 1) weights the
+    cost by how likely each contingency is: ``J = (1 - sum P_i) J_nom + sum P_i J_i``, every
+    part of a trajectory's cost (tracking, slew and slack prices) scaled by its weight. None,
+    the default, is the paper's unweighted sum ``J_nom + sum J_i`` (see docs/design.md,
+    'Probability-weighted cost').
+    """
 
     nominal_mu: float = 0.25
     contingencies: tuple[Contingency, ...] = ()
@@ -213,9 +220,11 @@ class ControllerConfig:
     max_consecutive_failures: int = 5
     friction_circle: bool = False
     small_angle_kinematics: bool = False
+    contingency_probability: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "contingencies", tuple(self.contingencies))
+        self._check_probability()
         object.__setattr__(self, "linearization", Linearization(self.linearization))
         own = "ControllerConfig"
         object.__setattr__(self, "nominal_mu", check_real(own, "nominal_mu", self.nominal_mu, gt=0, le=2))
@@ -226,6 +235,38 @@ class ControllerConfig:
         check_real(own, "band_fraction", self.band_fraction, gt=0, lt=1)
         for name in ("init_iterations", "max_consecutive_failures"):
             check_int(own, name, getattr(self, name), ge=1)
+
+    def _check_probability(self) -> None:
+        p = self.contingency_probability
+        if p is None:
+            return
+        if isinstance(p, (str, bytes)) or not hasattr(p, "__len__"):
+            raise ValueError(f"ControllerConfig.contingency_probability must be a sequence of numbers or None, got {p!r}")
+        if len(p) != len(self.contingencies):
+            raise ValueError(
+                f"ControllerConfig.contingency_probability must have one entry per contingency "
+                f"({len(self.contingencies)}), got {len(p)}"
+            )
+        probs = tuple(
+            check_real("ControllerConfig", f"contingency_probability[{i}]", v, gt=0, lt=1) for i, v in enumerate(p)
+        )
+        if len(probs) and not math.fsum(probs) < 1.0:
+            raise ValueError(
+                f"ControllerConfig.contingency_probability must sum to < 1 (the nominal keeps "
+                f"1 - sum), got sum {math.fsum(probs):.6g}"
+            )
+        object.__setattr__(self, "contingency_probability", probs)
+
+    @property
+    def trajectory_weights(self) -> tuple[float, ...] | None:
+        """Cost weight of each trajectory, nominal first: ``(1 - sum P, P_1, ..., P_K)``.
+
+        None when no probabilities are given (the paper's unweighted sum).
+        """
+        p = self.contingency_probability
+        if p is None:
+            return None
+        return (1.0 - math.fsum(p),) + tuple(p)
 
     @property
     def kind(self) -> str:

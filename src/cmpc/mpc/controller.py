@@ -153,7 +153,8 @@ class CMPCController:
         self.speed = speed
         self.params = params
         roles = (Role.NOMINAL,) + (Role.CONTINGENCY,) * len(config.contingencies)
-        self.qp = ContingencyQP(config.horizon, roles, config.weights, params, config.control_period)
+        self.qp = ContingencyQP(config.horizon, roles, config.weights, params, config.control_period,
+                                trajectory_weights=config.trajectory_weights)
         self.predictor = Predictor(config, road, speed, params, end_input=self.qp.end_input)
         self.mus = self.predictor.mus
         self.edges = self.predictor.edges

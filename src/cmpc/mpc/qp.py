@@ -187,6 +187,11 @@ class ContingencyQP:
         Supplies the steer and steer-rate limits and ``b``.
     control_period : float
         Time between two applied commands [s] (the slew bound of ``delta^0``).
+    trajectory_weights : sequence of float, optional
+        One positive weight per trajectory (``(1 - sum P, P_1, ..., P_K)``, see
+        :attr:`cmpc.config.controller.ControllerConfig.trajectory_weights`) multiplying that
+        trajectory's whole cost: tracking, slew and slack prices. None (the default) is the
+        paper's unweighted sum.
 
     Attributes
     ----------
@@ -206,8 +211,19 @@ class ContingencyQP:
         weights: Weights,
         params: VehicleParams,
         control_period: float,
+        trajectory_weights: Sequence[float] | None = None,
     ):
         roles = tuple(Role(r) for r in roles)
+        if trajectory_weights is not None:
+            trajectory_weights = tuple(float(v) for v in trajectory_weights)
+            if len(trajectory_weights) != len(roles) or not all(
+                math.isfinite(v) and v > 0 for v in trajectory_weights
+            ):
+                raise ValueError(
+                    f"trajectory_weights must be {len(roles)} finite numbers > 0 (one per trajectory), "
+                    f"got {trajectory_weights}"
+                )
+        self.trajectory_weights = trajectory_weights
         if not roles or roles[0] is not Role.NOMINAL:
             raise ValueError(f"roles must start with Role.NOMINAL, got {roles}")
         if horizon.n < 2:
@@ -274,6 +290,10 @@ class ContingencyQP:
                 H[j, :N, _D, _DPREV] -= 2.0 * r
                 H[j, :N, _DPREV, _D] -= 2.0 * r
         H[:, :, np.arange(4), np.arange(4)] += track[..., None] * qd2  # tracking cost on y
+        if self.trajectory_weights is not None:  # tracking and slew times the trajectory's weight
+            p = np.asarray(self.trajectory_weights)
+            H *= p[:, None, None, None]
+            track *= p[:, None]
         # Unused inputs: the root's slacks and the last node's steer (they solve to zero).
         for s in SLACKS:
             H[:, 0, _VAR[s], _VAR[s]] += 1.0
@@ -281,6 +301,8 @@ class ContingencyQP:
         h = np.zeros((M, N + 1, NW))
         for s, price in zip(SLACKS, (w.w_stab, w.w_env, w.w_steer)):
             h[:, 1:, _VAR[s]] = price
+        if self.trajectory_weights is not None:  # each trajectory's whole cost times its weight
+            h *= np.asarray(self.trajectory_weights)[:, None, None]
 
         C = np.zeros((M, N + 1, NC, NW))
         lo = np.full((M, N + 1, NC), -np.inf)

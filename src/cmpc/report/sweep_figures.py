@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from cmpc.report.canvas import new_figure, save
+from cmpc.report.probability import tradeoff_figure, tradeoff_keys
 
 __all__ = ["map_figure", "success_figure", "cdf_figure", "write_figures", "CONTROLLER_COLORS"]
 
@@ -155,7 +156,8 @@ def write_figures(out: str | os.PathLike, rows: Sequence[dict], summary: dict, *
     """Write the summary figures as PNG into ``out``; returns file name -> caption.
 
     ``edge_excess_map.png`` (when the summary has a ``grid_map``), ``success_rates.png`` and
-    ``edge_excess_cdf.png``.
+    ``edge_excess_cdf.png``; ``probability_tradeoff.png`` when the grid varies a contingency's
+    probability and a friction (:mod:`cmpc.report.probability`).
 
     Parameters
     ----------
@@ -178,6 +180,14 @@ def write_figures(out: str | os.PathLike, rows: Sequence[dict], summary: dict, *
         keys = summary["grid_map"]["keys"]
         save(map_figure(summary, controllers, name, threshold), out / "edge_excess_map.png")
         figures["edge_excess_map.png"] = f"mean max edge excess per controller over {' x '.join(keys)}"
+        pair = tradeoff_keys(keys)
+        if pair is not None:
+            for c in controllers:
+                if any(r.get("controller") == c for r in rows):
+                    file = "probability_tradeoff.png" if c == "cmpc" else f"probability_tradeoff_{c}.png"
+                    save(tradeoff_figure(rows, *pair, name, threshold, controller=c), out / file)
+                    figures[file] = (f"{c.upper()}: deviation at the highest friction against edge excess "
+                                     f"at the lowest, over {pair[0]}")
     save(success_figure(summary, controllers, name, threshold), out / "success_rates.png")
     figures["success_rates.png"] = "share of trials that succeeded, failed, or raised, per controller"
     save(cdf_figure(rows, controllers, name, threshold), out / "edge_excess_cdf.png")

@@ -32,7 +32,9 @@ Schema (the paper's reference scenario, Section IV, plus optional extras; ``[...
     [[surface.patches]]                 # mu, s_start, s_end; e_min, e_max optional
     [speed]    ux                       # required [m/s], > 0
     [controller]                        # nominal_mu, contingency_mu (required);
-                                        # contingency_names, backend, scalar ControllerConfig fields
+                                        # contingency_names, contingency_probability (one P_i in
+                                        # (0, 1) per contingency, sum < 1), backend, scalar
+                                        # ControllerConfig fields
     [controller.weights]                # any field of cmpc.config.controller.Weights
     [controller.horizon]                # n_short, dt_short, n_long, dt_long, long_hold
     [controller.backend_settings]       # any field of cmpc.solvers.settings.BackendSettings

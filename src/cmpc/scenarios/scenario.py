@@ -58,7 +58,7 @@ class Scenario:
     def controller_config(self, kind: str) -> ControllerConfig:
         """The controller of this scenario as ``"cmpc"`` (with its contingencies) or ``"dmpc"``."""
         if kind == "dmpc":
-            return replace(self.controller, contingencies=())
+            return replace(self.controller, contingencies=(), contingency_probability=None)
         if kind == "cmpc":
             if not self.controller.contingencies:
                 raise ValueError(f"scenario {self.name!r} defines no contingency; cmpc needs at least one")

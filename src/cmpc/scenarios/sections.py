@@ -265,10 +265,11 @@ _HORIZON_DEFAULTS = {
     for name, p in inspect.signature(Horizon.two_rate).parameters.items()
     if p.default is not inspect.Parameter.empty
 }
-_CONTROLLER_OWN = ("nominal_mu", "contingencies", "horizon", "weights", "backend", "backend_settings")
+_CONTROLLER_OWN = ("nominal_mu", "contingencies", "horizon", "weights", "backend", "backend_settings",
+                   "contingency_probability")
 CONTROLLER_FIELDS = fields_of(ControllerConfig, exclude=_CONTROLLER_OWN)
 _CONTROLLER_KEYS = ("nominal_mu", "contingency_mu", "contingency_names", "backend", "weights",
-                    "horizon", "backend_settings", "contingency_edges") + tuple(
+                    "horizon", "backend_settings", "contingency_edges", "contingency_probability") + tuple(
     f.key for f in CONTROLLER_FIELDS)
 WEIGHTS_FIELDS = fields_of(Weights)
 SETTINGS_FIELDS = fields_of(BackendSettings)
@@ -335,6 +336,8 @@ def _read_controller(doc: Doc, top: Table, road: Road) -> ControllerConfig:
             doc.fail(ctrl.at("contingency_names"),
                      f"must have one entry per contingency_mu ({len(mus)}), got {len(names)}")
 
+    probability = _read_probability(doc, ctrl, len(mus))
+
     edges: dict[int, RoadEdges] = {}
     for t in ctrl.tables("contingency_edges", ("index",) + OVERRIDE_KEYS):
         index = t.integer("index", required=True)
@@ -373,8 +376,29 @@ def _read_controller(doc: Doc, top: Table, road: Road) -> ControllerConfig:
         weights=weights,
         backend=backend,
         backend_settings=settings,
+        contingency_probability=probability,
         **values,
     )
+
+
+def _read_probability(doc: Doc, ctrl: Table, n_contingencies: int) -> tuple[float, ...] | None:
+    """``contingency_probability``: one P_i in (0, 1) per contingency, their sum < 1."""
+    raw = ctrl.array("contingency_probability")
+    if raw is None:
+        return None
+    path = ctrl.at("contingency_probability")
+    if len(raw) != n_contingencies:
+        doc.fail(path, f"must have one entry per contingency_mu ({n_contingencies}), got {len(raw)}")
+    probs = []
+    for i, v in enumerate(raw):
+        p = read_number(doc, join_key(path, i), v)
+        if not 0.0 < p < 1.0:
+            doc.fail(join_key(path, i), f"must be a probability in (0, 1), got {show_value(p)}")
+        probs.append(p)
+    if probs and not math.fsum(probs) < 1.0:
+        doc.fail(path, f"must sum to < 1 (the nominal trajectory's weight is 1 - sum), "
+                       f"got sum {show_value(math.fsum(probs))}")
+    return tuple(probs)
 
 
 # --------------------------------------------------------------------------------------------

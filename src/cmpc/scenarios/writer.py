@@ -156,6 +156,8 @@ def dumps(scenario: Scenario) -> str:
     entries = {"nominal_mu": ctrl.nominal_mu, "contingency_mu": [c.mu for c in ctrl.contingencies]}
     if any(c.name for c in ctrl.contingencies):
         entries["contingency_names"] = [c.name for c in ctrl.contingencies]
+    if ctrl.contingency_probability is not None:
+        entries["contingency_probability"] = list(ctrl.contingency_probability)
     if ctrl.backend != DEFAULT_BACKEND:
         entries["backend"] = ctrl.backend
     entries.update(_changed(ctrl, CONTROLLER_FIELDS))
