@@ -295,9 +295,9 @@ def _rows():
     rows = []
     for p in (0.01, 0.1, 0.5):
         rows.append({"controller": "cmpc", "status": "ok", "completed": True, "p_key": p, "mu_key": 0.25,
-                     "max_abs_e_m": 0.2 + p, "max_edge_excess_m": 0.0})
+                     "max_abs_e_m": 0.2 + p, "rms_e_m": 0.1 + p, "max_edge_excess_m": 0.0})
         rows.append({"controller": "cmpc", "status": "ok", "completed": True, "p_key": p, "mu_key": 0.10,
-                     "max_abs_e_m": 3.0, "max_edge_excess_m": 1.0 - p})
+                     "max_abs_e_m": 3.0, "rms_e_m": 2.0, "max_edge_excess_m": 1.0 - p})
     rows.append({"controller": "cmpc", "status": "error", "p_key": 0.9, "mu_key": 0.10})
     return rows
 
@@ -313,8 +313,9 @@ def test_tradeoff_table_reads_deviation_on_the_high_and_excess_on_the_low_fricti
     table = tradeoff_table(_rows(), "p_key", "mu_key")
     assert [t["p"] for t in table] == [0.01, 0.1, 0.5, 0.9]
     assert [t["max_abs_e_high_mu_m"] for t in table[:3]] == pytest.approx([0.21, 0.3, 0.7])
+    assert [t["rms_e_high_mu_m"] for t in table[:3]] == pytest.approx([0.11, 0.2, 0.6])
     assert [t["max_edge_excess_low_mu_m"] for t in table[:3]] == pytest.approx([0.99, 0.9, 0.5])
-    assert table[3] == {"p": 0.9, "max_abs_e_high_mu_m": None, "max_edge_excess_low_mu_m": None,
+    assert table[3] == {"p": 0.9, "rms_e_high_mu_m": None, "max_abs_e_high_mu_m": None, "max_edge_excess_low_mu_m": None,
                         "completed": False}
     save(tradeoff_figure(_rows(), "p_key", "mu_key", "test", 0.3), tmp_path / "t.png")
     assert (tmp_path / "t.png").stat().st_size > 10_000

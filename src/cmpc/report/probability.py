@@ -54,8 +54,9 @@ def tradeoff_table(rows: Sequence[dict], prob_key: str, mu_key: str, controller:
     Returns
     -------
     list of dict
-        Sorted by P: ``p``, ``max_abs_e_high_mu_m`` (the largest lateral deviation where the
-        friction is high, the mean over the runs at that P), ``max_edge_excess_low_mu_m`` (the
+        Sorted by P: ``p``, ``rms_e_high_mu_m`` and ``max_abs_e_high_mu_m`` (the RMS and the
+        largest lateral deviation where the friction is high, each the mean over the runs at that
+        P), ``max_edge_excess_low_mu_m`` (the
         largest edge excess where it is low), and ``completed`` (every run at that P finished the
         path). A value is None where no run at that P finished without raising.
     """
@@ -74,6 +75,7 @@ def tradeoff_table(rows: Sequence[dict], prob_key: str, mu_key: str, controller:
 
         out.append({
             "p": p,
+            "rms_e_high_mu_m": mean("rms_e_m", hi),
             "max_abs_e_high_mu_m": mean("max_abs_e_m", hi),
             "max_edge_excess_low_mu_m": mean("max_edge_excess_m", lo),
             "completed": bool(at) and all(bool(r.get("completed")) for r in at),
@@ -83,7 +85,7 @@ def tradeoff_table(rows: Sequence[dict], prob_key: str, mu_key: str, controller:
 
 def tradeoff_figure(rows: Sequence[dict], prob_key: str, mu_key: str, name: str, threshold: float,
                     controller: str = "cmpc") -> Figure:
-    """Left: the deviation at high friction and the edge excess at low friction over P; right:
+    """Left: the RMS deviation at high friction and the edge excess at low friction over P; right:
     one against the other, each point labelled with its P.
 
     Parameters
@@ -102,12 +104,12 @@ def tradeoff_figure(rows: Sequence[dict], prob_key: str, mu_key: str, name: str,
     table = tradeoff_table(rows, prob_key, mu_key, controller)
     mus = sorted({float(r[mu_key]) for r in rows if r.get("controller") == controller})
     p = np.array([t["p"] for t in table])
-    dev = np.array([np.nan if t["max_abs_e_high_mu_m"] is None else t["max_abs_e_high_mu_m"] for t in table])
+    dev = np.array([np.nan if t["rms_e_high_mu_m"] is None else t["rms_e_high_mu_m"] for t in table])
     exc = np.array([np.nan if t["max_edge_excess_low_mu_m"] is None else t["max_edge_excess_low_mu_m"]
                     for t in table])
     fig = new_figure(11.0, 4.2)
     left, right = fig.subplots(1, 2)
-    left.plot(p, dev, "o-", color="#1f77b4", label=f"max |e| at mu {mus[-1]:g} (price of being prepared)")
+    left.plot(p, dev, "o-", color="#1f77b4", label=f"RMS e at mu {mus[-1]:g} (price of being prepared)")
     left.plot(p, exc, "s-", color="#d62728", label=f"max edge excess at mu {mus[0]:g} (price of not being prepared)")
     left.axhline(threshold, color="grey", ls="--", lw=1, label="success threshold")
     left.set_xscale("log")
@@ -116,11 +118,12 @@ def tradeoff_figure(rows: Sequence[dict], prob_key: str, mu_key: str, name: str,
     left.legend(fontsize=8)
     left.set_title(f"{name}: {controller.upper()} over P")
     right.plot(dev, exc, "k.-")
-    for pi, x, y in zip(p, dev, exc):
-        if np.isfinite(x) and np.isfinite(y):
-            right.annotate(f"P={pi:g}", (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    for i, (pi, x, y) in enumerate(zip(p, dev, exc)):
+        if np.isfinite(x) and np.isfinite(y):  # labels alternate above and below: neighbours crowd
+            right.annotate(f"P={pi:g}", (x, y), textcoords="offset points", xytext=(2, 6 if i % 2 else -12),
+                           fontsize=7)
     right.axhline(threshold, color="grey", ls="--", lw=1)
-    right.set_xlabel(f"max |e| at mu {mus[-1]:g} [m]")
+    right.set_xlabel(f"RMS lateral deviation at mu {mus[-1]:g} [m]")
     right.set_ylabel(f"max edge excess at mu {mus[0]:g} [m]")
     right.set_title("trade-off")
     return fig
