@@ -71,7 +71,7 @@ def _metrics_table(runs: dict) -> str:
 
 # ---------------------------------------------------------------------------------- commands
 def cmd_scenarios(args) -> int:
-    """``cmpc scenarios``: list the built-in scenarios and example sweeps.
+    """``cmpc scenarios``: list the built-in scenarios and example sweeps; ``show NAME`` prints one.
 
     Parameters
     ----------
@@ -83,8 +83,16 @@ def cmd_scenarios(args) -> int:
     int
         The exit code.
     """
-    from cmpc.scenarios import builtin_names, load
+    from cmpc.scenarios import builtin_names, dumps, load
 
+    if args.action == "show":
+        if args.name is None:
+            raise UsageError("cmpc scenarios show needs a scenario: a built-in name or a file")
+        # The scenario as cmpc reads it, every non-default setting spelled out (a file or a name).
+        print(dumps(_load_scenario(args.name)), end="")
+        return EXIT_OK
+    if args.name is not None:
+        raise UsageError(f"cmpc scenarios takes a name only after 'show', got {args.name!r}")
     for name in builtin_names():
         sc = load(name)
         path = sc.road.path
@@ -94,6 +102,9 @@ def cmd_scenarios(args) -> int:
             f"{name:<14} path {path.length:6.1f} m, surface mu {sc.road.surface.mu:g}"
             f" ({patches} patch{'es' if patches != 1 else ''}), speed {float(sc.speed.ux_des(0.0)):g} m/s,"
             f" nominal mu {sc.controller.nominal_mu:g}, contingency mu {mus}"
+            + (f" (P {', '.join(f'{p:g}' for p in sc.controller.contingency_probability)})"
+               if sc.controller.contingency_probability else "")
+            + (", friction estimated online" if sc.controller.friction_estimation else "")
         )
     from cmpc.campaigns.sweep import builtin_sweeps
 
@@ -103,6 +114,7 @@ def cmd_scenarios(args) -> int:
 
 def _write_run_figures(out: Path, results, scenario, prefix: str) -> dict[str, str]:
     from cmpc.report import figures as plots
+    from cmpc.report.estimation import estimation_figure
 
     figs = {}
     name = f"{prefix}_runs.png"
@@ -111,6 +123,11 @@ def _write_run_figures(out: Path, results, scenario, prefix: str) -> dict[str, s
     name = f"{prefix}_timeseries.png"
     plots.save(plots.timeseries_figure(results, [r.controller.upper() for r in results], scenario), out / name)
     figs[name] = f"{scenario.name}: steer, lateral error, slacks and friction under the front axle along the path"
+    for r in results:
+        if r.mu_estimate.size:
+            name = f"{prefix}_{r.controller}_friction_estimate.png" if len(results) > 1 else f"{prefix}_friction_estimate.png"
+            plots.save(estimation_figure(r, scenario), out / name)
+            figs[name] = f"{scenario.name}/{r.controller}: friction estimated online, its confidence and the detections"
     return figs
 
 
@@ -396,7 +413,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--dry-run", action="store_true", help="check the sweep file and count its trials; run nothing")
     r.set_defaults(func=cmd_sweep)
 
-    r = sub.add_parser("scenarios", help="list the built-in scenarios")
+    r = sub.add_parser("scenarios", help="list the built-in scenarios; 'show NAME' prints one")
+    r.add_argument("action", nargs="?", choices=["show"], help="show: print a scenario as cmpc reads it")
+    r.add_argument("name", nargs="?", help="built-in name or scenario file (with show)")
     r.set_defaults(func=cmd_scenarios)
     return p
 

@@ -158,6 +158,10 @@ def atomic_output_dir(target: Path, *, force: bool = False):
 def write_timeseries_csv(path: Path, result) -> None:
     """Plant-rate time series of a :class:`cmpc.sim.result.SimResult` as CSV.
 
+    With friction estimation, five more columns: the estimate, its standard deviation, the
+    probability of low friction, the detection (0 or 1) and the nominal friction the
+    controller used, each held from its control step to the next.
+
     Parameters
     ----------
     path : path-like
@@ -167,6 +171,13 @@ def write_timeseries_csv(path: Path, result) -> None:
     """
     cols = ["t", "s", "e", "dpsi", "ux", "uy", "r", "delta", "mu_front", "mu_rear"]
     data = np.column_stack([result.t, result.state, result.delta, result.mu_front, result.mu_rear])
+    if result.mu_estimate.size:
+        # The friction estimator's outputs, held from each control step to the next.
+        step = np.clip(np.searchsorted(result.t_ctrl, result.t, side="right") - 1, 0, result.mu_estimate.size - 1)
+        cols += ["mu_estimate", "mu_sigma", "low_mu_probability", "low_mu_detected", "nominal_mu_used"]
+        data = np.column_stack([data, result.mu_estimate[step], result.mu_sigma[step],
+                                result.low_mu_probability[step], result.low_mu_detected[step].astype(float),
+                                result.nominal_mu_used[step]])
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(cols)

@@ -12,6 +12,7 @@ from cmpc.config.controller import (
     Linearization,
     Weights,
 )
+from cmpc.config.estimation import EstimatorConfig
 from cmpc.config.faults import FAULT_KINDS, MAX_ACTUATOR_DELAY, FaultConfig, delay_steps
 from cmpc.config.sim import CONTROLLER_KINDS, SimConfig
 from cmpc.solvers.settings import BackendSettings
@@ -21,6 +22,7 @@ __all__ = [
     "CONTROLLER_KINDS",
     "Contingency",
     "ControllerConfig",
+    "EstimatorConfig",
     "FAULT_KINDS",
     "FaultConfig",
     "Hold",

@@ -10,6 +10,7 @@ from enum import Enum
 import numpy as np
 
 from cmpc.checks import check_int, check_real
+from cmpc.config.estimation import EstimatorConfig
 from cmpc.physics.road import RoadEdges
 from cmpc.solvers.registry import DEFAULT_BACKEND
 from cmpc.solvers.settings import BackendSettings
@@ -205,6 +206,10 @@ class ControllerConfig:
     part of a trajectory's cost (tracking, slew and slack prices) scaled by its weight. None,
     the default, is the paper's unweighted sum ``J_nom + sum J_i`` (see docs/design.md,
     'Probability-weighted cost').
+
+    ``friction_estimation`` turns on the online friction estimator (``estimator``, see
+    :mod:`cmpc.mpc.friction`): while it detects low friction, the nominal trajectory models the
+    estimated friction instead of ``nominal_mu`` (docs/design.md, 'Friction estimation').
     """
 
     nominal_mu: float = 0.25
@@ -221,6 +226,8 @@ class ControllerConfig:
     friction_circle: bool = False
     small_angle_kinematics: bool = False
     contingency_probability: tuple[float, ...] | None = None
+    friction_estimation: bool = False  # estimate the friction online; the nominal uses it on low mu
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "contingencies", tuple(self.contingencies))
@@ -235,6 +242,10 @@ class ControllerConfig:
         check_real(own, "band_fraction", self.band_fraction, gt=0, lt=1)
         for name in ("init_iterations", "max_consecutive_failures"):
             check_int(own, name, getattr(self, name), ge=1)
+        if not isinstance(self.friction_estimation, bool):
+            raise ValueError(f"ControllerConfig.friction_estimation must be true or false, got {self.friction_estimation!r}")
+        if not isinstance(self.estimator, EstimatorConfig):
+            raise ValueError(f"ControllerConfig.estimator must be an EstimatorConfig, got {type(self.estimator).__name__}")
 
     def _check_probability(self) -> None:
         p = self.contingency_probability

@@ -191,6 +191,23 @@ class CMPCController:
         self._backend = self._make_backend()
         self._backend_ready = False
 
+    def set_nominal_mu(self, mu: float) -> None:
+        """Model ``mu`` in the nominal trajectory from the next step on (online friction estimate).
+
+        Parameters
+        ----------
+        mu : float
+            Friction [-], in (0, 2]; the contingencies keep theirs.
+        """
+        mu = float(mu)
+        if not (math.isfinite(mu) and 0.0 < mu <= 2.0):
+            raise ValueError(f"set_nominal_mu: mu must be in (0, 2], got {mu!r}")
+        if mu == self.mus[0]:
+            return
+        self.mus = (mu,) + tuple(self.mus[1:])
+        if self._plans is not None:
+            self._plans = (replace(self._plans[0], mu=mu),) + tuple(self._plans[1:])
+
     @property
     def plans(self) -> tuple[Plan, ...] | None:
         """The plans of the last successful solve (nominal first), or None before one."""

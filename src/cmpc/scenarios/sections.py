@@ -14,6 +14,7 @@ import math
 from typing import Any
 
 from cmpc.config.controller import Contingency, ControllerConfig, Hold, Horizon, Weights
+from cmpc.config.estimation import EstimatorConfig
 from cmpc.config.faults import FaultConfig
 from cmpc.config.sim import SimConfig
 from cmpc.solvers.settings import BackendSettings
@@ -266,12 +267,13 @@ _HORIZON_DEFAULTS = {
     if p.default is not inspect.Parameter.empty
 }
 _CONTROLLER_OWN = ("nominal_mu", "contingencies", "horizon", "weights", "backend", "backend_settings",
-                   "contingency_probability")
+                   "contingency_probability", "estimator")
 CONTROLLER_FIELDS = fields_of(ControllerConfig, exclude=_CONTROLLER_OWN)
 _CONTROLLER_KEYS = ("nominal_mu", "contingency_mu", "contingency_names", "backend", "weights",
-                    "horizon", "backend_settings", "contingency_edges", "contingency_probability") + tuple(
+                    "horizon", "backend_settings", "contingency_edges", "contingency_probability", "estimator") + tuple(
     f.key for f in CONTROLLER_FIELDS)
 WEIGHTS_FIELDS = fields_of(Weights)
+ESTIMATOR_FIELDS = fields_of(EstimatorConfig)
 SETTINGS_FIELDS = fields_of(BackendSettings)
 VEHICLE_FIELDS = fields_of(
     VehicleParams, degrees={"delta_max": "delta_max_deg", "delta_rate_max": "delta_rate_max_deg_s"}
@@ -364,6 +366,7 @@ def _read_controller(doc: Doc, top: Table, road: Road) -> ControllerConfig:
     backend = _read_backend(doc, ctrl)
     weights = dataclass_section(doc, ctrl, "weights", Weights, WEIGHTS_FIELDS)
     settings = dataclass_section(doc, ctrl, "backend_settings", BackendSettings, SETTINGS_FIELDS)
+    estimator = dataclass_section(doc, ctrl, "estimator", EstimatorConfig, ESTIMATOR_FIELDS)
     horizon = _read_horizon(doc, ctrl)
     values, key_of = read_fields(ctrl, CONTROLLER_FIELDS)
     check_fields(doc, ctrl.path, ControllerConfig, values, key_of)
@@ -377,6 +380,7 @@ def _read_controller(doc: Doc, top: Table, road: Road) -> ControllerConfig:
         backend=backend,
         backend_settings=settings,
         contingency_probability=probability,
+        estimator=estimator,
         **values,
     )
 

@@ -23,6 +23,7 @@ from cmpc.scenarios.sections import (
     CONTROLLER_FIELDS,
     PLANT_FIELDS,
     SETTINGS_FIELDS,
+    ESTIMATOR_FIELDS,
     SIM_FIELDS,
     VEHICLE_FIELDS,
     WEIGHTS_FIELDS,
@@ -165,6 +166,7 @@ def dumps(scenario: Scenario) -> str:
     table("controller.weights", _changed(ctrl.weights, WEIGHTS_FIELDS))
     table("controller.horizon", _horizon_entries(ctrl.horizon))
     table("controller.backend_settings", _changed(ctrl.backend_settings, SETTINGS_FIELDS))
+    table("controller.estimator", _changed(ctrl.estimator, ESTIMATOR_FIELDS))
     base = road.edges
     for i, c in enumerate(ctrl.contingencies):
         if c.edges is None:

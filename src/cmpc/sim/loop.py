@@ -28,6 +28,7 @@ from cmpc.config.faults import FAULT_KINDS, delay_steps
 from cmpc.mpc.controller import CMPCController, ControlOutput
 from cmpc.scenarios.scenario import Scenario
 from cmpc.sim.actuator import CommandDelay, SteeringActuator
+from cmpc.sim.estimation import EstimationLoop
 from cmpc.sim.metrics import compute_metrics
 from cmpc.sim.plant import Plant
 from cmpc.sim.result import PlanSnapshot, SimResult
@@ -210,6 +211,7 @@ def _run(
     log = _Log(n_ctrl_max * substeps + 1, sim.plan_every)
     log.plant(0.0, plant.state, actuator.delta, plant.axle_friction())
     resets0 = ctrl.resets
+    estimation = EstimationLoop(ctrl) if ctrl.config.friction_estimation else None
 
     completed = False
     n_steps = 0
@@ -218,6 +220,8 @@ def _run(
         n_steps += 1
         if injector is not None:
             injector.step = step
+        if estimation is not None:
+            estimation.step(t, plant, actuator.delta, ctrl)
         out = ctrl.step(sensors.measure(plant.state, step), t, actuator.delta)
         log.control(t, step, out)
         command = delay.push(out.delta)
@@ -246,6 +250,9 @@ def _run(
         completed=completed,
         resets=ctrl.resets - resets0,
         faults_injected=injected,
+        **({} if estimation is None else estimation.arrays()),
     )
+    if estimation is not None:
+        ctrl.set_nominal_mu(ctrl.config.nominal_mu)  # a controller passed in leaves as it came
     result.metrics = compute_metrics(result, scenario)
     return result

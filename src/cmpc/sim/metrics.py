@@ -80,6 +80,9 @@ def compute_metrics(result: SimResult, scenario: Scenario) -> dict:
         Cost: ``solve_ms``, ``step_ms`` and ``iterations``, each a :func:`stats` dict.
         Everything but ``solve_ms`` and ``step_ms`` (wall time) is a deterministic function of
         the scenario.
+
+        With friction estimation (:func:`estimation_metrics`): ``detection_delay_s`` and
+        ``false_alarms``.
     """
     st = result.state
     s, e = st[:, 0], st[:, 1]
@@ -115,4 +118,44 @@ def compute_metrics(result: SimResult, scenario: Scenario) -> dict:
         "max_slack_env": float(np.max(result.slack_env_max)) if result.slack_env_max.size else 0.0,
         "steps": int(result.t_ctrl.size),
         "duration_s": float(result.t[-1]),
+        **(estimation_metrics(result, scenario) if result.low_mu_detected.size else {}),
     }
+
+
+def estimation_metrics(result: SimResult, scenario: Scenario) -> dict:
+    """How the friction estimator did against the friction the plant's axles met.
+
+    An axle is on low friction where its friction is below ``low_fraction * nominal_mu`` (the
+    estimator's own threshold, :class:`cmpc.config.estimation.EstimatorConfig`).
+
+    Parameters
+    ----------
+    result : SimResult
+        A run with friction estimation.
+    scenario : Scenario
+        Its scenario.
+
+    Returns
+    -------
+    dict
+        ``detection_delay_s``: from the first plant sample with an axle on low friction to the
+        first control step at or after it that declares low friction (None if none does, or if
+        no axle ever is on low friction); ``false_alarms``: detections (steps where the
+        declaration switches on) while no axle is on low friction.
+    """
+    ctrl = scenario.controller
+    threshold = ctrl.estimator.low_fraction * ctrl.nominal_mu
+    low = np.minimum(result.mu_front, result.mu_rear) < threshold  # plant rate
+    n = min(result.t_ctrl.size, result.low_mu_detected.size)
+    det = result.low_mu_detected[:n]
+    t_ctrl = result.t_ctrl[:n]
+    idx = np.clip(np.searchsorted(result.t, t_ctrl - 1e-9), 0, result.t.size - 1)
+    low_at_step = low[idx]
+    onsets = np.flatnonzero(det & ~np.concatenate(([False], det[:-1])))
+    delay = None
+    if np.any(low):
+        t_low = float(result.t[np.argmax(low)])
+        after = np.flatnonzero(det & (t_ctrl >= t_low - 1e-9))
+        if after.size:
+            delay = float(t_ctrl[after[0]] - t_low)
+    return {"detection_delay_s": delay, "false_alarms": int(np.sum(~low_at_step[onsets]))}

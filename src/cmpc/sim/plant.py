@@ -114,6 +114,23 @@ class Plant:
         )
         return float(mu[0]) * self.friction_scale, float(mu[1]) * self.friction_scale
 
+    def accelerations(self, delta: float) -> tuple[float, float]:
+        """What an accelerometer at the CG reads now: ``(ax, ay)`` in the body frame [m/s^2].
+
+        ``ax = dux/dt - r uy = fx/m`` and ``ay = duy/dt + r ux = (Fyf + Fyr)/m`` (2d, 2e).
+
+        Parameters
+        ----------
+        delta : float
+            The applied steer [rad].
+        """
+        y = self.state
+        mu_f, mu_r = self.axle_friction(y)
+        fx = longitudinal_force(y[0], y[3], self.speed, self.params)
+        kappa = float(self.road.path.curvature(y[0]))
+        d = derivatives_axles(y, delta, fx, self.params, mu_f, mu_r, kappa, self.options)
+        return float(d[3] - y[5] * y[4]), float(d[4] + y[5] * y[3])
+
     def step(self, delta: float, dt: float) -> tuple[float, float]:
         """Advance the state by ``dt`` with the road-wheel steer ``delta`` held.
 

@@ -85,6 +85,13 @@ class SimResult:
     faults_injected : dict of str to int
         Control steps on which each fault kind of :data:`cmpc.config.faults.FAULT_KINDS` was
         injected.
+    mu_estimate, mu_sigma, low_mu_probability : ndarray, shape (M,)
+        With friction estimation (empty without): the estimate, its standard deviation and the
+        probability of low friction at each control step (:mod:`cmpc.mpc.friction`).
+    low_mu_detected : ndarray of bool, shape (M,)
+        Low friction declared at that step.
+    nominal_mu_used : ndarray, shape (M,)
+        The friction the nominal trajectory modelled at that step.
     """
 
     scenario: str
@@ -110,3 +117,8 @@ class SimResult:
     reinitialized: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     resets: int = 0
     faults_injected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(FAULT_KINDS, 0))
+    mu_estimate: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    mu_sigma: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    low_mu_probability: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    low_mu_detected: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    nominal_mu_used: np.ndarray = field(default_factory=lambda: np.zeros(0))
