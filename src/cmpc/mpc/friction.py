@@ -145,6 +145,9 @@ class FrictionEstimator:
         self._var_f = ((m * b / L) ** 2 * var_ay + (iz / L) ** 2 * var_rdot,
                        (m * a / L) ** 2 * var_ay + (iz / L) ** 2 * var_rdot)
         self._y: np.ndarray | None = None  # filtered [Fyf, Fyr, alpha_f, alpha_r, fx]
+        self._samples = 0
+        # The first three filter time constants say nothing (the filter settles).
+        self._warmup = int(math.ceil(3.0 * config.filter_tau / period - 1e-9))
         self._r_prev: float | None = None
         self._run = 0  # signed: steps in a row that said "low" (> 0) or "not low" (< 0)
         self._last_low = -math.inf
@@ -211,10 +214,15 @@ class FrictionEstimator:
         if not np.all(np.isfinite(raw)):
             return FrictionEstimate(self.nominal_mu, _MU_MAX, 0.5, self.detected)
         self._y = raw if self._y is None else self._y + self._a * (raw - self._y)
+        self._samples += 1
         fyf, fyr, af, ar, fx = self._y
         front = self._axle(0, fyf, af, fx, self._slip_var(0, ux, uy, r))
         rear = self._axle(1, fyr, ar, 0.0, self._slip_var(1, ux, uy, r))
         z = front[0] if abs(front[0]) >= abs(rear[0]) else rear[0]
+        if self._samples <= self._warmup:
+            # The filter starts from one raw sample: its noise is not yet the settled one the test
+            # assumes (measured: a false alarm 0.4 m after the start with seed 3).
+            z = 0.0
         mu, sigma = min((front[1:], rear[1:]), key=lambda ms: ms[1])
         self._decide(t, z)
         return FrictionEstimate(mu, sigma, _normal_cdf(z), self.detected)
