@@ -10,6 +10,7 @@ from enum import Enum
 import numpy as np
 
 from cmpc.checks import check_int, check_real
+from cmpc.config.estimation import EstimatorConfig
 from cmpc.physics.road import RoadEdges
 from cmpc.solvers.registry import DEFAULT_BACKEND
 from cmpc.solvers.settings import BackendSettings
@@ -220,7 +221,18 @@ class Contingency:
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Everything the controller is built from, apart from the vehicle, road and speed."""
+    """Everything the controller is built from, apart from the vehicle, road and speed.
+
+    ``contingency_probability`` (one ``P_i`` in (0, 1) per contingency, sum < 1) weights the
+    cost by how likely each contingency is: ``J = (1 - sum P_i) J_nom + sum P_i J_i``, every
+    part of a trajectory's cost (tracking, slew and slack prices) scaled by its weight. None,
+    the default, is the paper's unweighted sum ``J_nom + sum J_i`` (see docs/design.md,
+    'Probability-weighted cost').
+
+    ``friction_estimation`` turns on the online friction estimator (``estimator``, see
+    :mod:`cmpc.mpc.friction`): while it detects low friction, the nominal trajectory models the
+    estimated friction instead of ``nominal_mu`` (docs/design.md, 'Friction estimation').
+    """
 
     nominal_mu: float = 0.25
     contingencies: tuple[Contingency, ...] = ()
@@ -236,9 +248,13 @@ class ControllerConfig:
     friction_circle: bool = False
     small_angle_kinematics: bool = False
     stage0_steer: Stage0Steer = Stage0Steer.LAST_TWO
+    contingency_probability: tuple[float, ...] | None = None
+    friction_estimation: bool = False  # estimate the friction online; the nominal uses it on low mu
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "contingencies", tuple(self.contingencies))
+        self._check_probability()
         object.__setattr__(self, "linearization", Linearization(self.linearization))
         try:
             object.__setattr__(self, "stage0_steer", Stage0Steer(self.stage0_steer))
@@ -254,6 +270,42 @@ class ControllerConfig:
         check_real(own, "band_fraction", self.band_fraction, gt=0, lt=1)
         for name in ("init_iterations", "max_consecutive_failures"):
             check_int(own, name, getattr(self, name), ge=1)
+        if not isinstance(self.friction_estimation, bool):
+            raise ValueError(f"ControllerConfig.friction_estimation must be true or false, got {self.friction_estimation!r}")
+        if not isinstance(self.estimator, EstimatorConfig):
+            raise ValueError(f"ControllerConfig.estimator must be an EstimatorConfig, got {type(self.estimator).__name__}")
+
+    def _check_probability(self) -> None:
+        p = self.contingency_probability
+        if p is None:
+            return
+        if isinstance(p, (str, bytes)) or not hasattr(p, "__len__"):
+            raise ValueError(f"ControllerConfig.contingency_probability must be a sequence of numbers or None, got {p!r}")
+        if len(p) != len(self.contingencies):
+            raise ValueError(
+                f"ControllerConfig.contingency_probability must have one entry per contingency "
+                f"({len(self.contingencies)}), got {len(p)}"
+            )
+        probs = tuple(
+            check_real("ControllerConfig", f"contingency_probability[{i}]", v, gt=0, lt=1) for i, v in enumerate(p)
+        )
+        if len(probs) and not math.fsum(probs) < 1.0:
+            raise ValueError(
+                f"ControllerConfig.contingency_probability must sum to < 1 (the nominal keeps "
+                f"1 - sum), got sum {math.fsum(probs):.6g}"
+            )
+        object.__setattr__(self, "contingency_probability", probs)
+
+    @property
+    def trajectory_weights(self) -> tuple[float, ...] | None:
+        """Cost weight of each trajectory, nominal first: ``(1 - sum P, P_1, ..., P_K)``.
+
+        None when no probabilities are given (the paper's unweighted sum).
+        """
+        p = self.contingency_probability
+        if p is None:
+            return None
+        return (1.0 - math.fsum(p),) + tuple(p)
 
     @property
     def kind(self) -> str:

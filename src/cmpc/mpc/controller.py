@@ -156,7 +156,8 @@ class CMPCController:
         self.speed = speed
         self.params = params
         roles = (Role.NOMINAL,) + (Role.CONTINGENCY,) * len(config.contingencies)
-        self.qp = ContingencyQP(config.horizon, roles, config.weights, params, config.control_period)
+        self.qp = ContingencyQP(config.horizon, roles, config.weights, params, config.control_period,
+                                trajectory_weights=config.trajectory_weights)
         self.predictor = Predictor(config, road, speed, params, end_input=self.qp.end_input)
         self.mus = self.predictor.mus
         self.edges = self.predictor.edges
@@ -193,6 +194,23 @@ class CMPCController:
         self.backend_wrapper = wrapper
         self._backend = self._make_backend()
         self._backend_ready = False
+
+    def set_nominal_mu(self, mu: float) -> None:
+        """Model ``mu`` in the nominal trajectory from the next step on (online friction estimate).
+
+        Parameters
+        ----------
+        mu : float
+            Friction [-], in (0, 2]; the contingencies keep theirs.
+        """
+        mu = float(mu)
+        if not (math.isfinite(mu) and 0.0 < mu <= 2.0):
+            raise ValueError(f"set_nominal_mu: mu must be in (0, 2], got {mu!r}")
+        if mu == self.mus[0]:
+            return
+        self.mus = (mu,) + tuple(self.mus[1:])
+        if self._plans is not None:
+            self._plans = (replace(self._plans[0], mu=mu),) + tuple(self._plans[1:])
 
     @property
     def plans(self) -> tuple[Plan, ...] | None:

@@ -23,13 +23,13 @@ The QP is a tree (:class:`cmpc.solvers.forms.TreeQP`): one root (the measured st
 
 The tree form is the one the riccati backend solves; the flat form the sparse backends solve
 is derived from it (:func:`cmpc.solvers.forms.flatten`), so every row is written once, here.
-Adding a constraint kind is one entry of ``ROW_KINDS``.
+Adding a constraint kind is one entry of ``ROW_KINDS`` (:mod:`cmpc.mpc.rows`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
 
@@ -37,6 +37,10 @@ import numpy as np
 
 from cmpc.config.controller import Horizon, Weights
 from cmpc.mpc.plan import Plan
+from cmpc.mpc.rows import MODEL_STATE as _X
+from cmpc.mpc.rows import NU, NW, NX, ROW_KINDS, SLACKS, STAGE_VARIABLES, RowKind
+from cmpc.mpc.rows import VAR as _VAR
+from cmpc.mpc.rows import value_of as _value
 from cmpc.mpc.stages import StageBatch, StageData, StageView
 from cmpc.physics.vehicle import VehicleParams
 from cmpc.solvers.forms import QPData, TreeQP, TreeStructure
@@ -53,16 +57,8 @@ __all__ = [
     "ContingencyQP",
 ]
 
-STAGE_VARIABLES = ("uy", "r", "dpsi", "e", "delta_prev", "delta", "s_stab", "s_env", "s_steer")
-"""Entries of a stage point ``w_k = [xi_k; u_k]``: ``y_k`` (the model state shifted by the FOH
-term), the previous steer, the steer and the three slacks."""
-NX = 5  # stage state: y (4) and the previous steer
-NU = 4  # stage input: steer and three slacks
-NW = NX + NU
-_VAR = {name: i for i, name in enumerate(STAGE_VARIABLES)}
-_X = ("uy", "r", "dpsi", "e")  # entries of the model state x^k (terms on them are substituted)
-_D, _DPREV = _VAR["delta"], _VAR["delta_prev"]
-SLACKS = ("s_stab", "s_env", "s_steer")
+_D, _DPREV = _VAR["delta"], _VAR["delta_prev"]  # stage columns of the steer and the previous steer
+
 # [rad] Narrowest interval for delta^0: a previous command outside the steer limits pins
 # delta^0 to the limit (lo = hi), which an interior-point method cannot hold exactly.
 _ROOT_MIN_WIDTH = 1e-9
@@ -73,99 +69,6 @@ class Role(Enum):
 
     NOMINAL = "nominal"  # tracking cost at every node, slew cost (5a)
     CONTINGENCY = "contingency"  # terminal tracking cost only (5a)
-
-
-@dataclass(frozen=True)
-class RowKind:
-    """One kind of constraint row, at every node of every trajectory.
-
-    The row is ``lo <= scale * sum(terms) <= hi`` (hard), or, with a slack,
-    ``lo - sigma <= scale * sum(terms) <= hi + sigma`` written as one one-sided row per finite
-    side (upper side first).
-
-    Attributes
-    ----------
-    name : str
-    terms : mapping of str to coefficient
-        Coefficients on the model state ``"uy", "r", "dpsi", "e"`` (the entries of ``x^k``;
-        the assembler applies the FOH substitution), on ``"delta"`` (``delta^k``),
-        ``"delta_prev"`` (``delta^(k-1)``) or ``"delta_end"`` (the steer at the end of stage
-        k-1: ``delta^k`` after a FOH stage, ``delta^(k-1)`` after a ZOH stage). A coefficient is a
-        number or ``f(view) -> (M, N) array``.
-    lo, hi : coefficient or None
-        Bounds of the expression (None: that side is unbounded); ``f(view)`` may return (M, N)
-        arrays, or (N-1,) for ``nodes="inputs"``.
-    slack : str or None
-        The slack that relaxes the row (``"s_stab"``, ``"s_env"``, ``"s_steer"``); None: hard.
-    scale : callable or None
-        ``f(view) -> (M, N)`` multiplying every term (a row ``a (g . x)`` keeps its rounding).
-    nodes : {"states", "inputs"}
-        Nodes 1..N, or nodes 1..N-1 (where ``delta^k`` is a variable).
-    fixed : bool
-        The numbers depend on the horizon and the parameters only: evaluated once.
-    """
-
-    name: str
-    terms: Mapping[str, object]
-    lo: object = None
-    hi: object = None
-    slack: str | None = None
-    scale: Callable[[StageView], np.ndarray] | None = None
-    nodes: str = "states"
-    fixed: bool = False
-
-    def __post_init__(self):
-        bad = [t for t in self.terms if t not in _X + ("delta", "delta_prev", "delta_end")]
-        if bad or not self.terms:
-            raise ValueError(f"RowKind {self.name!r}: terms must name {_X + ('delta', 'delta_prev', 'delta_end')}, got {sorted(self.terms)}")
-        if self.slack is not None and self.slack not in SLACKS:
-            raise ValueError(f"RowKind {self.name!r}: slack must be one of {SLACKS} or None, got {self.slack!r}")
-        if self.nodes not in ("states", "inputs"):
-            raise ValueError(f"RowKind {self.name!r}: nodes must be 'states' or 'inputs', got {self.nodes!r}")
-        if self.lo is None and self.hi is None:
-            raise ValueError(f"RowKind {self.name!r}: needs lo, hi or both")
-        if self.fixed and any(t in _X for t in self.terms):
-            raise ValueError(f"RowKind {self.name!r}: a term on the state changes with the model: not fixed")
-
-    @property
-    def n_rows(self) -> int:
-        """Rows per node: one for a hard row, one per bounded side for a soft one."""
-        if self.slack is None:
-            return 1
-        return int(self.hi is not None) + int(self.lo is not None)
-
-
-def _value(c, view: StageView):
-    return c(view) if callable(c) else c
-
-
-ROW_KINDS: tuple[RowKind, ...] = (
-    # (5d) yaw rate within the steady-state limit mu g / ux.
-    RowKind("yaw_rate", {"r": 1.0}, lo=lambda v: -v.r_max, hi=lambda v: v.r_max, slack="s_stab"),
-    # (5d) rear slip (small angle, (uy - b r) / ux) within the rear tire's peak.
-    RowKind(
-        "rear_slip", {"uy": 1.0, "r": lambda v: -v.params.b}, scale=lambda v: v.inv_ux,
-        lo=lambda v: -v.lin.alpha_r_peak, hi=lambda v: v.lin.alpha_r_peak, slack="s_stab",
-    ),
-    # Front slip, linearized (alpha_f0 + ja_f . x - delta_end), inside the tire's useful band.
-    RowKind(
-        "front_slip", {"uy": lambda v: v.lin.ja_f[..., 0], "r": lambda v: v.lin.ja_f[..., 1], "delta_end": -1.0},
-        lo=lambda v: -v.lin.alpha_f_band - v.lin.alpha_f0, hi=lambda v: v.lin.alpha_f_band - v.lin.alpha_f0,
-        slack="s_steer",
-    ),
-    # (5e) lateral error between this trajectory's edges.
-    RowKind("lateral_error", {"e": 1.0}, lo=lambda v: v.batch.e_lo, hi=lambda v: v.batch.e_hi, slack="s_env"),
-    # (5c) slew: |delta^k - delta^(k-1)| <= delta_rate_max dt_(k-1).
-    RowKind(
-        "steer_rate", {"delta": 1.0, "delta_prev": -1.0}, lo=lambda v: -v.slew_max, hi=lambda v: v.slew_max,
-        nodes="inputs", fixed=True,
-    ),
-    # (5c) steer limit; at the root it is the bound of delta^0 (ContingencyQP.root_bounds).
-    RowKind(
-        "steer_limit", {"delta": 1.0}, lo=lambda v: -v.params.delta_max, hi=lambda v: v.params.delta_max,
-        nodes="inputs", fixed=True,
-    ),
-)
 
 
 @dataclass(frozen=True)
@@ -188,6 +91,11 @@ class ContingencyQP:
         Supplies the steer and steer-rate limits and ``b``.
     control_period : float
         Time between two applied commands [s] (the slew bound of ``delta^0``).
+    trajectory_weights : sequence of float, optional
+        One positive weight per trajectory (``(1 - sum P, P_1, ..., P_K)``, see
+        :attr:`cmpc.config.controller.ControllerConfig.trajectory_weights`) multiplying that
+        trajectory's whole cost: tracking, slew and slack prices. None (the default) is the
+        paper's unweighted sum.
 
     Attributes
     ----------
@@ -207,8 +115,19 @@ class ContingencyQP:
         weights: Weights,
         params: VehicleParams,
         control_period: float,
+        trajectory_weights: Sequence[float] | None = None,
     ):
         roles = tuple(Role(r) for r in roles)
+        if trajectory_weights is not None:
+            trajectory_weights = tuple(float(v) for v in trajectory_weights)
+            if len(trajectory_weights) != len(roles) or not all(
+                math.isfinite(v) and v > 0 for v in trajectory_weights
+            ):
+                raise ValueError(
+                    f"trajectory_weights must be {len(roles)} finite numbers > 0 (one per trajectory), "
+                    f"got {trajectory_weights}"
+                )
+        self.trajectory_weights = trajectory_weights
         if not roles or roles[0] is not Role.NOMINAL:
             raise ValueError(f"roles must start with Role.NOMINAL, got {roles}")
         if horizon.n < 2:
@@ -275,6 +194,10 @@ class ContingencyQP:
                 H[j, :N, _D, _DPREV] -= 2.0 * r
                 H[j, :N, _DPREV, _D] -= 2.0 * r
         H[:, :, np.arange(4), np.arange(4)] += track[..., None] * qd2  # tracking cost on y
+        if self.trajectory_weights is not None:  # tracking and slew times the trajectory's weight
+            p = np.asarray(self.trajectory_weights)
+            H *= p[:, None, None, None]
+            track *= p[:, None]
         # Unused inputs: the root's slacks and the last node's steer (they solve to zero).
         for s in SLACKS:
             H[:, 0, _VAR[s], _VAR[s]] += 1.0
@@ -282,6 +205,8 @@ class ContingencyQP:
         h = np.zeros((M, N + 1, NW))
         for s, price in zip(SLACKS, (w.w_stab, w.w_env, w.w_steer)):
             h[:, 1:, _VAR[s]] = price
+        if self.trajectory_weights is not None:  # each trajectory's whole cost times its weight
+            h *= np.asarray(self.trajectory_weights)[:, None, None]
 
         C = np.zeros((M, N + 1, NC, NW))
         lo = np.full((M, N + 1, NC), -np.inf)
@@ -305,7 +230,10 @@ class ContingencyQP:
         n_prox = min(w.prox_stages, N - 1) if w.r_prox_contingency > 0 and cont else 0
         branches = slice(1, M) if cont == list(range(1, M)) else np.array(cont)
         self._prox_at = (branches, slice(1, n_prox + 1)) if n_prox else None
-        self._prox2 = 2.0 * w.r_prox_contingency
+        # A weighted trajectory's whole cost is scaled, its damping too: two identical
+        # contingencies at P/2 are then one at P (docs/design.md, "Probability-weighted cost").
+        scale = 1.0 if self.trajectory_weights is None else np.asarray(self.trajectory_weights)[branches][:, None]
+        self._prox2 = 2.0 * w.r_prox_contingency * scale
         self._dynamic = tuple(k for k in self.ROW_KINDS if not k.fixed)
         self.structure = self._structure()
 

@@ -23,6 +23,7 @@ from cmpc.scenarios.sections import (
     CONTROLLER_FIELDS,
     PLANT_FIELDS,
     SETTINGS_FIELDS,
+    ESTIMATOR_FIELDS,
     SIM_FIELDS,
     VEHICLE_FIELDS,
     WEIGHTS_FIELDS,
@@ -156,6 +157,8 @@ def dumps(scenario: Scenario) -> str:
     entries = {"nominal_mu": ctrl.nominal_mu, "contingency_mu": [c.mu for c in ctrl.contingencies]}
     if any(c.name for c in ctrl.contingencies):
         entries["contingency_names"] = [c.name for c in ctrl.contingencies]
+    if ctrl.contingency_probability is not None:
+        entries["contingency_probability"] = list(ctrl.contingency_probability)
     if ctrl.backend != DEFAULT_BACKEND:
         entries["backend"] = ctrl.backend
     entries.update(_changed(ctrl, CONTROLLER_FIELDS))
@@ -163,6 +166,7 @@ def dumps(scenario: Scenario) -> str:
     table("controller.weights", _changed(ctrl.weights, WEIGHTS_FIELDS))
     table("controller.horizon", _horizon_entries(ctrl.horizon))
     table("controller.backend_settings", _changed(ctrl.backend_settings, SETTINGS_FIELDS))
+    table("controller.estimator", _changed(ctrl.estimator, ESTIMATOR_FIELDS))
     base = road.edges
     for i, c in enumerate(ctrl.contingencies):
         if c.edges is None:
