@@ -151,6 +151,13 @@ def check_mu(owner: str, value: object) -> float:
     return mu
 
 
+def _as_real(owner: str, name: str, value: object) -> float:
+    """``value`` as a float if it is a real number (not a bool), else a ValueError."""
+    if not is_real(value):
+        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
+    return float(value)
+
+
 def check_positive(owner: str, name: str, value: object) -> float:
     """A finite number > 0, or a ValueError naming ``owner.name``.
 
@@ -161,11 +168,10 @@ def check_positive(owner: str, name: str, value: object) -> float:
     value : object
         What the user gave.
     """
-    if not is_real(value):
-        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
-    if not math.isfinite(value) or value <= 0:
+    v = _as_real(owner, name, value)
+    if not math.isfinite(v) or v <= 0:
         raise ValueError(f"{owner}.{name} must be a finite number > 0, got {value}")
-    return float(value)
+    return v
 
 
 def check_nonnegative(owner: str, name: str, value: object) -> float:
@@ -178,8 +184,7 @@ def check_nonnegative(owner: str, name: str, value: object) -> float:
     value : object
         What the user gave.
     """
-    if not is_real(value):
-        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
-    if not math.isfinite(value) or value < 0:
+    v = _as_real(owner, name, value)
+    if not math.isfinite(v) or v < 0:
         raise ValueError(f"{owner}.{name} must be finite and >= 0, got {value}")
-    return float(value)
+    return v
