@@ -57,6 +57,7 @@ __all__ = [
     "save",
     "fiala_figure",
     "road_figure",
+    "draw_road",
     "phase_figure",
     "timeseries_figure",
     "solve_time_figure",
@@ -219,8 +220,23 @@ def _patch_polygon(path: Path, road: Road, patch, s_lo: float, s_hi: float, ds: 
     return np.column_stack([np.concatenate([x1, x2]), np.concatenate([y1, y2])])
 
 
-def _draw_road(ax, scenario: Scenario, s_lo: float, s_hi: float) -> list:
-    """Surface patches, edges and centerline; returns legend handles."""
+def draw_road(ax, scenario: Scenario, s_lo: float, s_hi: float) -> list:
+    """Draw the friction patches, the road edges and the centerline over ``[s_lo, s_hi]``.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes, in the global x-y frame [m].
+    scenario : Scenario
+        Its road (path, edges, surface).
+    s_lo, s_hi : float
+        The stretch of the path to draw [m].
+
+    Returns
+    -------
+    list
+        Legend handles of what was drawn (patches by friction, edge, centerline).
+    """
     road = scenario.road
     path = road.path
     handles = []
@@ -332,7 +348,7 @@ def road_figure(
     for ax, r, sc, label, snaps in zip(axes, results, scenarios, labels, chosen):
         path = sc.road.path
         st = r.state
-        for h in _draw_road(ax, sc, s_lo, s_top):
+        for h in draw_road(ax, sc, s_lo, s_top):
             handles.setdefault(h.get_label(), h)
         shown = (st[:, 0] >= s_lo) & (st[:, 0] <= s_top)
         x, y = path.to_global(st[shown, 0], st[shown, 1])
