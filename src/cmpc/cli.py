@@ -69,6 +69,64 @@ def _metrics_table(runs: dict) -> str:
     return "\n".join(lines)
 
 
+def _check_animate_args(args) -> None:
+    """``--fps`` and ``--playback-speed`` only with ``--animate``, and in range."""
+    if not args.animate:
+        for flag, value in (("--fps", args.fps), ("--playback-speed", args.playback_speed)):
+            if value is not None:
+                raise UsageError(f"{flag} sets the animation; add --animate")
+        return
+    from cmpc.report.animation import DEFAULT_FPS, MAX_GIF_FPS
+
+    if args.fps is None:
+        args.fps = DEFAULT_FPS
+    if args.playback_speed is None:
+        args.playback_speed = 1.0
+    if not 0 < args.fps <= MAX_GIF_FPS:
+        raise UsageError(f"--fps must be in (0, {MAX_GIF_FPS:g}] frames/s, got {args.fps:g}")
+    if not args.playback_speed > 0:
+        raise UsageError(f"--playback-speed must be > 0, got {args.playback_speed:g}")
+
+
+def _write_animations(out: Path, runs: list, args, final: Path) -> dict[str, dict]:
+    """Animate ``runs`` (pairs of result and scenario) into ``out/animations``; the report's entries.
+
+    ``final`` is the output folder ``out`` becomes (``out`` is its temporary sibling until then).
+
+    A frame progress bar runs on stderr when it is a terminal; without ffmpeg a one-line note says
+    that only GIFs were written.
+    """
+    from tqdm import tqdm
+
+    from cmpc.campaigns.animate import animate_many, total_frames
+    from cmpc.campaigns.reproduce import run_key
+    from cmpc.report.animation import ffmpeg_path
+
+    if ffmpeg_path() is None:
+        print("note: ffmpeg is not on the PATH, so the animations are GIF only (Debian: apt-get install ffmpeg)",
+              file=sys.stderr)
+    total = total_frames(runs, args.fps, args.playback_speed)
+    bar = tqdm(total=total, desc="animation frames", unit="frame", file=sys.stderr, dynamic_ncols=True,
+               leave=False, disable=not sys.stderr.isatty())
+    t0 = time.perf_counter()
+    try:
+        infos = animate_many(runs, out / "animations", workers=getattr(args, "jobs", 1),
+                             on_frames=bar.update, fps=args.fps, playback_speed=args.playback_speed)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    entries = {}
+    for (result, _), info in zip(runs, infos):
+        files = {fmt: path.relative_to(out).as_posix() for fmt, path in info.files.items()}
+        caption = (f"{info.frames} frames at {info.fps:g} frames/s, one every {info.frame_dt:g} s of the run "
+                   f"({'real time' if args.playback_speed == 1 else f'{args.playback_speed:g} x real time'}).")
+        entries[run_key(result.scenario, result.controller)] = {**files, "caption": caption}
+    n = sum(i.frames for i in infos)
+    print(f"animations: {len(infos)} ({n} frames) in {wall:.1f} s ({n / wall:.0f} frames/s), "
+          f"{final / 'animations'}", file=sys.stderr)
+    return entries
+
+
 # ---------------------------------------------------------------------------------- commands
 def cmd_scenarios(args) -> int:
     """``cmpc scenarios``: list the built-in scenarios and example sweeps; ``show NAME`` prints one.
@@ -147,6 +205,7 @@ def cmd_run(args) -> int:
     from cmpc.files import write_json, write_timeseries_csv
     from cmpc.sim.loop import simulate
 
+    _check_animate_args(args)
     scenario = _load_scenario(args.scenario)
     if args.controller == "cmpc" and not scenario.controller.contingencies:
         raise UsageError(f"scenario {scenario.name!r} defines no contingency (controller.contingency_mu is empty); use --controller dmpc")
@@ -172,6 +231,7 @@ def cmd_run(args) -> int:
     with _open_output(out, args.force) as tmp:
         write_json(tmp / "metrics.json", metrics)
         write_timeseries_csv(tmp / "timeseries.csv", result)
+        animations = _write_animations(tmp, [(result, scenario)], args, out) if args.animate else None
         figures = {}
         if not args.no_figures:
             from cmpc.report import figures as plots
@@ -180,7 +240,7 @@ def cmd_run(args) -> int:
             figures.update(_write_run_figures(tmp, [result], scenario, "run"))
             plots.save(plots.phase_figure(result, scenario), tmp / "phase_plane.png")
             figures["phase_plane.png"] = "(beta, r) phase plane with the stability envelopes"
-            write_report(tmp, metrics, figures, title=f"cmpc run: {key}")
+            write_report(tmp, metrics, figures, title=f"cmpc run: {key}", animations=animations)
     print(_metrics_table(metrics["runs"]))
     print(f"results: {out}/metrics.json" + ("" if args.no_figures else f", report: {out}/report.html"))
     return EXIT_OK
@@ -202,6 +262,7 @@ def cmd_reproduce(args) -> int:
     from cmpc.campaigns.reproduce import REPRODUCE_RUNS, paper_checks, run_key, run_many
     from cmpc.files import write_json
 
+    _check_animate_args(args)
     out = Path(args.out)
     _check_output_free(out, args.force)
     names = list(dict.fromkeys(s for s, _ in REPRODUCE_RUNS))  # snow first, as in the paper
@@ -237,8 +298,11 @@ def cmd_reproduce(args) -> int:
         figures["phase_plane.png"] = "CMPC on ice: (beta, r) phase plane with the snow and ice stability envelopes (paper Fig. 7)"
         plots.save(plots.solve_time_figure(results, [run_key(r.scenario, r.controller) for r in results]), tmp / "solve_times.png")
         figures["solve_times.png"] = "QP solve time and whole control-step time per step"
+        animations = None
+        if args.animate:
+            animations = _write_animations(tmp, [(r, scenarios[r.scenario]) for r in results], args, out)
         write_report(tmp, metrics, figures, title="cmpc reproduce: the CMPC paper's snow and ice experiments",
-                     extra={"checks": metrics["checks"]})
+                     extra={"checks": metrics["checks"]}, animations=animations)
     print(_metrics_table(runs))
     for c in checks:
         print(f"[{'PASS' if c.passed else 'FAIL'}] {c.name}: {c.detail}")
@@ -379,10 +443,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"cmpc {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
+    def animate_flags(r) -> None:
+        r.add_argument("--animate", action="store_true",
+                       help="also write an animation of each run (GIF; MP4 too when ffmpeg is installed) into animations/")
+        r.add_argument("--fps", type=float, default=None, help="animation frame rate [frames/s] (default 20, at most 50)")
+        r.add_argument("--playback-speed", type=float, default=None, metavar="X",
+                       help="simulated seconds per second of animation (default 1: real time); "
+                            "a frame every X / fps seconds of the run")
+
     r = sub.add_parser("reproduce", help="run the paper's snow and ice experiments, write metrics, figures and report")
     r.add_argument("--out", required=True, help="output folder (metrics.json, PNG figures, report.html)")
     r.add_argument("--force", action="store_true", help="replace the output folder if it exists")
     r.add_argument("--jobs", type=int, default=None, help="parallel processes (default: number of cores)")
+    animate_flags(r)
     r.set_defaults(func=cmd_reproduce)
 
     r = sub.add_parser("run", help="one closed-loop run of a scenario")
@@ -391,6 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="output folder (metrics.json, timeseries.csv, figures, report.html)")
     r.add_argument("--force", action="store_true", help="replace the output folder if it exists")
     r.add_argument("--no-figures", action="store_true", help="write metrics and time series only")
+    animate_flags(r)
     r.set_defaults(func=cmd_run)
 
     r = sub.add_parser("bench", help="solve-time and step-time benchmark (JSON report)")

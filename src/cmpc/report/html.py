@@ -1,9 +1,12 @@
-"""A self-contained HTML report of the experiments: metrics table, checks and figures.
+"""A self-contained HTML report of the experiments: metrics table, checks, figures, animations.
 
-:func:`write_report` writes ONE offline page, ``out_dir/report.html``: inline CSS, no scripts,
-no external fonts or links, every figure embedded as a ``data:image/png;base64`` URI read from
-the PNG files (written before by :mod:`cmpc.report.figures`). Every string that enters the page is
-HTML-escaped.
+:func:`write_report` writes ONE offline page, ``out_dir/report.html``: inline CSS, no external
+fonts or links, every figure embedded as a ``data:image/png;base64`` URI read from the PNG files
+(written before by :mod:`cmpc.report.figures`). Animations (GIF or MP4, written before by
+:mod:`cmpc.report.animation`) are too large to inline: the page refers to them by paths relative
+to ``out_dir``, so the folder can be moved whole, and shows a loading bar over each until it has
+loaded (one small inline script; without scripts the bars stay and the animations still play).
+Every string that enters the page is HTML-escaped.
 
 Data in: the ``metrics.json`` dictionary (``{"runs": {"<scenario>/<controller>": {...}}}``,
 the keys of :func:`cmpc.sim.metrics.compute_metrics`), the figure files by name, optional notes,
@@ -22,6 +25,7 @@ from pathlib import Path
 __all__ = ["write_report", "METRIC_COLUMNS", "DEFAULT_CAPTIONS"]
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_GIF_SIGNATURES = (b"GIF87a", b"GIF89a")
 
 # (header, metric key, sub-key or None, decimals): the columns of the metrics table.
 METRIC_COLUMNS: tuple[tuple[str, str, str | None, int], ...] = (
@@ -115,9 +119,39 @@ figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
 figcaption { font-size: 0.9em; color: #444; margin-top: 0.4em; }
 .notes li { margin: 0.2em 0; }
 .small { font-size: 0.85em; color: #555; }
+.anim { position: relative; display: inline-block; min-width: 320px; min-height: 60px; }
+.anim img, .anim video { max-width: 100%; height: auto; border: 1px solid #eee; display: block; }
+.anim .loading { position: absolute; top: 0.6em; left: 0.6em; right: 0.6em; font-size: 0.85em;
+                 background: rgba(255, 255, 255, 0.9); padding: 0.3em 0.5em; }
+.anim .loading progress { width: 100%; }
+.anim .failed { color: #b00020; }
+"""
+
+# Removes each animation's loading bar when its file has loaded, or says that it failed to load.
+_LOADING_SCRIPT = """
+document.querySelectorAll(".anim").forEach(function (box) {
+  var media = box.querySelector("img, video"), bar = box.querySelector(".loading");
+  if (!media || !bar) { return; }
+  function done() { bar.remove(); box.dataset.state = "loaded"; }
+  function failed() {
+    box.dataset.state = "failed";
+    bar.textContent = "could not load " + box.dataset.file + " (the report expects it next to report.html)";
+    bar.className = "loading failed";
+  }
+  if (media.tagName === "IMG") {
+    if (media.complete && media.naturalWidth > 0) { done(); }
+    else if (media.complete) { failed(); }
+    else { media.addEventListener("load", done); media.addEventListener("error", failed); }
+  } else {
+    if (media.readyState >= 2) { done(); }
+    else if (media.error) { failed(); }
+    else { media.addEventListener("loadeddata", done); media.addEventListener("error", failed); }
+  }
+});
 """
 
 _EXTRA_KEYS = ("checks", "captions", "info")
+_ANIMATION_KEYS = ("gif", "mp4", "caption")
 
 
 def _e(value: object) -> str:
@@ -206,6 +240,50 @@ def _embed(out_dir: Path, name: str, file: str | os.PathLike) -> str:
     return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
 
 
+def _relative_media(out_dir: Path, run: str, kind: str, file: str | os.PathLike) -> str:
+    """``file`` as a URL path relative to ``out_dir``, after checking that it is a GIF or an MP4 there."""
+    path = Path(file)
+    full = path if path.is_absolute() else out_dir / path
+    if not full.is_file():
+        raise ValueError(f"animation {run!r}: {kind.upper()} file not found: {full}")
+    try:
+        rel = full.resolve().relative_to(out_dir.resolve())
+    except ValueError:
+        raise ValueError(f"animation {run!r}: {full} is not inside {out_dir}; the report refers to animations "
+                         "by relative paths, so they must lie in its folder") from None
+    with open(full, "rb") as fh:
+        head = fh.read(12)
+    if kind == "gif" and not head.startswith(_GIF_SIGNATURES):
+        raise ValueError(f"animation {run!r}: {full} is not a GIF file")
+    if kind == "mp4" and head[4:8] != b"ftyp":
+        raise ValueError(f"animation {run!r}: {full} is not an MP4 file")
+    return rel.as_posix()
+
+
+def _animation_html(out_dir: Path, run: str, spec: Mapping) -> str:
+    if not isinstance(spec, Mapping):
+        raise ValueError(f"animations[{run!r}] must map 'gif'/'mp4'/'caption' to values, got {type(spec).__name__}")
+    unknown = sorted(set(spec) - set(_ANIMATION_KEYS))
+    if unknown:
+        raise ValueError(f"animations[{run!r}]: unknown key(s) {unknown}; known: {list(_ANIMATION_KEYS)}")
+    files = {k: _relative_media(out_dir, run, k, spec[k]) for k in ("gif", "mp4") if spec.get(k) is not None}
+    if not files:
+        raise ValueError(f"animations[{run!r}] names no file: give 'gif', 'mp4' or both")
+    label = f"animation of {run}"
+    if "mp4" in files:  # a video can be paused and scrubbed; the GIF stays as a link
+        main, media = files["mp4"], (f'<video src="{_e(files["mp4"])}" controls autoplay muted loop playsinline '
+                                     f'preload="auto" aria-label="{_e(label)}"></video>')
+    else:
+        main, media = files["gif"], f'<img src="{_e(files["gif"])}" alt="{_e(label)}">'
+    links = " · ".join(f'<a href="{_e(f)}">{k.upper()}</a>' for k, f in files.items())
+    caption = spec.get("caption") or ""
+    return (
+        f'<figure>\n<div class="anim" data-file="{_e(main)}">'
+        f'<div class="loading">loading {_e(main)}… <progress></progress></div>{media}</div>\n'
+        f"<figcaption>{_e(caption)}{' ' if caption else ''}Files: {links}.</figcaption>\n</figure>"
+    )
+
+
 def write_report(
     out_dir: Path,
     metrics: dict,
@@ -213,6 +291,7 @@ def write_report(
     title: str,
     notes: Iterable[str] = (),
     extra: dict | None = None,
+    animations: Mapping[str, Mapping] | None = None,
 ) -> Path:
     """Write ``out_dir/report.html``, one self-contained offline page.
 
@@ -234,6 +313,10 @@ def write_report(
         ``"checks"``: list of ``{"name", "passed", "detail"}`` shown as a table;
         ``"captions"``: figure name -> caption; ``"info"``: key -> value shown as a small table
         (e.g. CPU, solver). Other keys are rejected.
+    animations : mapping, optional
+        Run name -> ``{"gif": file, "mp4": file, "caption": str}`` (either file or both; files
+        inside ``out_dir``, relative to it or absolute), shown in order after the figures: the MP4
+        as a video when given, else the GIF, each behind a loading bar until it has loaded.
 
     Returns
     -------
@@ -245,6 +328,8 @@ def write_report(
         raise ValueError("metrics must be a mapping with a 'runs' mapping (the metrics.json shape)")
     if not isinstance(figures, Mapping):
         raise ValueError(f"figures must map names to PNG files, got {type(figures).__name__}")
+    if animations is not None and not isinstance(animations, Mapping):
+        raise ValueError(f"animations must map run names to their files, got {type(animations).__name__}")
     if isinstance(notes, str):
         raise ValueError("notes must be a list of strings, got a single string")
     extra = dict(extra or {})
@@ -293,6 +378,16 @@ def write_report(
         if caption:
             parts.append(f"<figcaption>{_e(caption)}</figcaption>")
         parts.append("</figure>")
+    if animations:
+        parts.append('<h2 id="animations">Animations of the runs</h2>')
+        parts.append('<p class="small">Each run as it was driven: the car\'s body and front wheels, the closed '
+                     "loop so far (green), the nominal plan (blue) and the contingency plans (red) of the latest "
+                     "kept plan, the road edges and the friction patches; on the right a close-up that follows "
+                     "the car.</p>")
+        for run, spec in animations.items():
+            parts.append(f"<h3>{_e(run)}</h3>")
+            parts.append(_animation_html(out_dir, str(run), spec))
+        parts.append(f"<script>{_LOADING_SCRIPT}</script>")
     parts += ["</body>", "</html>", ""]
     path = out_dir / "report.html"
     path.write_text("\n".join(parts), encoding="utf-8")
