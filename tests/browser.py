@@ -60,6 +60,12 @@ class Page:
         """The browser console entries so far (level, message, source)."""
         return self.driver.get_log("browser")
 
+    def box(self, element) -> tuple[int, int, int, int]:
+        """``(x, y, width, height)`` of an element on the page [CSS pixels]."""
+        r = self.js("const r = arguments[0].getBoundingClientRect();"
+                    "return [r.left + window.scrollX, r.top + window.scrollY, r.width, r.height];", element)
+        return tuple(int(round(v)) for v in r)
+
     def screenshot(self, element=None) -> np.ndarray:
         """An RGB screenshot of the whole page, or of one element, at CSS pixel scale."""
         from PIL import Image
@@ -68,9 +74,8 @@ class Page:
             w, h = self.js("return [document.documentElement.scrollWidth, document.documentElement.scrollHeight];")
             clip = {"x": 0, "y": 0, "width": w, "height": h, "scale": 1}
         else:
-            r = self.js("const r = arguments[0].getBoundingClientRect();"
-                        "return [r.left + window.scrollX, r.top + window.scrollY, r.width, r.height];", element)
-            clip = {"x": r[0], "y": r[1], "width": r[2], "height": r[3], "scale": 1}
+            x, y, w, h = self.box(element)
+            clip = {"x": x, "y": y, "width": w, "height": h, "scale": 1}
         shot = self.driver.execute_cdp_cmd("Page.captureScreenshot", {
             "format": "png", "captureBeyondViewport": True, "fromSurface": True, "clip": clip})
         with Image.open(io.BytesIO(base64.b64decode(shot["data"]))) as im:
@@ -107,6 +112,15 @@ def open_page(path: Path, timeout: float = 60.0):
             driver.quit()
 
 
+def crop(rgb: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+    """The part of a page screenshot inside ``box`` = ``(x, y, width, height)``."""
+    x, y, w, h = box
+    return rgb[y:y + h, x:x + w]
+
+
 def is_blank(rgb: np.ndarray) -> bool:
     """Nearly one flat colour (an empty region of the screenshot)."""
-    return rgb.size == 0 or float(rgb.std()) < 8.0 or len(np.unique(rgb.reshape(-1, 3), axis=0)) < 8
+    if rgb.size == 0:
+        return True
+    packed = rgb.reshape(-1, 3).astype(np.uint32) @ np.array([1 << 16, 1 << 8, 1], dtype=np.uint32)
+    return float(rgb.std()) < 8.0 or np.unique(packed).size < 8

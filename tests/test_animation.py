@@ -39,14 +39,20 @@ def short_run(short_scenario):
     return simulate(short_scenario, "cmpc")
 
 
-def gif_frames(path: Path) -> list[np.ndarray]:
-    """Every frame of a GIF as an RGB array."""
+def gif_frames(path: Path, every: int = 1) -> list[np.ndarray]:
+    """Every ``every``-th frame of a GIF (the first and the last included) as RGB arrays."""
     frames = []
     with Image.open(path) as im:
-        for k in range(im.n_frames):
+        n = im.n_frames
+        for k in sorted(set(range(0, n, every)) | {n - 1}):
             im.seek(k)
             frames.append(np.asarray(im.convert("RGB")).copy())
     return frames
+
+
+def gif_frame_count(path: Path) -> int:
+    with Image.open(path) as im:
+        return im.n_frames
 
 
 def dark_pixels_moved(a: np.ndarray, b: np.ndarray) -> float:
@@ -68,8 +74,8 @@ def dark_pixels_moved(a: np.ndarray, b: np.ndarray) -> float:
 
 def is_drawn(frame: np.ndarray) -> bool:
     """Not blank: many colours, and far from a single flat colour."""
-    colours = np.unique(frame.reshape(-1, 3), axis=0)
-    return len(colours) > 20 and float(frame.std()) > 20.0
+    packed = frame.reshape(-1, 3).astype(np.uint32) @ np.array([1 << 16, 1 << 8, 1], dtype=np.uint32)
+    return np.unique(packed).size > 20 and float(frame.std()) > 20.0
 
 
 # ------------------------------------------------------------------------------- frame times
@@ -231,21 +237,22 @@ def iced_turn_run(tmp_path_factory):
 @pytest.mark.slow
 def test_iced_turn_animation_has_frames_and_the_car_moves(iced_turn_run):
     gif = iced_turn_run / "animations" / "ice_turn_cmpc.gif"
-    frames = gif_frames(gif)
+    n = gif_frame_count(gif)
     t = np.loadtxt(iced_turn_run / "timeseries.csv", delimiter=",", skiprows=1, usecols=0)
-    assert len(frames) >= 20
+    assert n >= 20
     # Real time at 20 frames/s: a frame every 0.05 s of the run, the last sample included.
-    assert len(frames) == int(np.ceil((t[-1] - t[0]) / 0.05 - 1e-6)) + 1
-    assert all(is_drawn(f) for f in frames[:: max(1, len(frames) // 10)])
-    assert dark_pixels_moved(frames[0], frames[len(frames) // 4]) > 40
+    assert n == int(np.ceil((t[-1] - t[0]) / 0.05 - 1e-6)) + 1
+    frames = gif_frames(gif, every=n // 8)
+    assert all(is_drawn(f) for f in frames)
+    moved = [dark_pixels_moved(a, b) for a, b in zip(frames, frames[1:])]
+    assert min(moved[:-1]) > 20  # the car moves between the sampled frames (about 3 s apart)
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("ffprobe") is None, reason="ffmpeg/ffprobe not installed (Debian: apt-get install ffmpeg)")
 def test_iced_turn_mp4_matches_the_gif(iced_turn_run):
     mp4 = iced_turn_run / "animations" / "ice_turn_cmpc.mp4"
-    with Image.open(iced_turn_run / "animations" / "ice_turn_cmpc.gif") as im:
-        n = im.n_frames
+    n = gif_frame_count(iced_turn_run / "animations" / "ice_turn_cmpc.gif")
     assert int(ffprobe_frames(mp4)["nb_read_frames"]) == n >= 20
 
 
@@ -288,12 +295,13 @@ def test_report_in_chromium_shows_tables_figures_and_animation(iced_turn_run, tm
         figures = page.driver.find_elements("css selector", "figure img")
         assert len(figures) >= 3
         assert all(page.js("return arguments[0].complete && arguments[0].naturalWidth > 0", f) for f in figures)
-        regions = [page.screenshot(f) for f in figures]
-        regions.append(page.screenshot(page.driver.find_element("css selector", ".anim img, .anim video")))
-        regions.append(page.screenshot(page.driver.find_element("css selector", "table.metrics")))
-        assert not [i for i, r in enumerate(regions) if browser.is_blank(r)]
-        whole = page.screenshot()
+        whole = page.screenshot()  # one capture of the whole page, cut into the elements' boxes
         assert whole.shape[0] > 2000 and not browser.is_blank(whole)
+        boxes = [page.box(f) for f in figures]
+        boxes.append(page.box(page.driver.find_element("css selector", ".anim img, .anim video")))
+        boxes.append(page.box(page.driver.find_element("css selector", "table.metrics")))
+        assert all(w > 100 and h > 30 for _, _, w, h in boxes)
+        assert not [b for b in boxes if browser.is_blank(browser.crop(whole, b))]
         errors = [e for e in page.console() if e["level"] in ("SEVERE", "WARNING")]
         assert errors == []
 
