@@ -21,7 +21,12 @@ UPGRADE ?=
 UV_COMPILE := UV_NO_CONFIG=1 $(BIN)/uv pip compile --quiet --python-version 3.11 \
 	--only-binary :all: --generate-hashes --custom-compile-command "make lock"
 
-.PHONY: setup setup-test demo test test-fast test-latest test-floor lock clean
+.PHONY: setup setup-test demo test test-fast test-latest test-floor lock clean debian-test-tools
+
+# Debian tools some tests use: headless Chromium and its driver (report.html in a real browser)
+# and ffmpeg (MP4 animations). As root with apt-get, `make test` installs the missing ones (a
+# second run checks `command -v` and costs nothing); elsewhere it prints a note and those tests skip.
+DEBIAN_TEST_TOOLS := chromium:chromium chromedriver:chromium-driver ffmpeg:ffmpeg ffprobe:ffmpeg
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -42,12 +47,27 @@ setup: $(BIN)/python
 setup-test: $(BIN)/python
 	$(call install_lock,$(TEST_LOCK))
 
+debian-test-tools:
+	@missing=""; for pair in $(DEBIAN_TEST_TOOLS); do \
+		command -v $${pair%%:*} >/dev/null 2>&1 || missing="$$missing $${pair#*:}"; \
+	done; \
+	missing=$$(printf '%s\n' $$missing | sort -u | xargs); \
+	if [ -z "$$missing" ]; then exit 0; fi; \
+	if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		echo "installing Debian test tools: $$missing"; \
+		DEBIAN_FRONTEND=noninteractive apt-get update -qq && \
+		DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$missing >/dev/null \
+		|| echo "note: apt-get could not install $$missing; the browser and MP4 tests will skip"; \
+	else \
+		echo "note: missing $$missing (needs root and apt-get to install); the browser and MP4 tests will skip"; \
+	fi
+
 # The main job: the paper's four experiments, figures and report.
 demo: setup
 	$(BIN)/cmpc reproduce --out $(OUT) --force
 
-# The whole suite, slow closed-loop tests included (what CI runs).
-test: setup-test
+# The whole suite, slow closed-loop and browser tests included (what CI runs).
+test: setup-test debian-test-tools
 	$(BIN)/python -m pytest -q
 
 # Everything but the slow closed-loop tests (for iterating).
