@@ -360,8 +360,11 @@ class _GifWriter:
 
     def write(self, path: FilePath) -> None:
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        # optimize: Pillow 13 writes each frame's unchanged pixels as the free 256th palette index,
+        # transparent over the frame before (disposal 1): the iced turn's GIF shrank from 10.6 MB
+        # to 3.1 MB, decoding to the same pixels. Pillow 9.3 ignores it (same pixels, larger file).
         self.frames[0].save(tmp, format="GIF", save_all=True, append_images=self.frames[1:], duration=self.delay_ms,
-                            loop=0, optimize=False, disposal=1)
+                            loop=0, optimize=True, disposal=1)
         os.replace(tmp, path)
 
 
