@@ -129,7 +129,7 @@ def test_gif_of_a_short_run(short_run, short_scenario, tmp_path):
     assert len(frames) == info.frames == anim.frame_times(short_run).size
     assert frames[0].shape == (info.size[1], info.size[0], 3)
     assert all(is_drawn(f) for f in (frames[0], frames[len(frames) // 2], frames[-1]))
-    # 3 s at 5 m/s is 15 m: on the overview (about 70 m across 430 px) some 90 px.
+    # 3 s at 5 m/s is 15 m: on the overview (about 76 m across 390 px) some 75 px.
     assert dark_pixels_moved(frames[0], frames[-1]) > 40
     assert dark_pixels_moved(frames[0], frames[1]) < dark_pixels_moved(frames[0], frames[-1])
     with Image.open(info.files["gif"]) as im:

@@ -29,7 +29,7 @@ import shutil
 import subprocess
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path as FilePath
 
 import numpy as np
@@ -150,7 +150,7 @@ class AnimationInfo:
     fps: float
     frame_dt: float
     render_s: float
-    size: tuple[int, int] = field(default=(0, 0))
+    size: tuple[int, int]
 
     @property
     def frames_per_s(self) -> float:
@@ -200,7 +200,7 @@ class _Frames:
 
     def __init__(self, result: SimResult, scenario: Scenario, obstacles: Sequence, title: str):
         self.result, self.scenario, self.obstacles = result, scenario, list(obstacles)
-        path, veh = scenario.road.path, scenario.vehicle
+        path = scenario.road.path
         st = result.state
         self.x, self.y, self.psi = path.to_global(st[:, 0], st[:, 1], st[:, 2])
         self.snaps = [p for p in result.plans if p.plans]
@@ -234,6 +234,7 @@ class _Frames:
         over.set_title(title, fontsize=10, fontweight="bold")
         # The close-up: the road again (its artists are redrawn every frame), no ticks.
         draw_road(close, scenario, 0.0, s_hi)
+        self.close_road = list(close.get_children())  # before the moving artists are added
         close.set_xticks([])
         close.set_yticks([])
         close.set_aspect("equal", adjustable="box")
@@ -274,9 +275,8 @@ class _Frames:
             for a in [layer["trail"], layer["car"], layer["wheels"], *layer["plans"], *layer["nodes"], *layer["obstacles"]]:
                 a.set_animated(True)
         # Everything the close-up shows is redrawn each frame; the overview only its moving part.
-        self.close_static = [a for a in close.get_children() if getattr(a, "get_animated", lambda: True)() is False
-                             and isinstance(a, (Line2D, Polygon))]
-        for a in self.close_static:
+        self.close_road = [a for a in self.close_road if isinstance(a, (Line2D, Polygon))]
+        for a in self.close_road:
             a.set_animated(True)
         self.canvas.draw()
         self.background = self.canvas.copy_from_bbox(fig.bbox)
@@ -297,11 +297,12 @@ class _Frames:
         body = _box(x, y, psi, veh.a, veh.b, veh.width / 2)
         c, s = math.cos(psi), math.sin(psi)
         steer = psi + float(r.delta[i])
-        half_wheel = 0.33  # [m], half a wheel's diameter
+        half_wheel = 0.33  # [m], half a wheel's diameter (a drawing size, not a vehicle parameter)
+        half_track = veh.width / 2 - 0.25  # [m], wheel centres 0.25 m inside the body's sides
         wheels = []
         for side in (1.0, -1.0):
-            cx = x + c * veh.a - s * side * (veh.width / 2 - 0.25)
-            cy = y + s * veh.a + c * side * (veh.width / 2 - 0.25)
+            cx = x + c * veh.a - s * side * half_track
+            cy = y + s * veh.a + c * side * half_track
             wheels += [(cx - half_wheel * math.cos(steer), cy - half_wheel * math.sin(steer)),
                        (cx + half_wheel * math.cos(steer), cy + half_wheel * math.sin(steer)), (np.nan, np.nan)]
         wheels = np.array(wheels)
@@ -312,7 +313,7 @@ class _Frames:
         close = self.axes[1]
         close.set_xlim(x - CLOSE_UP_HALF_WIDTH, x + CLOSE_UP_HALF_WIDTH)
         close.set_ylim(y - CLOSE_UP_HALF_WIDTH, y + CLOSE_UP_HALF_WIDTH)
-        for a in self.close_static:
+        for a in self.close_road:
             close.draw_artist(a)
         for ax, layer in zip(self.axes, self.layers):
             layer["trail"].set_data(np.append(trail_x, x), np.append(trail_y, y))
@@ -347,15 +348,14 @@ class _Frames:
 class _GifWriter:
     """Collects frames as palette images with one shared palette, then writes the GIF (Pillow)."""
 
-    def __init__(self, fps: float):
+    def __init__(self, fps: float, palette_source: np.ndarray):
         self.delay_ms = 10 * max(2, round(100.0 / fps))  # GIF delays are whole 1/100 s
         self.frames: list[Image.Image] = []
-        self.palette: Image.Image | None = None
+        # One palette for every frame (no colour flicker), from frames that show every colour;
+        # 255 colours leave the 256th index free for the transparency of unchanged pixels.
+        self.palette = Image.fromarray(palette_source).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
 
-    def add(self, rgb: np.ndarray, palette_source: np.ndarray) -> None:
-        if self.palette is None:
-            # One palette for every frame (no colour flicker), from frames that show every colour.
-            self.palette = Image.fromarray(palette_source).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+    def add(self, rgb: np.ndarray) -> None:
         self.frames.append(Image.fromarray(rgb).quantize(palette=self.palette, dither=Image.Dither.NONE))
 
     def write(self, path: FilePath) -> None:
@@ -384,7 +384,8 @@ class _Mp4Writer:
         try:
             self.proc.stdin.write(rgb.tobytes())
         except BrokenPipeError:
-            self.close()  # raises with ffmpeg's message
+            self.close()  # raises with ffmpeg's message when it failed
+            raise AnimationError(f"ffmpeg stopped reading frames for {self.path}") from None
 
     def close(self) -> None:
         if self.proc.stdin and not self.proc.stdin.closed:
@@ -471,16 +472,15 @@ def animate_run(
     start = time.perf_counter()
     frames = _Frames(result, scenario, obstacles, title or f"{result.scenario}/{result.controller}")
     files = {f: base.with_name(base.name + "." + f) for f in formats}
-    gif = _GifWriter(fps) if "gif" in formats else None
+    gif = None
+    if "gif" in formats:  # its palette from the first, middle and last frames: all the colours a run shows
+        gif = _GifWriter(fps, np.vstack([frames.draw(float(t)) for t in times[[0, times.size // 2, -1]]]))
     mp4 = _Mp4Writer(exe, files["mp4"], frames.size, fps) if "mp4" in formats else None
     try:
-        palette_source = None
-        if gif is not None:  # the first, middle and last frames stacked: all the colours a run shows
-            palette_source = np.vstack([frames.draw(float(t)) for t in times[[0, times.size // 2, -1]]])
         for n, t in enumerate(times, start=1):
             rgb = frames.draw(float(t))
             if gif is not None:
-                gif.add(rgb, palette_source)
+                gif.add(rgb)
             if mp4 is not None:
                 mp4.add(rgb)
             if progress is not None:
