@@ -346,25 +346,40 @@ class _Frames:
 
 
 class _GifWriter:
-    """Collects frames as palette images with one shared palette, then writes the GIF (Pillow)."""
+    """Collects frames as palette images with one shared palette, then writes the GIF (Pillow).
+
+    Each frame after the first keeps only the pixels that changed; the others take the 256th
+    palette index, transparent over the frame before (disposal 1). The close-up moves every
+    frame, so the box Pillow crops each frame to spans both panels anyway; the transparent runs
+    are what LZW compresses away: the iced turn's GIF shrank from 10.6 MB to 3.1 MB and decodes to
+    the same pixels. (Pillow 13's ``optimize`` does the same, on a copy of every frame, and
+    Pillow 9.3's does not.)
+    """
+
+    TRANSPARENT = 255
 
     def __init__(self, fps: float, palette_source: np.ndarray):
         self.delay_ms = 10 * max(2, round(100.0 / fps))  # GIF delays are whole 1/100 s
         self.frames: list[Image.Image] = []
+        self.previous: np.ndarray | None = None
         # One palette for every frame (no colour flicker), from frames that show every colour;
-        # 255 colours leave the 256th index free for the transparency of unchanged pixels.
+        # 255 colours leave the last index free for the transparent pixels.
         self.palette = Image.fromarray(palette_source).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+        colours = self.palette.getpalette()[:3 * 255]
+        self.palette_bytes = colours + [0] * (3 * 256 - len(colours))
 
     def add(self, rgb: np.ndarray) -> None:
-        self.frames.append(Image.fromarray(rgb).quantize(palette=self.palette, dither=Image.Dither.NONE))
+        index = np.asarray(Image.fromarray(rgb).quantize(palette=self.palette, dither=Image.Dither.NONE))
+        changed = index if self.previous is None else np.where(index == self.previous, self.TRANSPARENT, index)
+        self.previous = index
+        frame = Image.fromarray(changed.astype(np.uint8), mode="P")
+        frame.putpalette(self.palette_bytes)
+        self.frames.append(frame)
 
     def write(self, path: FilePath) -> None:
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        # optimize: Pillow 13 writes each frame's unchanged pixels as the free 256th palette index,
-        # transparent over the frame before (disposal 1): the iced turn's GIF shrank from 10.6 MB
-        # to 3.1 MB, decoding to the same pixels. Pillow 9.3 ignores it (same pixels, larger file).
         self.frames[0].save(tmp, format="GIF", save_all=True, append_images=self.frames[1:], duration=self.delay_ms,
-                            loop=0, optimize=True, disposal=1)
+                            loop=0, optimize=False, disposal=1, transparency=self.TRANSPARENT)
         os.replace(tmp, path)
 
 
