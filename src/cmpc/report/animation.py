@@ -250,8 +250,7 @@ class _Frames:
         fig.legend(handles=handles, loc="lower center", ncol=math.ceil(len(handles) / 2), fontsize=8,
                    frameon=False, bbox_to_anchor=(0.5, 0.0))
 
-        self.moving: list[tuple[object, object]] = []  # (axes or figure, artist) drawn every frame
-        self.layers = []
+        self.layers = []  # per panel: the artists drawn every frame
         for ax in self.axes:
             layer = {
                 "trail": ax.plot([], [], color=CLOSED_LOOP, lw=2.0, zorder=5)[0],
