@@ -271,8 +271,15 @@ def cmd_bench(args) -> int:
         raise UsageError(f"{out} already exists; pass --force to replace it")
     if not out.parent.exists():
         raise UsageError(f"folder {out.parent} does not exist")
+    if args.peers:
+        from cmpc.bench.peers import require_peers
+
+        try:
+            require_peers()
+        except ImportError as err:
+            raise UsageError(f"--peers: {err}") from None
     cfg = BenchConfig.quick() if args.quick else BenchConfig()
-    cfg = replace(cfg, backend=backend)
+    cfg = replace(cfg, backend=backend, peers=args.peers, profile=args.profile)
     report = run_bench(cfg, progress=lambda msg: print(f"bench: {msg}", file=sys.stderr))
     write_json(out, report)
     print(format_table(report))
@@ -399,6 +406,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quick", action="store_true", help="a tiny configuration (seconds; for checking the tool)")
     r.add_argument("--backend", default=None,
                    help="QP backend to measure (default: riccati, or piqp where its C extension is not built)")
+    r.add_argument("--peers", action="store_true",
+                   help="also measure HPIPM on the same QPs and do-mpc's NMPC on the iced turn (extra 'peers'; minutes)")
+    r.add_argument("--profile", action="store_true",
+                   help="split the DMPC and CMPC steps into phases (shift ... unpack) and report each one's median")
     r.set_defaults(func=cmd_bench)
 
     r = sub.add_parser("sweep", help="run a sweep file's many variations of a scenario in parallel (Parquet table, summary)")

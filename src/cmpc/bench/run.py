@@ -17,6 +17,10 @@ What it measures:
   long stages) and with the number of contingencies.
 * The same closed-loop runs with the alternative backends (PIQP's sparse solver by default), so
   the report compares the default solver with them in one process.
+* With ``profile``: the DMPC and CMPC steps split into phases (shift, linearize, discretize,
+  assemble, solve, unpack; :mod:`cmpc.mpc.profile`), the median of each.
+* With ``peers`` (the optional extra ``peers``): HPIPM on the same recorded QPs and do-mpc's
+  multi-stage NMPC in closed loop on the iced turn (:mod:`cmpc.bench.peers`).
 """
 
 from __future__ import annotations
@@ -50,11 +54,18 @@ class BenchConfig:
     contingencies: tuple[int, ...] = (1, 2, 3)
     backend: str = DEFAULT_BACKEND
     alternatives: tuple[str, ...] = ("piqp",)  # also measured in closed loop (skipped if absent)
+    profile: bool = False  # per-phase step times of the DMPC and CMPC runs
+    peers: bool = False  # HPIPM and do-mpc (the extra "peers")
+    do_mpc_s_start: float = 30.0  # [m] where the do-mpc runs start (20 m before the ice)
+    do_mpc_s_end: float | None = 100.0  # [m] where they end (24 m past the arc); None: the path's end
+    do_mpc_steps: int | None = None  # at most this many do-mpc steps per controller
+    do_mpc_period: float = 0.1  # [s] do-mpc's control period
 
     @classmethod
     def quick(cls) -> "BenchConfig":
         """A configuration that runs in seconds: short runs and two points of each scaling."""
-        return cls(t_max=1.0, baseline_steps=3, scaling_t_max=0.4, horizons=(25, 50), contingencies=(1, 2))
+        return cls(t_max=1.0, baseline_steps=3, scaling_t_max=0.4, horizons=(25, 50), contingencies=(1, 2),
+                   do_mpc_steps=2)
 
 
 def cpu_name() -> str:
@@ -98,9 +109,12 @@ class _Recorder:
         return self._orig(x0, delta_prev, stages, prox_ref)
 
 
-def _closed_loop(scenario: Scenario, kind: str, backend: str, t_max: float | None, keep_every: int):
+def _closed_loop(scenario: Scenario, kind: str, backend: str, t_max: float | None, keep_every: int,
+                 profile: bool = False):
     cfg = replace(scenario.controller_config(kind), backend=backend)
     ctrl = CMPCController(cfg, scenario.road, scenario.speed, scenario.vehicle)
+    if profile:
+        ctrl.enable_profile()
     rec = _Recorder(ctrl, keep_every)
     sc = scenario if t_max is None else replace(scenario, sim=replace(scenario.sim, t_max=t_max, plan_every=0))
     result = simulate(sc, ctrl)
@@ -163,6 +177,10 @@ def run_bench(config: BenchConfig = BenchConfig(), progress: Callable[[str], Non
         The report that ``cmpc bench --out`` writes (keys in the README's "Speed" section).
     """
     say = progress or (lambda msg: None)
+    if config.peers:
+        from cmpc.bench.peers import require_peers
+
+        require_peers()  # before any measurement: ImportError naming the extra
     with threadpool_limits(limits=1):
         return _run_bench(config, say)
 
@@ -182,9 +200,11 @@ def _run_bench(config: BenchConfig, say) -> dict:
     ctrls = {}
     for kind in ("dmpc", "cmpc"):
         say(f"closed loop {kind}")
-        result, rec, ctrl = _closed_loop(scenario, kind, config.backend, config.t_max, keep_every)
+        result, rec, ctrl = _closed_loop(scenario, kind, config.backend, config.t_max, keep_every, config.profile)
         report["runs"][kind] = _run_stats(result)
         ctrls[kind] = (ctrl, result, rec)
+        if config.profile:
+            report.setdefault("profile", {})[kind] = ctrl.profile.p50_ms()
     d, c = report["runs"]["dmpc"], report["runs"]["cmpc"]
     report["ratio_cmpc_dmpc_step_p50"] = c["step_ms"]["p50"] / d["step_ms"]["p50"]
     report["ratio_cmpc_dmpc_solve_p50"] = c["solve_ms"]["p50"] / d["solve_ms"]["p50"]
@@ -230,6 +250,8 @@ def _run_bench(config: BenchConfig, say) -> dict:
         res, _, _ = _closed_loop(sc, "cmpc", config.backend, config.scaling_t_max, 10**9)
         scaling["contingencies"][str(k)] = stats(res.step_ms)["p50"]
     report["scaling"] = scaling
+    if config.peers:
+        _peers(report, scenario, ctrls, config, say)
     h = scaling["horizon"]
     if "50" in h and "200" in h:
         report["scaling_horizon_200_over_50"] = h["200"] / h["50"]
@@ -237,6 +259,37 @@ def _run_bench(config: BenchConfig, say) -> dict:
     if "1" in cc and "3" in cc:
         report["scaling_contingencies_3_over_1"] = cc["3"] / cc["1"]
     return report
+
+
+def _peers(report: dict, scenario: Scenario, ctrls: dict, config: BenchConfig, say) -> None:
+    """HPIPM on the recorded QPs, do-mpc in closed loop; their ratios to ours at the top level."""
+    import importlib.metadata as md
+
+    from cmpc.bench.peers import do_mpc_peer_report, hpipm_peer_report
+
+    peers: dict = {
+        "hpipm": {"solver": f"hpipm (casadi {md.version('casadi')} conic plugin)"},
+        "do_mpc": {"solver": f"do-mpc {md.version('do-mpc')}, IPOPT (casadi {md.version('casadi')})"},
+    }
+    for kind in ("dmpc", "cmpc"):
+        say(f"peer HPIPM {kind}")
+        ctrl, _, rec = ctrls[kind]
+        peers["hpipm"][kind] = hpipm_peer_report(ctrl, rec.records, config.backend, config.baseline_steps)
+    for kind in ("dmpc", "cmpc"):
+        say(f"peer do-mpc {kind}")
+        peers["do_mpc"][kind] = do_mpc_peer_report(
+            scenario, kind, config.do_mpc_steps, config.do_mpc_s_start, config.do_mpc_period, config.do_mpc_s_end
+        )
+    report["peers"] = peers
+    for kind in ("dmpc", "cmpc"):
+        h = peers["hpipm"][kind]
+        ratio = h["ours"]["solve_ms"]["p50"] / h["solve_ms"]["p50"]
+        report[f"ratio_ours_hpipm_{kind}_solve_p50"] = ratio
+        report[f"speedup_vs_hpipm_{kind}_solve_p50"] = 1.0 / ratio
+        d = peers["do_mpc"][kind]
+        ratio = report["runs"][kind]["step_ms"]["p50"] / d["step_ms"]["p50"]
+        report[f"ratio_ours_do_mpc_{kind}_step_p50"] = ratio
+        report[f"speedup_vs_do_mpc_{kind}_step_p50"] = 1.0 / ratio
 
 
 def format_table(report: dict) -> str:
@@ -278,4 +331,39 @@ def format_table(report: dict) -> str:
     lines.append("CMPC step p50 by horizon stages: " + ", ".join(f"{k}: {v:.2f} ms" for k, v in h.items()))
     c = report["scaling"]["contingencies"]
     lines.append("CMPC step p50 by contingencies: " + ", ".join(f"{k}: {v:.2f} ms" for k, v in c.items()))
+    lines += _format_profile(report) + _format_peers(report)
     return "\n".join(lines)
+
+
+def _format_profile(report: dict) -> list[str]:
+    prof = report.get("profile")
+    if not prof:
+        return []
+    from cmpc.mpc.profile import PHASES
+
+    keys = PHASES + ("other", "step")
+    lines = ["", "step phases, p50 (ms): " + " ".join(f"{k:>10}" for k in keys)]
+    for kind, p in prof.items():
+        lines.append(f"{kind.upper():<22} " + " ".join(f"{p[k]:10.3f}" for k in keys))
+    return lines
+
+
+def _format_peers(report: dict) -> list[str]:
+    peers = report.get("peers")
+    if not peers:
+        return []
+    lines = ["", f"peers (ms)             {'mean':>8} {'p50':>8} {'p95':>8} {'max':>8}   iterations p50, notes"]
+    for kind in ("dmpc", "cmpc"):
+        h = peers["hpipm"][kind]
+        for label, s, it in (("HPIPM", h["solve_ms"], h["iterations"]), ("ours, same QPs", h["ours"]["solve_ms"], h["ours"]["iterations"])):
+            lines.append(f"{label + ' ' + kind.upper() + ' solve':<22} {s['mean']:8.2f} {s['p50']:8.2f} {s['p95']:8.2f} {s['max']:8.2f}   {it['p50']:.0f}")
+        lines.append(f"{'':<22} HPIPM vs ours: max |du0| {h['u0_max_abs_diff']:.1e} rad, {h['failures']} failures of {h['instances']}")
+    for kind in ("dmpc", "cmpc"):
+        d = peers["do_mpc"][kind]
+        s = d["step_ms"]
+        lines.append(f"{'do-mpc ' + kind.upper() + ' step':<22} {s['mean']:8.1f} {s['p50']:8.1f} {s['p95']:8.1f} {s['max']:8.1f}   "
+                     f"{d['iterations']['p50']:.0f}; {d['steps']} steps, {d['failures']} failures, edge excess {d['max_edge_excess_m']:.2f} m")
+    for kind in ("dmpc", "cmpc"):
+        lines.append(f"{kind.upper()}: ours/HPIPM solve p50 {report[f'ratio_ours_hpipm_{kind}_solve_p50']:.2f}, "
+                     f"ours/do-mpc step p50 {report[f'ratio_ours_do_mpc_{kind}_step_p50']:.4f}")
+    return lines
