@@ -50,6 +50,7 @@ from cmpc.config.controller import ControllerConfig, Stage0Steer
 from cmpc.mpc.plan import Plan
 from cmpc.mpc.prediction import Predictor
 from cmpc.mpc.prediction import mpc_state as _mpc_state
+from cmpc.mpc.profile import StepProfile
 from cmpc.mpc.qp import ContingencyQP, Role
 from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile
@@ -167,7 +168,30 @@ class CMPCController:
         self.resets = 0
         self.invalid_measurements = 0
         self.reinitializations = 0
+        self.profile: StepProfile | None = None  # per-phase step times (enable_profile)
         self.reset()
+
+    def enable_profile(self, profile: "StepProfile | None" = None) -> StepProfile:
+        """Record every step's phase times (``cmpc bench --profile``) from now on.
+
+        Parameters
+        ----------
+        profile : StepProfile, optional
+            Where to record; a new one by default.
+
+        Returns
+        -------
+        StepProfile
+            The profile being recorded (:meth:`disable_profile` stops it).
+        """
+        self.profile = StepProfile() if profile is None else profile
+        self.predictor.profile = self.profile
+        return self.profile
+
+    def disable_profile(self) -> None:
+        """Stop recording phase times."""
+        self.profile = None
+        self.predictor.profile = None
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -276,6 +300,9 @@ class CMPCController:
         if res.status.ok and (res.z is None or not np.all(np.isfinite(res.z))):
             res = replace(res, status=SolveStatus.NUMERICAL_ERROR, z=None, message="non-finite solution")
         t3 = time.perf_counter()
+        if self.profile is not None:
+            self.profile.add("assemble", t2 - t1)
+            self.profile.add("solve", t3 - t2)
         timings["model"] = t1 - t0
         timings["assemble"] = t2 - t1
         timings["solve"] = t3 - t2
@@ -315,7 +342,12 @@ class CMPCController:
             total_iters += res.iterations
             if not res.status.ok:
                 break
-            plans = self._plans_from(res, plans, state, t)
+            if self.profile is None:
+                plans = self._plans_from(res, plans, state, t)
+            else:
+                t0 = time.perf_counter()
+                plans = self._plans_from(res, plans, state, t)
+                self.profile.add("unpack", time.perf_counter() - t0)
         return res, plans, timings, total_iters
 
     # ------------------------------------------------------------------ accept or fall back
@@ -406,6 +438,8 @@ class CMPCController:
 
         # Shift the plans to this time (or guess afresh), predict and solve, or fall back.
         shifted, plans, iterations, reinitialized = self._guess(state, t, delta_prev)
+        if self.profile is not None:
+            self.profile.add("shift", time.perf_counter() - t_start)
         res, plans, timings, total_iters = self._solve(plans, state, t, delta_prev, iterations)
         if res is not None and res.status.ok:
             command, fallback = self._accept(plans), False
@@ -415,6 +449,8 @@ class CMPCController:
         self._delta_prev2 = self._delta_prev
         self._delta_prev = command
         step_time = time.perf_counter() - t_start
+        if self.profile is not None:
+            self.profile.end_step(step_time)
         return ControlOutput(
             delta=command,
             status=res.status if res is not None else SolveStatus.FAILED,

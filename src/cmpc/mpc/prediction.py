@@ -25,6 +25,7 @@ copy of the same type. Arrays are ``(trajectory, node or stage, ...)``; the MPC 
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
@@ -106,6 +107,7 @@ class Predictor:
         self._end_input = end_input
         # Trajectories that share an edges object get their bounds in one evaluation.
         self._edge_groups = _groups(self.edges)
+        self.profile = None  # a cmpc.mpc.profile.StepProfile receives the phase times (None: off)
 
     @property
     def n_trajectories(self) -> int:
@@ -214,6 +216,9 @@ class Predictor:
             and the bounds on ``e`` at the end node (the trajectory's edges at its predicted
             progress, minus half the vehicle width).
         """
+        prof = self.profile
+        if prof is not None:
+            t_start = time.perf_counter()
         cfg = self.config
         n = cfg.horizon.n
         m = len(plans)
@@ -249,13 +254,16 @@ class Predictor:
             friction_circle=cfg.friction_circle,
             small_angle_kinematics=cfg.small_angle_kinematics,
         )
+        if prof is not None:
+            t_lin = time.perf_counter()
+            prof.add("linearize", t_lin - t_start)
         disc = discretize(lin, cfg.horizon)
         s_nodes = S[:, 1:]
         # The QP's stability rows divide by ux (mu g / ux, uy/ux - b r/ux): floored at
         # SLIP_MIN_SPEED so a profile that stops the car stays finite.
         ux_nodes = np.maximum(self.speed.ux_des(s_nodes), SLIP_MIN_SPEED)
         e_lo, e_hi = self._lateral_bounds(s_nodes)
-        return StageBatch(
+        batch = StageBatch(
             disc=_per_trajectory(disc, m, n),
             lin=_per_trajectory(lin, m, n),
             ux=ux_nodes,
@@ -263,6 +271,9 @@ class Predictor:
             e_lo=e_lo,
             e_hi=e_hi,
         )
+        if prof is not None:
+            prof.add("discretize", time.perf_counter() - t_lin)
+        return batch
 
     def _lateral_bounds(self, s_nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on the CG's lateral error at ``s_nodes (M, N)``: each trajectory's edges -/+ half the width."""
