@@ -167,3 +167,20 @@ def test_public_python_names_of_the_contract():
     assert callable(cmpc.scenarios.load)
     with pytest.raises(AttributeError):
         cmpc.no_such_name  # noqa: B018
+
+
+def test_peers_without_the_extra_name_it(tmp_path):
+    """Without casadi, ``--peers`` stops before measuring anything with a message naming the extra."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.modules['casadi'] = None; sys.modules['do_mpc'] = None\n"
+        "from cmpc.cli import main\n"
+        f"sys.exit(main(['bench', '--quick', '--peers', '--out', {str(tmp_path / 'b.json')!r}]))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "extra 'peers'" in proc.stderr and "pip install 'cmpc[peers]'" in proc.stderr
+    assert "bench:" not in proc.stderr  # no measurement started
+    assert not (tmp_path / "b.json").exists()

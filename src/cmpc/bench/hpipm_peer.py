@@ -341,8 +341,8 @@ class HpipmPeer:
         Returns
         -------
         HpipmSolve
-            A failure is a status (``MAX_ITERATIONS``, ``NUMERICAL_ERROR`` or ``FAILED``), never
-            an exception.
+            A failure is a status (HPIPM's code mapped to ``MAX_ITERATIONS``, ``NUMERICAL_ERROR``,
+            ``PRIMAL_INFEASIBLE``, else ``FAILED``), never an exception.
         """
         if tree.structure is not self.map.structure:
             raise ValueError("HpipmPeer.solve: the tree has another structure than the peer was built for")
@@ -362,10 +362,10 @@ class HpipmPeer:
         elapsed = time.perf_counter() - t1
         stats = self.solver.stats()
         iters = int(stats.get("iter_count", stats.get("iter", 0)) or 0)
-        ret = stats.get("return_status", "")
+        ret = stats.get("return_status", "")  # HPIPM's return code
         status = _status(bool(stats.get("success", False)), str(ret))
         if not status.ok:
-            res = SolveResult(status, None, float("nan"), iters, elapsed, message=f"hpipm: {ret}")
+            res = SolveResult(status, None, float("nan"), iters, elapsed, message=f"hpipm: return code {ret}")
             return HpipmSolve(res, None, t1 - t0)
         x = np.asarray(out["x"]).ravel()
         if not np.all(np.isfinite(x)):
@@ -373,7 +373,7 @@ class HpipmPeer:
             return HpipmSolve(res, None, t1 - t0)
         w = self.map.to_tree(x, tree)
         z = tree.to_flat(w)
-        res = SolveResult(SolveStatus.SOLVED, z, tree.objective(z), iters, elapsed, message=str(ret))
+        res = SolveResult(SolveStatus.SOLVED, z, tree.objective(z), iters, elapsed)
         return HpipmSolve(res, w, t1 - t0)
 
 
@@ -389,12 +389,21 @@ def _permutation(rows, cols, sp_rows, sp_cols, n_rows) -> np.ndarray:
     return perm
 
 
+# HPIPM's return codes (hpipm_common.h): 0 success, 1 iteration limit, 2 minimum step length,
+# 3 NaN in the solution, 4 inconsistent equality constraints.
+_HPIPM_STATUS = {
+    0: SolveStatus.SOLVED,
+    1: SolveStatus.MAX_ITERATIONS,
+    2: SolveStatus.NUMERICAL_ERROR,
+    3: SolveStatus.NUMERICAL_ERROR,
+    4: SolveStatus.PRIMAL_INFEASIBLE,
+}
+
+
 def _status(success: bool, ret: str) -> SolveStatus:
-    if success:
-        return SolveStatus.SOLVED
-    low = ret.lower()
-    if "max" in low and "iter" in low:
-        return SolveStatus.MAX_ITERATIONS
-    if "nan" in low or "min_step" in low or "step" in low:
-        return SolveStatus.NUMERICAL_ERROR
-    return SolveStatus.FAILED
+    try:
+        code = int(ret)
+    except ValueError:
+        return SolveStatus.SOLVED if success else SolveStatus.FAILED
+    status = _HPIPM_STATUS.get(code, SolveStatus.FAILED)
+    return status if (status.ok == success) else SolveStatus.FAILED
