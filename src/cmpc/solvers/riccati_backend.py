@@ -58,6 +58,12 @@ _REG = 1e-10
 # and failed 18 times; (0.1, 100) 11 (p95 19), no failure.
 _T_MIN = 0.1
 _MU0 = 100.0
+# Warm start (the controller's previous plan, shifted in time, as the primal start): slacks at
+# least _T_MIN_WARM, multipliers _MU0 / slack. Measured on 141 QPs of ice_turn/cmpc (every 5th
+# step of 14 s): iterations p50 14 -> 12, p95 22 -> 19, solve p50 1.80 -> 1.51 ms; with the cold
+# start's t_min = 0.1 the start is no better than cold (p50 15), and a smaller mu0 (10, 1) starts
+# too far from the central path (p50 14-36, failures at mu0 = 1).
+_T_MIN_WARM = 0.01
 # Mean complementarity tolerance as a fraction of eps_abs. Measured at eps_abs 1e-8 on the QPs
 # of the first 12 s of ice_turn/cmpc (every 10th) against Clarabel at 1e-10: 0.01 left u0 off by
 # up to 3.1e-5 rad (PIQP at the same settings: 5.2e-6); 0.001 by 2.5e-9 (PIQP 7.1e-9), both
@@ -181,6 +187,9 @@ class RiccatiBackend:
     Parameters
     ----------
     settings : BackendSettings
+    warm_start : bool
+        Start the interior point from the primal point the controller passes (its previous plan,
+        shifted in time) instead of zero (see ``_T_MIN_WARM``).
     fallback : str or None
         Backend that solves the flat QP when the tree solver does not converge (None: report
         the failure). Measured: 34 of 15472 QPs of the four reference runs and the eight at radius
@@ -193,8 +202,11 @@ class RiccatiBackend:
     name = "riccati"
     structured = True  # solves QPs in tree form only (see the module docstring)
 
-    def __init__(self, settings: BackendSettings = BackendSettings(), fallback: str | None = "piqp"):
+    def __init__(
+        self, settings: BackendSettings = BackendSettings(), fallback: str | None = "piqp", warm_start: bool = True
+    ):
         self.settings = settings
+        self.warm_start = bool(warm_start)
         self.fallback = fallback
         self._qp: TreeQP | None = None
         self._flat: QPData | None = None
@@ -204,6 +216,11 @@ class RiccatiBackend:
         self._h_max: tuple = (None, 0.0)  # (h, max |h|) of the last QP
         self.fallbacks = 0  # QPs the fallback solved
         _library()  # fail at construction, not at the first solve, if the extension is missing
+
+    @property
+    def supports_warm_start(self) -> bool:
+        """True when the backend starts from the primal point it is given (``warm_start``)."""
+        return self.warm_start
 
     def setup(self, qp: "QPData | TreeQP") -> None:
         """Take the first QP (a tree solver has no pattern to set up: the same as :meth:`update`).
@@ -239,8 +256,10 @@ class RiccatiBackend:
 
         Parameters
         ----------
-        warm_start : ndarray, optional
-            Ignored (an interior-point method starts from its own point).
+        warm_start : ndarray, shape (n,), optional
+            A flat primal start (the controller's shifted plan); used when the backend was made
+            with ``warm_start=True``, else ignored. Its slacks are moved inside the bounds and
+            the multipliers set from them by the solver.
 
         Returns
         -------
@@ -258,9 +277,14 @@ class RiccatiBackend:
             self._h_max = (qp.h, float(np.max(np.abs(qp.h))))
         tol_d = s.eps_abs + s.eps_rel * self._h_max[1]
         t0 = time.perf_counter()
+        start = {}
+        if self.warm_start and warm_start is not None and np.shape(warm_start) == (qp.structure.n,):
+            w0 = qp.to_tree(warm_start)
+            if np.all(np.isfinite(w0)):  # else the cold start
+                start = {"w0": w0, "t_min": _T_MIN_WARM}
         sol = solve_tree_arrays(
             qp.A, qp.B, qp.c, qp.H, qp.h, qp.C, qp.lo, qp.hi, qp.x0,
-            tol=(s.eps_abs, tol_d, _MU_FRACTION * s.eps_abs), max_iter=s.max_iter, workspace=self._workspace,
+            tol=(s.eps_abs, tol_d, _MU_FRACTION * s.eps_abs), max_iter=s.max_iter, workspace=self._workspace, **start,
         )
         elapsed = time.perf_counter() - t0
         status = _STATUS.get(sol.status, SolveStatus.FAILED)
