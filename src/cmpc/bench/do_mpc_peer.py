@@ -34,6 +34,7 @@ import contextlib
 import io
 import math
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,10 +81,10 @@ def _smooth_profile(ca, grid: np.ndarray, values: np.ndarray, width: float = 0.5
     values = np.asarray(values, dtype=float)
     jumps = np.flatnonzero(np.abs(np.diff(values)) > 1e-12)
     s = ca.SX.sym("s")
-    expr = values[0]
+    expr = float(values[0])  # Python floats: a numpy scalar times a casadi symbol goes through numpy
     for j in jumps:
-        mid = 0.5 * (grid[j] + grid[j + 1])
-        expr = expr + 0.5 * (values[j + 1] - values[j]) * (1.0 + ca.tanh((s - mid) / width))
+        mid = float(0.5 * (grid[j] + grid[j + 1]))
+        expr = expr + float(0.5 * (values[j + 1] - values[j])) * (1.0 + ca.tanh((s - mid) / width))
     return ca.Function("profile", [s], [expr])
 
 
@@ -159,7 +160,7 @@ class DoMpcPeer:
             **{f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()},
         }
         w = config.weights
-        q = np.asarray(w.q_diag, dtype=float)  # on [uy, r, dpsi, e]
+        q = [float(v) for v in w.q_diag]  # on [uy, r, dpsi, e]
         X, U, P = model.x, model.u, model.p
         track = q[0] * X["uy"] ** 2 + q[1] * X["r"] ** 2 + q[2] * X["dpsi"] ** 2 + q[3] * X["e"] ** 2
         on = 1.0  # 1 at the nominal mu, 0 at every contingency's
@@ -186,7 +187,11 @@ class DoMpcPeer:
         mpc.set_nl_cons("slip_hi", slip - a_peak, ub=0.0, soft_constraint=True, penalty_term_cons=w.w_stab)
         mpc.set_nl_cons("slip_lo", -slip - a_peak, ub=0.0, soft_constraint=True, penalty_term_cons=w.w_stab)
         mpc.set_uncertainty_values(mu=np.array(self.mus))
-        with contextlib.redirect_stdout(io.StringIO()):
+        with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+            # do-mpc's own checks call numpy on casadi values (casadi's FutureWarning) and warn
+            # that rterm is unset: the slew cost is in the stage cost, as in the paper's (5a).
+            warnings.filterwarnings("ignore", category=FutureWarning, module="casadi")
+            warnings.filterwarnings("ignore", message="rterm was not set")
             mpc.setup()
         self.mpc = mpc
         self._ux0 = float(scenario.speed.ux_des(0.0))

@@ -301,7 +301,10 @@ class HpipmPeer:
     tol : float
         HPIPM's equality and inequality residual tolerances (``res_b_max``, ``res_d_max``).
     tol_stat : float
-        Its stationarity tolerance (``res_g_max``; the linear cost holds slack prices of 500).
+        Its stationarity tolerance (``res_g_max``). Measured on 150 closed-loop DMPC QPs of the
+        iced turn: at 1e-6 HPIPM's ``u_0`` was up to 1.6e-4 rad from the reference (Clarabel at
+        1e-10) on QPs nearly flat in ``u_0`` (objectives within 2e-10), at 1e-8 within 4e-7, for
+        one more iteration at the median (13 against 12).
     tol_comp : float
         Its complementarity tolerance (``res_m_max``).
     max_iter : int
@@ -309,7 +312,7 @@ class HpipmPeer:
     """
 
     def __init__(
-        self, structure: TreeStructure, tol: float = 1e-8, tol_stat: float = 1e-6, tol_comp: float = 1e-8,
+        self, structure: TreeStructure, tol: float = 1e-8, tol_stat: float = 1e-8, tol_comp: float = 1e-10,
         max_iter: int = 200,
     ):
         ca = require_casadi()
