@@ -53,7 +53,9 @@ GRAVITY = 9.81
 def require_do_mpc():
     """Import do-mpc, or raise ImportError naming the extra that installs it."""
     try:
-        with contextlib.redirect_stdout(io.StringIO()):
+        with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+            # Its import says which optional features (ONNX, OPC UA, PyTorch) are absent.
+            warnings.filterwarnings("ignore", category=UserWarning, module="do_mpc")
             import do_mpc
     except ImportError as err:
         raise ImportError("the do-mpc peer needs the optional extra 'peers': pip install 'cmpc[peers]'") from err
