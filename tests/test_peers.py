@@ -174,7 +174,10 @@ def test_bench_quick_with_peers_and_profile_writes_the_schema(tmp_path):
         h = rep["peers"]["hpipm"][kind]
         assert set(h["solve_ms"]) >= stat_keys and set(h["iterations"]) >= stat_keys
         assert set(h["ours"]["solve_ms"]) >= stat_keys
-        assert h["failures"] == 0 and h["u0_max_abs_diff"] < 1e-4 and h["instances"] > 0
+        assert h["instances"] > 0 and sum(h["statuses"].values()) == h["instances"]
+        assert h["failures"] == h["instances"] - h["statuses"].get("solved", 0)
+        if h["statuses"].get("solved"):  # the peer's failures are measured, not forbidden
+            assert h["u0_max_abs_diff"] < 1e-4
         d = rep["peers"]["do_mpc"][kind]
         assert set(d["step_ms"]) >= stat_keys and set(d["iterations"]) >= stat_keys and d["steps"] > 0
         for key in (f"ratio_ours_hpipm_{kind}_solve_p50", f"ratio_ours_do_mpc_{kind}_step_p50"):
