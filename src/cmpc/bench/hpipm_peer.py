@@ -37,7 +37,7 @@ import numpy as np
 from cmpc.solvers.base import SolveResult, SolveStatus
 from cmpc.solvers.forms import TreeQP, TreeStructure
 
-__all__ = ["HPIPM_INF", "StageMap", "HpipmPeer", "require_casadi"]
+__all__ = ["HPIPM_INF", "StageMap", "HpipmSolve", "HpipmPeer", "require_casadi"]
 
 HPIPM_INF = 1e4  # finite stand-in for an infinite bound (see the module docstring)
 
