@@ -35,12 +35,14 @@ __all__ = [
     "derivatives_axles",
     "progress_rate",
     "STATE_NAMES",
+    "PLANT_MODELS",
 ]
 
 GRAVITY = 9.81  # [m/s^2]
 SLIP_MIN_SPEED = 0.5  # [m/s] speed floor in slip-angle denominators (standstill guard)
 KINEMATIC_MIN_DENOM = 0.05  # [-] floor of (1 - kappa e) in the progress rate
 STATE_NAMES = ("s", "e", "dpsi", "ux", "uy", "r")
+PLANT_MODELS = ("cmpc", "commonroad-std")  # cmpc's own plant; commonroad-vehicle-models' std
 
 
 @dataclass(frozen=True)
@@ -119,15 +121,27 @@ class PlantOptions:
     """Modelling options of the plant and of the prediction model's tire forces.
 
     The defaults are the plant of docs/design.md ("Physics") exactly (single-mu Fiala, static loads, exact path
-    kinematics, no derating).
+    kinematics, no derating). ``model = "commonroad-std"`` makes the closed loop drive
+    commonroad-vehicle-models' single-track drift model instead (:mod:`cmpc.sim.std_plant`;
+    docs/design.md, "CommonRoad"), with the rest of its parameters from the CommonRoad vehicle
+    ``commonroad_vehicle``; the Fiala options above then apply to the prediction model only.
     """
 
     sliding_ratio: float = 1.0  # mu_s / mu of the Fiala model [-]
     friction_circle: bool = False  # derate the front (drive) axle by fx
     weight_transfer: bool = False  # longitudinal load transfer with h_cg
     small_angle_kinematics: bool = False  # paper (2a)-(2c) instead of the exact kinematics
+    model: str = "cmpc"  # the closed loop's plant: one of PLANT_MODELS
+    commonroad_vehicle: int = 2  # CommonRoad vehicle id (1-3) for the std plant's other parameters
 
     def __post_init__(self) -> None:
+        if self.model not in PLANT_MODELS:
+            raise ValueError(f"PlantOptions.model must be one of {PLANT_MODELS}, got {self.model!r}")
+        v = self.commonroad_vehicle
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v not in (1, 2, 3):
+            raise ValueError(f"PlantOptions.commonroad_vehicle must be 1, 2 or 3 (Ford Escort, BMW 320i, "
+                             f"VW Vanagon), got {v!r}")
+        object.__setattr__(self, "commonroad_vehicle", int(v))
         r = self.sliding_ratio
         if not is_real(r) or not math.isfinite(r) or not 0.0 < r <= 1.0:
             raise ValueError(f"PlantOptions.sliding_ratio must be in (0, 1], got {r!r}")

@@ -5,7 +5,8 @@ Every control period (20 ms by default) the loop reads the sensors
 through the delay queue (:class:`cmpc.sim.actuator.CommandDelay`); then, for each plant step
 (``SimConfig.dt_plant``, 2 ms by default, adjusted to divide the period), the steering actuator
 (:class:`cmpc.sim.actuator.SteeringActuator`) follows the command and the plant
-(:class:`cmpc.sim.plant.Plant`) integrates one RK4 step. Solver faults wrap the controller's
+(:class:`cmpc.sim.plant.Plant`, or :class:`cmpc.sim.std_plant.StdPlant` with
+``[plant] model = "commonroad-std"``) integrates one step. Solver faults wrap the controller's
 backend (:mod:`cmpc.sim.solver_faults`). A run ends at the end of the path, at ``t_max``, or
 when the plant state stops being finite. See docs/design.md, "Closed loop".
 
@@ -34,6 +35,7 @@ from cmpc.sim.plant import Plant
 from cmpc.sim.result import PlanSnapshot, SimResult
 from cmpc.sim.sensors import MeasurementFaults
 from cmpc.sim.solver_faults import SolverFaultInjector
+from cmpc.sim.std_plant import StdPlant
 
 __all__ = ["simulate"]
 
@@ -196,7 +198,7 @@ def _run(
     n_ctrl_max = int(math.ceil(scenario.t_max / period))
 
     ux0 = float(scenario.speed.ux_des(0.0))
-    plant = Plant(
+    plant = (StdPlant if scenario.plant.model == "commonroad-std" else Plant)(
         scenario.vehicle,
         scenario.road,
         scenario.speed,
