@@ -315,7 +315,7 @@ BAD = [
     ("typo-top", edit('name = "test_turn"', 'nmae = "test_turn"'),
      "my.toml: nmae: unknown key; did you mean 'name'?"),
     ("unknown-top", edit('description = "a test"', 'description = "a test"\ncolour = 1'),
-     "my.toml: colour: unknown key; expected one of: controller, description, faults"),
+     "my.toml: colour: unknown key; expected one of: commonroad, controller, description"),
     ("description-type", edit('description = "a test"', "description = 1.0"),
      "my.toml: description: must be a string"),
     ("missing-road", edit("[road]", "[rood]"), "my.toml: rood: unknown key; did you mean 'road'?"),

@@ -1,4 +1,4 @@
-"""The ``cmpc`` command line: reproduce, run, sweep, bench, scenarios.
+"""The ``cmpc`` command line: reproduce, run, convert, sweep, bench, scenarios.
 
 Exit codes: 0 success; 1 the command ran but an expected outcome failed (``reproduce`` checks;
 ``sweep`` trials that could not be run, see ``--resume``); 2 bad input (a one-line message on stderr, no traceback).
@@ -32,13 +32,40 @@ def _progress(total: float, desc: str, unit: str = "run"):
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=False)
 
 
-def _load_scenario(name_or_path: str):
+def _load_scenario(name_or_path: str, **commonroad):
+    """A scenario by name or file; a CommonRoad file with the ``read_commonroad`` keywords given.
+
+    Warnings of the import (dynamic obstacles not used) go to stderr as one line each.
+    """
+    import warnings
+
     from cmpc.scenarios import ScenarioError, load
 
-    try:
-        return load(name_or_path)
-    except ScenarioError as exc:
-        raise UsageError(str(exc)) from None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            if commonroad:
+                from cmpc.scenarios.commonroad import read_commonroad
+
+                scenario = read_commonroad(name_or_path, **commonroad)
+            else:
+                scenario = load(name_or_path)
+        except (ScenarioError, ImportError) as exc:
+            raise UsageError(str(exc)) from None
+    for w in caught:
+        if issubclass(w.category, UserWarning) and type(w.message).__name__ == "DynamicObstaclesNotUsed":
+            print(f"warning: {w.message}", file=sys.stderr)
+    return scenario
+
+
+def _commonroad_metrics(scenario) -> dict:
+    """What metrics.json says of a scenario read from CommonRoad (empty otherwise)."""
+    cr = scenario.commonroad
+    if cr is None:
+        return {}
+    keys = ("scenario_id", "planning_problem_id", "source", "lanelets", "static_obstacles",
+            "static_obstacles_off_route", "dynamic_obstacles_not_used", "fit_max_error_m")
+    return {"commonroad": {k: getattr(cr, k) for k in keys}}
 
 
 def _open_output(out: Path, force: bool):
@@ -148,6 +175,16 @@ def cmd_run(args) -> int:
     from cmpc.sim.loop import simulate
 
     scenario = _load_scenario(args.scenario)
+    solution = Path(args.commonroad_solution) if args.commonroad_solution else None
+    if solution is not None:
+        if solution.exists() and not args.force:
+            raise UsageError(f"{solution} already exists; pass --force to replace it")
+        if not solution.parent.is_dir():
+            raise UsageError(f"{solution.parent} is not a folder (for --commonroad-solution)")
+        try:
+            import commonroad  # noqa: F401
+        except ImportError:
+            raise UsageError("--commonroad-solution needs commonroad-io: pip install 'cmpc[commonroad]'") from None
     if args.controller == "cmpc" and not scenario.controller.contingencies:
         raise UsageError(f"scenario {scenario.name!r} defines no contingency (controller.contingency_mu is empty); use --controller dmpc")
     out = Path(args.out)
@@ -168,7 +205,8 @@ def cmd_run(args) -> int:
     from cmpc.campaigns.reproduce import run_key
 
     key = run_key(scenario.name, result.controller)
-    metrics = {"runs": {key: result.metrics}, "wall_time_s": time.perf_counter() - t0}
+    metrics = {"runs": {key: result.metrics}, "wall_time_s": time.perf_counter() - t0,
+               "plant_model": scenario.plant.model, **_commonroad_metrics(scenario)}
     with _open_output(out, args.force) as tmp:
         write_json(tmp / "metrics.json", metrics)
         write_timeseries_csv(tmp / "timeseries.csv", result)
@@ -181,8 +219,57 @@ def cmd_run(args) -> int:
             plots.save(plots.phase_figure(result, scenario), tmp / "phase_plane.png")
             figures["phase_plane.png"] = "(beta, r) phase plane with the stability envelopes"
             write_report(tmp, metrics, figures, title=f"cmpc run: {key}")
+    if solution is not None:
+        from cmpc.report.commonroad import write_commonroad_solution
+
+        write_commonroad_solution(result, scenario, solution)
     print(_metrics_table(metrics["runs"]))
-    print(f"results: {out}/metrics.json" + ("" if args.no_figures else f", report: {out}/report.html"))
+    print(f"results: {out}/metrics.json" + ("" if args.no_figures else f", report: {out}/report.html")
+          + ("" if solution is None else f", CommonRoad solution: {solution}"))
+    return EXIT_OK
+
+
+def cmd_convert(args) -> int:
+    """``cmpc convert``: a CommonRoad scenario file as a cmpc scenario file (TOML).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit code.
+    """
+    from cmpc.files import write_atomic
+    from cmpc.scenarios import dumps
+    from cmpc.scenarios.commonroad import is_commonroad_file
+
+    if not is_commonroad_file(args.source):
+        raise UsageError(f"{args.source}: cmpc convert reads CommonRoad files (.xml, .pb)")
+    out = Path(args.out)
+    if out.suffix.lower() != ".toml":
+        raise UsageError(f"--out must name a .toml file, got {out}")
+    if out.exists() and not args.force:
+        raise UsageError(f"{out} already exists; pass --force to replace it")
+    if not out.parent.is_dir():
+        raise UsageError(f"{out.parent} is not a folder")
+    for mu in [args.mu, *args.contingency_mu]:
+        if not 0 < mu <= 2:
+            raise UsageError(f"friction coefficients must be in (0, 2], got {mu:g}")
+    scenario = _load_scenario(args.source, planning_problem_id=args.planning_problem, mu=args.mu,
+                              contingency_mu=tuple(args.contingency_mu), adjacent_lanes=not args.no_adjacent_lanes)
+    cr = scenario.commonroad
+    text = (f"# Converted by `cmpc convert` from the CommonRoad scenario {cr.scenario_id} "
+            f"(planning problem {cr.planning_problem_id}).\n"
+            f"# Friction is cmpc's assumption (CommonRoad has none): surface and nominal {args.mu:g}, "
+            f"contingency {', '.join(f'{m:g}' for m in args.contingency_mu)}.\n" + dumps(scenario))
+    write_atomic(out, lambda f: f.write(text.encode("utf-8")))
+    print(f"{out}: path {scenario.road.path.length:.1f} m along lanelets {list(cr.lanelets)} "
+          f"(fit within {cr.fit_max_error_m:.3f} m), speed {float(scenario.speed.ux):g} m/s, "
+          f"{len(cr.static_obstacles)} static obstacle(s) narrowing the road, "
+          f"{len(cr.dynamic_obstacles_not_used)} dynamic obstacle(s) not used")
     return EXIT_OK
 
 
@@ -386,12 +473,27 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_reproduce)
 
     r = sub.add_parser("run", help="one closed-loop run of a scenario")
-    r.add_argument("scenario", help="built-in scenario name (see `cmpc scenarios`) or path to a TOML file")
+    r.add_argument("scenario", help="built-in scenario name (see `cmpc scenarios`), a TOML file, or a CommonRoad file (.xml, .pb)")
     r.add_argument("--controller", choices=("dmpc", "cmpc"), default="cmpc")
     r.add_argument("--out", required=True, help="output folder (metrics.json, timeseries.csv, figures, report.html)")
-    r.add_argument("--force", action="store_true", help="replace the output folder if it exists")
+    r.add_argument("--force", action="store_true", help="replace the output folder (and the solution file) if it exists")
     r.add_argument("--no-figures", action="store_true", help="write metrics and time series only")
+    r.add_argument("--commonroad-solution", metavar="FILE.xml", default=None,
+                   help="also write the closed-loop trajectory as a CommonRoad solution file")
     r.set_defaults(func=cmd_run)
+
+    r = sub.add_parser("convert", help="convert a CommonRoad scenario to a cmpc scenario file (TOML)")
+    r.add_argument("source", metavar="FILE.xml", help="CommonRoad scenario (.xml or .pb)")
+    r.add_argument("--out", required=True, metavar="FILE.toml", help="scenario file to write")
+    r.add_argument("--force", action="store_true", help="replace the file if it exists")
+    r.add_argument("--planning-problem", type=int, default=None, metavar="ID",
+                   help="which planning problem (default: the lowest id)")
+    r.add_argument("--mu", type=float, default=0.9, help="surface and nominal friction (default: 0.9, dry asphalt)")
+    r.add_argument("--contingency-mu", type=float, nargs="+", default=[0.25], metavar="MU",
+                   help="the contingencies' friction (default: 0.25, snow)")
+    r.add_argument("--no-adjacent-lanes", action="store_true",
+                   help="keep to the route's own lanes (default: widen over adjacent same-direction lanes without a solid line)")
+    r.set_defaults(func=cmd_convert)
 
     r = sub.add_parser("bench", help="solve-time and step-time benchmark (JSON report)")
     r.add_argument("--out", required=True, help="JSON file to write")

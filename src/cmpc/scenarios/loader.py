@@ -42,6 +42,10 @@ Schema (the paper's reference scenario, Section IV, plus optional extras; ``[...
     [vehicle]                           # VehicleParams fields; delta_max_deg, delta_rate_max_deg_s
     [plant]                             # PlantOptions fields
     [simulation]                        # SimConfig fields
+    [commonroad]                        # scenario_id, planning_problem_id, time_step (required);
+                                        # source, fit_max_error_m, lanelets, static_obstacles,
+                                        # static_obstacles_off_route, dynamic_obstacles_not_used:
+                                        # written by `cmpc convert` (docs/design.md, "CommonRoad")
 
 Angles: a key named after a field is in SI units (rad); the same key with ``_deg`` is in degrees
 (give one form, not both). Sizes are bounded (``MAX_PATH_LENGTH``, ``MAX_PATH_TURN``,
@@ -217,9 +221,11 @@ def _looks_like_name(text: str) -> bool:
 
 
 def load(name_or_path: str | os.PathLike) -> Scenario:
-    """Read a built-in scenario by name (e.g. ``"ice_turn"``) or a scenario file (TOML).
+    """Read a built-in scenario by name (e.g. ``"ice_turn"``) or a scenario file (TOML or CommonRoad).
 
-    A string that is a built-in name is the built-in; anything else is a path.
+    A string that is a built-in name is the built-in; anything else is a path. A path ending in
+    ``.xml`` or ``.pb`` is read as a CommonRoad scenario with the defaults of
+    :func:`cmpc.scenarios.commonroad.read_commonroad` (it needs the ``commonroad`` extra).
 
     Parameters
     ----------
@@ -236,6 +242,10 @@ def load(name_or_path: str | os.PathLike) -> Scenario:
         source = str(res) if isinstance(res, pathlib.Path) else f"{name_or_path}.toml"
         return loads(res.read_text(encoding="utf-8"), source=source)
     path = pathlib.Path(os.fspath(name_or_path))
+    if path.suffix.lower() in (".xml", ".pb"):
+        from cmpc.scenarios.commonroad import read_commonroad
+
+        return read_commonroad(path)
     if not path.exists():
         if isinstance(name_or_path, str) and _looks_like_name(name_or_path):
             raise _unknown_builtin(name_or_path)

@@ -17,7 +17,52 @@ from cmpc.physics.road import FrictionPatch, Road, RoadEdges, SurfaceMap
 from cmpc.physics.speed import ConstantSpeed, SpeedProfile
 from cmpc.physics.vehicle import PlantOptions, VehicleParams
 
-__all__ = ["Scenario", "reference_turn"]
+__all__ = ["CommonRoadOrigin", "Scenario", "reference_turn"]
+
+
+def _ids(owner: str, name: str, value) -> tuple[int, ...]:
+    items = tuple(value)
+    for v in items:
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ValueError(f"{owner}.{name} must be CommonRoad ids (integers >= 0), got {v!r}")
+    return items
+
+
+@dataclass(frozen=True)
+class CommonRoadOrigin:
+    """Where a scenario imported from a CommonRoad file came from, and what of it cmpc did not use.
+
+    Written as the ``[commonroad]`` table of a converted file (docs/design.md, "CommonRoad"); the
+    export of a run (:mod:`cmpc.report.commonroad`) names the same scenario and planning problem.
+    """
+
+    scenario_id: str  # CommonRoad benchmark id, e.g. "ZAM_CmpcTurn-1_1_T-1"
+    planning_problem_id: int
+    time_step: float  # [s] the CommonRoad scenario's dt (the export's sampling)
+    source: str = ""  # the file it was read from
+    lanelets: tuple[int, ...] = ()  # the route, in driving order
+    static_obstacles: tuple[int, ...] = ()  # static obstacles that narrow the road
+    static_obstacles_off_route: tuple[int, ...] = ()  # static obstacles clear of the route
+    dynamic_obstacles_not_used: tuple[int, ...] = ()  # dynamic obstacles cmpc does not model yet
+    fit_max_error_m: float = 0.0  # [m] largest distance of the fitted path from the route's centerline
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.scenario_id, str) or not self.scenario_id:
+            raise ValueError(f"CommonRoadOrigin.scenario_id must be a non-empty string, got {self.scenario_id!r}")
+        if not isinstance(self.source, str):
+            raise ValueError(f"CommonRoadOrigin.source must be a string, got {self.source!r}")
+        pp = self.planning_problem_id
+        if isinstance(pp, bool) or not isinstance(pp, int) or pp < 0:
+            raise ValueError(f"CommonRoadOrigin.planning_problem_id must be an integer >= 0, got {pp!r}")
+        if not isinstance(self.time_step, (int, float)) or not 0 < self.time_step <= 10:
+            raise ValueError(f"CommonRoadOrigin.time_step must be in (0, 10] s, got {self.time_step!r}")
+        object.__setattr__(self, "time_step", float(self.time_step))
+        e = self.fit_max_error_m
+        if not isinstance(e, (int, float)) or not 0 <= e < math.inf:
+            raise ValueError(f"CommonRoadOrigin.fit_max_error_m must be finite and >= 0, got {e!r}")
+        object.__setattr__(self, "fit_max_error_m", float(e))
+        for name in ("lanelets", "static_obstacles", "static_obstacles_off_route", "dynamic_obstacles_not_used"):
+            object.__setattr__(self, name, _ids("CommonRoadOrigin", name, getattr(self, name)))
 
 
 @dataclass(frozen=True)
@@ -37,6 +82,7 @@ class Scenario:
     plant: PlantOptions = field(default_factory=PlantOptions)
     sim: SimConfig = field(default_factory=SimConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
+    commonroad: CommonRoadOrigin | None = None  # set when the scenario was read from a CommonRoad file
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -53,6 +99,8 @@ class Scenario:
                 raise ValueError(
                     f"Scenario.{fname} must be a {typ.__name__}, got {type(getattr(self, fname)).__name__}"
                 )
+        if self.commonroad is not None and not isinstance(self.commonroad, CommonRoadOrigin):
+            raise ValueError(f"Scenario.commonroad must be a CommonRoadOrigin or None, got {self.commonroad!r}")
         delay_steps(self.faults.actuator_delay, self.controller.control_period)  # whole periods
 
     def controller_config(self, kind: str) -> ControllerConfig:

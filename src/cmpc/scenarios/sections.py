@@ -39,7 +39,7 @@ from cmpc.scenarios.tables import (
     read_string,
 )
 from cmpc.scenarios.fields import check_fields, dataclass_section, fields_of, read_fields
-from cmpc.scenarios.scenario import Scenario
+from cmpc.scenarios.scenario import CommonRoadOrigin, Scenario
 from cmpc.solvers.registry import DEFAULT_BACKEND, available_backends
 
 __all__ = [
@@ -57,6 +57,8 @@ __all__ = [
     "PLANT_FIELDS",
     "SIM_FIELDS",
     "FAULT_KEYS",
+    "COMMONROAD_KEYS",
+    "COMMONROAD_ID_LISTS",
 ]
 
 MAX_PATH_LENGTH = 1e5  # [m] total centerline length (the path keeps a ~1 m seed grid)
@@ -410,7 +412,30 @@ def _read_probability(doc: Doc, ctrl: Table, n_contingencies: int) -> tuple[floa
 
 
 _TOP_KEYS = ("name", "description", "road", "surface", "speed", "controller", "vehicle", "plant",
-             "simulation", "faults")
+             "simulation", "faults", "commonroad")
+COMMONROAD_ID_LISTS = ("lanelets", "static_obstacles", "static_obstacles_off_route", "dynamic_obstacles_not_used")
+COMMONROAD_KEYS = ("scenario_id", "planning_problem_id", "time_step", "source", "fit_max_error_m") + COMMONROAD_ID_LISTS
+
+
+def _read_commonroad(doc: Doc, top: Table) -> CommonRoadOrigin | None:
+    """The optional ``[commonroad]`` table: where a converted scenario came from."""
+    table = top.table("commonroad", COMMONROAD_KEYS)
+    if table is None:
+        return None
+    values: dict[str, Any] = {
+        "scenario_id": table.string("scenario_id", required=True),
+        "planning_problem_id": table.integer("planning_problem_id", required=True),
+        "time_step": table.number("time_step", required=True),
+    }
+    if "source" in table:
+        values["source"] = table.string("source")
+    if "fit_max_error_m" in table:
+        values["fit_max_error_m"] = table.number("fit_max_error_m")
+    for key in COMMONROAD_ID_LISTS:
+        items = table.array(key)
+        if items is not None:
+            values[key] = tuple(read_integer(doc, join_key(table.at(key), i), v) for i, v in enumerate(items))
+    return doc.make(table.path, CommonRoadOrigin, **values)
 
 _FAULT_INT_LISTS = ("solver_fail_steps", "iteration_cap_steps", "nan_steps", "jump_steps")
 _FAULT_VECTORS = ("jump", "noise_std")
@@ -483,6 +508,7 @@ def build(doc: Doc, data: dict[str, Any]) -> Scenario:
     plant = dataclass_section(doc, top, "plant", PlantOptions, PLANT_FIELDS)
     sim = dataclass_section(doc, top, "simulation", SimConfig, SIM_FIELDS)
     faults = _read_faults(doc, top)
+    commonroad = _read_commonroad(doc, top)
     return doc.make("", Scenario, name=name, road=road, speed=speed, controller=controller,
-                    vehicle=vehicle, plant=plant, sim=sim, faults=faults)
+                    vehicle=vehicle, plant=plant, sim=sim, faults=faults, commonroad=commonroad)
 

@@ -19,6 +19,7 @@ from cmpc.scenarios.document import format_key, toml_scalar, toml_string, toml_v
 from cmpc.scenarios.fields import Field
 from cmpc.scenarios.scenario import Scenario
 from cmpc.scenarios.sections import (
+    COMMONROAD_ID_LISTS,
     FAULT_KEYS,
     CONTROLLER_FIELDS,
     PLANT_FIELDS,
@@ -184,4 +185,10 @@ def dumps(scenario: Scenario) -> str:
     no_faults = FaultConfig()
     table("faults", {k: list(v) if isinstance(v, tuple) else v for k in FAULT_KEYS
                      if (v := getattr(scenario.faults, k)) != getattr(no_faults, k)})
+    cr = scenario.commonroad
+    if cr is not None:
+        entries = {k: getattr(cr, k) for k in ("scenario_id", "planning_problem_id", "time_step", "source")}
+        entries.update({k: list(getattr(cr, k)) for k in COMMONROAD_ID_LISTS})
+        entries["fit_max_error_m"] = cr.fit_max_error_m
+        table("commonroad", entries)
     return "\n".join(lines) + "\n"

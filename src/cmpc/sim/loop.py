@@ -197,12 +197,12 @@ def _run(
     dt = period / substeps
     n_ctrl_max = int(math.ceil(scenario.t_max / period))
 
-    ux0 = float(scenario.speed.ux_des(0.0))
+    ux0 = float(scenario.speed.ux_des(0.0)) if sim.ux0 is None else sim.ux0
     plant = (StdPlant if scenario.plant.model == "commonroad-std" else Plant)(
         scenario.vehicle,
         scenario.road,
         scenario.speed,
-        [0.0, sim.e0, sim.dpsi0, ux0, 0.0, 0.0],
+        [0.0, sim.e0, sim.dpsi0, ux0, sim.uy0, sim.r0],
         options=scenario.plant,
         friction_scale=faults.friction_scale,
     )
