@@ -142,12 +142,27 @@ def fit_centerline(points: np.ndarray, knot_spacing: float = KNOT_SPACING) -> tu
         raise ValueError(f"the centerline is {length:.2f} m long, shorter than {MIN_ROUTE_LENGTH:g} m")
     n = max(1, int(round(length / knot_spacing)))
     knots = np.linspace(0.0, length, n + 1)
-    # start: headings of the resampled polyline, curvature from their slope per knot interval
-    psi_pts = np.unwrap(np.arctan2(*np.diff(xy, axis=0).T[::-1]))
-    s_mid = 0.5 * (s[1:] + s[:-1])
-    dpsi_ds = np.gradient(psi_pts, s_mid) if len(s_mid) > 1 else np.zeros(1)
-    k0 = np.interp(knots, s_mid, dpsi_ds)
-    p0 = np.concatenate([[xy[0, 0], xy[0, 1], psi_pts[0]], k0])
+    # start: a linear fit of the heading, psi(s) = psi0 + integral of the piecewise-linear
+    # curvature, to the headings of the original chords at their midpoints (exact on an arc)
+    keep = np.concatenate([[True], np.hypot(*np.diff(points, axis=0).T) > 1e-9])
+    v = points[keep]
+    chords = np.diff(v, axis=0)
+    c_len = np.hypot(*chords.T)
+    c_mid = np.concatenate([[0.0], np.cumsum(c_len)])[:-1] + 0.5 * c_len
+    c_mid *= length / max(float(np.sum(c_len)), 1e-12)
+    c_psi = np.unwrap(np.arctan2(chords[:, 1], chords[:, 0]))
+    hats = np.eye(n + 1)
+    basis = np.empty((len(s), n + 1))
+    for j in range(n + 1):  # integral of the j-th hat function over [0, s]
+        kj = np.interp(s, knots, hats[j])
+        basis[:, j] = np.concatenate([[0.0], np.cumsum(0.5 * (kj[1:] + kj[:-1]) * np.diff(s))])
+    a = np.column_stack([np.ones(len(c_mid)), np.array([np.interp(c_mid, s, basis[:, j]) for j in range(n + 1)]).T])
+    w = math.sqrt(SMOOTHING)
+    d2 = np.zeros((max(0, n - 1), n + 2))
+    for i in range(n - 1):
+        d2[i, i + 1:i + 4] = (w, -2 * w, w)
+    sol0 = np.linalg.lstsq(np.vstack([a, d2]), np.concatenate([c_psi, np.zeros(len(d2))]), rcond=None)[0]
+    p0 = np.concatenate([[xy[0, 0], xy[0, 1], sol0[0]], sol0[1:]])
     w = math.sqrt(SMOOTHING)
 
     def residual(p: np.ndarray) -> np.ndarray:
@@ -156,7 +171,7 @@ def fit_centerline(points: np.ndarray, knot_spacing: float = KNOT_SPACING) -> tu
         smooth = w * np.diff(k, 2) if len(k) > 2 else np.zeros(0)
         return np.concatenate([x - xy[:, 0], y - xy[:, 1], smooth])
 
-    sol = least_squares(residual, p0, method="trf", x_scale="jac", max_nfev=200 * len(p0))
+    sol = least_squares(residual, p0, method="lm", max_nfev=100 * len(p0))
     p = sol.x
     x0, y0, psi0, k = float(p[0]), float(p[1]), float(p[2]), p[3:]
     segments = []
