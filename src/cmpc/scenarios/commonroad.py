@@ -6,7 +6,7 @@ state and goal -> the lanelet it starts on -> the route (its successors merged b
 the centerline fitted by clothoids (:func:`fit_centerline`) -> edges from the lanelet
 boundaries, widened over adjacent same-direction lanes unless a solid line separates them ->
 static obstacles narrow the edges for every trajectory -> a scenario document (the dict of a TOML
-file), checked by :func:`cmpc.scenarios.from_dict` like any file. Dynamic obstacles are listed
+file), checked key by key like any scenario file (:func:`cmpc.scenarios.sections.build`). Dynamic obstacles are listed
 as not used, with a warning.
 
 commonroad-io is an optional dependency (the ``commonroad`` extra); it is imported inside
@@ -26,8 +26,9 @@ from scipy.optimize import least_squares
 
 from cmpc.physics.path import Arc, Clothoid, Path, Straight
 from cmpc.physics.vehicle import VehicleParams
-from cmpc.scenarios.document import ScenarioError, one_line
+from cmpc.scenarios.document import Doc, ScenarioError, one_line
 from cmpc.scenarios.scenario import Scenario
+from cmpc.scenarios.sections import build
 
 __all__ = [
     "COMMONROAD_SUFFIXES",
@@ -418,7 +419,7 @@ def scenario_document(
     for ob in cr.static_obstacles:
         poly = _obstacle_polygon(ob, t0)
         if poly is None:
-            off_route.append(ob.obstacle_id)
+            off_route.append(int(ob.obstacle_id))
             continue
         ring = np.asarray(poly.exterior.coords, dtype=float)
         ring, _ = _resample(ring, 0.25)
@@ -428,7 +429,7 @@ def scenario_document(
         e_lo, e_hi = float(np.min(e_ob)), float(np.max(e_ob))
         bins = np.arange(max(0, int(math.floor(s_lo / EDGE_BIN))), min(n_bins, int(math.ceil(s_hi / EDGE_BIN))))
         if s_hi < 0 or s_lo > L or not len(bins) or e_lo >= np.max(left[bins]) or e_hi <= np.min(right[bins]):
-            off_route.append(ob.obstacle_id)
+            off_route.append(int(ob.obstacle_id))
             continue
         gap_left = float(np.min(left[bins])) - e_hi
         gap_right = e_lo - float(np.max(right[bins]))
@@ -436,13 +437,13 @@ def scenario_document(
             raise _fail(source, f"static obstacle {ob.obstacle_id} leaves {max(gap_left, gap_right, 0.0):.2f} m "
                                 f"of road beside it at s = {s_lo:.1f}..{s_hi:.1f} m, less than the car's width "
                                 f"({vehicle.width:g} m)")
-        used.append(ob.obstacle_id)
+        used.append(int(ob.obstacle_id))
         if gap_left >= gap_right:  # pass on the left: the right edge moves to the obstacle's left side
             obstacle_overrides.append({"s_start": s_lo, "s_end": s_hi, "right": e_hi})
         else:
             obstacle_overrides.append({"s_start": s_lo, "s_end": s_hi, "left": e_lo})
 
-    dynamic = [ob.obstacle_id for ob in cr.dynamic_obstacles]
+    dynamic = [int(ob.obstacle_id) for ob in cr.dynamic_obstacles]
     if dynamic:
         warnings.warn(f"{source}: {len(dynamic)} dynamic obstacle(s) not used (cmpc does not model moving "
                       f"obstacles yet): {dynamic}", DynamicObstaclesNotUsed, stacklevel=3)
@@ -550,8 +551,6 @@ def read_commonroad(
         For a missing file, one that is not CommonRoad, no planning problem, a start off the
         lanelets, no route to the goal, a static obstacle that closes the road, and so on.
     """
-    from cmpc.scenarios.loader import from_dict
-
     doc = scenario_document(path, planning_problem_id=planning_problem_id, mu=mu, contingency_mu=contingency_mu,
                             adjacent_lanes=adjacent_lanes, vehicle=vehicle)
-    return from_dict(doc, source=str(path))
+    return build(Doc(str(path)), doc)  # the checks and messages of a scenario file
