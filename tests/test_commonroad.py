@@ -233,10 +233,9 @@ def test_plant_model_is_checked():
         PlantOptions(model="st")
     with pytest.raises(ValueError, match="commonroad_vehicle must be 1, 2 or 3"):
         PlantOptions(model="commonroad-std", commonroad_vehicle=4)
-    text = load("snow_turn")
     from cmpc.scenarios import dumps
 
-    doc = dumps(replace(text, plant=PlantOptions(model="commonroad-std"))) + ""
+    doc = dumps(replace(load("snow_turn"), plant=PlantOptions(model="commonroad-std")))
     assert 'model = "commonroad-std"' in doc
     assert loads(doc).plant.model == "commonroad-std"
     with pytest.raises(ScenarioError, match="plant"):

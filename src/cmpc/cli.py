@@ -134,8 +134,12 @@ def cmd_scenarios(args) -> int:
             + (", friction estimated online" if sc.controller.friction_estimation else "")
         )
     from cmpc.campaigns.sweep import builtin_sweeps
+    from cmpc.scenarios.loader import builtin_commonroad
 
     print("example sweeps (cmpc sweep NAME --out DIR): " + ", ".join(builtin_sweeps()))
+    files = builtin_commonroad()
+    if files:
+        print("CommonRoad examples (cmpc run FILE --out DIR; needs cmpc[commonroad]): " + ", ".join(map(str, files)))
     return EXIT_OK
 
 
@@ -187,6 +191,13 @@ def cmd_run(args) -> int:
             raise UsageError("--commonroad-solution needs commonroad-io: pip install 'cmpc[commonroad]'") from None
     if args.controller == "cmpc" and not scenario.controller.contingencies:
         raise UsageError(f"scenario {scenario.name!r} defines no contingency (controller.contingency_mu is empty); use --controller dmpc")
+    if scenario.plant.model == "commonroad-std":
+        from cmpc.sim.std_plant import import_vehiclemodels
+
+        try:
+            import_vehiclemodels()
+        except ImportError as exc:
+            raise UsageError(str(exc)) from None
     out = Path(args.out)
     _check_output_free(out, args.force)
     length = scenario.road.path.length

@@ -90,6 +90,7 @@ __all__ = [
     "dumps",
     "builtin_names",
     "builtin_path",
+    "builtin_commonroad",
     "MAX_PATH_LENGTH",
     "MAX_PATH_TURN",
     "MIN_SEGMENT_LENGTH",
@@ -181,6 +182,14 @@ def builtin_names() -> list[str]:
     """Names of the built-in scenarios, sorted (e.g. ``["ice_turn", "snow_turn"]``)."""
     return sorted(p.name[: -len(".toml")] for p in _builtin_dir().iterdir()
                   if p.name.endswith(".toml") and p.is_file())
+
+
+def builtin_commonroad() -> list[pathlib.Path]:
+    """The CommonRoad scenario files shipped with cmpc, sorted (empty where not on a file system)."""
+    folder = _builtin_dir().joinpath("commonroad")
+    if not isinstance(folder, pathlib.Path) or not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.suffix == ".xml")
 
 
 def _unknown_builtin(name: str) -> ScenarioError:

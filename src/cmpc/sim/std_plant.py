@@ -30,8 +30,8 @@ its state back onto the path (docs/design.md, "CommonRoad"):
   ``[s, e, dpsi, ux, uy, r]`` by projecting ``(x, y)`` on the path, ``dpsi = psi - psi_path(s)``,
   ``ux = v cos beta``, ``uy = v sin beta``.
 - **Integration.** RK4 with substeps of at most ``MAX_SUBSTEP`` (0.5 ms): the wheel-spin mode is
-  stiff (its rate is about ``R_w^2 p_kx1 F_z / (I_y_w v)``, 1900 /s for the front wheel at
-  5 m/s), and RK4's stability limit of 2.8/rate is 1.5 ms there.
+  stiff (its rate is about ``R_w^2 p_kx1 F_z / (I_y_w v)``, 3100 /s for the front wheel of cmpc's
+  default car at 5 m/s), and RK4's stability limit of 2.8/rate is 0.9 ms there.
 
 commonroad-vehicle-models is an optional dependency (the ``commonroad`` extra); it is imported
 when a plant is made, not with this module.
