@@ -96,9 +96,10 @@ def test_shipped_parked_car_narrows_the_road_and_dynamic_obstacles_are_reported(
     # two 3.5 m lanes, the car on the right one: edges -1.75 and 5.25 m
     assert edges.left == pytest.approx(5.25) and edges.right == pytest.approx(-1.75)
     # the parked car (x 57.75..62.25, |y| <= 0.9; the path starts at x = 2) with the clearance
-    # of the axle distances plus 1 m: the right edge moves to its left side
+    # of the axle distances plus 1 m, plus one long horizon stage (0.3 s) at 8 m/s: the right
+    # edge moves to its left side
     car = VehicleParams()
-    s_lo, s_hi = 55.75 - car.a - 1.0, 60.25 + car.b + 1.0
+    s_lo, s_hi = 55.75 - car.a - 1.0 - 2.4, 60.25 + car.b + 1.0 + 2.4
     assert float(edges.right_at(s_lo + 0.01)) == pytest.approx(0.9)
     assert float(edges.right_at(s_hi - 0.01)) == pytest.approx(0.9)
     assert float(edges.right_at(s_lo - 0.01)) == pytest.approx(-1.75)

@@ -24,6 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.optimize import least_squares
 
+from cmpc.config.controller import ControllerConfig
 from cmpc.physics.path import Arc, Clothoid, Path, Straight
 from cmpc.physics.vehicle import VehicleParams
 from cmpc.scenarios.document import Doc, ScenarioError, one_line
@@ -48,6 +49,9 @@ SMOOTHING = 3.0  # [m] weight of the curvature's second difference in the fit (m
 EDGE_BIN = 1.0  # [m] the edges are piecewise constant over bins of this length
 EDGE_TOLERANCE = 0.02  # [m] neighbouring bins closer than this share one override
 OBSTACLE_MARGIN = 1.0  # [m] body overhang beyond the axles, added to a static obstacle's extent
+# A static obstacle's extent also grows by the distance the car covers in the horizon's longest
+# stage (0.3 s by default) at the target speed: the road edges bind only at the horizon's nodes,
+# so a plan can cut a step in an edge by up to one node spacing.
 MIN_ROUTE_LENGTH = 5.0  # [m] shortest route cmpc drives
 DEFAULT_MU = 0.9  # surface and nominal friction when the file says none (dry asphalt)
 DEFAULT_CONTINGENCY_MU = (0.25,)  # contingency friction by default (snow)
@@ -412,6 +416,20 @@ def scenario_document(
     right = _fill(right, "right", source)
     s_init, e_init = (float(v) for v in fitted.to_path(pos[0], pos[1]))
 
+    # speed: the goal's, else the initial one
+    speed = None
+    for st in problem.goal.state_list:
+        v = getattr(st, "velocity", None)
+        if v is not None:
+            lo, hi = (float(v.start), float(v.end)) if hasattr(v, "start") else (float(v), float(v))
+            speed = 0.5 * (lo + hi)
+            break
+    v_init = float(getattr(init, "velocity", 0.0) or 0.0)
+    if speed is None or not speed > 0:
+        speed = v_init
+    if not speed > 0:
+        raise _fail(source, "neither the goal nor the initial state has a positive speed")
+
     # static obstacles narrow the road for every trajectory
     used, off_route = [], []
     obstacle_overrides = []
@@ -424,8 +442,9 @@ def scenario_document(
         ring = np.asarray(poly.exterior.coords, dtype=float)
         ring, _ = _resample(ring, 0.25)
         s_ob, e_ob = fitted.to_path(ring[:, 0], ring[:, 1])
-        s_lo = float(np.min(s_ob)) - vehicle.a - OBSTACLE_MARGIN
-        s_hi = float(np.max(s_ob)) + vehicle.b + OBSTACLE_MARGIN
+        reach = speed * max(ControllerConfig().horizon.dts)  # the horizon's node spacing at the speed
+        s_lo = float(np.min(s_ob)) - vehicle.a - OBSTACLE_MARGIN - reach
+        s_hi = float(np.max(s_ob)) + vehicle.b + OBSTACLE_MARGIN + reach
         e_lo, e_hi = float(np.min(e_ob)), float(np.max(e_ob))
         bins = np.arange(max(0, int(math.floor(s_lo / EDGE_BIN))), min(n_bins, int(math.ceil(s_hi / EDGE_BIN))))
         if s_hi < 0 or s_lo > L or not len(bins) or e_lo >= np.max(left[bins]) or e_hi <= np.min(right[bins]):
@@ -461,20 +480,6 @@ def scenario_document(
             overrides.append({"s_start": s_a, "s_end": s_b, side: v})
     base_left = float(np.min(left[: _runs(left)[0][1]]))
     base_right = float(np.max(right[: _runs(right)[0][1]]))
-
-    # speed: the goal's, else the initial one
-    speed = None
-    for st in problem.goal.state_list:
-        v = getattr(st, "velocity", None)
-        if v is not None:
-            lo, hi = (float(v.start), float(v.end)) if hasattr(v, "start") else (float(v), float(v))
-            speed = 0.5 * (lo + hi)
-            break
-    v_init = float(getattr(init, "velocity", 0.0) or 0.0)
-    if speed is None or not speed > 0:
-        speed = v_init
-    if not speed > 0:
-        raise _fail(source, "neither the goal nor the initial state has a positive speed")
 
     psi_path = float(fitted.heading(s_init))
     dpsi0 = math.remainder(float(init.orientation) - psi_path, math.tau)
