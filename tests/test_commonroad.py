@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import pathlib
-import shutil
 import warnings
 from dataclasses import replace
 
@@ -20,7 +19,7 @@ from cmpc.physics.road import Road, RoadEdges, SurfaceMap
 from cmpc.physics.speed import ConstantSpeed
 from cmpc.physics.vehicle import PlantOptions, VehicleParams
 from cmpc.scenarios import ScenarioError, load, loads
-from cmpc.scenarios.commonroad import fit_centerline
+from cmpc.scenarios.centerline import fit_centerline
 
 SHIPPED = pathlib.Path(__file__).resolve().parents[1] / "src" / "cmpc" / "scenarios" / "builtin" / "commonroad"
 TURN = SHIPPED / "ZAM_CmpcTurn-1_1_T-1.xml"
@@ -141,7 +140,10 @@ def test_converted_file_reads_back_to_the_same_scenario(tmp_path):
 def _write_variant(tmp_path, edit, name="variant.xml"):
     """The shipped parked-car file with ``edit(scenario, planning_problem_set)`` applied, written anew."""
     from commonroad.common.file_reader import CommonRoadFileReader
-    from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
+    from commonroad.common.file_writer import (
+        CommonRoadFileWriter,
+        OverwriteExistingFile,
+    )
     from commonroad.common.util import FileFormat
 
     scenario, pps = CommonRoadFileReader(str(PARKED)).open()
@@ -157,7 +159,9 @@ def _write_variant(tmp_path, edit, name="variant.xml"):
 def test_bad_commonroad_files_get_clear_errors(tmp_path):
     _commonroad()
     import shapely
-    from commonroad.geometry.obstacle_shapes.rect_obstacle_shape import RectObstacleShape
+    from commonroad.geometry.obstacle_shapes.rect_obstacle_shape import (
+        RectObstacleShape,
+    )
     from commonroad.geometry.occupancy.rect_occupancy import RectOccupancy
     from commonroad.planning.goal import GoalRegion
     from commonroad.planning.planning_problem import PlanningProblemSet
@@ -197,14 +201,24 @@ def test_bad_commonroad_files_get_clear_errors(tmp_path):
     with pytest.raises(ScenarioError, match="against lanelet 1's direction"):
         _read(_write_variant(tmp_path, backwards))
 
-    def unreachable(sc, pps):
+    def off_map(sc, pps):
         goal = CustomState(time_step=pps.planning_problem_dict[1].goal.state_list[0].time_step,
                            position=RectOccupancy(shapely.Point(60.0, 40.0), 5.0, 5.0, 0.0))
         pps.planning_problem_dict[1].goal = GoalRegion([goal])
         return sc, pps
 
-    with pytest.raises(ScenarioError, match="no route along the successors of lanelet 1 reaches the goal"):
-        _read(_write_variant(tmp_path, unreachable))
+    with pytest.raises(ScenarioError, match="the goal's position lies on no lanelet"):
+        _read(_write_variant(tmp_path, off_map))
+
+    def behind(sc, pps):  # on the road, but behind the start: no successor leads there
+        goal = CustomState(time_step=pps.planning_problem_dict[1].goal.state_list[0].time_step,
+                           position=RectOccupancy(shapely.Point(60.0, 0.0), 3.0, 5.0, 0.0))
+        pps.planning_problem_dict[1].goal = GoalRegion([goal])
+        pps.planning_problem_dict[1].initial_state.position = np.array([80.0, 0.0])
+        return sc, pps
+
+    with pytest.raises(ScenarioError, match=r"the goal lies behind the initial position along the route \(lanelets \[1\]\)"):
+        _read(_write_variant(tmp_path, behind))
 
     def blocked(sc, pps):
         wall = StaticObstacle(sc.generate_object_id(), ObstacleType.CONSTRUCTION_ZONE,

@@ -1,16 +1,16 @@
 """Reading a CommonRoad scenario (commonroad-io) into a cmpc scenario (docs/design.md, "CommonRoad").
 
 Data flow: the file -> ``CommonRoadFileReader(path).open()`` -> the planning problem's initial
-state and goal -> the lanelet it starts on -> the route (its successors merged by
-``Lanelet.all_lanelets_by_merging_successors_from_lanelet``, the one that reaches the goal) ->
-the centerline fitted by clothoids (:func:`fit_centerline`) -> edges from the lanelet
-boundaries, widened over adjacent same-direction lanes unless a solid line separates them ->
-static obstacles narrow the edges for every trajectory -> a scenario document (the dict of a TOML
-file), checked key by key like any scenario file (:func:`cmpc.scenarios.sections.build`). Dynamic obstacles are listed
+state and goal -> the lanelet it starts on -> the route (the shortest chain of successors to the
+goal, merged with ``Lanelet.merge_lanelets``) -> the centerline fitted by clothoids
+(:func:`cmpc.scenarios.centerline.fit_centerline`) -> edges from the lanelet boundaries, widened
+over adjacent same-direction lanes unless a solid line separates them -> static obstacles narrow
+the edges for every trajectory -> a scenario document (the dict of a TOML file), checked key by
+key like any scenario file (:func:`cmpc.scenarios.sections.build`). Dynamic obstacles are listed
 as not used, with a warning.
 
 commonroad-io is an optional dependency (the ``commonroad`` extra); it is imported inside
-:func:`read_commonroad`, never with this module. The fit needs only numpy and scipy.
+:func:`read_commonroad`, never with this module.
 """
 
 from __future__ import annotations
@@ -22,11 +22,11 @@ import warnings
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from cmpc.config.controller import ControllerConfig
-from cmpc.physics.path import Arc, Clothoid, Path, Straight
+from cmpc.physics.path import Arc, Path, Straight
 from cmpc.physics.vehicle import VehicleParams
+from cmpc.scenarios.centerline import SAMPLE_SPACING, fit_centerline, resample
 from cmpc.scenarios.document import Doc, ScenarioError, one_line
 from cmpc.scenarios.scenario import Scenario
 from cmpc.scenarios.sections import build
@@ -34,18 +34,13 @@ from cmpc.scenarios.sections import build
 __all__ = [
     "COMMONROAD_SUFFIXES",
     "DynamicObstaclesNotUsed",
-    "KNOT_SPACING",
     "OBSTACLE_MARGIN",
-    "fit_centerline",
     "is_commonroad_file",
     "read_commonroad",
     "scenario_document",
 ]
 
 COMMONROAD_SUFFIXES = (".xml", ".pb")  # what `cmpc run` and `cmpc convert` read as CommonRoad
-KNOT_SPACING = 4.0  # [m] target distance between the fit's curvature knots
-SAMPLE_SPACING = 0.25  # [m] the centerline is resampled at this arc length for the fit
-SMOOTHING = 3.0  # [m] weight of the curvature's second difference in the fit (m^2 per 1/m)
 EDGE_BIN = 1.0  # [m] the edges are piecewise constant over bins of this length
 EDGE_TOLERANCE = 0.02  # [m] neighbouring bins closer than this share one override
 OBSTACLE_MARGIN = 1.0  # [m] body overhang beyond the axles, added to a static obstacle's extent
@@ -53,6 +48,7 @@ OBSTACLE_MARGIN = 1.0  # [m] body overhang beyond the axles, added to a static o
 # stage (0.3 s by default) at the target speed: the road edges bind only at the horizon's nodes,
 # so a plan can cut a step in an edge by up to one node spacing.
 MIN_ROUTE_LENGTH = 5.0  # [m] shortest route cmpc drives
+ROUTE_WITHOUT_GOAL = 1000.0  # [m] how far the route goes straight on when the goal has no position
 DEFAULT_MU = 0.9  # surface and nominal friction when the file says none (dry asphalt)
 DEFAULT_CONTINGENCY_MU = (0.25,)  # contingency friction by default (snow)
 _SOLID = ("solid", "broad_solid")
@@ -70,127 +66,6 @@ def is_commonroad_file(path: str | os.PathLike) -> bool:
     path : str or path-like
     """
     return pathlib.Path(os.fspath(path)).suffix.lower() in COMMONROAD_SUFFIXES
-
-
-# --------------------------------------------------------------------------------------------
-# the path fit
-
-
-def _resample(points: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points every ``spacing`` of chord length along a polyline, and their arc length."""
-    d = np.hypot(*np.diff(points, axis=0).T)
-    keep = np.concatenate([[True], d > 1e-9])
-    points = points[keep]
-    t = np.concatenate([[0.0], np.cumsum(d[d > 1e-9])])
-    n = max(2, int(math.ceil(t[-1] / spacing)) + 1)
-    s = np.linspace(0.0, t[-1], n)
-    return np.column_stack([np.interp(s, t, points[:, 0]), np.interp(s, t, points[:, 1])]), s
-
-
-def _integrate(params: np.ndarray, s: np.ndarray, knots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Heading and position at ``s`` of the curve with ``[x0, y0, psi0, kappa at the knots]``."""
-    x0, y0, psi0, k = params[0], params[1], params[2], params[3:]
-    kappa = np.interp(s, knots, k)
-    ds = np.diff(s)
-    psi = psi0 + np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * ds)])
-    # position: midpoint heading per sample step (second order; the Path is exact afterwards)
-    mid = 0.5 * (psi[1:] + psi[:-1])
-    x = x0 + np.concatenate([[0.0], np.cumsum(np.cos(mid) * ds)])
-    y = y0 + np.concatenate([[0.0], np.cumsum(np.sin(mid) * ds)])
-    return psi, x, y
-
-
-def _merged(segments: list) -> list:
-    """Neighbouring straights, and arcs of one curvature, joined into one segment each."""
-    out = [segments[0]]
-    for seg in segments[1:]:
-        last = out[-1]
-        if isinstance(seg, Straight) and isinstance(last, Straight):
-            out[-1] = Straight(last.length + seg.length)
-        elif isinstance(seg, Arc) and isinstance(last, Arc) and seg.radius == last.radius:
-            out[-1] = Arc(last.radius, last.angle + seg.angle)
-        else:
-            out.append(seg)
-    return out
-
-
-def fit_centerline(points: np.ndarray, knot_spacing: float = KNOT_SPACING) -> tuple[Path, float]:
-    """A cmpc path through a polyline: a chain of clothoids, curvature continuous.
-
-    The curvature is piecewise linear in arc length between knots about ``knot_spacing`` apart
-    (so the path is a chain of clothoids, with arcs and straights where the knots agree); its
-    knot values, the start point and the start heading minimize the squared distance of the
-    path from the polyline resampled every ``SAMPLE_SPACING``, plus ``SMOOTHING`` times the squared
-    second difference of the knot curvatures.
-
-    Parameters
-    ----------
-    points : ndarray, shape (n, 2)
-        The centerline's vertices in driving order [m], n >= 2.
-    knot_spacing : float
-        Target knot distance [m], > 0.
-
-    Returns
-    -------
-    path : Path
-    max_error : float
-        Largest distance [m] of a resampled polyline point from the path.
-    """
-    points = np.asarray(points, dtype=float)
-    if points.ndim != 2 or points.shape[1] != 2 or len(points) < 2 or not np.all(np.isfinite(points)):
-        raise ValueError(f"fit_centerline needs an (n, 2) array of finite points, n >= 2, got shape {points.shape}")
-    if not knot_spacing > 0:
-        raise ValueError(f"fit_centerline: knot_spacing must be > 0 m, got {knot_spacing!r}")
-    xy, s = _resample(points, SAMPLE_SPACING)
-    length = float(s[-1])
-    if length < MIN_ROUTE_LENGTH:
-        raise ValueError(f"the centerline is {length:.2f} m long, shorter than {MIN_ROUTE_LENGTH:g} m")
-    n = max(1, int(round(length / knot_spacing)))
-    knots = np.linspace(0.0, length, n + 1)
-    # start: a linear fit of the heading, psi(s) = psi0 + integral of the piecewise-linear
-    # curvature, to the headings of the original chords at their midpoints (exact on an arc)
-    keep = np.concatenate([[True], np.hypot(*np.diff(points, axis=0).T) > 1e-9])
-    v = points[keep]
-    chords = np.diff(v, axis=0)
-    c_len = np.hypot(*chords.T)
-    c_mid = np.concatenate([[0.0], np.cumsum(c_len)])[:-1] + 0.5 * c_len
-    c_mid *= length / max(float(np.sum(c_len)), 1e-12)
-    c_psi = np.unwrap(np.arctan2(chords[:, 1], chords[:, 0]))
-    hats = np.eye(n + 1)
-    basis = np.empty((len(s), n + 1))
-    for j in range(n + 1):  # integral of the j-th hat function over [0, s]
-        kj = np.interp(s, knots, hats[j])
-        basis[:, j] = np.concatenate([[0.0], np.cumsum(0.5 * (kj[1:] + kj[:-1]) * np.diff(s))])
-    a = np.column_stack([np.ones(len(c_mid)), np.array([np.interp(c_mid, s, basis[:, j]) for j in range(n + 1)]).T])
-    w = math.sqrt(SMOOTHING)
-    d2 = np.zeros((max(0, n - 1), n + 2))
-    for i in range(n - 1):
-        d2[i, i + 1:i + 4] = (w, -2 * w, w)
-    sol0 = np.linalg.lstsq(np.vstack([a, d2]), np.concatenate([c_psi, np.zeros(len(d2))]), rcond=None)[0]
-    p0 = np.concatenate([[xy[0, 0], xy[0, 1], sol0[0]], sol0[1:]])
-    w = math.sqrt(SMOOTHING)
-
-    def residual(p: np.ndarray) -> np.ndarray:
-        _, x, y = _integrate(p, s, knots)
-        k = p[3:]
-        smooth = w * np.diff(k, 2) if len(k) > 2 else np.zeros(0)
-        return np.concatenate([x - xy[:, 0], y - xy[:, 1], smooth])
-
-    sol = least_squares(residual, p0, method="lm", max_nfev=100 * len(p0))
-    p = sol.x
-    x0, y0, psi0, k = float(p[0]), float(p[1]), float(p[2]), p[3:]
-    segments = []
-    for i in range(n):
-        ka, kb, h = float(k[i]), float(k[i + 1]), float(knots[i + 1] - knots[i])
-        if abs(ka) < 1e-9 and abs(kb) < 1e-9:
-            segments.append(Straight(h))
-        elif ka == kb:
-            segments.append(Arc(1.0 / ka, abs(ka) * h))
-        else:
-            segments.append(Clothoid(h, ka, kb))
-    path = Path(_merged(segments), x0, y0, psi0)
-    px, py = path.position(s)
-    return path, float(np.max(np.hypot(px - xy[:, 0], py - xy[:, 1])))
 
 
 # --------------------------------------------------------------------------------------------
@@ -267,29 +142,101 @@ def _goal_polygons(goal):
     return out
 
 
-def _route(source: str, network, start, goal, length_limit: float):
-    """The merged lanelet and its lanelet ids that reach the goal (the longest if no goal position)."""
+def _goal_lanelets(network, goal, polygons) -> set[int]:
+    """Ids of the lanelets the goal names, or whose area meets the goal's position shape."""
+    ids: set[int] = set()
+    if goal.lanelets_of_goal_position:
+        for v in goal.lanelets_of_goal_position.values():
+            ids.update(int(i) for i in v)
+    for ll in network.lanelets:
+        shape = ll.polygon.shapely_object
+        if any(shape.intersects(p) for p in polygons):
+            ids.add(int(ll.lanelet_id))
+    return ids
+
+
+def _reachable_goal(network, ll, goal_ids: set[int], widen: bool) -> bool:
+    """The lanelet is a goal lanelet, or one the road widens over from it is."""
+    if ll.lanelet_id in goal_ids:
+        return True
+    return any(i in goal_ids for side in ("left", "right") for i in _bound(network, ll, side, widen)[1])
+
+
+def _route(source: str, network, start, goal, widen: bool):
+    """The route's lanelet ids and merged lanelet, and the goal's polygons (None without a position).
+
+    With a goal position: the shortest chain of successors (by centerline length) from the start
+    to a goal lanelet, or to a lanelet the road widens over to one. Without: straight on (the
+    successor that turns least) for up to ``ROUTE_WITHOUT_GOAL`` metres.
+    """
+    import heapq
+
     from commonroad.scenario.lanelet import Lanelet
 
-    merged, jobs = Lanelet.all_lanelets_by_merging_successors_from_lanelet(start, network, max_length=length_limit)
-    goal_lanelets = set()
-    if goal.lanelets_of_goal_position:
-        for ids in goal.lanelets_of_goal_position.values():
-            goal_lanelets.update(ids)
     polygons = _goal_polygons(goal)
-    if not goal_lanelets and not polygons:
-        k = int(np.argmax([m.distance[-1] for m in merged]))
-        return merged[k], list(jobs[k]), None
-    import shapely
+    has_position = bool(polygons or goal.lanelets_of_goal_position)
+    goal_ids = _goal_lanelets(network, goal, polygons) if has_position else set()
+    if has_position and not goal_ids:
+        raise _fail(source, "the goal's position lies on no lanelet")
+    if goal_ids:
+        dist = {start.lanelet_id: 0.0}
+        prev: dict[int, int] = {}
+        heap = [(0.0, start.lanelet_id)]
+        found = None
+        while heap:
+            d, lid = heapq.heappop(heap)
+            if d > dist.get(lid, math.inf):
+                continue
+            ll = network.find_lanelet_by_id(lid)
+            if _reachable_goal(network, ll, goal_ids, widen):
+                found = lid
+                break
+            for nxt in ll.successor or ():
+                succ = network.find_lanelet_by_id(nxt)
+                if succ is None:
+                    continue
+                nd = d + float(succ.distance[-1])
+                if nd < dist.get(nxt, math.inf):
+                    dist[nxt], prev[nxt] = nd, lid
+                    heapq.heappush(heap, (nd, nxt))
+        if found is None:
+            raise _fail(source, f"no route along the successors of lanelet {start.lanelet_id} reaches the goal "
+                                f"(goal lanelets {sorted(goal_ids)})")
+        ids = [found]
+        while ids[-1] in prev:
+            ids.append(prev[ids[-1]])
+        ids.reverse()
+    else:
+        ids, length = [start.lanelet_id], float(start.distance[-1])
+        ll = start
+        while ll.successor and length < ROUTE_WITHOUT_GOAL:
+            end = ll.center_vertices[-1] - ll.center_vertices[-2]
+            heading = math.atan2(end[1], end[0])
 
-    for m, ids in zip(merged, jobs):
-        if goal_lanelets & set(ids):
-            return m, list(ids), polygons
-        line = shapely.LineString(m.center_vertices)
-        if any(line.intersects(p) for p in polygons):
-            return m, list(ids), polygons
-    raise _fail(source, f"no route along the successors of lanelet {start.lanelet_id} reaches the goal "
-                        f"(routes tried: {[list(j) for j in jobs]})")
+            def turn(lid: int) -> float:
+                c = network.find_lanelet_by_id(lid).center_vertices
+                h = math.atan2(c[1, 1] - c[0, 1], c[1, 0] - c[0, 0])
+                return abs(math.remainder(h - heading, math.tau))
+
+            nxt = min((i for i in ll.successor if network.find_lanelet_by_id(i) is not None and i not in ids),
+                      key=turn, default=None)
+            if nxt is None:
+                break
+            ll = network.find_lanelet_by_id(nxt)
+            ids.append(nxt)
+            length += float(ll.distance[-1])
+    merged = network.find_lanelet_by_id(ids[0])
+    for lid in ids[1:]:
+        merged = Lanelet.merge_lanelets(merged, network.find_lanelet_by_id(lid))
+    if not polygons and goal_ids:
+        polygons = [network.find_lanelet_by_id(i).polygon.shapely_object for i in goal_ids]
+    return merged, [int(i) for i in ids], polygons or None
+
+
+def _corners(shape) -> np.ndarray:
+    """The vertices of a shapely polygon (or of each polygon of a multipolygon)."""
+    geoms = getattr(shape, "geoms", [shape])
+    return np.concatenate([np.asarray(g.exterior.coords) for g in geoms if hasattr(g, "exterior")])
 
 
 def _bound(network, lanelet, side: str, widen: bool) -> tuple[np.ndarray, list[int]]:
@@ -312,7 +259,7 @@ def _bound(network, lanelet, side: str, widen: bool) -> tuple[np.ndarray, list[i
 
 def _binned_edges(path: Path, pts: np.ndarray, side: str, n_bins: int) -> np.ndarray:
     """Per ``EDGE_BIN`` of progress: the innermost offset of a boundary polyline (NaN where none)."""
-    dense, _ = _resample(pts, 0.5 * EDGE_BIN)
+    dense, _ = resample(pts, 0.5 * EDGE_BIN)
     s, e = path.to_path(dense[:, 0], dense[:, 1])
     out = np.full(n_bins, np.nan)
     idx = np.floor(s / EDGE_BIN).astype(int)
@@ -376,20 +323,21 @@ def scenario_document(
     init = problem.initial_state
     network = cr.lanelet_network
     start = _start_lanelet(source, network, init)
-    merged, route_ids, goal_polys = _route(source, network, start, problem.goal, 10_000.0)
+    merged, route_ids, goal_polys = _route(source, network, start, problem.goal, adjacent_lanes)
 
     # the centerline from the initial position's foot point to the goal's far end (or the route's end)
-    c, cs = _resample(np.asarray(merged.center_vertices, dtype=float), SAMPLE_SPACING)
+    c, cs = resample(np.asarray(merged.center_vertices, dtype=float), SAMPLE_SPACING)
     pos = np.asarray(init.position, dtype=float)
     i0 = int(np.argmin(np.hypot(*(c - pos).T)))
     i1 = len(c)
-    if goal_polys:
+    if goal_polys:  # up to the goal's far end along the route (the goal may lie on a lane beside it)
         import shapely
 
-        inside = [i for i in range(i0, len(c)) if any(p.covers(shapely.Point(c[i])) for p in goal_polys)]
-        if not inside:
-            raise _fail(source, f"the route's centerline (lanelets {route_ids}) does not pass through the goal")
-        i1 = inside[-1] + 1
+        line = shapely.LineString(c)
+        far = max(line.project(shapely.Point(xy)) for p in goal_polys for xy in _corners(p))
+        if far <= cs[i0]:
+            raise _fail(source, f"the goal lies behind the initial position along the route (lanelets {route_ids})")
+        i1 = min(len(c), max(i0 + 2, int(np.searchsorted(cs, far - 1e-6)) + 1))
     if cs[i1 - 1] - cs[i0] < MIN_ROUTE_LENGTH:
         raise _fail(source, f"the route from the initial position to the goal is {cs[i1 - 1] - cs[i0]:.2f} m "
                             f"long; cmpc needs at least {MIN_ROUTE_LENGTH:g} m")
@@ -440,7 +388,7 @@ def scenario_document(
             off_route.append(int(ob.obstacle_id))
             continue
         ring = np.asarray(poly.exterior.coords, dtype=float)
-        ring, _ = _resample(ring, 0.25)
+        ring, _ = resample(ring, 0.25)
         s_ob, e_ob = fitted.to_path(ring[:, 0], ring[:, 1])
         reach = speed * max(ControllerConfig().horizon.dts)  # the horizon's node spacing at the speed
         s_lo = float(np.min(s_ob)) - vehicle.a - OBSTACLE_MARGIN - reach
