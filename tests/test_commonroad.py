@@ -364,3 +364,21 @@ def test_std_plant_reference_experiments():
     assert excess["ice_turn", "dmpc"] >= 1.0
     assert excess["ice_turn", "cmpc"] <= 0.3
     assert excess["snow_turn", "dmpc"] <= 0.3 and excess["snow_turn", "cmpc"] <= 0.3
+
+
+def test_initial_time_step_is_kept_for_the_export(tmp_path):
+    _commonroad()
+
+    def later(sc, pps):
+        pps.planning_problem_dict[1].initial_state.time_step = 5
+        return sc, pps
+
+    sc = _read(_write_variant(tmp_path, later))
+    assert sc.commonroad.initial_time_step == 5
+    from cmpc.report.commonroad import solution_ids
+    from cmpc.scenarios import dumps
+
+    assert solution_ids(sc) == ("ZAM_CmpcParked-1_1_T-1", 1, 0.1, 5)
+    assert loads(dumps(sc)).commonroad.initial_time_step == 5
+    # a scenario of cmpc's own gets an artificial id, planning problem 1, 0.1 s from step 0
+    assert solution_ids(load("ice_turn")) == ("ZAM_IceTurn-1_1_T-1", 1, 0.1, 0)

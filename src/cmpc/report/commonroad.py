@@ -39,7 +39,7 @@ def solution_ids(scenario: Scenario) -> tuple[str, int, float, int]:
     """
     cr = scenario.commonroad
     if cr is not None:
-        return cr.scenario_id, cr.planning_problem_id, cr.time_step, 0
+        return cr.scenario_id, cr.planning_problem_id, cr.time_step, cr.initial_time_step
     name = re.sub(r"[^A-Za-z0-9]", "", scenario.name.title()) or "Cmpc"
     return f"ZAM_{name}-1_1_T-1", 1, DEFAULT_TIME_STEP, 0
 

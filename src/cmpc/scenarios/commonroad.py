@@ -460,7 +460,7 @@ def scenario_document(
         "simulation": sim,
         "commonroad": {
             "scenario_id": sid, "planning_problem_id": int(problem.planning_problem_id),
-            "time_step": float(cr.dt), "source": path.name, "lanelets": [int(i) for i in route_ids],
+            "time_step": float(cr.dt), "initial_time_step": t0, "source": path.name, "lanelets": [int(i) for i in route_ids],
             "static_obstacles": used, "static_obstacles_off_route": off_route,
             "dynamic_obstacles_not_used": dynamic, "fit_max_error_m": fit_error,
         },

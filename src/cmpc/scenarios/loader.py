@@ -43,7 +43,7 @@ Schema (the paper's reference scenario, Section IV, plus optional extras; ``[...
     [plant]                             # PlantOptions fields
     [simulation]                        # SimConfig fields
     [commonroad]                        # scenario_id, planning_problem_id, time_step (required);
-                                        # source, fit_max_error_m, lanelets, static_obstacles,
+                                        # initial_time_step, source, fit_max_error_m, lanelets, static_obstacles,
                                         # static_obstacles_off_route, dynamic_obstacles_not_used:
                                         # written by `cmpc convert` (docs/design.md, "CommonRoad")
 

@@ -39,6 +39,7 @@ class CommonRoadOrigin:
     scenario_id: str  # CommonRoad benchmark id, e.g. "ZAM_CmpcTurn-1_1_T-1"
     planning_problem_id: int
     time_step: float  # [s] the CommonRoad scenario's dt (the export's sampling)
+    initial_time_step: int = 0  # the planning problem's initial time step (the export's first)
     source: str = ""  # the file it was read from
     lanelets: tuple[int, ...] = ()  # the route, in driving order
     static_obstacles: tuple[int, ...] = ()  # static obstacles that narrow the road
@@ -57,6 +58,9 @@ class CommonRoadOrigin:
         if not isinstance(self.time_step, (int, float)) or not 0 < self.time_step <= 10:
             raise ValueError(f"CommonRoadOrigin.time_step must be in (0, 10] s, got {self.time_step!r}")
         object.__setattr__(self, "time_step", float(self.time_step))
+        k0 = self.initial_time_step
+        if isinstance(k0, bool) or not isinstance(k0, int) or k0 < 0:
+            raise ValueError(f"CommonRoadOrigin.initial_time_step must be an integer >= 0, got {k0!r}")
         e = self.fit_max_error_m
         if not isinstance(e, (int, float)) or not 0 <= e < math.inf:
             raise ValueError(f"CommonRoadOrigin.fit_max_error_m must be finite and >= 0, got {e!r}")

@@ -414,7 +414,8 @@ def _read_probability(doc: Doc, ctrl: Table, n_contingencies: int) -> tuple[floa
 _TOP_KEYS = ("name", "description", "road", "surface", "speed", "controller", "vehicle", "plant",
              "simulation", "faults", "commonroad")
 COMMONROAD_ID_LISTS = ("lanelets", "static_obstacles", "static_obstacles_off_route", "dynamic_obstacles_not_used")
-COMMONROAD_KEYS = ("scenario_id", "planning_problem_id", "time_step", "source", "fit_max_error_m") + COMMONROAD_ID_LISTS
+COMMONROAD_KEYS = ("scenario_id", "planning_problem_id", "time_step", "initial_time_step", "source",
+                   "fit_max_error_m") + COMMONROAD_ID_LISTS
 
 
 def _read_commonroad(doc: Doc, top: Table) -> CommonRoadOrigin | None:
@@ -429,6 +430,8 @@ def _read_commonroad(doc: Doc, top: Table) -> CommonRoadOrigin | None:
     }
     if "source" in table:
         values["source"] = table.string("source")
+    if "initial_time_step" in table:
+        values["initial_time_step"] = table.integer("initial_time_step")
     if "fit_max_error_m" in table:
         values["fit_max_error_m"] = table.number("fit_max_error_m")
     for key in COMMONROAD_ID_LISTS:

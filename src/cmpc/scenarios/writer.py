@@ -187,7 +187,8 @@ def dumps(scenario: Scenario) -> str:
                      if (v := getattr(scenario.faults, k)) != getattr(no_faults, k)})
     cr = scenario.commonroad
     if cr is not None:
-        entries = {k: getattr(cr, k) for k in ("scenario_id", "planning_problem_id", "time_step", "source")}
+        entries = {k: getattr(cr, k) for k in ("scenario_id", "planning_problem_id", "time_step",
+                                                "initial_time_step", "source")}
         entries.update({k: list(getattr(cr, k)) for k in COMMONROAD_ID_LISTS})
         entries["fit_max_error_m"] = cr.fit_max_error_m
         table("commonroad", entries)
