@@ -351,12 +351,10 @@ def scenario_document(
     n_bins = int(math.ceil(L / EDGE_BIN))
     left = np.full(n_bins, np.nan)
     right = np.full(n_bins, np.nan)
-    widened: list[int] = []
     for lid in route_ids:
         ll = network.find_lanelet_by_id(lid)
         for side, arr in (("left", left), ("right", right)):
-            pts, extra = _bound(network, ll, side, adjacent_lanes)
-            widened += extra
+            pts, _ = _bound(network, ll, side, adjacent_lanes)
             b = _binned_edges(fitted, pts, side, n_bins)
             take = ~np.isnan(b) & (np.isnan(arr) | ((b < arr) if side == "left" else (b > arr)))
             arr[take] = b[take]
@@ -460,7 +458,8 @@ def scenario_document(
         "simulation": sim,
         "commonroad": {
             "scenario_id": sid, "planning_problem_id": int(problem.planning_problem_id),
-            "time_step": float(cr.dt), "initial_time_step": t0, "source": path.name, "lanelets": [int(i) for i in route_ids],
+            "time_step": float(cr.dt), "initial_time_step": t0, "source": path.name,
+            "lanelets": [int(i) for i in route_ids],
             "static_obstacles": used, "static_obstacles_off_route": off_route,
             "dynamic_obstacles_not_used": dynamic, "fit_max_error_m": fit_error,
         },
