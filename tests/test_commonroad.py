@@ -123,12 +123,14 @@ def test_shipped_turn_follows_the_route_and_widens_over_the_adjacent_lane():
     assert np.all(np.abs(own.left_at(s) - 1.75) < 0.05)
 
 
-def test_converted_file_reads_back_to_the_same_scenario(tmp_path):
+def test_converted_file_reads_back_to_the_same_scenario(tmp_path, capsys):
     _commonroad()
     from cmpc.cli import main
 
     out = tmp_path / "parked.toml"
     assert main(["convert", str(PARKED), "--out", str(out), "--mu", "0.5", "--contingency-mu", "0.2", "0.1"]) == 0
+    err = capsys.readouterr().err
+    assert "warning:" in err and "1 dynamic obstacle(s) not used" in err and "[103]" in err
     text = out.read_text()
     assert "dynamic_obstacles_not_used = [103]" in text
     back = load(out)
