@@ -1,157 +1,28 @@
-"""The ``cmpc`` command line: reproduce, run, convert, sweep, bench, scenarios.
-
-Exit codes: 0 success; 1 the command ran but an expected outcome failed (``reproduce`` checks;
-``sweep`` trials that could not be run, see ``--resume``); 2 bad input (a one-line message on stderr, no traceback).
-"""
+"""The ``cmpc`` sub-commands: scenarios, run, convert, reproduce, bench, sweep."""
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
-__all__ = ["main", "build_parser"]
+from cmpc.cli.common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    UsageError,
+    _check_animate_args,
+    _check_output_free,
+    _commonroad_metrics,
+    _load_scenario,
+    _metrics_table,
+    _open_output,
+    _progress,
+    _write_animations,
+    _write_run_figures,
+)
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
-
-
-class UsageError(Exception):
-    """Bad input on the command line or in a file it names."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, exit 2
-        raise UsageError(f"{self.prog}: {message} (see --help)")
-
-
-def _progress(total: float, desc: str, unit: str = "run"):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=False)
-
-
-def _load_scenario(name_or_path: str, **commonroad):
-    """A scenario by name or file; a CommonRoad file with the ``read_commonroad`` keywords given.
-
-    Warnings of the import (dynamic obstacles not used) go to stderr as one line each.
-    """
-    import warnings
-
-    from cmpc.scenarios import ScenarioError, load
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            if commonroad:
-                from cmpc.scenarios.commonroad import read_commonroad
-
-                scenario = read_commonroad(name_or_path, **commonroad)
-            else:
-                scenario = load(name_or_path)
-        except (ScenarioError, ImportError) as exc:
-            raise UsageError(str(exc)) from None
-    for w in caught:
-        if issubclass(w.category, UserWarning) and type(w.message).__name__ == "DynamicObstaclesNotUsed":
-            print(f"warning: {w.message}", file=sys.stderr)
-    return scenario
-
-
-def _commonroad_metrics(scenario) -> dict:
-    """What metrics.json says of a scenario read from CommonRoad (empty otherwise)."""
-    cr = scenario.commonroad
-    if cr is None:
-        return {}
-    keys = ("scenario_id", "planning_problem_id", "source", "lanelets", "static_obstacles",
-            "static_obstacles_off_route", "dynamic_obstacles_not_used", "fit_max_error_m")
-    return {"commonroad": {k: getattr(cr, k) for k in keys}}
-
-
-def _open_output(out: Path, force: bool):
-    from cmpc.files import OutputExistsError, atomic_output_dir
-
-    try:
-        return atomic_output_dir(out, force=force)
-    except OutputExistsError as exc:
-        raise UsageError(str(exc)) from None
-
-
-def _check_output_free(out: Path, force: bool) -> None:
-    """Fail before any work if the output folder exists and --force is not given."""
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"{out} exists and is not a folder")
-    if out.exists() and any(out.iterdir()) and not force:
-        raise UsageError(f"{out} already exists; pass --force to replace it")
-
-
-def _metrics_table(runs: dict) -> str:
-    head = f"{'run':<18} {'done':>5} {'edge+ m':>8} {'max|e| m':>9} {'min e m':>8} {'fail':>5} {'step p50 ms':>12}"
-    lines = [head, "-" * len(head)]
-    for key, m in runs.items():
-        lines.append(
-            f"{key:<18} {str(m['completed']):>5} {m['max_edge_excess_m']:>8.3f} {m['max_abs_e_m']:>9.3f} "
-            f"{m['min_e_m']:>8.3f} {m['solver_failures']:>5d} {m['step_ms']['p50']:>12.2f}"
-        )
-    return "\n".join(lines)
-
-
-def _check_animate_args(args) -> None:
-    """``--fps`` and ``--playback-speed`` only with ``--animate``, and in range."""
-    if not args.animate:
-        for flag, value in (("--fps", args.fps), ("--playback-speed", args.playback_speed)):
-            if value is not None:
-                raise UsageError(f"{flag} sets the animation; add --animate")
-        return
-    from cmpc.report.animation import DEFAULT_FPS, MAX_GIF_FPS
-
-    if args.fps is None:
-        args.fps = DEFAULT_FPS
-    if args.playback_speed is None:
-        args.playback_speed = 1.0
-    if not 0 < args.fps <= MAX_GIF_FPS:
-        raise UsageError(f"--fps must be in (0, {MAX_GIF_FPS:g}] frames/s, got {args.fps:g}")
-    if not args.playback_speed > 0:
-        raise UsageError(f"--playback-speed must be > 0, got {args.playback_speed:g}")
-
-
-def _write_animations(out: Path, runs: list, args, final: Path) -> dict[str, dict]:
-    """Animate ``runs`` (pairs of result and scenario) into ``out/animations``; the report's entries.
-
-    ``final`` is the output folder ``out`` becomes (``out`` is its temporary sibling until then).
-
-    A frame progress bar runs on stderr when it is a terminal; without ffmpeg a one-line note says
-    that only GIFs were written.
-    """
-    from tqdm import tqdm
-
-    from cmpc.campaigns.animate import animate_many, total_frames
-    from cmpc.campaigns.reproduce import run_key
-    from cmpc.report.animation import ffmpeg_path
-
-    if ffmpeg_path() is None:
-        print("note: ffmpeg is not on the PATH, so the animations are GIF only (Debian: apt-get install ffmpeg)",
-              file=sys.stderr)
-    total = total_frames(runs, args.fps, args.playback_speed)
-    bar = tqdm(total=total, desc="animation frames", unit="frame", file=sys.stderr, dynamic_ncols=True,
-               leave=False, disable=not sys.stderr.isatty())
-    t0 = time.perf_counter()
-    try:
-        infos = animate_many(runs, out / "animations", workers=getattr(args, "jobs", 1),
-                             on_frames=bar.update, fps=args.fps, playback_speed=args.playback_speed)
-    finally:
-        bar.close()
-    wall = time.perf_counter() - t0
-    entries = {}
-    for (result, _), info in zip(runs, infos):
-        files = {fmt: path.relative_to(out).as_posix() for fmt, path in info.files.items()}
-        caption = (f"{info.frames} frames at {info.fps:g} frames/s, one every {info.frame_dt:g} s of the run "
-                   f"({'real time' if args.playback_speed == 1 else f'{args.playback_speed:g} x real time'}).")
-        entries[run_key(result.scenario, result.controller)] = {**files, "caption": caption}
-    n = sum(i.frames for i in infos)
-    print(f"animations: {len(infos)} ({n} frames) in {wall:.1f} s ({n / wall:.0f} frames/s), "
-          f"{final / 'animations'}", file=sys.stderr)
-    return entries
+__all__ = ["cmd_bench", "cmd_convert", "cmd_reproduce", "cmd_run", "cmd_scenarios", "cmd_sweep"]
 
 
 # ---------------------------------------------------------------------------------- commands
@@ -199,25 +70,6 @@ def cmd_scenarios(args) -> int:
     if files:
         print("CommonRoad examples (cmpc run FILE --out DIR; needs cmpc[commonroad]): " + ", ".join(map(str, files)))
     return EXIT_OK
-
-
-def _write_run_figures(out: Path, results, scenario, prefix: str) -> dict[str, str]:
-    from cmpc.report import figures as plots
-    from cmpc.report.estimation import estimation_figure
-
-    figs = {}
-    name = f"{prefix}_runs.png"
-    plots.save(plots.road_figure(results, scenario), out / name)
-    figs[name] = f"{scenario.name}: closed-loop paths (green), nominal (blue) and contingency (red) horizons"
-    name = f"{prefix}_timeseries.png"
-    plots.save(plots.timeseries_figure(results, [r.controller.upper() for r in results], scenario), out / name)
-    figs[name] = f"{scenario.name}: steer, lateral error, slacks and friction under the front axle along the path"
-    for r in results:
-        if r.mu_estimate.size:
-            name = f"{prefix}_{r.controller}_friction_estimate.png" if len(results) > 1 else f"{prefix}_friction_estimate.png"
-            plots.save(estimation_figure(r, scenario), out / name)
-            figs[name] = f"{scenario.name}/{r.controller}: friction estimated online, its confidence and the detections"
-    return figs
 
 
 def cmd_run(args) -> int:
@@ -537,111 +389,3 @@ def cmd_sweep(args) -> int:
               file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
-
-
-# ---------------------------------------------------------------------------------- parser
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``cmpc`` and its sub-commands (bad input raises a one-line error)."""
-    from cmpc import __version__
-
-    p = _Parser(prog="cmpc", description="Contingency Model Predictive Control for automated vehicles.")
-    p.add_argument("--version", action="version", version=f"cmpc {__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-
-    def animate_flags(r) -> None:
-        r.add_argument("--animate", action="store_true",
-                       help="also write an animation of each run (GIF; MP4 too when ffmpeg is installed) into animations/")
-        r.add_argument("--fps", type=float, default=None, help="animation frame rate [frames/s] (default 20, at most 50)")
-        r.add_argument("--playback-speed", type=float, default=None, metavar="X",
-                       help="simulated seconds per second of animation (default 1: real time); "
-                            "a frame every X / fps seconds of the run")
-
-    r = sub.add_parser("reproduce", help="run the paper's snow and ice experiments, write metrics, figures and report")
-    r.add_argument("--out", required=True, help="output folder (metrics.json, PNG figures, report.html)")
-    r.add_argument("--force", action="store_true", help="replace the output folder if it exists")
-    r.add_argument("--jobs", type=int, default=None, help="parallel processes (default: number of cores)")
-    animate_flags(r)
-    r.set_defaults(func=cmd_reproduce)
-
-    r = sub.add_parser("run", help="one closed-loop run of a scenario")
-    r.add_argument("scenario", help="built-in scenario name (see `cmpc scenarios`), a TOML file, or a CommonRoad file (.xml, .pb)")
-    r.add_argument("--controller", choices=("dmpc", "cmpc"), default="cmpc")
-    r.add_argument("--out", required=True, help="output folder (metrics.json, timeseries.csv, figures, report.html)")
-    r.add_argument("--force", action="store_true", help="replace the output folder (and the solution file) if it exists")
-    r.add_argument("--no-figures", action="store_true", help="write metrics and time series only")
-    animate_flags(r)
-    r.add_argument("--commonroad-solution", metavar="FILE.xml", default=None,
-                   help="also write the closed-loop trajectory as a CommonRoad solution file")
-    r.set_defaults(func=cmd_run)
-
-    r = sub.add_parser("convert", help="convert a CommonRoad scenario to a cmpc scenario file (TOML)")
-    r.add_argument("source", metavar="FILE.xml", help="CommonRoad scenario (.xml or .pb)")
-    r.add_argument("--out", required=True, metavar="FILE.toml", help="scenario file to write")
-    r.add_argument("--force", action="store_true", help="replace the file if it exists")
-    r.add_argument("--planning-problem", type=int, default=None, metavar="ID",
-                   help="which planning problem (default: the lowest id)")
-    r.add_argument("--mu", type=float, default=0.9, help="surface and nominal friction (default: 0.9, dry asphalt)")
-    r.add_argument("--contingency-mu", type=float, nargs="+", default=[0.25], metavar="MU",
-                   help="the contingencies' friction (default: 0.25, snow)")
-    r.add_argument("--no-adjacent-lanes", action="store_true",
-                   help="keep to the route's own lanes (default: widen over adjacent same-direction lanes without a solid line)")
-    r.set_defaults(func=cmd_convert)
-
-    r = sub.add_parser("bench", help="solve-time and step-time benchmark (JSON report)")
-    r.add_argument("--out", required=True, help="JSON file to write")
-    r.add_argument("--force", action="store_true", help="replace the file if it exists")
-    r.add_argument("--quick", action="store_true", help="a tiny configuration (seconds; for checking the tool)")
-    r.add_argument("--backend", default=None,
-                   help="QP backend to measure (default: riccati, or piqp where its C extension is not built)")
-    r.add_argument("--peers", action="store_true",
-                   help="also measure HPIPM on the same QPs and do-mpc's NMPC on the iced turn (extra 'peers'; minutes)")
-    r.add_argument("--profile", action="store_true",
-                   help="split the DMPC and CMPC steps into phases (shift ... unpack) and report each one's median")
-    r.set_defaults(func=cmd_bench)
-
-    r = sub.add_parser("sweep", help="run a sweep file's many variations of a scenario in parallel (Parquet table, summary)")
-    r.add_argument("spec", metavar="SPEC.toml", help="sweep file: a base scenario, the parameters to vary, the controllers")
-    r.add_argument("--out", default=None, help="output folder (trials.parquet, summary.json, PNG figures, sweep.json)")
-    r.add_argument("--force", action="store_true", help="delete the output folder first if it exists")
-    r.add_argument("--resume", action="store_true", help="continue the sweep in the output folder; finished trials are kept")
-    r.add_argument("--workers", type=int, default=None, help="processes of the local pool (default: number of cores)")
-    r.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                   help="run on a Dask distributed cluster, e.g. tcp://host:8786 (workers need cmpc installed)")
-    r.add_argument("--no-figures", action="store_true", help="write the table and summary.json only")
-    r.add_argument("--dry-run", action="store_true", help="check the sweep file and count its trials; run nothing")
-    r.set_defaults(func=cmd_sweep)
-
-    r = sub.add_parser("scenarios", help="list the built-in scenarios; 'show NAME' prints one")
-    r.add_argument("action", nargs="?", choices=["show"], help="show: print a scenario as cmpc reads it")
-    r.add_argument("name", nargs="?", help="built-in name or scenario file (with show)")
-    r.set_defaults(func=cmd_scenarios)
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Run ``cmpc`` with ``argv``; return the exit code (0 ok, 1 an outcome failed, 2 bad input).
-
-    Parameters
-    ----------
-    argv : list of str, optional
-        The arguments (default: ``sys.argv[1:]``).
-    """
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-        if getattr(args, "func", None) is None:
-            parser.print_help()
-            return EXIT_BAD_INPUT
-        if getattr(args, "jobs", None) is not None and args.jobs < 1:
-            raise UsageError(f"--jobs must be >= 1, got {args.jobs}")
-        return args.func(args)
-    except UsageError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())
