@@ -6,6 +6,9 @@ The sweep file::
     description = "..."                # optional
     base = "ice_turn"                  # a built-in scenario, or a path relative to this file;
                                        # or an inline [base] table holding a scenario document
+    generator = "generalization"       # instead of base: a scenario generator of
+                                       # cmpc.scenarios.generalization.GENERATORS; [grid] then
+                                       # names its arguments (all of them), not key paths
     controllers = ["dmpc", "cmpc"]     # optional (default both)
     seed = 1                           # optional (default 0): seeds [random]
     success_edge_excess_m = 0.3        # optional: the success threshold of the summary [m]
@@ -28,6 +31,10 @@ Quote it (TOML reads an unquoted ``a.b`` as nested tables; that is accepted too,
 ``[set]`` sets its keys one by one). A missing table on the way is created; an array entry must
 exist in the base. ``[set]`` applies first, then the grid, then the random draws; within the
 grid and the random draws no key may contain another.
+
+With a ``generator`` every grid point's document is the generator's output for that point's
+arguments (``[grid] vehicle = ["default", "audi_tts"]``, ...); ``[set]`` and ``[random]`` then
+apply to it as key paths.
 
 A file is read key by key with the scenario loader's document helpers
 (:mod:`cmpc.scenarios.document`); every problem is a :class:`SweepSpecError` with one line
@@ -57,6 +64,7 @@ from cmpc.campaigns.sweep.messages import SpecDoc, SweepSpecError, show
 from cmpc.campaigns.sweep.paths import apply_path, format_path, parse_path
 from cmpc.config.sim import CONTROLLER_KINDS
 from cmpc.scenarios import ScenarioError, builtin_names, from_dict
+from cmpc.scenarios.generalization import GENERATORS
 from cmpc.scenarios.document import (
     FileProblem,
     did_you_mean,
@@ -82,7 +90,7 @@ __all__ = [
 DEFAULT_SUCCESS_EDGE_EXCESS_M = 0.3  # [m] the ice outcome threshold of `cmpc reproduce` (paper Section IV)
 MAX_TRIALS = 1_000_000  # trials one sweep file may expand to
 
-_TOP_KEYS = ("name", "description", "base", "controllers", "seed", "success_edge_excess_m",
+_TOP_KEYS = ("name", "description", "base", "generator", "controllers", "seed", "success_edge_excess_m",
               "set", "grid", "random")
 _NAME = re.compile(r"[A-Za-z0-9_-]+")
 
@@ -227,6 +235,7 @@ class SweepSpec:
     random: dict[str, Distribution] = field(default_factory=dict)
     success_edge_excess_m: float = DEFAULT_SUCCESS_EDGE_EXCESS_M
     description: str = ""
+    generator: str = ""
 
     @property
     def parameters(self) -> tuple[str, ...]:
@@ -250,6 +259,7 @@ class SweepSpec:
             "description": self.description,
             "source": self.source,
             "base": self.base_source,
+            "generator": self.generator,
             "controllers": list(self.controllers),
             "seed": self.seed,
             "samples": self.samples,
@@ -416,23 +426,58 @@ def _check_keys(spec: SpecDoc, base: dict, fixed: dict[str, Any], grid: dict, ra
             spec.fail(f"{'grid' if text in grid else 'random'}.{format_key(text)}", str(err))
 
 
+def _generated_base(spec: SpecDoc, generator: object, grid: dict[str, tuple]) -> tuple[dict, str]:
+    """A generator sweep's first document (the base that [set] and [random] are checked on).
+
+    The grid must name every argument of the generator and nothing else; each point's own
+    document is built (and checked) when the sweep is expanded.
+    """
+    if not isinstance(generator, str) or generator not in GENERATORS:
+        hint = did_you_mean(generator, list(GENERATORS)) if isinstance(generator, str) else ""
+        spec.fail("generator", f"must be one of {', '.join(GENERATORS)}, got {show(generator)}{hint}")
+    build, args = GENERATORS[generator]
+    for key in grid:
+        if key not in args:
+            spec.fail(f"grid.{format_key(key)}", f"is not an argument of the generator {generator} "
+                                                 f"(its arguments: {', '.join(args)})")
+    missing = [a for a in args if a not in grid]
+    if missing:
+        spec.fail("grid", f"the generator {generator} needs a value list for each argument; "
+                          f"missing: {', '.join(missing)}")
+    first = {k: v[0] for k, v in grid.items()}
+    try:
+        doc = build(**first)
+    except (TypeError, ValueError) as err:
+        spec.fail("grid", f"the generator {generator} rejects its first point ({show(first)}): {err}")
+    return doc, f"generator {generator}"
+
+
 def _read_values(spec: SpecDoc, data: dict, default_name: str, base_dir: Path) -> SweepSpec:
     for key in data:
         if key not in _TOP_KEYS:
             hint = did_you_mean(key, _TOP_KEYS) or "; expected one of: " + ", ".join(_TOP_KEYS)
             spec.fail(format_key(key), "unknown key" + hint)
     name, description, seed, threshold = _read_scalars(spec, data, default_name)
-    if "base" not in data:
-        spec.fail("base", "missing required key (a built-in scenario name, a path, or a [base] table)")
-    base, base_source = _read_base(spec, data["base"], base_dir)
+    generator = data.get("generator", "")
+    if "generator" in data and "base" in data:
+        spec.fail("generator", "give a base or a generator, not both")
+    if "base" not in data and "generator" not in data:
+        spec.fail("base", "missing required key (a built-in scenario name, a path, or a [base] "
+                          "table; or a generator)")
     controllers = _read_controllers(spec, data)
     fixed = _read_set(spec, data)
     grid = _read_grid(spec, data)
     samples, random = _read_random(spec, data, grid)
-    _check_keys(spec, base, fixed, grid, random)
+    if generator or "generator" in data:
+        base, base_source = _generated_base(spec, generator, grid)
+        _check_keys(spec, base, fixed, {}, random)
+    else:
+        base, base_source = _read_base(spec, data["base"], base_dir)
+        _check_keys(spec, base, fixed, grid, random)
     result = SweepSpec(name=name, source=spec.source, base=base, base_source=base_source,
                        controllers=controllers, seed=seed, samples=samples, fixed=fixed, grid=grid,
-                       random=random, success_edge_excess_m=threshold, description=description)
+                       random=random, success_edge_excess_m=threshold, description=description,
+                       generator=generator)
     if result.n_trials > MAX_TRIALS:
         spec.fail("grid" if grid else "random", f"expands to {result.n_trials} trials, more than the "
                                                 f"limit of {MAX_TRIALS}")

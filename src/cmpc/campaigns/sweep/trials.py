@@ -32,6 +32,7 @@ from cmpc.campaigns.sweep.paths import apply_path, parse_path
 from cmpc.campaigns.sweep.spec import SweepSpec, random_stream
 from cmpc.scenarios import ScenarioError, from_dict
 from cmpc.scenarios.document import one_line
+from cmpc.scenarios.generalization import GENERATORS
 from cmpc.sim.loop import simulate
 
 __all__ = ["Trial", "expand", "sweep_hash", "flatten_metrics", "run_trial", "cell", "digest"]
@@ -123,11 +124,12 @@ def expand(spec: SweepSpec) -> list[Trial]:
     base = copy.deepcopy(spec.base)
     for text, value in spec.fixed.items():
         apply_path(base, parse_path(text), value)
+    build = GENERATORS[spec.generator][0] if spec.generator else None
     grid_keys = list(spec.grid)
     combos = list(itertools.product(*spec.grid.values()))  # [()] without a grid
     n_samples = max(spec.samples, 1)
     draws = {k: d.draw(random_stream(spec.seed, k), n_samples) for k, d in spec.random.items()}
-    paths = {k: parse_path(k) for k in spec.parameters}
+    paths = {k: parse_path(k) for k in (spec.random if build else spec.parameters)}
     n = spec.n_trials
     width = max(4, len(str(n - 1)))
     trials: list[Trial] = []
@@ -136,10 +138,19 @@ def expand(spec: SweepSpec) -> list[Trial]:
             point = g * n_samples + j
             params = dict(zip(grid_keys, combo))
             params.update({k: v[j] for k, v in draws.items()})
-            doc = copy.deepcopy(base)
-            for k, v in params.items():
-                apply_path(doc, paths[k], v)
             label = f"point {point} ({_describe(params)})"
+            if build is None:
+                doc = copy.deepcopy(base)
+            else:
+                try:
+                    doc = build(**dict(zip(grid_keys, combo)))
+                except (TypeError, ValueError) as err:
+                    fail(label, f"the generator {spec.generator}: {err}")
+                for text, value in spec.fixed.items():
+                    apply_path(doc, parse_path(text), value)
+            for k, v in params.items():
+                if k in paths:
+                    apply_path(doc, paths[k], v)
             try:
                 scenario = from_dict(doc, source=f"{spec.source}: {label}")
             except ScenarioError as err:

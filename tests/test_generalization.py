@@ -1,0 +1,149 @@
+"""The generalization suite's generator: the prepared-line rule, the documents, the sweep file."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from cmpc.campaigns.sweep import SweepSpecError, expand, load_spec, loads_spec
+from cmpc.physics.vehicle import GRAVITY
+from cmpc.scenarios import from_dict
+from cmpc.scenarios.generalization import (
+    DIRECTIONS,
+    FRICTION_PAIRS,
+    SPEEDS,
+    VEHICLES,
+    ci_subset,
+    generalization_case,
+    suite_cases,
+    turn_geometry,
+)
+
+
+def _rho(radius: float, w: float, angle_deg: float = 90.0) -> float:
+    """The widest single arc, written from the geometry again (docs/design.md)."""
+    c = math.cos(math.radians(angle_deg) / 2)
+    return radius + w * (1 + c) / (1 - c)
+
+
+@pytest.mark.parametrize("speed", SPEEDS)
+@pytest.mark.parametrize("pair", list(FRICTION_PAIRS))
+def test_rule_puts_dmpc_short_of_friction_and_leaves_a_line_with_margin(speed, pair):
+    mu_c = FRICTION_PAIRS[pair][1]
+    g = turn_geometry(speed, mu_c)
+    need = speed**2 / (mu_c * GRAVITY)
+    assert g.need == pytest.approx(need)
+    assert need > g.radius  # the centerline needs more than the patch gives
+    assert need <= _rho(g.radius, g.cg_limit) / 1.1  # a prepared line with >= 10 % margin
+    assert g.rho == pytest.approx(_rho(g.radius, g.cg_limit))
+    assert g.cg_limit >= 2.1
+
+
+def test_rule_reproduces_the_reference_numbers():
+    # the reference turn's ice needs 25.5 m at 5 m/s (docs/design.md)
+    assert turn_geometry(5.0, 0.10).need == pytest.approx(25.48, abs=0.01)
+    # the rule widens the road only where the reference width leaves less than the margin
+    assert turn_geometry(5.0, 0.10).cg_limit == 2.1
+    wide = turn_geometry(15.0, 0.10)
+    assert wide.cg_limit > 2.1 and wide.margin == pytest.approx(1.138, abs=1e-3)
+
+
+@pytest.mark.parametrize("case", suite_cases(), ids=lambda c: "-".join(str(v) for v in c.values()))
+def test_every_case_is_a_valid_scenario_with_the_patch_over_the_arc(case):
+    doc = generalization_case(**case)
+    sc = from_dict(doc)
+    mu_n, mu_c = FRICTION_PAIRS[case["pair"]]
+    g = turn_geometry(case["speed"], mu_c)
+    arc = doc["road"]["segments"][1]
+    assert abs(arc["arc_radius"]) == pytest.approx(g.radius)
+    assert (arc["arc_radius"] > 0) == (case["direction"] == "left")
+    assert doc["road"]["left_edge"] - 0.9 == pytest.approx(g.cg_limit)
+    patch = sc.road.surface.patches[0]
+    assert patch.mu == mu_c and sc.road.surface.mu == mu_n
+    assert patch.s_start == pytest.approx(48.0)
+    assert patch.s_end == pytest.approx(50.0 + g.radius * math.pi / 2)
+    assert doc["speed"]["ux"] == case["speed"]
+    cfg = sc.controller_config("cmpc")
+    assert cfg is not None
+
+
+def test_vehicles_carry_their_published_parameters():
+    sc = from_dict(generalization_case("audi_tts", 10.0, "wet_snow", "left"))
+    assert sc.vehicle.mass == 1512.4 and sc.vehicle.cf == 160e3
+    gti = from_dict(generalization_case("me227_gti", 10.0, "wet_snow", "right"))
+    assert gti.vehicle.delta_max == pytest.approx(math.radians(30.0))
+    assert from_dict(generalization_case("default", 5.0, "snow_ice", "left")).vehicle.mass == 1868.0
+
+
+def test_subset_covers_every_level_of_every_factor_and_is_deterministic():
+    sub = ci_subset()
+    assert sub == ci_subset()
+    full = suite_cases()
+    assert len(full) == 54 and all(c in full for c in sub)
+    for key, levels in (("vehicle", VEHICLES), ("speed", SPEEDS), ("pair", FRICTION_PAIRS),
+                        ("direction", DIRECTIONS)):
+        assert {c[key] for c in sub} == set(levels), key
+    for v in VEHICLES:  # each vehicle meets each speed and each pair
+        assert {c["speed"] for c in sub if c["vehicle"] == v} == set(SPEEDS)
+        assert {c["pair"] for c in sub if c["vehicle"] == v} == set(FRICTION_PAIRS)
+
+
+@pytest.mark.parametrize("args, message", [
+    (("audi", 10.0, "snow_ice", "left"), "unknown vehicle 'audi'"),
+    (("default", 10.0, "slush", "left"), "unknown friction pair 'slush'"),
+    (("default", 10.0, "snow_ice", "up"), "direction must be one of left, right"),
+    (("default", -1.0, "snow_ice", "left"), "speed must be a finite number > 0"),
+    (("default", float("nan"), "snow_ice", "left"), "speed must be a finite number > 0"),
+    (("default", 10.0, (0.2, 0.3), "left"), "mu_contingency < mu_nominal"),
+    (("default", 10.0, (0.2,), "left"), "a friction pair is a name or"),
+    (("default", 1.0, (0.9, 0.8), "left"), "inner edge would be too tight"),
+])
+def test_bad_inputs_are_rejected_clearly(args, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(")):
+        generalization_case(*args)
+
+
+def test_geometry_rejects_bad_friction():
+    with pytest.raises(ValueError, match=r"mu_contingency must be in \(0, 2\]"):
+        turn_geometry(10.0, 2.5)
+    with pytest.raises(ValueError, match="mu_contingency must be a finite number > 0"):
+        turn_geometry(10.0, True)
+
+
+def test_builtin_sweep_expands_to_the_whole_suite():
+    spec = load_spec("generalization")
+    assert spec.generator == "generalization" and spec.n_trials == 108
+    trials = expand(spec)
+    assert [t.params for t in trials[::2]] == suite_cases()
+    assert trials[0].doc == generalization_case(**suite_cases()[0])
+
+
+def test_generator_sweep_applies_set_and_random_to_each_document(tmp_path):
+    text = """generator = "generalization"
+controllers = ["cmpc"]
+[set]
+"simulation.t_max" = 3.0
+[grid]
+vehicle = ["audi_tts"]
+speed = [5.0, 10.0]
+pair = ["snow_ice"]
+direction = ["right"]
+"""
+    trials = expand(loads_spec(text, source=str(tmp_path / "g.toml")))
+    assert [t.doc["speed"]["ux"] for t in trials] == [5.0, 10.0]
+    assert all(t.doc["simulation"]["t_max"] == 3.0 for t in trials)
+
+
+@pytest.mark.parametrize("text, message", [
+    ('generator = "nope"\n[grid]\nvehicle = ["default"]', "generator: must be one of generalization"),
+    ('generator = "generalization"\nbase = "ice_turn"', "give a base or a generator, not both"),
+    ('generator = "generalization"\n[grid]\nvehicle = ["default"]', "missing: speed, pair, direction"),
+    ('generator = "generalization"\n[grid]\nvehicle = ["default"]\nspeed = [5.0]\npair = ["snow_ice"]\n'
+     'direction = ["left"]\n"speed.ux" = [1.0]', "is not an argument of the generator"),
+    ('generator = "generalization"\n[grid]\nvehicle = ["default", "nope"]\nspeed = [5.0]\n'
+     'pair = ["snow_ice"]\ndirection = ["left"]', "unknown vehicle 'nope'"),
+])
+def test_bad_generator_sweeps_are_rejected_clearly(tmp_path, text, message):
+    with pytest.raises(SweepSpecError, match=message):
+        expand(loads_spec(text, source=str(tmp_path / "g.toml")))
