@@ -34,19 +34,20 @@ def test_rule_puts_dmpc_short_of_friction_and_leaves_a_line_with_margin(speed, p
     g = turn_geometry(speed, mu_c)
     need = speed**2 / (mu_c * GRAVITY)
     assert g.need == pytest.approx(need)
-    assert need > g.radius  # the centerline needs more than the patch gives
+    assert need > 1.5 * g.radius  # the centerline needs far more than the patch gives
     assert need <= _rho(g.radius, g.cg_limit) / 1.1  # a prepared line with >= 10 % margin
     assert g.rho == pytest.approx(_rho(g.radius, g.cg_limit))
-    assert g.cg_limit >= 2.1
+    # every case is the reference turn scaled: the same proportions
+    assert g.cg_limit / g.radius == pytest.approx(2.1 / 16.5)
 
 
-def test_rule_reproduces_the_reference_numbers():
-    # the reference turn's ice needs 25.5 m at 5 m/s (docs/design.md)
-    assert turn_geometry(5.0, 0.10).need == pytest.approx(25.48, abs=0.01)
-    # the rule widens the road only where the reference width leaves less than the margin
-    assert turn_geometry(5.0, 0.10).cg_limit == 2.1
-    wide = turn_geometry(15.0, 0.10)
-    assert wide.cg_limit > 2.1 and wide.margin == pytest.approx(1.138, abs=1e-3)
+def test_rule_gives_back_the_reference_turn_at_its_own_speed_and_ice():
+    g = turn_geometry(5.0, 0.10)
+    assert g.need == pytest.approx(25.48, abs=0.01)  # docs/design.md: 25.5 of 28.7 m
+    assert (g.radius, g.cg_limit) == (pytest.approx(16.5), pytest.approx(2.1))
+    assert g.rho == pytest.approx(28.74, abs=0.01)
+    doc = generalization_case("default", 5.0, "snow_ice", "left")
+    assert doc["road"]["left_edge"] == pytest.approx(3.0)
 
 
 @pytest.mark.parametrize("case", suite_cases(), ids=lambda c: "-".join(str(v) for v in c.values()))
@@ -97,7 +98,7 @@ def test_subset_covers_every_level_of_every_factor_and_is_deterministic():
     (("default", float("nan"), "snow_ice", "left"), "speed must be a finite number > 0"),
     (("default", 10.0, (0.2, 0.3), "left"), "mu_contingency < mu_nominal"),
     (("default", 10.0, (0.2,), "left"), "a friction pair is a name or"),
-    (("default", 1.0, (0.9, 0.8), "left"), "inner edge would be too tight"),
+    (("default", 3.0, (0.9, 0.8), "left"), "needs 63.8 deg of steer, more than the vehicle's 27.0 deg"),
 ])
 def test_bad_inputs_are_rejected_clearly(args, message):
     with pytest.raises(ValueError, match=message.replace("(", r"\(")):

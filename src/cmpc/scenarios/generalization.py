@@ -9,20 +9,24 @@ with margin, and :func:`generalization_case` writes the scenario document (the p
 like the reference ``ice_turn``: over the whole width and 2 m beyond both edges, from 2 m
 before the arc to its end).
 
-The rule, with ``need = V^2 / (mu_c g)`` the smallest radius the patch can hold at ``V``:
+The rule, with ``need = V^2 / (mu_c g)`` the smallest radius the patch can hold at ``V``: every
+case is the reference turn (radius 16.5 m, CG limit 2.1 m, where ice at 5 m/s needs 25.48 m)
+scaled by ``need / 25.48 m``, so that every case poses the same geometric problem:
 
-- ``R = need / 1.1``: the centerline needs 10 % more friction than the patch gives, so DMPC
-  (which follows it) cannot hold it;
-- the widest single arc of a 90 deg turn has radius ``rho = R + 5.83 w``
-  (``rho = R + w (1 + cos(theta/2)) / (1 - cos(theta/2))``); ``w`` is the reference's
-  2.1 m, widened where needed to ``w = 1.2 (1.1 need - R) / 5.83``, 20 % more than the
-  10 % margin ``rho >= 1.1 need`` asks for (the reference turn has 12.7 %). The road's edges
-  are at ``+-(w + width / 2)``.
+- ``R = need / 1.544``: the centerline needs 54 % more friction than the patch gives, so DMPC
+  (which follows it) cannot hold it (the rule's first condition is ``need > R``);
+- the widest single arc of a 90 deg turn, ``rho = R + w (1 + cos(theta/2)) / (1 - cos(theta/2))
+  = R + 5.83 w``, is ``1.128 need``: a prepared line exists with 12.8 % margin (the second
+  condition is ``need <= rho / 1.1``).
+
+The road's edges are at ``+-(w + width / 2)`` (the reference's body width, 1.8 m). A case whose
+widest line needs more steer than the vehicle has (kinematically, ``atan(L / rho)``) is rejected:
+it would test the steer limit, not the friction.
 
 >>> from cmpc.scenarios.generalization import turn_geometry
 >>> g = turn_geometry(10.0, 0.25)
->>> round(g.need, 1), round(g.radius, 1), round(g.rho / g.need, 3)
-(40.8, 37.1, 1.139)
+>>> round(g.need, 1), round(g.radius, 1), round(g.cg_limit, 2), round(g.margin, 3)
+(40.8, 26.4, 3.36, 1.128)
 """
 
 from __future__ import annotations
@@ -43,10 +47,9 @@ __all__ = [
     "generalization_case",
     "suite_cases",
     "ci_subset",
-    "DMPC_SHORTFALL",
-    "LINE_MARGIN",
-    "WIDTH_SAFETY",
+    "REFERENCE_RADIUS",
     "REFERENCE_CG_LIMIT",
+    "REFERENCE_NEED",
     "GENERATORS",
 ]
 
@@ -71,13 +74,14 @@ FRICTION_PAIRS: dict[str, tuple[float, float]] = {
 SPEEDS: tuple[float, ...] = (5.0, 10.0, 15.0)  # [m/s]
 DIRECTIONS: tuple[str, ...] = ("left", "right")
 
-DMPC_SHORTFALL = 1.1  # the centerline needs this factor more friction than the patch gives
-LINE_MARGIN = 1.1  # the prepared line's radius over the patch's need, at least
-WIDTH_SAFETY = 1.2  # a widened road is this factor wider than the margin asks for
-REFERENCE_CG_LIMIT = 2.1  # [m] the reference turn's CG limit (edges +-3 m, body 1.8 m)
+# The reference turn (docs/design.md, "Reference scenarios"): ice at 5 m/s in a 16.5 m turn
+# whose CG may use +-2.1 m (edges +-3 m, body 1.8 m).
+REFERENCE_RADIUS = 16.5  # [m]
+REFERENCE_CG_LIMIT = 2.1  # [m]
+REFERENCE_NEED = 5.0**2 / (0.10 * GRAVITY)  # [m] ice at 5 m/s: 25.48 m
+_ANGLE_DEG = 90.0
 _APPROACH = 50.0  # [m] straight before and after the arc, as in the reference turn
 _PATCH_LEAD = 2.0  # [m] the patch starts this far before the arc and reaches this far past the edges
-_ANGLE_DEG = 90.0
 
 
 def _wide_arc_factor(angle_deg: float) -> float:
@@ -125,13 +129,13 @@ def _positive(name: str, value: object) -> float:
     return float(value)
 
 
-def turn_geometry(speed: float, mu_contingency: float,
-                  cg_limit_min: float = REFERENCE_CG_LIMIT) -> TurnGeometry:
+def turn_geometry(speed: float, mu_contingency: float) -> TurnGeometry:
     """The centerline radius and CG limit of the suite's 90 deg turn for ``V`` and ``mu_c``.
 
-    ``R = need / 1.1`` and ``w = max(cg_limit_min, 1.2 (1.1 need - R) / 5.83)`` with
-    ``need = V^2 / (mu_c g)``: DMPC's need exceeds ``R`` and a prepared line of radius
-    ``rho = R + 5.83 w >= 1.1 need`` exists (module docstring).
+    The reference turn scaled by ``need / 25.48 m`` with ``need = V^2 / (mu_c g)``:
+    ``R = 16.5 m need / 25.48 m`` (DMPC's need exceeds ``R`` by 54 %) and
+    ``w = 2.1 m need / 25.48 m``, so that the widest line ``rho = R + 5.83 w = 1.128 need``
+    (a prepared line with 12.8 % margin, at least the 10 % asked for).
 
     Parameters
     ----------
@@ -139,31 +143,21 @@ def turn_geometry(speed: float, mu_contingency: float,
         ``V`` [m/s], > 0.
     mu_contingency : float
         The patch's friction, in (0, 2].
-    cg_limit_min : float
-        The narrowest CG limit [m] (the reference's 2.1 m).
 
     Raises
     ------
     ValueError
-        For a speed, friction or limit that is not a positive finite number, a friction above
-        2, or a turn whose inner edge would have a radius below the CG limit (the road would
-        fold onto itself).
+        For a speed or friction that is not a positive finite number, or a friction above 2.
     """
     v = _positive("speed", speed)
     mu = _positive("mu_contingency", mu_contingency)
     if mu > 2.0:
         raise ValueError(f"mu_contingency must be in (0, 2], got {mu}")
-    w_min = _positive("cg_limit_min", cg_limit_min)
     need = v * v / (mu * GRAVITY)
-    radius = need / DMPC_SHORTFALL
-    k = _wide_arc_factor(_ANGLE_DEG)
-    w = max(w_min, WIDTH_SAFETY * (LINE_MARGIN * need - radius) / k)
-    if radius <= 1.5 * w:
-        raise ValueError(
-            f"at {v} m/s on mu {mu} the rule's radius {radius:.2f} m is not more than 1.5x the "
-            f"CG limit {w:.2f} m: the inner edge would be too tight for a road")
+    scale = need / REFERENCE_NEED
+    radius, w = REFERENCE_RADIUS * scale, REFERENCE_CG_LIMIT * scale
     return TurnGeometry(speed=v, mu_contingency=mu, need=need, radius=radius, cg_limit=w,
-                        rho=radius + k * w)
+                        rho=radius + _wide_arc_factor(_ANGLE_DEG) * w)
 
 
 def _pair(pair: str | tuple[float, float] | list[float]) -> tuple[str, float, float]:
@@ -205,7 +199,8 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
     Raises
     ------
     ValueError
-        For an unknown vehicle, pair or direction, or a geometry :func:`turn_geometry` rejects.
+        For an unknown vehicle, pair or direction, a speed or friction :func:`turn_geometry`
+        rejects, or a turn whose widest line needs more steer than the vehicle has.
     """
     if vehicle not in VEHICLES:
         raise ValueError(f"unknown vehicle {vehicle!r}; known: {', '.join(VEHICLES)}")
@@ -214,7 +209,15 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
     pair_name, mu_n, mu_c = _pair(pair)
     geo = turn_geometry(speed, mu_c)
     vehicle_table = dict(VEHICLES[vehicle])
-    half_body = 0.5 * VehicleParams().width
+    defaults = VehicleParams()
+    wheelbase = vehicle_table.get("a", defaults.a) + vehicle_table.get("b", defaults.b)
+    steer_max = math.radians(vehicle_table.get("delta_max_deg", math.degrees(defaults.delta_max)))
+    if math.atan(wheelbase / geo.rho) >= steer_max:
+        raise ValueError(
+            f"{vehicle} at {geo.speed:g} m/s on mu {mu_c:g}: the widest line (radius {geo.rho:.2f} m) "
+            f"needs {math.degrees(math.atan(wheelbase / geo.rho)):.1f} deg of steer, more than the "
+            f"vehicle's {math.degrees(steer_max):.1f} deg")
+    half_body = 0.5 * defaults.width
     edge = geo.cg_limit + half_body
     arc_length = geo.radius * math.radians(_ANGLE_DEG)
     sign = 1.0 if direction == "left" else -1.0
