@@ -62,8 +62,10 @@ def test_every_case_is_a_valid_scenario_with_the_patch_over_the_arc(case):
     assert doc["road"]["left_edge"] - 0.9 == pytest.approx(g.cg_limit)
     patch = sc.road.surface.patches[0]
     assert patch.mu == mu_c and sc.road.surface.mu == mu_n
-    assert patch.s_start == pytest.approx(48.0)
-    assert patch.s_end == pytest.approx(50.0 + g.radius * math.pi / 2)
+    approach = doc["road"]["segments"][0]["straight"]
+    assert approach == pytest.approx(50.0 * max(1.0, g.need / 25.484), rel=1e-4)
+    assert patch.s_start == pytest.approx(approach - 2.0)
+    assert patch.s_end == pytest.approx(approach + g.radius * math.pi / 2)
     assert doc["speed"]["ux"] == case["speed"]
     cfg = sc.controller_config("cmpc")
     assert cfg is not None

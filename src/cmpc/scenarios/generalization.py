@@ -19,7 +19,11 @@ scaled by ``need / 25.48 m``, so that every case poses the same geometric proble
   = R + 5.83 w``, is ``1.128 need``: a prepared line exists with 12.8 % margin (the second
   condition is ``need <= rho / 1.1``).
 
-The road's edges are at ``+-(w + width / 2)`` (the reference's body width, 1.8 m). A case whose
+The straight before the arc is the reference's 50 m scaled the same way (at least 50 m): a
+point mass that swings out to the edge before the turn then needs the same lateral
+acceleration, relative to the patch's friction, as in the reference (lengths scale with
+``need``, accelerations with ``V^2 / need``). The straight after it is 50 m. The road's edges
+are at ``+-(w + width / 2)`` (the reference's body width, 1.8 m). A case whose
 widest line needs more steer than the vehicle has (kinematically, ``atan(L / rho)``) is rejected:
 it would test the steer limit, not the friction.
 
@@ -80,7 +84,7 @@ REFERENCE_RADIUS = 16.5  # [m]
 REFERENCE_CG_LIMIT = 2.1  # [m]
 REFERENCE_NEED = 5.0**2 / (0.10 * GRAVITY)  # [m] ice at 5 m/s: 25.48 m
 _ANGLE_DEG = 90.0
-_APPROACH = 50.0  # [m] straight before and after the arc, as in the reference turn
+_APPROACH = 50.0  # [m] straight before (at least) and after the arc, as in the reference turn
 _PATCH_LEAD = 2.0  # [m] the patch starts this far before the arc and reaches this far past the edges
 
 
@@ -179,7 +183,8 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
                         direction: str) -> dict:
     """The scenario document of one case of the suite (what :func:`cmpc.scenarios.from_dict` reads).
 
-    A 50 m straight, a 90 deg arc of the rule's radius (:func:`turn_geometry`), a 50 m straight;
+    A straight of ``50 m max(1, need / 25.48 m)``, a 90 deg arc of the rule's radius
+    (:func:`turn_geometry`), a 50 m straight;
     the surface at ``mu_nominal`` with a patch at ``mu_contingency`` over the whole width and 2 m
     beyond both edges, from 2 m before the arc to its end; DMPC models ``mu_nominal``, CMPC's
     contingency ``mu_contingency`` (neither is told where the patch is).
@@ -220,6 +225,7 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
     half_body = 0.5 * defaults.width
     edge = geo.cg_limit + half_body
     arc_length = geo.radius * math.radians(_ANGLE_DEG)
+    approach = _APPROACH * max(1.0, geo.need / REFERENCE_NEED)
     sign = 1.0 if direction == "left" else -1.0
     name = f"{vehicle}-{geo.speed:g}mps-{pair_name}-{direction}"
     doc: dict = {
@@ -228,7 +234,7 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
                         f"{geo.radius:.1f} m on mu {mu_n:g} with a mu {mu_c:g} patch; the patch "
                         f"needs a line of {geo.need:.1f} m, the widest is {geo.rho:.1f} m"),
         "road": {
-            "segments": [{"straight": _APPROACH},
+            "segments": [{"straight": approach},
                          {"arc_radius": sign * geo.radius, "angle_deg": _ANGLE_DEG},
                          {"straight": _APPROACH}],
             "left_edge": edge,
@@ -236,8 +242,8 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
         },
         "surface": {
             "mu": mu_n,
-            "patches": [{"mu": mu_c, "s_start": _APPROACH - _PATCH_LEAD,
-                         "s_end": _APPROACH + arc_length,
+            "patches": [{"mu": mu_c, "s_start": approach - _PATCH_LEAD,
+                         "s_end": approach + arc_length,
                          "e_min": -edge - _PATCH_LEAD, "e_max": edge + _PATCH_LEAD}],
         },
         "speed": {"ux": geo.speed},
