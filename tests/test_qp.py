@@ -682,3 +682,88 @@ def test_slack_takes_the_violation_the_dynamics_cannot_avoid(stage_builder, solv
         assert np.all(t.slack_env[t_nodes <= 0.5] > 0.1)  # the car cannot get 0.4 m in 0.5 s
         assert np.all(t.slack_env[t_nodes >= 8.0] < 1e-8)  # back on the road
         assert t.x[-1, 3] < 2.1
+
+
+@pytest.mark.parametrize("weights", [
+    Weights(slack_priority=10.0, r_move_change=3.0, r_prox_nominal=500.0, prox_stages=5),
+    Weights(slack_priority=4.0, q_e=2.0, r_move_change=0.5),
+], ids=["all-options", "priority-4"])
+def test_objective_with_relative_slacks_move_change_and_nominal_proximal(weights):
+    """The cost (5a) with the smoothness and slack options written out: relative slacks
+    priced ``q_e L^2 F^rank`` per node (L the corridor half-width), ``r_move_change
+    (delta^0 - delta^-1 - last_move)^2`` and the nominal's proximal term."""
+    rng = np.random.default_rng(5)
+    n_traj = 2
+    qp = make_qp(n_traj, HORIZON, weights)
+    x0 = rng.normal(size=4)
+    stages = [_random_stage(rng, HORIZON) for _ in range(n_traj)]
+    trajs = [_trajectory(rng, st, HORIZON, x0, 0.04) for st in stages]
+    dp, last_move = -0.03, 0.004
+    prox_ref = rng.normal(scale=0.05, size=(n_traj, HORIZON.n))
+    data = qp.update(x0, dp, stages, prox_ref, last_move)
+    z = qp.warm_vector(trajs, data)
+    qd, f = weights.q_diag, weights.slack_priority
+    J, const = 0.0, 0.0
+    for j, (st, t) in enumerate(zip(stages, trajs)):
+        nominal = j == 0
+        J += float(np.sum((t.x[1:] if nominal else t.x[-1:]) ** 2 * qd))
+        r = weights.r_slew if nominal else weights.r_slew_contingency
+        J += r * float(np.sum(np.diff(np.concatenate(([dp], t.delta))) ** 2))
+        const += r * dp**2
+        unit = weights.q_e * np.maximum(0.5 * (st.e_hi - st.e_lo), 0.1) ** 2
+        J += float(np.sum(unit * (f**2 * t.slack_stab + f**3 * t.slack_env + f * t.slack_steer)))
+        r_prox = weights.r_prox_nominal if nominal else weights.r_prox_contingency
+        kp = slice(1, weights.prox_stages + 1)
+        J += r_prox * float(np.sum((t.delta[kp] - prox_ref[j, kp]) ** 2))
+        const += r_prox * float(np.sum(prox_ref[j, kp] ** 2))
+    c = dp + last_move
+    J += weights.r_move_change * (trajs[0].delta[0] - c) ** 2
+    const += weights.r_move_change * c**2
+    assert data.objective(z) + const == pytest.approx(J, rel=1e-11)
+
+
+def test_relative_slacks_are_fractions_of_the_bound_they_relax():
+    """With slack_priority > 0 each soft row is ``|expr| <= b (1 + sigma)``: the slack's
+    coefficient is the bound's size (r_max, alpha_r_peak, the front band, the corridor)."""
+    rng = np.random.default_rng(9)
+    horizon = SMALL
+    qp = make_qp(2, horizon, Weights(slack_priority=10.0))
+    stages = [_random_stage(rng, horizon) for _ in range(2)]
+    tree = qp.update(rng.normal(size=4), 0.0, stages).tree
+    col = {s: STAGE_VARIABLES.index(s) for s in ("s_stab", "s_env", "s_steer")}
+    for j, st in enumerate(stages):
+        for k in range(1, horizon.n + 1):
+            i = k - 1
+            refs = {"yaw_rate": ("s_stab", st.mu[i] * GRAVITY / st.ux[i]),
+                    "rear_slip": ("s_stab", st.lin.alpha_r_peak[i]),
+                    "front_slip": ("s_steer", st.lin.alpha_f_band[i]),
+                    "lateral_error": ("s_env", max(0.5 * (st.e_hi[i] - st.e_lo[i]), 0.1))}
+            for name, (slack, ref) in refs.items():
+                for row in qp.rows_of(name):
+                    assert tree.C[j, k, row, col[slack]] == pytest.approx(-ref, rel=1e-12), (name, k)
+
+
+def test_move_change_cost_pulls_the_shared_input_toward_the_last_move(solve):
+    """A large r_move_change makes delta^0 continue the last move (within its slew window)."""
+    rng = np.random.default_rng(3)
+    stages = [_random_stage(rng, HORIZON) for _ in range(2)]
+    x0 = rng.normal(scale=0.1, size=4)
+    free = solve(make_qp(2, HORIZON).update(x0, 0.0, stages))[0]
+    step = PARAMS.delta_rate_max * 0.02
+    target = 0.25 * step if free < 0 else -0.25 * step  # a move away from the free optimum
+    gaps = [abs(solve(make_qp(2, HORIZON, Weights(r_move_change=r)).update(x0, 0.0, stages, None, target))[0]
+                - target) for r in (1e2, 1e4, 1e6, 1e8)]
+    assert abs(free - target) > 0.1 * step
+    assert all(b < a for a, b in zip([abs(free - target)] + gaps, gaps)), gaps  # closer as r grows
+    assert gaps[-1] < 0.01 * step
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"slack_priority": 0.5}, "Weights.slack_priority must be 0"),
+    ({"slack_priority": 10.0, "q_e": 0.0}, "q_e must be > 0"),
+    ({"r_move_change": -1.0}, "Weights.r_move_change must be a finite number >= 0"),
+    ({"r_prox_nominal": float("inf")}, "Weights.r_prox_nominal must be a finite number >= 0"),
+])
+def test_smoothness_and_slack_options_reject_bad_values(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        Weights(**kwargs)

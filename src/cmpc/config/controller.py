@@ -150,6 +150,15 @@ class Weights:
     # "Steering smoothness".
     r_prox_contingency: float = 10000.0  # [1/rad^2]
     prox_stages: int = 10  # inputs after the shared one that the proximal term covers
+    r_prox_nominal: float = 0.0  # the same proximal term on the nominal's inputs [1/rad^2] (0: none)
+    # Relative slacks priced by priority (docs/design.md, "Slack prices"): 0 keeps the absolute
+    # slacks priced w_stab, w_env, w_steer; F > 1 measures every slack as a fraction of the bound
+    # it relaxes and prices it q_e L^2 F^rank at each node (L the CG corridor's half-width there,
+    # rank 1 steering envelope, 2 stability envelope, 3 road edge), w_stab/w_env/w_steer unused.
+    slack_priority: float = 0.0
+    # Cost r ((delta^0 - delta^-1) - (delta^-1 - delta^-2))^2 on the change of the shared move
+    # from the last one (0: none); see docs/design.md, "Steering smoothness".
+    r_move_change: float = 0.0  # [1/rad^2]
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
@@ -158,8 +167,22 @@ class Weights:
                 raise ValueError(f"Weights.{name} must be a finite number >= 0, got {v!r}")
         if self.r_slew <= 0:
             raise ValueError(f"Weights.r_slew must be > 0 (it makes delta^0 unique), got {self.r_slew}")
+        if self.slack_priority != 0 and not self.slack_priority > 1:
+            raise ValueError(f"Weights.slack_priority must be 0 (absolute slack prices) or > 1, got {self.slack_priority}")
+        if self.slack_priority > 0 and self.q_e <= 0:
+            raise ValueError("Weights.slack_priority > 0 prices slacks by the lateral-error weight: q_e must be > 0")
         if not isinstance(self.prox_stages, int):
             raise ValueError(f"Weights.prox_stages must be an integer >= 0, got {self.prox_stages!r}")
+
+    @property
+    def relative_slacks(self) -> bool:
+        """True when the slacks are fractions of their bounds, priced by :attr:`slack_priority`."""
+        return self.slack_priority > 0
+
+    def slack_price_factors(self) -> tuple[float, float, float]:
+        """Relative prices of ``(s_stab, s_env, s_steer)`` per ``q_e L^2``: ``(F^2, F^3, F)``."""
+        f = self.slack_priority
+        return (f**2, f**3, f)
 
     @property
     def q_diag(self) -> np.ndarray:

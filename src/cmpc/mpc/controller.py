@@ -257,7 +257,10 @@ class CMPCController:
         t1 = time.perf_counter()
         # The proximal term's reference is the steer the stages were linearized about.
         prox_ref = np.stack([p.delta for p in plans])
-        qp = self.qp.update(_mpc_state(state), delta_prev, stages, prox_ref)
+        last_move = None
+        if self._delta_prev is not None and self._delta_prev2 is not None:
+            last_move = self._delta_prev - self._delta_prev2
+        qp = self.qp.update(_mpc_state(state), delta_prev, stages, prox_ref, last_move)
         try:
             if self._backend_ready:
                 self._backend.update(qp)

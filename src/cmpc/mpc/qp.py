@@ -226,14 +226,16 @@ class ContingencyQP:
         self._qd2, self._track = qd2, track
         # Proximal term 2 r on the contingencies' inputs 1..prox_stages; added every step, so the
         # branches are a slice where they follow the nominal one (the usual order).
-        cont = [j for j, role in enumerate(self.roles) if role is Role.CONTINGENCY]
-        n_prox = min(w.prox_stages, N - 1) if w.r_prox_contingency > 0 and cont else 0
-        branches = slice(1, M) if cont == list(range(1, M)) else np.array(cont)
+        r_of = {Role.NOMINAL: w.r_prox_nominal, Role.CONTINGENCY: w.r_prox_contingency}
+        r_traj = np.array([r_of[role] for role in self.roles])
+        cont = [j for j in range(M) if r_traj[j] > 0]
+        n_prox = min(w.prox_stages, N - 1) if cont else 0
+        branches = slice(cont[0], M) if cont == list(range(cont[0] if cont else 0, M)) else np.array(cont, dtype=int)
         self._prox_at = (branches, slice(1, n_prox + 1)) if n_prox else None
         # A weighted trajectory's whole cost is scaled, its damping too: two identical
         # contingencies at P/2 are then one at P (docs/design.md, "Probability-weighted cost").
-        scale = 1.0 if self.trajectory_weights is None else np.asarray(self.trajectory_weights)[branches][:, None]
-        self._prox2 = 2.0 * w.r_prox_contingency * scale
+        scale = np.ones(M) if self.trajectory_weights is None else np.asarray(self.trajectory_weights)
+        self._prox2 = (2.0 * r_traj * scale)[branches][:, None]
         self._dynamic = tuple(k for k in self.ROW_KINDS if not k.fixed)
         self.structure = self._structure()
 
@@ -324,12 +326,31 @@ class ContingencyQP:
             else:
                 np.subtract(0.0, E, out=E)
             hi[:, 1 : n + 1, rows[r]] = -l_val
+        ref = -1.0
+        if self.weights.relative_slacks and kind.slack_ref is not None:
+            ref = -kind.slack_ref(view)[:, :n]
         for row in rows:
-            C[:, 1 : n + 1, row, _VAR[kind.slack]] = -1.0
+            C[:, 1 : n + 1, row, _VAR[kind.slack]] = ref
+
+    def _relative_prices(self, h: np.ndarray, view: StageView) -> np.ndarray:
+        """``h`` with each node's slack prices ``q_e L^2 F^rank`` (relative slacks).
+
+        ``L`` is the trajectory's CG corridor half-width at the node: the tracking cost of
+        standing at the road edge there, the unit of the priority ladder (docs/design.md,
+        "Slack prices"). A trajectory's weight scales its prices, as in the absolute form.
+        """
+        h = h.copy()
+        unit = self.weights.q_e * view.corridor**2  # (M, N)
+        if self.trajectory_weights is not None:
+            unit = unit * np.asarray(self.trajectory_weights)[:, None]
+        for s, factor in zip(SLACKS, self.weights.slack_price_factors()):
+            h[:, 1:, _VAR[s]] = factor * unit
+        return h
 
     # ------------------------------------------------------------------ every step
     def update(
-        self, x0: np.ndarray, delta_prev: float, stages: Sequence[StageData], prox_ref: np.ndarray | None = None
+        self, x0: np.ndarray, delta_prev: float, stages: Sequence[StageData], prox_ref: np.ndarray | None = None,
+        last_move: float | None = None,
     ) -> QPData:
         """The QP of one control step.
 
@@ -345,6 +366,10 @@ class ContingencyQP:
             contingencies' proximal term ``r_prox_contingency sum_(k=1..prox_stages) (delta^k -
             prox_ref^k)^2`` (:class:`~cmpc.config.controller.Weights`). None: no proximal term
             (the paper's cost).
+        last_move : float, optional
+            The last move of the command, ``delta^-1 - delta^-2`` [rad]: the reference of the
+            move-change cost ``r_move_change (delta^0 - delta^-1 - last_move)^2``. None: no
+            such cost.
 
         Returns
         -------
@@ -353,16 +378,17 @@ class ContingencyQP:
             with its tree form as ``tree``. The flat matrices are the structure's own arrays,
             filled in place, so flattening another update overwrites them: copy a QPData to keep it.
         """
-        return self.tree(x0, delta_prev, stages, prox_ref).flat()
+        return self.tree(x0, delta_prev, stages, prox_ref, last_move).flat()
 
     def tree(
-        self, x0: np.ndarray, delta_prev: float, stages: Sequence[StageData], prox_ref: np.ndarray | None = None
+        self, x0: np.ndarray, delta_prev: float, stages: Sequence[StageData], prox_ref: np.ndarray | None = None,
+        last_move: float | None = None,
     ) -> TreeQP:
         """The tree form of the QP of one control step.
 
         Parameters
         ----------
-        x0, delta_prev, stages, prox_ref
+        x0, delta_prev, stages, prox_ref, last_move
             As in :meth:`update`.
 
         Returns
@@ -402,6 +428,17 @@ class ContingencyQP:
         # Rows whose numbers change with the stage data.
         C, lo, hi = self._C.copy(), self._lo.copy(), self._hi.copy()
         view = StageView(self.params, self.horizon, batch)
+        if self.weights.relative_slacks:
+            h = self._relative_prices(h, view)
+        r_move = self.weights.r_move_change
+        if last_move is not None and r_move > 0:
+            if not math.isfinite(last_move):
+                raise ValueError(f"last_move must be finite, got {last_move}")
+            # r (delta^0 - c)^2 with c = delta^-1 + last_move, on the root (branch 0's block; the
+            # root blocks of all branches add up).
+            H[0, 0, _D, _D] += 2.0 * r_move
+            h = h.copy() if h is self._h else h
+            h[0, 0, _D] -= 2.0 * r_move * (float(delta_prev) + float(last_move))
         for kind in self._dynamic:
             self._write(kind, C, lo, hi, view, Bn)
         root = self._rows[self.ROOT_INPUT_ROW][0]

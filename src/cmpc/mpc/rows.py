@@ -53,6 +53,11 @@ class RowKind:
         The slack that relaxes the row (``"s_stab"``, ``"s_env"``, ``"s_steer"``); None: hard.
     scale : callable or None
         ``f(view) -> (M, N)`` multiplying every term (a row ``a (g . x)`` keeps its rounding).
+    slack_ref : callable or None
+        ``f(view) -> (M, N)``: the size of the bound the slack relaxes (its unit). With relative
+        slacks (:attr:`cmpc.config.controller.Weights.slack_priority` > 0) the row is
+        ``lo - ref sigma <= expr <= hi + ref sigma``: ``sigma`` is dimensionless, the violation
+        as a fraction of ``ref``.
     nodes : {"states", "inputs"}
         Nodes 1..N, or nodes 1..N-1 (where ``delta^k`` is a variable).
     fixed : bool
@@ -65,6 +70,7 @@ class RowKind:
     hi: object = None
     slack: str | None = None
     scale: Callable[[StageView], np.ndarray] | None = None
+    slack_ref: Callable[[StageView], np.ndarray] | None = None
     nodes: str = "states"
     fixed: bool = False
 
@@ -104,20 +110,23 @@ def value_of(c, view: StageView):
 
 ROW_KINDS: tuple[RowKind, ...] = (
     # (5d) yaw rate within the steady-state limit mu g / ux.
-    RowKind("yaw_rate", {"r": 1.0}, lo=lambda v: -v.r_max, hi=lambda v: v.r_max, slack="s_stab"),
+    RowKind("yaw_rate", {"r": 1.0}, lo=lambda v: -v.r_max, hi=lambda v: v.r_max, slack="s_stab",
+            slack_ref=lambda v: v.r_max),
     # (5d) rear slip (small angle, (uy - b r) / ux) within the rear tire's peak.
     RowKind(
         "rear_slip", {"uy": 1.0, "r": lambda v: -v.params.b}, scale=lambda v: v.inv_ux,
         lo=lambda v: -v.lin.alpha_r_peak, hi=lambda v: v.lin.alpha_r_peak, slack="s_stab",
+        slack_ref=lambda v: v.lin.alpha_r_peak,
     ),
     # Front slip, linearized (alpha_f0 + ja_f . x - delta_end), inside the tire's useful band.
     RowKind(
         "front_slip", {"uy": lambda v: v.lin.ja_f[..., 0], "r": lambda v: v.lin.ja_f[..., 1], "delta_end": -1.0},
         lo=lambda v: -v.lin.alpha_f_band - v.lin.alpha_f0, hi=lambda v: v.lin.alpha_f_band - v.lin.alpha_f0,
-        slack="s_steer",
+        slack="s_steer", slack_ref=lambda v: v.lin.alpha_f_band,
     ),
     # (5e) lateral error between this trajectory's edges.
-    RowKind("lateral_error", {"e": 1.0}, lo=lambda v: v.batch.e_lo, hi=lambda v: v.batch.e_hi, slack="s_env"),
+    RowKind("lateral_error", {"e": 1.0}, lo=lambda v: v.batch.e_lo, hi=lambda v: v.batch.e_hi, slack="s_env",
+            slack_ref=lambda v: v.corridor),
     # (5c) slew: |delta^k - delta^(k-1)| <= delta_rate_max dt_(k-1).
     RowKind(
         "steer_rate", {"delta": 1.0, "delta_prev": -1.0}, lo=lambda v: -v.slew_max, hi=lambda v: v.slew_max,

@@ -150,3 +150,12 @@ class StageView:
     def slew_max(self) -> np.ndarray:
         """Steer change allowed over each stage 0..N-2, ``delta_rate_max dt_k``, (N-1,) [rad]."""
         return self.params.delta_rate_max * self.horizon.dt[: self.horizon.n - 1]
+
+    @cached_property
+    def corridor(self) -> np.ndarray:
+        """Half the width the CG may use, ``(e_hi - e_lo) / 2`` at nodes 1..N, (M, N) [m].
+
+        At least 0.1 m (a trajectory whose edges close in still has a unit for its slack).
+        """
+        half = 0.5 * (self._batch.e_hi - self._batch.e_lo)
+        return np.where(np.isfinite(half), np.maximum(half, 0.1), 1.0)
