@@ -16,6 +16,7 @@ from cmpc.scenarios.generalization import (
     VEHICLES,
     ci_subset,
     generalization_case,
+    latin_square_cases,
     suite_cases,
     turn_geometry,
 )
@@ -79,15 +80,21 @@ def test_vehicles_carry_their_published_parameters():
     assert from_dict(generalization_case("default", 5.0, "snow_ice", "left")).vehicle.mass == 1868.0
 
 
-def test_subset_covers_every_level_of_every_factor_and_is_deterministic():
-    sub = ci_subset()
-    assert sub == ci_subset()
+@pytest.mark.parametrize("subset", [ci_subset, latin_square_cases])
+def test_subsets_cover_every_level_of_every_factor_and_are_deterministic(subset):
+    sub = subset()
+    assert sub == subset()
     full = suite_cases()
     assert len(full) == 54 and all(c in full for c in sub)
     for key, levels in (("vehicle", VEHICLES), ("speed", SPEEDS), ("pair", FRICTION_PAIRS),
                         ("direction", DIRECTIONS)):
         assert {c[key] for c in sub} == set(levels), key
-    for v in VEHICLES:  # each vehicle meets each speed and each pair
+
+
+def test_latin_square_lets_each_vehicle_meet_each_speed_and_pair():
+    sub = latin_square_cases()
+    assert len(sub) == 9
+    for v in VEHICLES:
         assert {c["speed"] for c in sub if c["vehicle"] == v} == set(SPEEDS)
         assert {c["pair"] for c in sub if c["vehicle"] == v} == set(FRICTION_PAIRS)
 
@@ -150,3 +157,16 @@ direction = ["right"]
 def test_bad_generator_sweeps_are_rejected_clearly(tmp_path, text, message):
     with pytest.raises(SweepSpecError, match=message):
         expand(loads_spec(text, source=str(tmp_path / "g.toml")))
+
+
+@pytest.mark.parametrize("speed, pair, dt_long", [
+    (5.0, "snow_ice", 0.3),  # the reference: the paper's horizon
+    (5.0, "dry_wet", 0.3),  # a shorter turn keeps it
+    (10.0, "snow_ice", 0.6),  # need / V twice the reference's
+    (15.0, "snow_ice", 0.9),
+])
+def test_long_stages_stretch_with_the_time_the_turn_takes(speed, pair, dt_long):
+    doc = generalization_case("default", speed, pair, "left")
+    assert doc["controller"]["horizon"]["dt_long"] == pytest.approx(dt_long, rel=1e-3)
+    sc = from_dict(doc)
+    assert sc.controller_config("cmpc").horizon.dts[-1] == pytest.approx(dt_long, rel=1e-3)

@@ -1,0 +1,69 @@
+"""The generalization suite in closed loop (slow): the issue's proof on the CI subset.
+
+Three cases of the suite (:func:`cmpc.scenarios.generalization.ci_subset`: every vehicle, speed
+and friction pair once, both directions), DMPC and CMPC. The proof asks, in every case: DMPC
+leaves the road (the case tests preparation), CMPC stays within 0.3 m of it, and neither
+reverses its command more than 2 times per 100 m. The bounds are the issue's. Where today's
+controller does not meet one, the test is a strict xfail with the measured number (docs/design.md,
+"The generalization suite"): it fails the day the controller meets the bound, so that the mark
+is removed then.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from cmpc.campaigns.reproduce import run_many
+from cmpc.scenarios import from_dict
+from cmpc.scenarios.generalization import ci_subset, generalization_case
+
+pytestmark = pytest.mark.slow
+
+EDGE_BOUND_M = 0.3  # [m] CMPC within 0.3 m of the road (the issue's proof)
+REVERSAL_BOUND = 2.0  # reversals per 100 m (the issue's proof)
+
+CASES = {f"{c['vehicle']}-{c['speed']:g}-{c['pair']}-{c['direction']}": c for c in ci_subset()}
+
+# Measured on the controller of this branch (shared 2-core AMD EPYC; docs/design.md, "The
+# generalization suite"): where the proof does not hold yet.
+_EDGE_FAILS = {"me227_gti-10-wet_snow-right": "CMPC leaves the road by 1.16 m"}
+_REVERSAL_FAILS = {
+    ("default-5-snow_ice-left", "cmpc"): "2.4 per 100 m",
+    ("default-5-snow_ice-left", "dmpc"): "3.2 per 100 m",
+    ("me227_gti-10-wet_snow-right", "cmpc"): "278 per 100 m, a period-2 at the slew limit",
+    ("audi_tts-15-dry_wet-left", "dmpc"): "31 per 100 m",
+}
+
+
+@pytest.fixture(scope="module")
+def runs():
+    jobs = [(from_dict(generalization_case(**c)), k) for c in CASES.values() for k in ("dmpc", "cmpc")]
+    results = run_many(jobs, workers=2)
+    keys = [(name, k) for name in CASES for k in ("dmpc", "cmpc")]
+    return {key: r.metrics for key, r in zip(keys, results)}
+
+
+def _mark(reason: str | None):
+    return () if reason is None else (pytest.mark.xfail(strict=True, reason=f"measured: {reason}"),)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_dmpc_leaves_the_road(runs, name):
+    m = runs[(name, "dmpc")]
+    assert m["completed"]
+    assert m["max_edge_excess_m"] > EDGE_BOUND_M, m["max_edge_excess_m"]
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_mark(_EDGE_FAILS.get(n))) for n in CASES])
+def test_cmpc_stays_within_0_3_m_of_the_road(runs, name):
+    m = runs[(name, "cmpc")]
+    assert m["completed"] and m["solver_failures"] == 0
+    assert m["max_edge_excess_m"] <= EDGE_BOUND_M, m["max_edge_excess_m"]
+
+
+@pytest.mark.parametrize("name, controller", [
+    pytest.param(n, k, marks=_mark(_REVERSAL_FAILS.get((n, k)))) for n in CASES for k in ("dmpc", "cmpc")
+])
+def test_at_most_2_reversals_per_100_m(runs, name, controller):
+    m = runs[(name, controller)]
+    assert m["steer_reversals_per_100m"] <= REVERSAL_BOUND, m["steer_reversals_per_100m"]
