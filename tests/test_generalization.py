@@ -159,14 +159,6 @@ def test_bad_generator_sweeps_are_rejected_clearly(tmp_path, text, message):
         expand(loads_spec(text, source=str(tmp_path / "g.toml")))
 
 
-@pytest.mark.parametrize("speed, pair, dt_long", [
-    (5.0, "snow_ice", 0.3),  # the reference: the paper's horizon
-    (5.0, "dry_wet", 0.3),  # a shorter turn keeps it
-    (10.0, "snow_ice", 0.6),  # need / V twice the reference's
-    (15.0, "snow_ice", 0.9),
-])
-def test_long_stages_stretch_with_the_time_the_turn_takes(speed, pair, dt_long):
-    doc = generalization_case("default", speed, pair, "left")
-    assert doc["controller"]["horizon"]["dt_long"] == pytest.approx(dt_long, rel=1e-3)
-    sc = from_dict(doc)
-    assert sc.controller_config("cmpc").horizon.dts[-1] == pytest.approx(dt_long, rel=1e-3)
+def test_cases_keep_the_paper_horizon():
+    for c in suite_cases():
+        assert "horizon" not in generalization_case(**c)["controller"]

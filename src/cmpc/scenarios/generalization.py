@@ -23,10 +23,9 @@ The straight before the arc is the reference's 50 m scaled the same way (at leas
 point mass that swings out to the edge before the turn then needs the same lateral
 acceleration, relative to the patch's friction, as in the reference (lengths scale with
 ``need``, accelerations with ``V^2 / need``). The straight after it is 50 m. The road's edges
-are at ``+-(w + width / 2)`` (the reference's body width, 1.8 m). Times scale with
-``need / V``: where a case's turn takes longer than the reference's, the controller's long
-stages are longer by that factor (``dt_long = 0.3 s max(1, (need / V) / (25.48 m / 5 m/s))``),
-so that its horizon sees as much of the turn as in the reference. A case whose
+are at ``+-(w + width / 2)`` (the reference's body width, 1.8 m).The controller keeps the paper's
+horizon (10 x 20 ms + 40 x 300 ms) in every case: stretching its long stages with the time the
+turn takes (``need / V``) was measured and made the large turns worse. A case whose
 widest line needs more steer than the vehicle has (kinematically, ``atan(L / rho)``) is rejected:
 it would test the steer limit, not the friction.
 
@@ -59,7 +58,6 @@ __all__ = [
     "REFERENCE_CG_LIMIT",
     "REFERENCE_NEED",
     "REFERENCE_SPEED",
-    "REFERENCE_DT_LONG",
     "GENERATORS",
 ]
 
@@ -90,7 +88,6 @@ REFERENCE_RADIUS = 16.5  # [m]
 REFERENCE_CG_LIMIT = 2.1  # [m]
 REFERENCE_SPEED = 5.0  # [m/s]
 REFERENCE_NEED = REFERENCE_SPEED**2 / (0.10 * GRAVITY)  # [m] ice at 5 m/s: 25.48 m
-REFERENCE_DT_LONG = 0.3  # [s] the long stages of the paper's horizon (10 x 20 ms + 40 x 300 ms)
 _ANGLE_DEG = 90.0
 _APPROACH = 50.0  # [m] straight before (at least) and after the arc, as in the reference turn
 _PATCH_LEAD = 2.0  # [m] the patch starts this far before the arc and reaches this far past the edges
@@ -192,8 +189,7 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
     """The scenario document of one case of the suite (what :func:`cmpc.scenarios.from_dict` reads).
 
     A straight of ``50 m max(1, need / 25.48 m)``, a 90 deg arc of the rule's radius
-    (:func:`turn_geometry`), a 50 m straight; the controller's long stages stretched where the
-    turn takes longer than the reference's (module docstring);
+    (:func:`turn_geometry`), a 50 m straight;
     the surface at ``mu_nominal`` with a patch at ``mu_contingency`` over the whole width and 2 m
     beyond both edges, from 2 m before the arc to its end; DMPC models ``mu_nominal``, CMPC's
     contingency ``mu_contingency`` (neither is told where the patch is).
@@ -235,8 +231,6 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
     edge = geo.cg_limit + half_body
     arc_length = geo.radius * math.radians(_ANGLE_DEG)
     approach = _APPROACH * max(1.0, geo.need / REFERENCE_NEED)
-    time_scale = (geo.need / geo.speed) / (REFERENCE_NEED / REFERENCE_SPEED)
-    dt_long = REFERENCE_DT_LONG * max(1.0, time_scale)
     sign = 1.0 if direction == "left" else -1.0
     name = f"{vehicle}-{geo.speed:g}mps-{pair_name}-{direction}"
     doc: dict = {
@@ -259,7 +253,7 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
         },
         "speed": {"ux": geo.speed},
         "controller": {"nominal_mu": mu_n, "contingency_mu": [mu_c],
-                       "contingency_names": ["patch"], "horizon": {"dt_long": dt_long}},
+                       "contingency_names": ["patch"]},
     }
     if vehicle_table:
         doc["vehicle"] = vehicle_table
