@@ -203,3 +203,13 @@ def test_scenario_files_read_and_write_the_new_keys():
         scenarios.loads(text.replace('"applied"', '"middle"'))
     with pytest.raises(scenarios.ScenarioError, match="prox_stages"):
         scenarios.loads(text.replace("prox_stages = 4", "prox_stages = 2.5"))
+
+
+def test_cvxpy_statement_refuses_options_it_does_not_write():
+    pytest.importorskip("cvxpy")
+    from cmpc.bench.cvxpy_baseline import CvxpyContingencyQP
+
+    for kwargs in ({"slack_priority": 10.0}, {"r_move_change": 1.0}, {"r_prox_nominal": 5.0}):
+        name = next(iter(kwargs))
+        with pytest.raises(ValueError, match=f"Weights.{name} must be 0 here"):
+            CvxpyContingencyQP(HORIZON, (Role.NOMINAL, Role.CONTINGENCY), Weights(**kwargs), PARAMS, PERIOD)

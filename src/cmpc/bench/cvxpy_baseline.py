@@ -31,6 +31,10 @@ class CvxpyContingencyQP:
         params: VehicleParams,
         control_period: float,
     ):
+        unsupported = [n for n in ("slack_priority", "r_move_change", "r_prox_nominal") if getattr(weights, n) != 0]
+        if unsupported:
+            raise ValueError(f"the CVXPY statement writes the default cost only; Weights.{unsupported[0]} "
+                             f"must be 0 here, got {getattr(weights, unsupported[0])}")
         N = horizon.n
         self.N = N
         self.roles = tuple(roles)

@@ -151,10 +151,12 @@ class Weights:
     r_prox_contingency: float = 10000.0  # [1/rad^2]
     prox_stages: int = 10  # inputs after the shared one that the proximal term covers
     r_prox_nominal: float = 0.0  # the same proximal term on the nominal's inputs [1/rad^2] (0: none)
-    # Relative slacks priced by priority (docs/design.md, "Slack prices"): 0 keeps the absolute
-    # slacks priced w_stab, w_env, w_steer; F > 1 measures every slack as a fraction of the bound
-    # it relaxes and prices it q_e L^2 F^rank at each node (L the CG corridor's half-width there,
-    # rank 1 steering envelope, 2 stability envelope, 3 road edge), w_stab/w_env/w_steer unused.
+    # Relative slacks priced by priority (docs/design.md, "Relative slacks priced by priority"):
+    # 0 keeps the absolute
+    # slacks priced w_stab, w_env, w_steer; F > 1 measures every slack as a fraction of the
+    # bound it relaxes and prices it q_e L^2 F^rank at each node (L the CG corridor's half-width
+    # there, rank 1 steering envelope, 2 stability envelope, 3 road edge); w_stab, w_env and
+    # w_steer are then unused, and the reported slacks (max_slack_stab, ...) are fractions.
     slack_priority: float = 0.0
     # Cost r ((delta^0 - delta^-1) - (delta^-1 - delta^-2))^2 on the change of the shared move
     # from the last one (0: none); see docs/design.md, "Steering smoothness".

@@ -224,8 +224,9 @@ class ContingencyQP:
             a.flags.writeable = False
         self._B, self._H, self._h, self._C, self._lo, self._hi = B, H, h, C, lo, hi
         self._qd2, self._track = qd2, track
-        # Proximal term 2 r on the contingencies' inputs 1..prox_stages; added every step, so the
-        # branches are a slice where they follow the nominal one (the usual order).
+        # Proximal term 2 r on the inputs 1..prox_stages of the trajectories whose r > 0 (the
+        # contingencies by default, the nominal with r_prox_nominal); added every step, so the
+        # branches are a slice where they are consecutive (the usual order).
         r_of = {Role.NOMINAL: w.r_prox_nominal, Role.CONTINGENCY: w.r_prox_contingency}
         r_traj = np.array([r_of[role] for role in self.roles])
         cont = [j for j in range(M) if r_traj[j] > 0]
@@ -337,7 +338,7 @@ class ContingencyQP:
 
         ``L`` is the trajectory's CG corridor half-width at the node: the tracking cost of
         standing at the road edge there, the unit of the priority ladder (docs/design.md,
-        "Slack prices"). A trajectory's weight scales its prices, as in the absolute form.
+        "Relative slacks priced by priority"). A trajectory's weight scales its prices, as in the absolute form.
         """
         h = h.copy()
         unit = self.weights.q_e * view.corridor**2  # (M, N)
