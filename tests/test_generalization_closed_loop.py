@@ -30,7 +30,7 @@ _EDGE_FAILS = {"me227_gti-10-wet_snow-right": "CMPC leaves the road by 1.16 m"}
 _REVERSAL_FAILS = {
     ("default-5-snow_ice-left", "cmpc"): "2.4 per 100 m",
     ("default-5-snow_ice-left", "dmpc"): "3.2 per 100 m",
-    ("me227_gti-10-wet_snow-right", "cmpc"): "278 per 100 m, a period-2 at the slew limit",
+    ("me227_gti-10-wet_snow-right", "cmpc"): "278 per 100 m",
     ("audi_tts-15-dry_wet-left", "dmpc"): "31 per 100 m",
 }
 
