@@ -90,12 +90,12 @@ class _Recorder:
         self._i = 0
         ctrl.qp.update = self  # type: ignore[method-assign]
 
-    def __call__(self, x0, delta_prev, stages, prox_ref=None):
+    def __call__(self, x0, delta_prev, stages, prox_ref=None, last_move=None):
         if self._i % self._every == 0:
             ref = None if prox_ref is None else np.array(prox_ref)
             self.records.append((np.array(x0), float(delta_prev), stages, ref))
         self._i += 1
-        return self._orig(x0, delta_prev, stages, prox_ref)
+        return self._orig(x0, delta_prev, stages, prox_ref, last_move)
 
 
 def _closed_loop(scenario: Scenario, kind: str, backend: str, t_max: float | None, keep_every: int):
