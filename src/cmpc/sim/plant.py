@@ -22,7 +22,7 @@ from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile, longitudinal_force
 from cmpc.physics.vehicle import DEFAULT_OPTIONS, STATE_NAMES, PlantOptions, VehicleParams, derivatives_axles
 
-__all__ = ["Plant", "rk4_step"]
+__all__ = ["Plant", "rk4_step", "surface_under_axles"]
 
 
 def rk4_step(f: Callable[[np.ndarray], np.ndarray], y: np.ndarray, h: float) -> np.ndarray:
@@ -47,6 +47,29 @@ def rk4_step(f: Callable[[np.ndarray], np.ndarray], y: np.ndarray, h: float) -> 
     k3 = f(y + 0.5 * h * k2)
     k4 = f(y + h * k3)
     return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def surface_under_axles(road: Road, params: VehicleParams, state: np.ndarray) -> tuple[float, float]:
+    """The surface map's friction under the front and the rear axle (module docstring).
+
+    Parameters
+    ----------
+    road : Road
+    params : VehicleParams
+    state : ndarray, shape (6,)
+        ``[s, e, dpsi, ux, uy, r]``.
+
+    Returns
+    -------
+    tuple of float
+        ``(mu_front, mu_rear)``.
+    """
+    s, e, dpsi = state[0], state[1], state[2]
+    c, sn = math.cos(dpsi), math.sin(dpsi)
+    mu = road.surface.mu_at(
+        np.array([s + params.a * c, s - params.b * c]), np.array([e + params.a * sn, e - params.b * sn])
+    )
+    return float(mu[0]), float(mu[1])
 
 
 class Plant:
@@ -105,14 +128,8 @@ class Plant:
         tuple of float
             ``(mu_front, mu_rear)``.
         """
-        y = self.state if state is None else state
-        s, e, dpsi = y[0], y[1], y[2]
-        p = self.params
-        c, sn = math.cos(dpsi), math.sin(dpsi)
-        mu = self.road.surface.mu_at(
-            np.array([s + p.a * c, s - p.b * c]), np.array([e + p.a * sn, e - p.b * sn])
-        )
-        return float(mu[0]) * self.friction_scale, float(mu[1]) * self.friction_scale
+        mu_f, mu_r = surface_under_axles(self.road, self.params, self.state if state is None else state)
+        return mu_f * self.friction_scale, mu_r * self.friction_scale
 
     def accelerations(self, delta: float) -> tuple[float, float]:
         """What an accelerometer at the CG reads now: ``(ax, ay)`` in the body frame [m/s^2].

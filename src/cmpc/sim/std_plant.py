@@ -49,6 +49,7 @@ from cmpc.checks import check_real
 from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile, longitudinal_force
 from cmpc.physics.vehicle import STATE_NAMES, PlantOptions, VehicleParams
+from cmpc.sim.plant import surface_under_axles
 
 __all__ = ["StdPlant", "MAX_SUBSTEP", "MU_REF", "std_parameters", "import_vehiclemodels"]
 
@@ -178,14 +179,8 @@ class StdPlant:
         tuple of float
             ``(mu_front, mu_rear)``.
         """
-        y = self.state if state is None else state
-        s, e, dpsi = y[0], y[1], y[2]
-        p = self.params
-        c, sn = math.cos(dpsi), math.sin(dpsi)
-        mu = self.road.surface.mu_at(
-            np.array([s + p.a * c, s - p.b * c]), np.array([e + p.a * sn, e - p.b * sn])
-        )
-        return float(mu[0]) * self.friction_scale, float(mu[1]) * self.friction_scale
+        mu_f, mu_r = surface_under_axles(self.road, self.params, self.state if state is None else state)
+        return mu_f * self.friction_scale, mu_r * self.friction_scale
 
     def model_params(self, mu: float):
         """The std parameters with the tire scaled to the friction ``mu`` (cached per value).
