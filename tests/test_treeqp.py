@@ -307,9 +307,9 @@ def test_backend_matches_reference_along_a_closed_loop_run(ref_settings):
     captured = []
     orig = ContingencyQP.update
 
-    def spy(self, x0, dprev, stages, prox_ref=None):
-        captured.append((self, np.array(x0), dprev, stages, prox_ref))
-        return orig(self, x0, dprev, stages, prox_ref)
+    def spy(self, x0, dprev, stages, prox_ref=None, last_move=None):
+        captured.append((self, np.array(x0), dprev, stages, prox_ref, last_move))
+        return orig(self, x0, dprev, stages, prox_ref, last_move)
 
     sc = reference_turn(ice=True)
     sc = dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, t_max=12.0))
@@ -322,8 +322,8 @@ def test_backend_matches_reference_along_a_closed_loop_run(ref_settings):
     be = make_backend("riccati")
     refs = [make_backend(REFERENCE_BACKEND, settings=ref_settings), make_backend("piqp", settings=ref_settings)]
     du0, excess = [], []
-    for qp, x0, dprev, stages, prox_ref in captured[::10]:
-        data = qp.update(x0, dprev, stages, prox_ref)
+    for qp, x0, dprev, stages, prox_ref, last_move in captured[::10]:
+        data = qp.update(x0, dprev, stages, prox_ref, last_move)
         best = None
         for ref in refs:
             ref.setup(data)
