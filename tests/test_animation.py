@@ -145,7 +145,9 @@ def test_obstacles_are_drawn(short_run, short_scenario, tmp_path):
     a, b = gif_frames(plain.files["gif"])[0], gif_frames(boxed.files["gif"])[0]
     purple = np.array([0x7F, 0x3F, 0x98])  # the obstacle colour, blended on white at alpha 0.7
     near = lambda f: int((np.abs(f.astype(int) - (0.7 * purple + 0.3 * 255)).sum(axis=2) < 40).sum())  # noqa: E731
-    assert near(b) > 50 and near(a) == 0
+    # A few anti-aliased pixels of other colours may fall near the obstacle's (12 with matplotlib
+    # 3.8.4 and Pillow 10.4); the box adds its own area on top of them.
+    assert near(b) - near(a) > 50, (near(b), near(a))
 
 
 def test_animate_run_rejects_bad_input(short_run, short_scenario, tmp_path):
