@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cmpc.solvers.base import SolveResult, SolveStatus
-from cmpc.solvers.forms import TreeQP, TreeStructure
+from cmpc.solvers.forms import TreeQP, TreeStructure, rows_as_bounds
 
 __all__ = ["HPIPM_INF", "StageMap", "HpipmSolve", "HpipmPeer", "require_casadi"]
 
@@ -76,7 +76,6 @@ class StageMap:
     def __init__(self, structure: TreeStructure):
         st = structure
         M, N, nx, nu, nc = st.shape
-        nw = nx + nu
         var = st.variables.copy()
         var[:, 0, :nx] = True  # the root's fixed state is a variable held by its bounds here
         self.structure = st
@@ -241,15 +240,7 @@ class StageMap:
         uba[self.dyn_all] = -cvec
         lba[self.g_all] = lo[self.g_src]
         uba[self.g_all] = hi[self.g_src]
-        coef = tree.C.reshape(-1)[self.b_src]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            bl, bu = lo[self.b_rows] / coef, hi[self.b_rows] / coef
-        neg = coef < 0
-        bl[neg], bu[neg] = bu[neg], bl[neg]
-        lbx = np.full(self.n, -np.inf)
-        ubx = np.full(self.n, np.inf)
-        np.maximum.at(lbx, self.b_cols, bl)
-        np.minimum.at(ubx, self.b_cols, bu)
+        lbx, ubx = rows_as_bounds(lo, hi, tree.C.reshape(-1)[self.b_src], self.b_rows, self.b_cols, self.n)
         lbx[:nx] = ubx[:nx] = tree.x0
         return {"h_data": h_data, "g": g, "a_data": vals, "lba": lba, "uba": uba, "lbx": lbx, "ubx": ubx}
 

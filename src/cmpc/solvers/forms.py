@@ -33,7 +33,7 @@ import scipy.sparse as sp
 
 from cmpc.solvers.sparse import FixedPattern
 
-__all__ = ["QPData", "TreeStructure", "TreeQP", "flatten"]
+__all__ = ["QPData", "TreeStructure", "TreeQP", "flatten", "rows_as_bounds"]
 
 
 @dataclass
@@ -320,7 +320,6 @@ class _FlatPattern:
 
     def __init__(self, st: TreeStructure):
         M, N, nx, nu, nc = st.shape
-        nw = nx + nu
         var = st.variables
         # Column of every stage entry (-1: not a variable); the root's inputs are shared.
         col = np.full(var.shape, -1, dtype=np.int64)
@@ -391,6 +390,39 @@ class _FlatPattern:
         self.any_root_state = bool(self.root_state.any())
 
 
+def rows_as_bounds(lo: np.ndarray, hi: np.ndarray, coef: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                   n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds on ``n`` variables from rows that each act on one variable, ``lo <= coef x <= hi``.
+
+    Several rows on one variable intersect; a variable with no row is unbounded.
+
+    Parameters
+    ----------
+    lo, hi : ndarray
+        Row bounds (flat); ``rows`` indexes them.
+    coef : ndarray
+        Each such row's one nonzero coefficient.
+    rows, cols : ndarray of int
+        Each such row's index in ``lo``/``hi`` and its variable's index.
+    n : int
+        Number of variables.
+
+    Returns
+    -------
+    tuple of ndarray
+        ``(x_lower, x_upper)``, each of shape ``(n,)``.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bl, bu = lo[rows] / coef, hi[rows] / coef
+    neg = coef < 0
+    bl[neg], bu[neg] = bu[neg], bl[neg]
+    x_l = np.full(n, -np.inf)
+    x_u = np.full(n, np.inf)
+    np.maximum.at(x_l, cols, bl)
+    np.minimum.at(x_u, cols, bu)
+    return x_l, x_u
+
+
 def flatten(tree: TreeQP) -> QPData:
     """The flat QP of a tree QP (see the module docstring for the layout).
 
@@ -429,13 +461,5 @@ def flatten(tree: TreeQP) -> QPData:
         hi[:, 0] -= shift
     lo, hi = lo.reshape(-1), hi.reshape(-1)
     G = fp.G.fill(tree.C.reshape(-1)[fp.g_src])
-    coef = tree.C.reshape(-1)[fp.x_src]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        bl, bu = lo[fp.x_rows] / coef, hi[fp.x_rows] / coef
-    neg = coef < 0
-    bl[neg], bu[neg] = bu[neg], bl[neg]
-    x_l = np.full(fp.n, -np.inf)
-    x_u = np.full(fp.n, np.inf)
-    np.maximum.at(x_l, fp.x_cols, bl)
-    np.minimum.at(x_u, fp.x_cols, bu)
+    x_l, x_u = rows_as_bounds(lo, hi, tree.C.reshape(-1)[fp.x_src], fp.x_rows, fp.x_cols, fp.n)
     return QPData(P=P, q=q, A=A, b=b.reshape(-1), G=G, h_l=lo[fp.g_rows], h_u=hi[fp.g_rows], x_l=x_l, x_u=x_u, tree=tree)
