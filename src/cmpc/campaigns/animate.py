@@ -11,7 +11,7 @@ import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from cmpc.campaigns.pool import LocalPool
+from cmpc.campaigns.pool import map_in_order
 from cmpc.report.animation import AnimationInfo, animate_run, frame_times
 from cmpc.scenarios.scenario import Scenario
 from cmpc.sim.result import SimResult
@@ -74,31 +74,19 @@ def animate_many(
     bases = [str(folder / animation_stem(r)) for r, _ in runs]
     if len(set(bases)) != len(bases):
         raise ValueError(f"animate_many: two runs share a scenario and controller: {sorted(bases)}")
-    infos: list[AnimationInfo | None] = [None] * len(runs)
     if workers <= 1 or len(runs) <= 1:
         def tick(done: int, total: int) -> None:
             if on_frames is not None:
                 on_frames(1)
 
-        for i, ((result, scenario), base) in enumerate(zip(runs, bases)):
-            infos[i] = animate_run(result, scenario, base, progress=tick, **options)
-        return infos  # type: ignore[return-value]
-    pool = LocalPool(workers, preload=("cmpc.report.animation",))
-    futures = {pool.submit(_animate, r, sc, base, options, key=f"cmpc-animate-{i}"): i
-               for i, ((r, sc), base) in enumerate(zip(runs, bases))}
-    try:
-        for fut, info, error in pool.as_completed(list(futures)):
-            if error is not None:
-                raise error
-            i = futures.pop(fut)
-            infos[i] = info
-            if on_frames is not None:
-                on_frames(info.frames)
-    except BaseException:
-        pool.close(pending=list(futures))
-        raise
-    pool.close()
-    return infos  # type: ignore[return-value]
+        return [animate_run(result, scenario, base, progress=tick, **options)
+                for (result, scenario), base in zip(runs, bases)]
+    def done(i: int, info: AnimationInfo) -> None:
+        if on_frames is not None:
+            on_frames(info.frames)
+
+    return map_in_order(_animate, [(r, sc, base, options) for (r, sc), base in zip(runs, bases)], workers,
+                        preload=("cmpc.report.animation",), key="cmpc-animate", on_done=done)
 
 
 def total_frames(runs: Sequence[tuple[SimResult, Scenario]], fps: float, playback_speed: float) -> int:

@@ -20,7 +20,7 @@ from typing import Any
 
 from cmpc.checks import check_int
 
-__all__ = ["LocalPool", "pool_context", "exit_with_driver", "DEFAULT_PRELOAD"]
+__all__ = ["LocalPool", "map_in_order", "pool_context", "exit_with_driver", "DEFAULT_PRELOAD"]
 
 DEFAULT_PRELOAD = ("cmpc.sim.loop",)  # numpy, scipy, the controller and the solvers
 
@@ -146,3 +146,57 @@ class LocalPool:
         self._pool.shutdown(wait=False, cancel_futures=True)
         for proc in processes:
             proc.terminate()
+
+
+def map_in_order(
+    fn: Callable,
+    arg_tuples: Sequence[tuple],
+    workers: int,
+    *,
+    preload: Sequence[str] = DEFAULT_PRELOAD,
+    key: str = "cmpc-task",
+    on_done: Callable[[int, Any], None] | None = None,
+) -> list:
+    """``[fn(*args) for args in arg_tuples]``, computed in a :class:`LocalPool` of ``workers``.
+
+    Parameters
+    ----------
+    fn : callable
+        A module-level function (it is pickled by name).
+    arg_tuples : sequence of tuple
+        The arguments of each call.
+    workers : int
+        Worker processes.
+    preload : sequence of str
+        Modules the workers' fork server imports once.
+    key : str
+        Prefix of the tasks' names.
+    on_done : callable, optional
+        Called with the call's index and its value as each finishes.
+
+    Returns
+    -------
+    list
+        The values, in the order of ``arg_tuples``.
+
+    Raises
+    ------
+    Exception
+        The first error of a call; the calls not finished are stopped.
+    """
+    values: list = [None] * len(arg_tuples)
+    pool = LocalPool(workers, preload=preload)
+    futures = {pool.submit(fn, *args, key=f"{key}-{i}"): i for i, args in enumerate(arg_tuples)}
+    try:
+        for fut, value, error in pool.as_completed(list(futures)):
+            if error is not None:
+                raise error
+            i = futures.pop(fut)
+            values[i] = value
+            if on_done is not None:
+                on_done(i, value)
+    except BaseException:
+        pool.close(pending=list(futures))
+        raise
+    pool.close()
+    return values

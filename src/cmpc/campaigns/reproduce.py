@@ -10,7 +10,7 @@ import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
-from cmpc.campaigns.pool import LocalPool
+from cmpc.campaigns.pool import map_in_order
 from cmpc.scenarios.scenario import Scenario
 from cmpc.sim.loop import simulate
 from cmpc.sim.result import SimResult
@@ -98,21 +98,8 @@ def run_many(
             if on_done:
                 on_done(i, results[i])
         return results  # type: ignore[return-value]
-    pool = LocalPool(workers, preload=("cmpc.campaigns.reproduce",))
-    futures = {pool.submit(_run, job, key=f"cmpc-run-{i}"): i for i, job in enumerate(jobs)}
-    try:
-        for fut, result, error in pool.as_completed(list(futures)):
-            if error is not None:
-                raise error
-            i = futures.pop(fut)
-            results[i] = result
-            if on_done:
-                on_done(i, result)
-    except BaseException:
-        pool.close(pending=list(futures))
-        raise
-    pool.close()
-    return results  # type: ignore[return-value]
+    return map_in_order(_run, [(job,) for job in jobs], workers, preload=("cmpc.campaigns.reproduce",),
+                        key="cmpc-run", on_done=on_done)
 
 
 def _get(runs: dict, key: str) -> dict | None:
