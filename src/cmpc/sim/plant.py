@@ -22,7 +22,7 @@ from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile, longitudinal_force
 from cmpc.physics.vehicle import DEFAULT_OPTIONS, STATE_NAMES, PlantOptions, VehicleParams, derivatives_axles
 
-__all__ = ["Plant", "rk4_step", "surface_under_axles"]
+__all__ = ["Plant", "plant_state", "rk4_step", "surface_under_axles"]
 
 
 def rk4_step(f: Callable[[np.ndarray], np.ndarray], y: np.ndarray, h: float) -> np.ndarray:
@@ -47,6 +47,22 @@ def rk4_step(f: Callable[[np.ndarray], np.ndarray], y: np.ndarray, h: float) -> 
     k3 = f(y + 0.5 * h * k2)
     k4 = f(y + h * k3)
     return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def plant_state(owner: str, state: ArrayLike) -> np.ndarray:
+    """``state`` as a new array of the 6 path-frame states, or a ValueError naming ``owner``.
+
+    Parameters
+    ----------
+    owner : str
+        The class that is given the state (for the message).
+    state : array_like
+        ``[s, e, dpsi, ux, uy, r]``.
+    """
+    state = np.array(state, dtype=float)
+    if state.shape != (len(STATE_NAMES),) or not np.all(np.isfinite(state)):
+        raise ValueError(f"{owner}.state must be 6 finite numbers {list(STATE_NAMES)}, got {state!r}")
+    return state
 
 
 def surface_under_axles(road: Road, params: VehicleParams, state: np.ndarray) -> tuple[float, float]:
@@ -105,9 +121,7 @@ class Plant:
         options: PlantOptions = DEFAULT_OPTIONS,
         friction_scale: float = 1.0,
     ):
-        state = np.array(state, dtype=float)
-        if state.shape != (len(STATE_NAMES),) or not np.all(np.isfinite(state)):
-            raise ValueError(f"Plant.state must be 6 finite numbers {list(STATE_NAMES)}, got {state!r}")
+        state = plant_state("Plant", state)
         self.friction_scale = check_real("Plant", "friction_scale", friction_scale, gt=0)
         self.params = params
         self.road = road

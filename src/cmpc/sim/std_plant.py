@@ -48,8 +48,8 @@ from numpy.typing import ArrayLike
 from cmpc.checks import check_real
 from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile, longitudinal_force
-from cmpc.physics.vehicle import STATE_NAMES, PlantOptions, VehicleParams
-from cmpc.sim.plant import surface_under_axles
+from cmpc.physics.vehicle import PlantOptions, VehicleParams
+from cmpc.sim.plant import plant_state, surface_under_axles
 
 __all__ = ["StdPlant", "MAX_SUBSTEP", "MU_REF", "std_parameters", "import_vehiclemodels"]
 
@@ -131,9 +131,7 @@ class StdPlant:
         options: PlantOptions | None = None,
         friction_scale: float = 1.0,
     ):
-        state = np.array(state, dtype=float)
-        if state.shape != (len(STATE_NAMES),) or not np.all(np.isfinite(state)):
-            raise ValueError(f"StdPlant.state must be 6 finite numbers {list(STATE_NAMES)}, got {state!r}")
+        state = plant_state("StdPlant", state)
         self.friction_scale = check_real("StdPlant", "friction_scale", friction_scale, gt=0)
         options = options or PlantOptions(model="commonroad-std")
         self._std, _ = import_vehiclemodels()
