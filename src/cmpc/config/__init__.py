@@ -13,7 +13,9 @@ from cmpc.config.controller import (
     Stage0Steer,
     Weights,
 )
+from cmpc.config.actors import LeadVehicle, Pedestrian
 from cmpc.config.estimation import EstimatorConfig
+from cmpc.config.longitudinal import LeadBraking, LongitudinalConfig, PopOut
 from cmpc.config.faults import FAULT_KINDS, MAX_ACTUATOR_DELAY, FaultConfig, delay_steps
 from cmpc.config.sim import CONTROLLER_KINDS, SimConfig
 from cmpc.solvers.settings import BackendSettings
@@ -27,6 +29,11 @@ __all__ = [
     "FAULT_KINDS",
     "FaultConfig",
     "Hold",
+    "LeadBraking",
+    "LeadVehicle",
+    "LongitudinalConfig",
+    "Pedestrian",
+    "PopOut",
     "Horizon",
     "Linearization",
     "MAX_ACTUATOR_DELAY",

@@ -11,11 +11,15 @@ import numpy as np
 
 from cmpc.checks import check_int, check_real
 from cmpc.config.estimation import EstimatorConfig
+from cmpc.config.longitudinal import LeadBraking, LongitudinalConfig, PopOut
 from cmpc.physics.road import RoadEdges
 from cmpc.solvers.registry import DEFAULT_BACKEND
 from cmpc.solvers.settings import BackendSettings
 
-__all__ = ["Hold", "Horizon", "Weights", "Linearization", "Stage0Steer", "Contingency", "ControllerConfig"]
+__all__ = [
+    "Hold", "Horizon", "Weights", "Linearization", "Stage0Steer", "Contingency", "ControllerConfig",
+    "LongitudinalConfig", "PopOut", "LeadBraking",
+]
 
 
 class Hold(Enum):
@@ -231,17 +235,36 @@ class Contingency:
     """One contingency trajectory: the friction it assumes and, optionally, its own road edges.
 
     ``edges`` replaces the road's edges for this trajectory only (an obstacle that may enter the
-    road narrows it over an s-range).
+    road narrows it over an s-range). With the longitudinal MPC a contingency may also assume an
+    obstacle: ``pop_out`` (a region that may be occupied from a time on) or ``lead_brakes`` (the
+    car ahead brakes hard from now on); both need ``ControllerConfig.longitudinal``.
     """
 
     mu: float
     edges: RoadEdges | None = None
     name: str = ""
+    pop_out: PopOut | None = None
+    lead_brakes: LeadBraking | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mu", check_real("Contingency", "mu", self.mu, gt=0, le=2))
         if self.edges is not None and not isinstance(self.edges, RoadEdges):
             raise ValueError(f"Contingency.edges must be a RoadEdges or None, got {type(self.edges).__name__}")
+        if self.pop_out is not None and not isinstance(self.pop_out, PopOut):
+            raise ValueError(f"Contingency.pop_out must be a PopOut or None, got {type(self.pop_out).__name__}")
+        if self.lead_brakes is not None and not isinstance(self.lead_brakes, LeadBraking):
+            raise ValueError(
+                f"Contingency.lead_brakes must be a LeadBraking or None, got {type(self.lead_brakes).__name__}"
+            )
+
+    @property
+    def kind(self) -> str:
+        """``"pop_out"``, ``"lead_brakes"`` or ``"friction"`` (neither obstacle)."""
+        if self.pop_out is not None:
+            return "pop_out"
+        if self.lead_brakes is not None:
+            return "lead_brakes"
+        return "friction"
 
 
 @dataclass(frozen=True)
@@ -276,6 +299,8 @@ class ControllerConfig:
     contingency_probability: tuple[float, ...] | None = None
     friction_estimation: bool = False  # estimate the friction online; the nominal uses it on low mu
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    longitudinal: bool = False  # plan the speed too: state + (ux, s), input + fx
+    speed_planning: LongitudinalConfig = field(default_factory=LongitudinalConfig)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "contingencies", tuple(self.contingencies))
@@ -299,6 +324,19 @@ class ControllerConfig:
             raise ValueError(f"ControllerConfig.friction_estimation must be true or false, got {self.friction_estimation!r}")
         if not isinstance(self.estimator, EstimatorConfig):
             raise ValueError(f"ControllerConfig.estimator must be an EstimatorConfig, got {type(self.estimator).__name__}")
+        if not isinstance(self.longitudinal, bool):
+            raise ValueError(f"ControllerConfig.longitudinal must be true or false, got {self.longitudinal!r}")
+        if not isinstance(self.speed_planning, LongitudinalConfig):
+            raise ValueError(
+                f"ControllerConfig.speed_planning must be a LongitudinalConfig, got {type(self.speed_planning).__name__}"
+            )
+        if not self.longitudinal:
+            for i, c in enumerate(self.contingencies):
+                if c.kind != "friction":
+                    raise ValueError(
+                        f"ControllerConfig.contingencies[{i}] is a {c.kind} contingency, which needs the "
+                        f"longitudinal MPC: set longitudinal = true"
+                    )
 
     def _check_probability(self) -> None:
         p = self.contingency_probability

@@ -100,6 +100,9 @@ class ControlOutput:
         The measured state was not finite: the command was held.
     reinitialized : bool
         The measurement jumped away from the plan: the plans started afresh.
+    fx : float or None
+        The longitudinal force command [N] of the longitudinal MPC; None when the MPC steers
+        only (the speed law drives).
     """
 
     delta: float  # command [rad]
@@ -112,6 +115,7 @@ class ControlOutput:
     timings: dict[str, float]  # [s] per phase
     invalid_measurement: bool = False  # the measured state was not finite: command held
     reinitialized: bool = False  # the measurement jumped away from the plan: plans started afresh
+    fx: float | None = None  # [N] longitudinal force command (longitudinal MPC only)
 
 
 class CMPCController:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
+from cmpc.config.actors import LeadVehicle, Pedestrian
 from cmpc.config.controller import Contingency, ControllerConfig
 from cmpc.config.faults import FaultConfig, delay_steps
 from cmpc.config.sim import CONTROLLER_KINDS, SimConfig
@@ -76,6 +77,8 @@ class Scenario:
     ``controller`` holds the CMPC set-up (its contingencies); :meth:`controller_config` gives the
     DMPC baseline by dropping them. ``faults`` lists the faults a run injects (measurement,
     solver, actuator delay, plant friction; :mod:`cmpc.config.faults`); the default injects none.
+    ``pedestrians`` and ``lead`` are the other road users, as the plant knows them
+    (:mod:`cmpc.config.actors`); the controller sees them only as a car would.
     """
 
     name: str
@@ -87,8 +90,16 @@ class Scenario:
     sim: SimConfig = field(default_factory=SimConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
     commonroad: CommonRoadOrigin | None = None  # set when the scenario was read from a CommonRoad file
+    pedestrians: tuple[Pedestrian, ...] = ()
+    lead: LeadVehicle | None = None
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "pedestrians", tuple(self.pedestrians))
+        for p in self.pedestrians:
+            if not isinstance(p, Pedestrian):
+                raise ValueError(f"Scenario.pedestrians must hold Pedestrian objects, got {p!r}")
+        if self.lead is not None and not isinstance(self.lead, LeadVehicle):
+            raise ValueError(f"Scenario.lead must be a LeadVehicle or None, got {self.lead!r}")
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"Scenario.name must be a non-empty string, got {self.name!r}")
         for fname, typ in (

@@ -1,0 +1,128 @@
+"""Settings of the longitudinal MPC and of its obstacle contingencies (docs/design.md, 'Speed and
+braking').
+
+With ``ControllerConfig.longitudinal = True`` the MPC plans the speed as well as the steer: its
+state gains the speed ``ux`` and the progress ``s``, its input the longitudinal force ``fx``.
+:class:`LongitudinalConfig` holds the force limits, the brake split and the costs of that
+extension; :class:`PopOut` and :class:`LeadBraking` are the two obstacle contingencies a
+:class:`cmpc.config.controller.Contingency` may carry beside its friction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from cmpc.checks import check_real
+
+__all__ = ["LongitudinalConfig", "PopOut", "LeadBraking"]
+
+
+@dataclass(frozen=True)
+class LongitudinalConfig:
+    """Force limits, brake split and costs of the longitudinal MPC.
+
+    The force limits are given as accelerations so that one setting fits any vehicle: the
+    bounds of ``fx`` are ``mass * drive_accel_max`` and ``-mass * brake_accel_max``, its slew
+    ``mass * jerk_max`` per second. Drive acts on the front axle; braking is split
+    ``brake_front_fraction`` front, the rest rear.
+
+    Attributes
+    ----------
+    drive_accel_max : float
+        Engine limit as an acceleration [m/s^2] (> 0).
+    brake_accel_max : float
+        Brake limit as a deceleration [m/s^2] (> 0); the friction limits it further.
+    jerk_max : float
+        Slew bound of ``fx / mass`` [m/s^3] (> 0).
+    brake_front_fraction : float
+        Share of the braking force on the front axle, in [0, 1].
+    q_ux : float
+        Nominal speed-tracking weight on ``(ux - ux_des(s))^2`` [1/(m/s)^2] (>= 0).
+    r_jerk : float
+        Weight on ``((fx^k - fx^(k-1)) / (mass g))^2`` per stage, every trajectory (> 0).
+    obstacle_clearance : float
+        Clearance kept from an obstacle the nominal trajectory sees in the road [m] (>= 0).
+    w_obstacle : float
+        Price of the obstacle and gap slack [1/m] (> 0).
+    """
+
+    drive_accel_max: float = 2.0
+    brake_accel_max: float = 8.0
+    jerk_max: float = 10.0
+    brake_front_fraction: float = 0.6
+    q_ux: float = 0.1
+    r_jerk: float = 1.0
+    obstacle_clearance: float = 0.5
+    w_obstacle: float = 5000.0
+
+    def __post_init__(self) -> None:
+        own = "LongitudinalConfig"
+        check_real(own, "drive_accel_max", self.drive_accel_max, gt=0, unit="m/s^2")
+        check_real(own, "brake_accel_max", self.brake_accel_max, gt=0, unit="m/s^2")
+        check_real(own, "jerk_max", self.jerk_max, gt=0, unit="m/s^3")
+        check_real(own, "brake_front_fraction", self.brake_front_fraction, ge=0, le=1)
+        check_real(own, "q_ux", self.q_ux, ge=0)
+        check_real(own, "r_jerk", self.r_jerk, gt=0)
+        check_real(own, "obstacle_clearance", self.obstacle_clearance, ge=0, unit="m")
+        check_real(own, "w_obstacle", self.w_obstacle, gt=0)
+        for name in self.__dataclass_fields__:
+            object.__setattr__(self, name, float(getattr(self, name)))
+
+
+@dataclass(frozen=True)
+class PopOut:
+    """A region an obstacle (a pedestrian) may occupy from a time on: the pop-out contingency.
+
+    The region is a box in path coordinates. The contingency assumes it occupied from
+    ``t_active`` (scenario time) on, and must either stop before it or pass beside it, keeping
+    ``clearance`` between the car's body and the box.
+
+    Attributes
+    ----------
+    s_start, s_end : float
+        Progress range of the region [m], ``s_start < s_end``.
+    e_min, e_max : float
+        Lateral range of the region [m], ``e_min < e_max`` (positive left).
+    t_active : float
+        Scenario time from which the region may be occupied [s] (>= 0).
+    clearance : float
+        Distance kept between the body and the region [m] (>= 0).
+    """
+
+    s_start: float
+    s_end: float
+    e_min: float
+    e_max: float
+    t_active: float = 0.0
+    clearance: float = 0.5
+
+    def __post_init__(self) -> None:
+        own = "PopOut"
+        for name in ("s_start", "s_end", "e_min", "e_max"):
+            object.__setattr__(self, name, check_real(own, name, getattr(self, name), unit="m"))
+        if not self.s_start < self.s_end:
+            raise ValueError(f"PopOut needs s_start < s_end, got {self.s_start:g} and {self.s_end:g}")
+        if not self.e_min < self.e_max:
+            raise ValueError(f"PopOut needs e_min < e_max, got {self.e_min:g} and {self.e_max:g}")
+        object.__setattr__(self, "t_active", check_real(own, "t_active", self.t_active, ge=0, unit="s"))
+        object.__setattr__(self, "clearance", check_real(own, "clearance", self.clearance, ge=0, unit="m"))
+
+
+@dataclass(frozen=True)
+class LeadBraking:
+    """The lead-vehicle contingency: the car ahead brakes at ``decel`` from now on.
+
+    Attributes
+    ----------
+    decel : float
+        The lead's assumed maximum deceleration [m/s^2] (> 0).
+    gap : float
+        Bumper-to-bumper distance kept behind the lead [m] (>= 0).
+    """
+
+    decel: float
+    gap: float = 2.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "decel", check_real("LeadBraking", "decel", self.decel, gt=0, unit="m/s^2"))
+        object.__setattr__(self, "gap", check_real("LeadBraking", "gap", self.gap, ge=0, unit="m"))
