@@ -35,6 +35,10 @@ class Plan:
         Slacks of the stability, environment and steering envelopes at nodes 1..N.
     mu : float
         Friction this trajectory assumes.
+    ux : ndarray, shape (N+1,) or None
+        Predicted speed [m/s] (longitudinal MPC; None when the speed is a known profile).
+    fx : ndarray, shape (N,) or None
+        Longitudinal force node values [N] (longitudinal MPC; None otherwise).
     """
 
     t0: float
@@ -46,6 +50,8 @@ class Plan:
     slack_env: np.ndarray
     slack_steer: np.ndarray
     mu: float
+    ux: np.ndarray | None = None
+    fx: np.ndarray | None = None
 
     @classmethod
     def from_solution(

@@ -92,6 +92,17 @@ class SimResult:
         Low friction declared at that step.
     nominal_mu_used : ndarray, shape (M,)
         The friction the nominal trajectory modelled at that step.
+    fx : ndarray, shape (T,)
+        Longitudinal force the plant applied during the step that ended at the sample [N]
+        (the speed law's, or the longitudinal MPC's command; empty if not logged).
+    accel : ndarray, shape (T, 2)
+        Body-frame accelerations ``(ax, ay)`` at each sample [m/s^2] (empty if not logged).
+    fx_cmd : ndarray, shape (M,)
+        The longitudinal MPC's force command [N] (empty when the MPC steers only).
+    lead : ndarray, shape (T, 2)
+        The lead vehicle's rear-bumper progress and speed ``(s_rear, ux)`` (empty without one).
+    pedestrians : ndarray, shape (T, P, 2)
+        Each pedestrian's position ``(s, e)`` (empty without pedestrians).
     """
 
     scenario: str
@@ -122,3 +133,8 @@ class SimResult:
     low_mu_probability: np.ndarray = field(default_factory=lambda: np.zeros(0))
     low_mu_detected: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     nominal_mu_used: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    fx: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    accel: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    fx_cmd: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    lead: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    pedestrians: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))
