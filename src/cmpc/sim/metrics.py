@@ -4,7 +4,9 @@
 to ``metrics.json`` (its keys are part of the public contract); :func:`stats` is the summary
 ``{"mean", "p50", "p95", "max"}`` of a sample used for the timing entries and everywhere else a
 sample is summarized. :func:`steer_reversals` counts the direction changes of a command series
-(docs/design.md, "Steering smoothness").
+(docs/design.md, "Steering smoothness"). :func:`longitudinal_metrics` measures speed, braking,
+friction use and the distance to other road users (docs/design.md, "Metrics of speed, braking and
+road users"); :func:`body_accelerations` gives the body-frame accelerations it reads.
 """
 
 from __future__ import annotations
@@ -15,10 +17,20 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from cmpc.config.faults import FAULT_KINDS
+from cmpc.physics.obstacles import body_extent
+from cmpc.physics.vehicle import GRAVITY
 from cmpc.scenarios.scenario import Scenario
 from cmpc.sim.result import SimResult
 
-__all__ = ["compute_metrics", "stats", "steer_reversals", "REVERSAL_FRACTION"]
+__all__ = [
+    "compute_metrics",
+    "stats",
+    "steer_reversals",
+    "REVERSAL_FRACTION",
+    "longitudinal_metrics",
+    "body_accelerations",
+    "box_distance",
+]
 
 # A steering reversal counts where both moves around it exceed this share of the slew limit per
 # control period (20 deg/s x 20 ms / 4 = 0.1 deg for the default vehicle): a period-2 chatter at
@@ -129,6 +141,11 @@ def compute_metrics(result: SimResult, scenario: Scenario) -> dict:
 
         With friction estimation (:func:`estimation_metrics`): ``detection_delay_s`` and
         ``false_alarms``.
+
+        Speed, braking and road users, for every run (:func:`longitudinal_metrics`):
+        ``collided``, ``collision_time_s``, ``min_clearance_m``, ``min_gap_m``,
+        ``min_speed_mps``, ``max_abs_ax_mps2``, ``max_decel_mps2``, ``travel_time_s``,
+        ``max_friction_use`` and ``accel_source``.
     """
     st = result.state
     s, e = st[:, 0], st[:, 1]
@@ -174,6 +191,7 @@ def compute_metrics(result: SimResult, scenario: Scenario) -> dict:
         "steps": int(result.t_ctrl.size),
         "duration_s": float(result.t[-1]),
         **(estimation_metrics(result, scenario) if result.low_mu_detected.size else {}),
+        **longitudinal_metrics(result, scenario),
     }
 
 
@@ -214,3 +232,218 @@ def estimation_metrics(result: SimResult, scenario: Scenario) -> dict:
         if after.size:
             delay = float(t_ctrl[after[0]] - t_low)
     return {"detection_delay_s": delay, "false_alarms": int(np.sum(~low_at_step[onsets]))}
+
+
+# --------------------------------------------------------------------------------------------
+# Speed, braking, friction use and the other road users (docs/design.md, "Metrics of speed,
+# braking and road users")
+
+
+def box_distance(a: ArrayLike, b: ArrayLike) -> np.ndarray:
+    """Euclidean distance between axis-aligned boxes in path coordinates (0 where they touch or overlap).
+
+    Parameters
+    ----------
+    a, b : array_like, shape (..., 4), broadcastable
+        Boxes ``[s_lo, s_hi, e_lo, e_hi]`` [m].
+
+    Returns
+    -------
+    ndarray, the broadcast shape without the last axis
+        ``hypot(gap_s, gap_e)``, each gap ``max(0, b_lo - a_hi, a_lo - b_hi)`` along its axis.
+    """
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    gap_s = np.maximum(0.0, np.maximum(b[..., 0] - a[..., 1], a[..., 0] - b[..., 1]))
+    gap_e = np.maximum(0.0, np.maximum(b[..., 2] - a[..., 3], a[..., 2] - b[..., 3]))
+    return np.hypot(gap_s, gap_e)
+
+
+def _overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Boxes ``[s_lo, s_hi, e_lo, e_hi]`` that share an area (touching is not overlapping)."""
+    return (a[..., 0] < b[..., 1]) & (b[..., 0] < a[..., 1]) & (a[..., 2] < b[..., 3]) & (b[..., 2] < a[..., 3])
+
+
+def body_accelerations(result: SimResult) -> tuple[np.ndarray, np.ndarray, str]:
+    """The body-frame accelerations ``(ax, ay)`` of a run and the plant samples they belong to.
+
+    The logged ``SimResult.accel`` where the run has it (one row per plant sample); otherwise
+    (a steering-only run of an older loop) from the state by backward differences over each
+    plant step, ``ax = dux/dt - r uy`` and ``ay = duy/dt + r ux`` (2d, 2e) with ``r``, ``ux``
+    and ``uy`` the step's midpoint means, at the samples 1..T-1: the step that ends at sample
+    ``i`` is the one whose friction ``mu_front[i]``, ``mu_rear[i]`` records.
+
+    Parameters
+    ----------
+    result : SimResult
+        The run.
+
+    Returns
+    -------
+    index : ndarray of int, shape (n,)
+        The plant samples of the rows.
+    accel : ndarray, shape (n, 2)
+        ``(ax, ay)`` [m/s^2].
+    source : {"logged", "state", "none"}
+        Where they come from (``"none"``: fewer than two samples and no log; ``n = 0``).
+    """
+    n = result.t.size
+    acc = np.asarray(result.accel, dtype=float)
+    if n and acc.shape == (n, 2):
+        return np.arange(n), acc, "logged"
+    if n < 2:
+        return np.zeros(0, dtype=int), np.zeros((0, 2)), "none"
+    st = np.asarray(result.state, dtype=float)
+    dt = np.diff(result.t)
+    mid = 0.5 * (st[1:] + st[:-1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ax = np.diff(st[:, 3]) / dt - mid[:, 5] * mid[:, 4]
+        ay = np.diff(st[:, 4]) / dt + mid[:, 5] * mid[:, 3]
+    return np.arange(1, n), np.column_stack([ax, ay]), "state"
+
+
+def _finite_min(values: np.ndarray) -> float | None:
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(np.min(v)) if v.size else None
+
+
+def _finite_max(values: np.ndarray) -> float | None:
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(np.max(v)) if v.size else None
+
+
+def _pedestrian_log(result: SimResult, scenario: Scenario) -> np.ndarray:
+    """``result.pedestrians`` checked against the scenario's pedestrians: shape (T, P, 2)."""
+    n, expected = result.t.size, len(scenario.pedestrians)
+    ped = np.asarray(result.pedestrians, dtype=float)
+    logged = ped.ndim == 3 and ped.shape[1] > 0 and ped.shape[0] > 0
+    if not expected and not logged:
+        return np.zeros((n, 0, 2))
+    if ped.shape != (n, expected, 2):
+        raise ValueError(
+            f"run {result.scenario}/{result.controller}: SimResult.pedestrians must hold the position of each of "
+            f"the scenario's {expected} pedestrian(s) at each of its {n} samples, shape ({n}, {expected}, 2), "
+            f"got shape {ped.shape}"
+        )
+    return ped
+
+
+def _lead_log(result: SimResult, scenario: Scenario) -> np.ndarray | None:
+    """``result.lead`` checked against the scenario's lead vehicle: shape (T, 2), or None without one."""
+    n = result.t.size
+    lead = np.asarray(result.lead, dtype=float)
+    if scenario.lead is None and lead.size == 0:
+        return None
+    if scenario.lead is None:
+        raise ValueError(f"run {result.scenario}/{result.controller}: SimResult.lead holds a lead vehicle's log "
+                         f"(shape {lead.shape}), but the scenario has no lead vehicle")
+    if lead.shape != (n, 2):
+        raise ValueError(f"run {result.scenario}/{result.controller}: SimResult.lead must hold the lead's "
+                         f"(s_rear, ux) at each of the {n} samples, shape ({n}, 2), got shape {lead.shape}")
+    return lead
+
+
+def _travel_time(result: SimResult, length: float) -> float | None:
+    """Time the CG first reaches progress ``length`` (linear between samples); None if not completed."""
+    s = np.asarray(result.state[:, 0], dtype=float)
+    if not result.completed or s.size == 0:
+        return None
+    reached = np.flatnonzero(s >= length)
+    if reached.size == 0:
+        return None
+    i = int(reached[0])
+    if i == 0:
+        return float(result.t[0])
+    s0, s1, t0, t1 = s[i - 1], s[i], result.t[i - 1], result.t[i]
+    return float(t0 + (t1 - t0) * (length - s0) / (s1 - s0))
+
+
+def longitudinal_metrics(result: SimResult, scenario: Scenario) -> dict:
+    """Speed, braking, friction use and the distances to the other road users of a run.
+
+    Geometry in path coordinates: the car's body is the box ``[s - rear, s + front]`` by
+    ``[e - w/2, e + w/2]`` (``(front, rear) = body_extent(a, b)``, ``w`` the vehicle width; the
+    heading error is neglected, 0.5 m of body at 0.1 rad moves 5 cm), a pedestrian's footprint
+    the square of side ``size`` centred on its logged ``(s, e)``, the lead's body the box from
+    its rear bumper ``lead[:, 0]`` over its ``length``, on the centerline and as wide as the car
+    (a :class:`~cmpc.config.actors.LeadVehicle` has no width). Every plant sample counts.
+
+    Parameters
+    ----------
+    result : SimResult
+        The run (any: a steering-only run without road users or logged accelerations too).
+    scenario : Scenario
+        Its scenario: vehicle, road edges, path length, pedestrians and lead.
+
+    Returns
+    -------
+    dict
+        ``collided`` (bool): the body overlapped a pedestrian's footprint or the lead's body
+        (sharing an area; touching is not a collision) at some sample; ``collision_time_s``:
+        the first such sample's time (None if none). ``min_clearance_m``: the smallest
+        distance between the body and a pedestrian's footprint while the footprint is on the
+        road (overlaps the band between the edges at its ``s``), 0 in contact; None without
+        pedestrians or if none is ever on the road. ``min_gap_m``: the smallest
+        ``s_rear_lead - (s + front)``, negative once the bumpers overlap; None without a lead.
+        ``min_speed_mps``: the smallest ``ux``. ``max_abs_ax_mps2`` and ``max_decel_mps2``:
+        the largest ``|ax|`` and ``-ax`` (0 if the car never slows) of
+        :func:`body_accelerations`. ``travel_time_s``: when the CG reached the end of the path
+        (linear between samples; None if the run did not complete). ``max_friction_use``: the
+        peak of ``sqrt(ax^2 + ay^2) / (mu g)``, ``mu`` the mean of the two axles' friction at
+        the sample. ``accel_source``: ``"logged"``, ``"state"`` or ``"none"``
+        (:func:`body_accelerations`; with ``"none"`` the acceleration metrics are None).
+        Non-finite samples (a run that diverged) are left out.
+
+    Raises
+    ------
+    ValueError
+        If the logged pedestrians or lead do not match the scenario's road users.
+    """
+    veh = scenario.vehicle
+    front, rear = body_extent(veh.a, veh.b)
+    half = 0.5 * veh.width
+    st = np.asarray(result.state, dtype=float)
+    s, e = st[:, 0], st[:, 1]
+    body = np.column_stack([s - rear, s + front, e - half, e + half])  # (T, 4)
+    hit = np.zeros(s.size, dtype=bool)
+
+    ped = _pedestrian_log(result, scenario)
+    clearance = None
+    if ped.shape[1]:
+        size = np.array([p.size for p in scenario.pedestrians])[None, :]  # (1, P)
+        ps, pe = ped[..., 0], ped[..., 1]
+        foot = np.stack([ps - size / 2, ps + size / 2, pe - size / 2, pe + size / 2], axis=-1)  # (T, P, 4)
+        edges = scenario.road.edges
+        on_road = (foot[..., 2] < edges.left_at(ps)) & (foot[..., 3] > edges.right_at(ps))
+        dist = box_distance(body[:, None, :], foot)
+        hit |= np.any(_overlap(body[:, None, :], foot), axis=1)
+        clearance = _finite_min(dist[on_road])
+
+    lead = _lead_log(result, scenario)
+    gap = None
+    if lead is not None:
+        s_rear = lead[:, 0]
+        lead_box = np.column_stack([s_rear, s_rear + scenario.lead.length, np.full_like(s_rear, -half),
+                                    np.full_like(s_rear, half)])
+        hit |= _overlap(body, lead_box)
+        gap = _finite_min(s_rear - (s + front))
+
+    idx, acc, source = body_accelerations(result)
+    mu = 0.5 * (np.asarray(result.mu_front, dtype=float) + np.asarray(result.mu_rear, dtype=float))
+    ax, ay = acc[:, 0], acc[:, 1]
+    use = np.hypot(ax, ay) / (mu[idx] * GRAVITY) if idx.size and mu.size == s.size else np.zeros(0)
+    decel = _finite_max(-ax)
+    collision = np.flatnonzero(hit)
+    return {
+        "collided": bool(collision.size),
+        "collision_time_s": float(result.t[collision[0]]) if collision.size else None,
+        "min_clearance_m": clearance,
+        "min_gap_m": gap,
+        "min_speed_mps": _finite_min(st[:, 3]),
+        "max_abs_ax_mps2": _finite_max(np.abs(ax)),
+        "max_decel_mps2": None if decel is None else max(0.0, decel),
+        "travel_time_s": _travel_time(result, scenario.road.path.length),
+        "max_friction_use": _finite_max(use),
+        "accel_source": source,
+    }
