@@ -30,16 +30,18 @@ PLAN_EVERY = 10  # control steps per kept plan snapshot (0.2 s)
 NODE_T = np.concatenate([0.02 * np.arange(11), 0.2 + 0.3 * np.arange(1, 41)])
 
 
-def brake_profile(t, v0: float, t_brake: float | None, decel: float):
+def brake_profile(t, v0: float, t_brake: float | None, decel: float, v_end: float = 0.0):
     """Progress from 0, speed and acceleration of a body at ``v0`` that brakes at ``decel`` from
-    ``t_brake`` (None: never) until it stops and then stays."""
+    ``t_brake`` (None: never) down to ``v_end`` and then keeps that speed."""
     t = np.asarray(t, dtype=float)
     if t_brake is None:
         return v0 * t, np.full_like(t, v0), np.zeros_like(t)
-    tau = np.clip(t - t_brake, 0.0, v0 / decel)
-    s = v0 * np.minimum(t, t_brake) + v0 * tau - 0.5 * decel * tau**2
+    t_stop = (v0 - v_end) / decel
+    tau = np.clip(t - t_brake, 0.0, t_stop)
+    after = np.maximum(t - t_brake - t_stop, 0.0)
+    s = v0 * np.minimum(t, t_brake) + v0 * tau - 0.5 * decel * tau**2 + v_end * after
     ux = v0 - decel * tau
-    ax = np.where((t > t_brake) & (ux > 0), -decel, 0.0)
+    ax = np.where((t > t_brake) & (t <= t_brake + t_stop + 1e-12), -decel, 0.0)
     return s, ux, ax
 
 
@@ -103,13 +105,14 @@ def synthetic_run(
     t_end: float,
     t_brake: float | None = None,
     decel: float = 5.0,
+    v_end: float = 0.0,
     e: float = 0.0,
     log_accel: bool = True,
     plans: bool = True,
     controller: str = "cmpc",
 ) -> SimResult:
     """A run of ``scenario``: the car from ``s = 0`` at the target speed, braking at ``decel`` from
-    ``t_brake``, at the lateral offset ``e``, with the road users' logs, the applied and
+    ``t_brake`` down to ``v_end``, at the lateral offset ``e``, with the road users' logs, the applied and
     commanded force, and (``plans``) a snapshot every 0.2 s whose nominal keeps the speed and
     whose contingency brakes at 8 m/s^2. ``log_accel = False`` leaves ``accel`` empty, as a
     steering-only loop does."""
@@ -117,7 +120,7 @@ def synthetic_run(
     mass = scenario.vehicle.mass
     n_ctrl = int(round(t_end / (DT * SUBSTEPS)))
     t = DT * np.arange(n_ctrl * SUBSTEPS + 1)
-    s, ux, ax = brake_profile(t, v0, t_brake, decel)
+    s, ux, ax = brake_profile(t, v0, t_brake, decel, v_end)
     state = np.column_stack([s, np.full_like(s, e), np.zeros_like(s), ux, np.zeros_like(s), np.zeros_like(s)])
     length = scenario.road.path.length
     t_ctrl = t[:-1:SUBSTEPS]

@@ -11,7 +11,13 @@ from cmpc.config.actors import LeadVehicle, Pedestrian
 from cmpc.physics.obstacles import body_extent
 from cmpc.physics.vehicle import GRAVITY
 from cmpc.scenarios.scenario import reference_turn
-from cmpc.sim.metrics import body_accelerations, box_distance, compute_metrics, longitudinal_metrics
+from cmpc.sim.metrics import (
+    body_accelerations,
+    box_distance,
+    compute_metrics,
+    friction_under_car,
+    longitudinal_metrics,
+)
 from cmpc.sim.result import SimResult
 from cmpc.solvers import SolveStatus
 
@@ -141,6 +147,7 @@ def test_an_old_steering_only_result():
     assert m["max_abs_ax_mps2"] == pytest.approx(0.0, abs=1e-9) and m["max_decel_mps2"] == 0.0
     assert m["collided"] is False and m["min_clearance_m"] is None and m["min_gap_m"] is None
     assert m["min_speed_mps"] == 5.0 and m["travel_time_s"] is None
+    assert m["longitudinal"] is False and m["road_users"] == 0
     _, acc, _ = body_accelerations(_steering_only_result(t, state, 0.25))
     np.testing.assert_allclose(acc[:, 1], 5.0 * r)
 
@@ -156,6 +163,22 @@ def test_a_result_with_one_sample_or_a_diverged_end():
                       [np.nan] * 6], dtype=float)
     m = longitudinal_metrics(_steering_only_result(t, state, 0.25), sc)
     assert m["min_speed_mps"] == pytest.approx(4.98) and m["max_decel_mps2"] == pytest.approx(5.0)
+
+
+def test_the_friction_under_the_car_weights_the_axles_by_their_loads():
+    """Front axle on snow (0.25), rear on ice (0.10): the capacity is mu_f fz_f + mu_r fz_r, so the
+    car's friction is (b 0.25 + a 0.10) / L, 0.182 for the default car, not the plain mean 0.175.
+    A car at 0.9 of that capacity uses 0.9 of it."""
+    sc = reference_turn(ice=True)
+    t = DT * np.arange(11)
+    mu = (1.44 * 0.25 + 1.19 * 0.10) / 2.63
+    r = 0.9 * mu * GRAVITY / 5.0
+    state = np.column_stack([50.0 + 5.0 * t, np.zeros_like(t), np.zeros_like(t), np.full_like(t, 5.0),
+                             np.zeros_like(t), np.full_like(t, r)])
+    res = _steering_only_result(t, state, 0.25)
+    res.mu_rear = np.full(t.size, 0.10)
+    np.testing.assert_allclose(friction_under_car(res, sc), mu)
+    assert longitudinal_metrics(res, sc)["max_friction_use"] == pytest.approx(0.9)
 
 
 def test_travel_time_is_interpolated_between_samples():
@@ -184,7 +207,8 @@ def test_metrics_are_json_numbers_or_null():
     sc = straight_scenario(pedestrians=(Pedestrian(s=40.0, e_start=4.0, e_end=-4.0, t_cross=1.0),),
                            lead=LeadVehicle(gap0=50.0, ux0=10.0))
     m = longitudinal_metrics(synthetic_run(sc, t_end=3.0, t_brake=1.0), sc)
+    assert m["road_users"] == 2 and m["longitudinal"] is True
     for key, value in m.items():
-        assert value is None or isinstance(value, (bool, float, str)), key
+        assert value is None or isinstance(value, (bool, int, float, str)), key
         if isinstance(value, float):
             assert math.isfinite(value), key

@@ -200,7 +200,11 @@ def test_write_report(runs, scenario, tmp_path):
     assert text.startswith("<!DOCTYPE html>")
     for run in metrics["runs"]:
         assert f'<td class="name">{run}</td>' in text
-    assert text.count("<tr><td class=\"name\">ice_turn/") == 2
+    # each run once in the metrics table and once in the speed-and-road-users one; no comparison of
+    # steering-only runs without road users
+    assert text.count("<tr><td class=\"name\">ice_turn/") == 4
+    assert text.count('<table class="metrics">') == 1 and text.count('<table class="longitudinal">') == 1
+    assert '<table class="comparison">' not in text
     # one embedded PNG per figure, no external references
     uris = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
     assert len(uris) == len(figures)

@@ -22,7 +22,9 @@ import os
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
-__all__ = ["write_report", "METRIC_COLUMNS", "DEFAULT_CAPTIONS"]
+from cmpc.report.comparison import COMPARISON_COLUMNS, comparison_rows
+
+__all__ = ["write_report", "METRIC_COLUMNS", "LONGITUDINAL_COLUMNS", "DEFAULT_CAPTIONS"]
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _GIF_SIGNATURES = (b"GIF87a", b"GIF89a")
@@ -45,6 +47,20 @@ METRIC_COLUMNS: tuple[tuple[str, str, str | None, int], ...] = (
     ("step p50 [ms]", "step_ms", "p50", 2),
     ("step p95 [ms]", "step_ms", "p95", 2),
     ("steps", "steps", None, 0),
+)
+
+# The second table: speed, braking and road users (cmpc.sim.metrics.longitudinal_metrics), shown
+# when a run has these metrics.
+LONGITUDINAL_COLUMNS: tuple[tuple[str, str, str | None, int], ...] = (
+    ("collided", "collided", None, 0),
+    ("min clearance [m]", "min_clearance_m", None, 2),
+    ("min gap [m]", "min_gap_m", None, 2),
+    ("min speed [m/s]", "min_speed_mps", None, 2),
+    ("max |a_x| [m/s\u00b2]", "max_abs_ax_mps2", None, 2),
+    ("peak decel. [m/s\u00b2]", "max_decel_mps2", None, 2),
+    ("travel time [s]", "travel_time_s", None, 2),
+    ("max friction use", "max_friction_use", None, 2),
+    ("accelerations", "accel_source", None, 0),
 )
 
 # Captions for the figure names that `cmpc reproduce` writes; others need extra["captions"].
@@ -181,23 +197,55 @@ def _metric(run: Mapping, key: str, sub: str | None) -> object:
     return value
 
 
-def _metrics_table(runs: Mapping[str, Mapping]) -> str:
-    head = "".join(f"<th>{_e(h)}</th>" for h, *_ in METRIC_COLUMNS)
+# Titles of the figures of cmpc.report.longitudinal, by the end of their name (after the prefix).
+_SUFFIX_TITLES: dict[str, str] = {
+    "_speed_force": "Speed and longitudinal force",
+    "_friction": "Friction use",
+    "_st": "Progress against time: the car, the road users and the plans",
+}
+
+
+def _title(name: str) -> str:
+    if name in _DEFAULT_TITLES:
+        return _DEFAULT_TITLES[name]
+    for suffix, title in _SUFFIX_TITLES.items():
+        if name.endswith(suffix) and len(name) > len(suffix):
+            return f"{title} ({name[: -len(suffix)].replace('_', ' ')})"
+    return name.replace("_", " ")
+
+
+def _metrics_table(runs: Mapping[str, Mapping], columns=METRIC_COLUMNS, css: str = "metrics") -> str:
+    head = "".join(f"<th>{_e(h)}</th>" for h, *_ in columns)
     rows = []
     for name, run in runs.items():
         if not isinstance(run, Mapping):
             raise ValueError(f"metrics['runs'][{name!r}] must be a mapping of metrics, got {type(run).__name__}")
         cells = []
-        for _, key, sub, dec in METRIC_COLUMNS:
+        for _, key, sub, dec in columns:
             value = _metric(run, key, sub)
             cls = ""
             if key == "completed" and isinstance(value, bool):
                 cls = ' class="pass"' if value else ' class="fail"'
+            if key == "collided" and isinstance(value, bool):
+                cls = ' class="fail"' if value else ' class="pass"'
             cells.append(f"<td{cls}>{_e(_fmt(value, dec))}</td>")
         rows.append(f'<tr><td class="name">{_e(name)}</td>{"".join(cells)}</tr>')
     return (
-        f'<table class="metrics">\n<tr><th class="name">run</th>{head}</tr>\n'
+        f'<table class="{css}">\n<tr><th class="name">run</th>{head}</tr>\n'
         + "\n".join(rows)
+        + "\n</table>"
+    )
+
+
+def _comparison_table(rows: list[dict]) -> str:
+    head = "".join(f"<th>{_e(h)}</th>" for h, *_ in COMPARISON_COLUMNS)
+    body = []
+    for row in rows:
+        cells = "".join(f"<td>{_e(_fmt(row.get(key), dec))}</td>" for _, key, dec in COMPARISON_COLUMNS)
+        body.append(f'<tr><td class="name">{_e(row["scenario"])}</td>{cells}</tr>')
+    return (
+        f'<table class="comparison">\n<tr><th class="name">scenario</th>{head}</tr>\n'
+        + "\n".join(body)
         + "\n</table>"
     )
 
@@ -362,6 +410,22 @@ def write_report(
     parts.append('<p class="small">Solve: the QP backend alone; step: the whole control step '
                  "(shift, linearize, discretize, assemble, solve). Times are wall-clock on the machine "
                  "that ran the experiments.</p>")
+    runs = metrics["runs"]
+    if any(isinstance(r, Mapping) and any(key in r for _, key, *_ in LONGITUDINAL_COLUMNS) for r in runs.values()):
+        parts += ['<h2 id="speed-and-road-users">Speed, braking and road users</h2>',
+                  _metrics_table(runs, LONGITUDINAL_COLUMNS, "longitudinal")]
+        parts.append('<p class="small">Clearance: the smallest distance between the car\'s body and a '
+                     "pedestrian's footprint while it is on the road; gap: bumper to bumper behind the lead "
+                     "vehicle; friction use: sqrt(a_x\u00b2 + a_y\u00b2) / (\u03bc g) with \u03bc the axles' "
+                     "friction weighted by their loads; accelerations: logged by the loop, or from the state "
+                     "for a run that logged none. A dash: no such road user, or the run did not reach the "
+                     "end.</p>")
+    rows = comparison_rows(runs)
+    if rows:
+        parts += ['<h2 id="comparison">CMPC against DMPC</h2>', _comparison_table(rows)]
+        parts.append('<p class="small">For each scenario with both runs that planned the speed or met road '
+                     "users: the time to the end of the path and its difference (what preparing for the "
+                     "contingency cost), and the peak deceleration.</p>")
     if extra.get("checks") is not None:
         parts += ["<h2>Checks</h2>", _checks_table(extra["checks"])]
     for key, value in figures.items():
@@ -372,7 +436,7 @@ def write_report(
             file, name = value, key  # {name: file}
             caption = captions.get(name, "")
         uri = _embed(out_dir, name, file)
-        parts.append(f'<h2 id="{_e(name)}">{_e(_DEFAULT_TITLES.get(name, name.replace("_", " ")))}</h2>')
+        parts.append(f'<h2 id="{_e(name)}">{_e(_title(name))}</h2>')
         parts.append("<figure>")
         parts.append(f'<img src="{uri}" alt="{_e(name)}">')
         if caption:

@@ -30,6 +30,8 @@ __all__ = [
     "longitudinal_metrics",
     "body_accelerations",
     "box_distance",
+    "pedestrian_footprints",
+    "friction_under_car",
 ]
 
 # A steering reversal counts where both moves around it exceed this share of the slew limit per
@@ -145,7 +147,7 @@ def compute_metrics(result: SimResult, scenario: Scenario) -> dict:
         Speed, braking and road users, for every run (:func:`longitudinal_metrics`):
         ``collided``, ``collision_time_s``, ``min_clearance_m``, ``min_gap_m``,
         ``min_speed_mps``, ``max_abs_ax_mps2``, ``max_decel_mps2``, ``travel_time_s``,
-        ``max_friction_use`` and ``accel_source``.
+        ``max_friction_use``, ``accel_source``, ``longitudinal`` and ``road_users``.
     """
     st = result.state
     s, e = st[:, 0], st[:, 1]
@@ -301,6 +303,31 @@ def body_accelerations(result: SimResult) -> tuple[np.ndarray, np.ndarray, str]:
     return np.arange(1, n), np.column_stack([ax, ay]), "state"
 
 
+def friction_under_car(result: SimResult, scenario: Scenario) -> np.ndarray:
+    """The friction of the whole car at each plant sample: ``(b mu_front + a mu_rear) / L``.
+
+    The mean of the two axles' friction weighted by their static loads, so that ``mu m g`` is the
+    sum of the axles' capacities ``mu_f fz_f + mu_r fz_r``. The plain mean overstates the
+    capacity while the axles straddle a patch edge with the lower friction under the lighter
+    axle: with it, CMPC on ``ice_turn`` used 1.04 of it on leaving the ice.
+
+    Parameters
+    ----------
+    result : SimResult
+        The run (``mu_front`` and ``mu_rear``).
+    scenario : Scenario
+        Its vehicle (``a`` and ``b``).
+
+    Returns
+    -------
+    ndarray, shape (T,)
+    """
+    veh = scenario.vehicle
+    mu_f = np.asarray(result.mu_front, dtype=float)
+    mu_r = np.asarray(result.mu_rear, dtype=float)
+    return (veh.b * mu_f + veh.a * mu_r) / (veh.a + veh.b)
+
+
 def _finite_min(values: np.ndarray) -> float | None:
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
@@ -327,6 +354,41 @@ def _pedestrian_log(result: SimResult, scenario: Scenario) -> np.ndarray:
             f"got shape {ped.shape}"
         )
     return ped
+
+
+def pedestrian_footprints(result: SimResult, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Each pedestrian's footprint at each plant sample, and whether it is on the road.
+
+    The footprint is the square of side ``Pedestrian.size`` centred on the logged ``(s, e)``; it
+    is on the road where it overlaps the band between the road edges at its ``s``.
+
+    Parameters
+    ----------
+    result : SimResult
+        The run (``pedestrians`` of shape (T, P, 2), or empty without pedestrians).
+    scenario : Scenario
+        Its scenario (the pedestrians' sizes, the road edges).
+
+    Returns
+    -------
+    foot : ndarray, shape (T, P, 4)
+        ``[s_lo, s_hi, e_lo, e_hi]`` [m] (P = 0 without pedestrians).
+    on_road : ndarray of bool, shape (T, P)
+
+    Raises
+    ------
+    ValueError
+        If the log does not hold one position per pedestrian of the scenario and per sample.
+    """
+    ped = _pedestrian_log(result, scenario)
+    if not ped.shape[1]:
+        return np.zeros((ped.shape[0], 0, 4)), np.zeros((ped.shape[0], 0), dtype=bool)
+    half = 0.5 * np.array([p.size for p in scenario.pedestrians])[None, :]  # (1, P)
+    ps, pe = ped[..., 0], ped[..., 1]
+    foot = np.stack([ps - half, ps + half, pe - half, pe + half], axis=-1)
+    edges = scenario.road.edges
+    on_road = (foot[..., 2] < edges.left_at(ps)) & (foot[..., 3] > edges.right_at(ps))
+    return foot, on_road
 
 
 def _lead_log(result: SimResult, scenario: Scenario) -> np.ndarray | None:
@@ -390,9 +452,11 @@ def longitudinal_metrics(result: SimResult, scenario: Scenario) -> dict:
         the largest ``|ax|`` and ``-ax`` (0 if the car never slows) of
         :func:`body_accelerations`. ``travel_time_s``: when the CG reached the end of the path
         (linear between samples; None if the run did not complete). ``max_friction_use``: the
-        peak of ``sqrt(ax^2 + ay^2) / (mu g)``, ``mu`` the mean of the two axles' friction at
-        the sample. ``accel_source``: ``"logged"``, ``"state"`` or ``"none"``
+        peak of ``sqrt(ax^2 + ay^2) / (mu g)``, ``mu`` the two axles' friction at the sample
+        weighted by their static loads (:func:`friction_under_car`). ``accel_source``: ``"logged"``, ``"state"`` or ``"none"``
         (:func:`body_accelerations`; with ``"none"`` the acceleration metrics are None).
+        ``longitudinal``: the controller commanded the force (``fx_cmd`` logged: it planned
+        the speed); ``road_users``: the scenario's pedestrians, plus one for a lead vehicle.
         Non-finite samples (a run that diverged) are left out.
 
     Raises
@@ -408,14 +472,9 @@ def longitudinal_metrics(result: SimResult, scenario: Scenario) -> dict:
     body = np.column_stack([s - rear, s + front, e - half, e + half])  # (T, 4)
     hit = np.zeros(s.size, dtype=bool)
 
-    ped = _pedestrian_log(result, scenario)
+    foot, on_road = pedestrian_footprints(result, scenario)
     clearance = None
-    if ped.shape[1]:
-        size = np.array([p.size for p in scenario.pedestrians])[None, :]  # (1, P)
-        ps, pe = ped[..., 0], ped[..., 1]
-        foot = np.stack([ps - size / 2, ps + size / 2, pe - size / 2, pe + size / 2], axis=-1)  # (T, P, 4)
-        edges = scenario.road.edges
-        on_road = (foot[..., 2] < edges.left_at(ps)) & (foot[..., 3] > edges.right_at(ps))
+    if foot.shape[1]:
         dist = box_distance(body[:, None, :], foot)
         hit |= np.any(_overlap(body[:, None, :], foot), axis=1)
         clearance = _finite_min(dist[on_road])
@@ -430,7 +489,7 @@ def longitudinal_metrics(result: SimResult, scenario: Scenario) -> dict:
         gap = _finite_min(s_rear - (s + front))
 
     idx, acc, source = body_accelerations(result)
-    mu = 0.5 * (np.asarray(result.mu_front, dtype=float) + np.asarray(result.mu_rear, dtype=float))
+    mu = friction_under_car(result, scenario)
     ax, ay = acc[:, 0], acc[:, 1]
     use = np.hypot(ax, ay) / (mu[idx] * GRAVITY) if idx.size and mu.size == s.size else np.zeros(0)
     decel = _finite_max(-ax)
@@ -446,4 +505,6 @@ def longitudinal_metrics(result: SimResult, scenario: Scenario) -> dict:
         "travel_time_s": _travel_time(result, scenario.road.path.length),
         "max_friction_use": _finite_max(use),
         "accel_source": source,
+        "longitudinal": bool(np.asarray(result.fx_cmd).size),
+        "road_users": len(scenario.pedestrians) + (scenario.lead is not None),
     }
