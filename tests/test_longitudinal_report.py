@@ -199,3 +199,15 @@ def test_report_shows_the_longitudinal_metrics_and_the_comparison(crossing, tmp_
     comp = re.search(r'<table class="comparison">.*?</table>', text, re.S).group(0)
     assert '<td class="name">pedestrian_stays</td>' in comp and "<td>3.11</td>" in comp
     assert "straight" not in comp  # no DMPC run to compare with
+
+
+def test_the_run_report_adds_the_figures_of_a_longitudinal_run(crossing, steering_only, tmp_path):
+    """`cmpc run` and `cmpc reproduce` write their figures through _write_run_figures."""
+    from cmpc.cli.common import _write_run_figures
+
+    r, sc = crossing
+    figs = _write_run_figures(tmp_path / "lon", [r], sc, "run")
+    assert {"run_speed_force.png", "run_friction.png", "run_st.png"} <= set(figs)
+    r0, sc0 = steering_only
+    figs = _write_run_figures(tmp_path / "old", [r0], sc0, "run")
+    assert not any(name.endswith(("_speed_force.png", "_friction.png", "_st.png")) for name in figs)

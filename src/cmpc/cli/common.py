@@ -152,6 +152,7 @@ def _write_animations(out: Path, runs: list, args, final: Path) -> dict[str, dic
 
 def _write_run_figures(out: Path, results, scenario, prefix: str) -> dict[str, str]:
     from cmpc.report import figures as plots
+    from cmpc.report import longitudinal
     from cmpc.report.estimation import estimation_figure
 
     figs = {}
@@ -166,4 +167,6 @@ def _write_run_figures(out: Path, results, scenario, prefix: str) -> dict[str, s
             name = f"{prefix}_{r.controller}_friction_estimate.png" if len(results) > 1 else f"{prefix}_friction_estimate.png"
             plots.save(estimation_figure(r, scenario), out / name)
             figs[name] = f"{scenario.name}/{r.controller}: friction estimated online, its confidence and the detections"
+    for r in results:  # speed, friction use and s-t of a run that planned its speed or met road users
+        figs.update(longitudinal.write_figures(out, r, scenario, f"{prefix}_{r.controller}" if len(results) > 1 else prefix))
     return figs
