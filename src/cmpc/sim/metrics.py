@@ -307,9 +307,10 @@ def friction_under_car(result: SimResult, scenario: Scenario) -> np.ndarray:
     """The friction of the whole car at each plant sample: ``(b mu_front + a mu_rear) / L``.
 
     The mean of the two axles' friction weighted by their static loads, so that ``mu m g`` is the
-    sum of the axles' capacities ``mu_f fz_f + mu_r fz_r``. The plain mean overstates the
-    capacity while the axles straddle a patch edge with the lower friction under the lighter
-    axle: with it, CMPC on ``ice_turn`` used 1.04 of it on leaving the ice.
+    sum of the axles' capacities ``mu_f fz_f + mu_r fz_r``. The plain mean misstates the
+    capacity while the axles straddle a patch edge: with it, DMPC on ``ice_turn`` used 1.024 of
+    the friction, with the weights 1.001 (the plant's friction circle is off by default, so the
+    speed law's force comes on top of a saturated lateral force).
 
     Parameters
     ----------
