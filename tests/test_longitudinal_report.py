@@ -72,13 +72,13 @@ def test_which_runs_have_longitudinal_data(crossing, following, steering_only):
 
 def test_the_snapshots_drawn_include_the_last_one_before_each_event(crossing, following):
     r, sc = crossing
-    times = [s.t for s in lon.pick_times(r, sc, 4)]
+    times = [s.t for s in lon.pick_event_snapshots(r, sc, 4)]
     assert times == sorted(times) and len(times) <= lon.MAX_SNAPSHOTS
     assert 0.4 in [round(t, 6) for t in times]  # the pop-out region becomes active at 0.5 s
     assert 1.0 in [round(t, 6) for t in times]  # the pedestrian starts crossing at 1 s
-    assert 1.0 in [round(s.t, 6) for s in lon.pick_times(*following, 0)]  # the lead brakes at 1 s
+    assert 1.0 in [round(s.t, 6) for s in lon.pick_event_snapshots(*following, 0)]  # the lead brakes at 1 s
     with pytest.raises(ValueError, match="n must be an integer >= 0"):
-        lon.pick_times(r, sc, -1)
+        lon.pick_event_snapshots(r, sc, -1)
 
 
 def test_speed_force_figure(crossing, tmp_path):
@@ -88,7 +88,7 @@ def test_speed_force_figure(crossing, tmp_path):
     ax_v, ax_f = fig.axes
     (loop,) = _lines(ax_v, CLOSED_LOOP)
     np.testing.assert_array_equal(loop.get_ydata(), r.state[:, 3])
-    n = len(lon.pick_times(r, sc, 4))
+    n = len(lon.pick_event_snapshots(r, sc, 4))
     assert len(_lines(ax_v, NOMINAL)) == n and len(_lines(ax_f, NOMINAL)) == n  # one nominal plan each
     # the applied force is drawn in kN and reaches the braking force m * 5 m/s^2
     (applied,) = _lines(ax_f, CLOSED_LOOP)
@@ -119,14 +119,14 @@ def test_st_figure_draws_the_road_users_and_the_plans(crossing, following):
     assert len(ax.collections) == 3
     lo, hi = ax.get_ylim()
     assert lo < -1.44 and hi > 41.0
-    n = len(lon.pick_times(r, sc, 4))
+    n = len(lon.pick_event_snapshots(r, sc, 4))
     assert len(_lines(ax, NOMINAL)) == n
     # the nominal plan starts at the front bumper
     first = _lines(ax, NOMINAL)[0]
     assert first.get_ydata()[0] == pytest.approx(r.state[0, 0] + 1.19 + 0.9)
     r2, sc2 = following
     ax2 = lon.st_figure(r2, sc2).axes[0]
-    n2 = len(lon.pick_times(r2, sc2, 4))
+    n2 = len(lon.pick_event_snapshots(r2, sc2, 4))
     assert len([ln for ln in ax2.get_lines() if ln.get_linestyle() == ":"]) == n2  # lead braking now, per plan
 
 

@@ -39,7 +39,7 @@ from cmpc.sim.result import PlanSnapshot, SimResult
 
 __all__ = [
     "has_longitudinal_data",
-    "pick_times",
+    "pick_event_snapshots",
     "speed_force_figure",
     "friction_use_figure",
     "st_figure",
@@ -96,7 +96,7 @@ def _events(scenario: Scenario) -> list[float]:
     return sorted(set(float(t) for t in times))
 
 
-def pick_times(result: SimResult, scenario: Scenario, n: int = 4) -> list[PlanSnapshot]:
+def pick_event_snapshots(result: SimResult, scenario: Scenario, n: int = 4) -> list[PlanSnapshot]:
     """Kept snapshots to draw: ``n`` spread over the run, and the last one at or before each event.
 
     Events are a pedestrian starting to cross, the lead starting to brake and a pop-out region
@@ -112,7 +112,7 @@ def pick_times(result: SimResult, scenario: Scenario, n: int = 4) -> list[PlanSn
         Snapshots spread evenly over the run's duration (>= 0).
     """
     if not isinstance(n, int) or n < 0:
-        raise ValueError(f"pick_times: n must be an integer >= 0, got {n!r}")
+        raise ValueError(f"pick_event_snapshots: n must be an integer >= 0, got {n!r}")
     kept = [p for p in result.plans if p.plans]
     if not kept:
         return []
@@ -133,7 +133,7 @@ def pick_times(result: SimResult, scenario: Scenario, n: int = 4) -> list[PlanSn
 
 def _snapshots(result: SimResult, scenario: Scenario, times: Sequence[float] | None, n: int) -> list[PlanSnapshot]:
     if times is None:
-        return pick_times(result, scenario, n)
+        return pick_event_snapshots(result, scenario, n)
     kept = [p for p in result.plans if p.plans]
     if not kept:
         return []
@@ -193,7 +193,7 @@ def speed_force_figure(
         Its scenario (target speed, vehicle mass, force limits).
     snapshot_times : sequence of float, optional
         Times [s] of the plans to draw (the nearest kept snapshot each); default
-        :func:`pick_times` with ``n_snapshots``.
+        :func:`pick_event_snapshots` with ``n_snapshots``.
     n_snapshots : int
         Snapshots spread over the run when ``snapshot_times`` is not given.
     """
@@ -367,7 +367,7 @@ def st_figure(
         Its scenario (vehicle, road users, contingencies).
     snapshot_times : sequence of float, optional
         Times [s] of the plans to draw (the nearest kept snapshot each); default
-        :func:`pick_times` with ``n_snapshots``.
+        :func:`pick_event_snapshots` with ``n_snapshots``.
     n_snapshots : int
         Snapshots spread over the run when ``snapshot_times`` is not given.
     """
