@@ -241,7 +241,11 @@ def _comparison_table(rows: list[dict]) -> str:
     head = "".join(f"<th>{_e(h)}</th>" for h, *_ in COMPARISON_COLUMNS)
     body = []
     for row in rows:
-        cells = "".join(f"<td>{_e(_fmt(row.get(key), dec))}</td>" for _, key, dec in COMPARISON_COLUMNS)
+        cells = ""
+        for _, key, dec in COMPARISON_COLUMNS:
+            value = row.get(key)
+            cls = (' class="fail"' if value else ' class="pass"') if isinstance(value, bool) else ""
+            cells += f"<td{cls}>{_e(_fmt(value, dec))}</td>"
         body.append(f'<tr><td class="name">{_e(row["scenario"])}</td>{cells}</tr>')
     return (
         f'<table class="comparison">\n<tr><th class="name">scenario</th>{head}</tr>\n'
@@ -418,8 +422,8 @@ def write_report(
                      "pedestrian's footprint while it is on the road; gap: bumper to bumper behind the lead "
                      "vehicle; friction use: sqrt(a_x\u00b2 + a_y\u00b2) / (\u03bc g) with \u03bc the axles' "
                      "friction weighted by their loads; accelerations: logged by the loop, or from the state "
-                     "for a run that logged none. A dash: no such road user, or the run did not reach the "
-                     "end.</p>")
+                     "for a run that logged none. A dash: no such road user, a pedestrian never on the road, "
+                     "or a run that did not reach the end.</p>")
     rows = comparison_rows(runs)
     if rows:
         parts += ['<h2 id="comparison">CMPC against DMPC</h2>', _comparison_table(rows)]
