@@ -76,6 +76,8 @@ def test_the_snapshots_drawn_include_the_last_one_before_each_event(crossing, fo
     assert times == sorted(times) and len(times) <= lon.MAX_SNAPSHOTS
     assert 0.4 in [round(t, 6) for t in times]  # the pop-out region becomes active at 0.5 s
     assert 1.0 in [round(t, 6) for t in times]  # the pedestrian starts crossing at 1 s
+    # ... and is on the road from 1 + (4 - 3.3) / 1.5 = 1.467 s: the next snapshot is at 1.6 s
+    assert 1.6 in [round(t, 6) for t in times]
     assert 1.0 in [round(s.t, 6) for s in lon.pick_event_snapshots(*following, 0)]  # the lead brakes at 1 s
     with pytest.raises(ValueError, match="n must be an integer >= 0"):
         lon.pick_event_snapshots(r, sc, -1)

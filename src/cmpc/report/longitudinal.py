@@ -87,20 +87,29 @@ def has_longitudinal_data(result: SimResult) -> bool:
     return bool(result.fx_cmd.size or planned or np.asarray(result.lead).size or (ped.ndim == 3 and ped.shape[1]))
 
 
-def _events(scenario: Scenario) -> list[float]:
-    """Times the road users change what the car must do: a crossing, the lead braking, a pop-out's start."""
+def _events(result: SimResult, scenario: Scenario) -> list[tuple[float, bool]]:
+    """``(time, after)`` of what changes what the car must do: a pedestrian starts to cross, the
+    lead starts to brake, a pop-out region becomes active (``after`` False: the plans just before
+    matter), and a pedestrian first on the road (``after`` True: when the nominal sees it)."""
     times = [p.t_cross for p in scenario.pedestrians if p.t_cross is not None]
     if scenario.lead is not None and scenario.lead.t_brake is not None:
         times.append(scenario.lead.t_brake)
     times += [c.pop_out.t_active for c in scenario.controller.contingencies if c.pop_out is not None]
-    return sorted(set(float(t) for t in times))
+    events = [(float(t), False) for t in sorted(set(times))]
+    _, on_road = pedestrian_footprints(result, scenario)
+    for k in range(on_road.shape[1]):
+        if np.any(on_road[:, k]):
+            events.append((float(result.t[np.argmax(on_road[:, k])]), True))
+    return events
 
 
 def pick_event_snapshots(result: SimResult, scenario: Scenario, n: int = 4) -> list[PlanSnapshot]:
-    """Kept snapshots to draw: ``n`` spread over the run, and the last one at or before each event.
+    """Kept snapshots to draw: the plans around each event, and ``n`` spread over the run.
 
-    Events are a pedestrian starting to cross, the lead starting to brake and a pop-out region
-    becoming active (scenario times); at most :data:`MAX_SNAPSHOTS` in all, the events' first.
+    Events: a pedestrian starting to cross, the lead starting to brake and a pop-out region
+    becoming active (scenario times; the last snapshot at or before each), and a pedestrian
+    first on the road (the first snapshot at or after it: the nominal plan sees it from then
+    on). At most :data:`MAX_SNAPSHOTS` in all, the events' first; in time order.
 
     Parameters
     ----------
@@ -118,9 +127,13 @@ def pick_event_snapshots(result: SimResult, scenario: Scenario, n: int = 4) -> l
         return []
     tk = np.array([p.t for p in kept])
     chosen: list[int] = []
-    for t in _events(scenario):
-        before = np.flatnonzero(tk <= t + 1e-9)
-        i = int(before[-1]) if before.size else 0
+    for t, after in _events(result, scenario):
+        if after:
+            later = np.flatnonzero(tk >= t - 1e-9)
+            i = int(later[0]) if later.size else tk.size - 1
+        else:
+            before = np.flatnonzero(tk <= t + 1e-9)
+            i = int(before[-1]) if before.size else 0
         if i not in chosen:
             chosen.append(i)
     t_end = float(result.t[-1]) if result.t.size else float(tk[-1])
