@@ -29,7 +29,8 @@ from cmpc.scenarios.tables import (
     read_string,
 )
 
-__all__ = ["Field", "fields_of", "read_fields", "dataclass_section", "check_fields"]
+__all__ = ["Field", "fields_of", "read_fields", "dataclass_section", "check_fields", "record_keys", "read_record",
+           "record_entries"]
 
 _T = TypeVar("_T")
 
@@ -185,3 +186,68 @@ def check_fields(
                 reason += f" ({key_of[name]} = {show_value(value * 180.0 / math.pi)})"
             doc.fail(join_key(path, key_of[name]), reason)
 
+
+
+def record_keys(cls: type, required: Sequence[str]) -> tuple[str, ...]:
+    """The file keys of a record table: the ``required`` fields, then those with defaults.
+
+    Parameters
+    ----------
+    cls : type
+        A dataclass (e.g. :class:`cmpc.config.actors.Pedestrian`).
+    required : sequence of str
+        Its fields without a default (numbers, required in the file).
+    """
+    return tuple(required) + tuple(f.key for f in fields_of(cls) if f.key not in required)
+
+
+def read_record(doc: Doc, table: Table, cls: type[_T], required: Sequence[str]) -> _T:
+    """A dataclass with required fields from a table: ``required`` numbers, the rest optional.
+
+    A core error that names a field (``"Pedestrian.speed must be > 0 ..."``) fails at that
+    field's key; any other (``"PopOut needs s_start < s_end ..."``) at the table.
+
+    Parameters
+    ----------
+    doc : Doc
+        The document.
+    table : Table
+        The record's table (its unknown keys already rejected).
+    cls : type
+        The dataclass to build.
+    required : sequence of str
+        Its fields without a default.
+    """
+    values: dict[str, Any] = {name: table.number(name, required=True) for name in required}
+    optional, _ = read_fields(table, [f for f in fields_of(cls) if f.key not in required])
+    values.update(optional)
+    try:
+        return cls(**values)
+    except ValueError as err:
+        msg = str(err)
+        prefix = f"{cls.__name__}."
+        if msg.startswith(prefix):
+            name, _, reason = msg[len(prefix):].partition(" ")
+            if name in values:
+                doc.fail(table.at(name), reason)
+        doc.fail(table.path, core_reason(err))
+
+
+def record_entries(obj: Any, required: Sequence[str]) -> dict[str, Any]:
+    """The file entries of a record: its ``required`` fields, then those that differ from the default.
+
+    Parameters
+    ----------
+    obj : dataclass instance
+        The record (e.g. a :class:`cmpc.config.actors.Pedestrian`).
+    required : sequence of str
+        Its fields without a default (always written).
+    """
+    out: dict[str, Any] = {name: getattr(obj, name) for name in required}
+    for f in dataclasses.fields(obj):
+        if f.name in out or not f.init:
+            continue
+        value = getattr(obj, f.name)
+        if value is not None and value != f.default:
+            out[f.name] = value
+    return out

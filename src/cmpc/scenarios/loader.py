@@ -39,9 +39,18 @@ Schema (the paper's reference scenario, Section IV, plus optional extras; ``[...
     [controller.horizon]                # n_short, dt_short, n_long, dt_long, long_hold
     [controller.backend_settings]       # any field of cmpc.solvers.settings.BackendSettings
     [[controller.contingency_edges]]    # index (0-based), s_start, s_end, left and/or right
+    [[controller.contingencies]]        # instead of contingency_mu/_names/_edges (not both):
+                                        # name, mu, kind = "friction" | "pop_out" | "lead_brakes",
+                                        # the PopOut or LeadBraking fields, [[...edge_overrides]]
+                                        # (cmpc.scenarios.contingencies)
+    [controller.speed_planning]         # LongitudinalConfig fields (with longitudinal = true,
+                                        # which needs [plant] friction_circle = true)
     [vehicle]                           # VehicleParams fields; delta_max_deg, delta_rate_max_deg_s
     [plant]                             # PlantOptions fields
     [simulation]                        # SimConfig fields
+    [[pedestrians]]                     # s, e_start, e_end (required), speed, t_cross, size
+    [lead]                              # gap0, ux0 (required), t_brake, decel, length
+                                        # (cmpc.scenarios.road_users)
     [commonroad]                        # scenario_id, planning_problem_id, time_step (required);
                                         # initial_time_step, source, fit_max_error_m, lanelets, static_obstacles,
                                         # static_obstacles_off_route, dynamic_obstacles_not_used:

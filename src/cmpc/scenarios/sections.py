@@ -13,13 +13,20 @@ import inspect
 import math
 from typing import Any
 
-from cmpc.config.controller import Contingency, ControllerConfig, Hold, Horizon, Weights
+from cmpc.config.controller import ControllerConfig, Hold, Horizon, LongitudinalConfig, Weights
 from cmpc.config.estimation import EstimatorConfig
 from cmpc.config.faults import FaultConfig
 from cmpc.config.sim import SimConfig
 from cmpc.solvers.settings import BackendSettings
-from cmpc.physics.road import EdgeOverride, FrictionPatch, Road, RoadEdges, SurfaceMap
+from cmpc.physics.road import FrictionPatch, Road, RoadEdges, SurfaceMap
 from cmpc.physics.path import Arc, Clothoid, Path, Segment, Straight
+from cmpc.scenarios.contingencies import (
+    OVERRIDE_KEYS,
+    inside_edge_problem,
+    read_contingencies,
+    read_override,
+    read_probability,
+)
 from cmpc.physics.speed import ConstantSpeed
 from cmpc.physics.vehicle import PlantOptions, VehicleParams
 from cmpc.scenarios.document import (
@@ -36,9 +43,9 @@ from cmpc.scenarios.tables import (
     read_integer,
     read_mu,
     read_number,
-    read_string,
 )
 from cmpc.scenarios.fields import check_fields, dataclass_section, fields_of, read_fields
+from cmpc.scenarios.road_users import read_lead, read_pedestrians
 from cmpc.scenarios.scenario import CommonRoadOrigin, Scenario
 from cmpc.solvers.registry import DEFAULT_BACKEND, available_backends
 
@@ -52,6 +59,7 @@ __all__ = [
     "OVERRIDE_KEYS",
     "CONTROLLER_FIELDS",
     "WEIGHTS_FIELDS",
+    "SPEED_PLANNING_FIELDS",
     "SETTINGS_FIELDS",
     "VEHICLE_FIELDS",
     "PLANT_FIELDS",
@@ -77,7 +85,6 @@ _SEGMENT_KINDS = {
     "clothoid": ("clothoid", ("clothoid", "kappa_start", "kappa_end")),
 }
 _SEGMENT_KEYS = tuple(dict.fromkeys(k for _, keys in _SEGMENT_KINDS.values() for k in keys))
-OVERRIDE_KEYS = ("s_start", "s_end", "left", "right")
 _PATCH_KEYS = ("mu", "s_start", "s_end", "e_min", "e_max")
 _ROAD_KEYS = ("segments", "left_edge", "right_edge", "edge_overrides", "x0", "y0", "heading0",
               "heading0_deg")
@@ -140,51 +147,6 @@ def _read_segment(doc: Doc, path: str, value: object) -> tuple[Segment, float]:
     return doc.make(path, Clothoid, length, k0, k1), max(abs(k0), abs(k1)) * length
 
 
-def _read_override(doc: Doc, t: Table) -> EdgeOverride:
-    s_start = t.number("s_start", required=True, allow_inf=True)
-    s_end = t.number("s_end", required=True, allow_inf=True)
-    if not s_end > s_start:
-        doc.fail(t.at("s_end"), f"must be > s_start ({show_value(s_start)}), got {show_value(s_end)}")
-    left = t.number("left")
-    right = t.number("right")
-    if left is None and right is None:
-        doc.fail(t.path, "an edge override needs 'left' and/or 'right'")
-    if left is not None and right is not None and not right < left:
-        doc.fail(t.at("right"), f"must be < left ({show_value(left)}), got {show_value(right)}")
-    return doc.make(t.path, EdgeOverride, s_start, s_end, left, right)
-
-
-def _inside_edge_problem(path: Path, edges: RoadEdges) -> tuple[int, str] | None:
-    """The first segment whose inside road edge reaches its centre of curvature, if any.
-
-    Both edges must satisfy ``1 - kappa e > 0`` (for an arc: ``|radius|`` larger than the
-    half-width on the inside of the turn). Curvature is linear and the edges are constant
-    between override breakpoints, so checking the ends of each such interval suffices.
-    """
-    breaks = sorted({b for ov in edges.overrides for b in (ov.s_start, ov.s_end) if math.isfinite(b)})
-    starts = path.segment_starts
-    for i, seg in enumerate(path.segments):
-        if isinstance(seg, Straight):
-            continue
-        s0, s1 = float(starts[i]), float(starts[i + 1])
-        cuts = [s0] + [b for b in breaks if s0 < b < s1] + [s1]
-        for a, b in zip(cuts[:-1], cuts[1:]):
-            sides = (("left", float(edges.left_at(a))), ("right", float(edges.right_at(a))))
-            for s in (a, b):
-                kappa = seg.kappa_start + (seg.kappa_end - seg.kappa_start) * (s - s0) / seg.length
-                for side, edge in sides:
-                    if kappa * edge < 1.0:
-                        continue
-                    where = f" over s in [{a:.6g}, {b:.6g}) m" if len(cuts) > 2 else ""
-                    if isinstance(seg, Arc):
-                        what = f"arc |radius| {abs(seg.radius):.6g} m"
-                    else:
-                        what = f"clothoid radius {1.0 / abs(kappa):.6g} m at s = {s:.6g} m"
-                    return i, (f"{what} is not larger than the road's half-width on the inside "
-                               f"of the turn ({side} edge at e = {edge:.6g} m{where})")
-    return None
-
-
 def _read_road(doc: Doc, top: Table) -> tuple[Table, Path, RoadEdges]:
     """The ``[road]`` table, the centerline and the edges (checked against each other)."""
     road = top.table("road", _ROAD_KEYS, required=True)
@@ -222,12 +184,12 @@ def _read_road(doc: Doc, top: Table) -> tuple[Table, Path, RoadEdges]:
         doc.fail(road.at("right_edge"), f"must be < left_edge ({show_value(left)}), got {show_value(right)}")
     edges = doc.make(road.path, RoadEdges, left, right)
     for t in road.tables("edge_overrides", OVERRIDE_KEYS):
-        override = _read_override(doc, t)
+        override = read_override(doc, t)
         try:
             edges = edges.with_override(override)
         except ValueError as err:
             doc.fail(t.path, f"makes the road edges cross ({core_reason(err)})")
-    problem = _inside_edge_problem(path, edges)
+    problem = inside_edge_problem(path, edges)
     if problem is not None:
         doc.fail(join_key(road.at("segments"), problem[0]), problem[1])
     return road, path, edges
@@ -269,12 +231,14 @@ _HORIZON_DEFAULTS = {
     if p.default is not inspect.Parameter.empty
 }
 _CONTROLLER_OWN = ("nominal_mu", "contingencies", "horizon", "weights", "backend", "backend_settings",
-                   "contingency_probability", "estimator")
+                   "contingency_probability", "estimator", "speed_planning")
 CONTROLLER_FIELDS = fields_of(ControllerConfig, exclude=_CONTROLLER_OWN)
 _CONTROLLER_KEYS = ("nominal_mu", "contingency_mu", "contingency_names", "backend", "weights",
-                    "horizon", "backend_settings", "contingency_edges", "contingency_probability", "estimator") + tuple(
+                    "horizon", "backend_settings", "contingency_edges", "contingency_probability", "estimator",
+                    "contingencies", "speed_planning") + tuple(
     f.key for f in CONTROLLER_FIELDS)
 WEIGHTS_FIELDS = fields_of(Weights)
+SPEED_PLANNING_FIELDS = fields_of(LongitudinalConfig)
 ESTIMATOR_FIELDS = fields_of(EstimatorConfig)
 SETTINGS_FIELDS = fields_of(BackendSettings)
 VEHICLE_FIELDS = fields_of(
@@ -328,50 +292,16 @@ def _read_backend(doc: Doc, ctrl: Table) -> str:
 def _read_controller(doc: Doc, top: Table, road: Road) -> ControllerConfig:
     ctrl = top.table("controller", _CONTROLLER_KEYS, required=True)
     nominal_mu = read_mu(doc, ctrl.at("nominal_mu"), ctrl.raw("nominal_mu", required=True))
-    mus_path = ctrl.at("contingency_mu")
-    raw_mus = ctrl.array("contingency_mu", required=True)
-    mus = [read_mu(doc, join_key(mus_path, i), v) for i, v in enumerate(raw_mus)]
-    names = [""] * len(mus)
-    raw_names = ctrl.array("contingency_names")
-    if raw_names is not None:
-        names_path = ctrl.at("contingency_names")
-        names = [read_string(doc, join_key(names_path, i), v) for i, v in enumerate(raw_names)]
-        if len(names) != len(mus):
-            doc.fail(ctrl.at("contingency_names"),
-                     f"must have one entry per contingency_mu ({len(mus)}), got {len(names)}")
-
-    probability = _read_probability(doc, ctrl, len(mus))
-
-    edges: dict[int, RoadEdges] = {}
-    for t in ctrl.tables("contingency_edges", ("index",) + OVERRIDE_KEYS):
-        index = t.integer("index", required=True)
-        if not 0 <= index < len(mus):
-            if not mus:
-                doc.fail(t.at("index"), "there are no contingencies (contingency_mu is empty), "
-                                        f"got {index}")
-            doc.fail(t.at("index"), f"must be a contingency index in 0..{len(mus) - 1} (0-based, "
-                                    f"one per contingency_mu), got {index}")
-        override = _read_override(doc, t)
-        try:
-            new = edges.get(index, road.edges).with_override(override)
-        except ValueError as err:
-            doc.fail(t.path, f"makes the edges of contingency {index} cross ({core_reason(err)})")
-        problem = _inside_edge_problem(road.path, new)
-        if problem is not None:
-            doc.fail(t.path, f"for contingency {index}, road.segments[{problem[0]}]: {problem[1]}")
-        edges[index] = new
-    contingencies = tuple(
-        doc.make(join_key(mus_path, i), Contingency, mu, edges.get(i), name)
-        for i, (mu, name) in enumerate(zip(mus, names))
-    )
-
+    values, key_of = read_fields(ctrl, CONTROLLER_FIELDS)
+    check_fields(doc, ctrl.path, ControllerConfig, values, key_of)
+    contingencies = read_contingencies(doc, ctrl, road, bool(values.get("longitudinal", False)))
+    probability = read_probability(doc, ctrl, len(contingencies))
     backend = _read_backend(doc, ctrl)
     weights = dataclass_section(doc, ctrl, "weights", Weights, WEIGHTS_FIELDS)
     settings = dataclass_section(doc, ctrl, "backend_settings", BackendSettings, SETTINGS_FIELDS)
     estimator = dataclass_section(doc, ctrl, "estimator", EstimatorConfig, ESTIMATOR_FIELDS)
+    speed_planning = dataclass_section(doc, ctrl, "speed_planning", LongitudinalConfig, SPEED_PLANNING_FIELDS)
     horizon = _read_horizon(doc, ctrl)
-    values, key_of = read_fields(ctrl, CONTROLLER_FIELDS)
-    check_fields(doc, ctrl.path, ControllerConfig, values, key_of)
     return doc.make(
         ctrl.path,
         ControllerConfig,
@@ -383,28 +313,9 @@ def _read_controller(doc: Doc, top: Table, road: Road) -> ControllerConfig:
         backend_settings=settings,
         contingency_probability=probability,
         estimator=estimator,
+        speed_planning=speed_planning,
         **values,
     )
-
-
-def _read_probability(doc: Doc, ctrl: Table, n_contingencies: int) -> tuple[float, ...] | None:
-    """``contingency_probability``: one P_i in (0, 1) per contingency, their sum < 1."""
-    raw = ctrl.array("contingency_probability")
-    if raw is None:
-        return None
-    path = ctrl.at("contingency_probability")
-    if len(raw) != n_contingencies:
-        doc.fail(path, f"must have one entry per contingency_mu ({n_contingencies}), got {len(raw)}")
-    probs = []
-    for i, v in enumerate(raw):
-        p = read_number(doc, join_key(path, i), v)
-        if not 0.0 < p < 1.0:
-            doc.fail(join_key(path, i), f"must be a probability in (0, 1), got {show_value(p)}")
-        probs.append(p)
-    if probs and not math.fsum(probs) < 1.0:
-        doc.fail(path, f"must sum to < 1 (the nominal trajectory's weight is 1 - sum), "
-                       f"got sum {show_value(math.fsum(probs))}")
-    return tuple(probs)
 
 
 # --------------------------------------------------------------------------------------------
@@ -412,7 +323,7 @@ def _read_probability(doc: Doc, ctrl: Table, n_contingencies: int) -> tuple[floa
 
 
 _TOP_KEYS = ("name", "description", "road", "surface", "speed", "controller", "vehicle", "plant",
-             "simulation", "faults", "commonroad")
+             "simulation", "faults", "commonroad", "pedestrians", "lead")
 COMMONROAD_ID_LISTS = ("lanelets", "static_obstacles", "static_obstacles_off_route", "dynamic_obstacles_not_used")
 COMMONROAD_KEYS = ("scenario_id", "planning_problem_id", "time_step", "initial_time_step", "source",
                    "fit_max_error_m") + COMMONROAD_ID_LISTS
@@ -512,6 +423,12 @@ def build(doc: Doc, data: dict[str, Any]) -> Scenario:
     sim = dataclass_section(doc, top, "simulation", SimConfig, SIM_FIELDS)
     faults = _read_faults(doc, top)
     commonroad = _read_commonroad(doc, top)
+    if controller.longitudinal and not plant.friction_circle:
+        doc.fail("plant.friction_circle", "must be true with controller.longitudinal = true (the plant "
+                                          "limits each axle's braking and drive force by its friction)")
+    pedestrians = read_pedestrians(doc, top)
+    lead = read_lead(doc, top)
     return doc.make("", Scenario, name=name, road=road, speed=speed, controller=controller,
-                    vehicle=vehicle, plant=plant, sim=sim, faults=faults, commonroad=commonroad)
+                    vehicle=vehicle, plant=plant, sim=sim, faults=faults, commonroad=commonroad,
+                    pedestrians=pedestrians, lead=lead)
 

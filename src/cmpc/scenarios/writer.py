@@ -15,6 +15,7 @@ from cmpc.config.faults import FaultConfig
 from cmpc.physics.road import EdgeOverride
 from cmpc.physics.path import Arc, Straight
 from cmpc.physics.speed import ConstantSpeed
+from cmpc.scenarios.contingencies import contingency_entries
 from cmpc.scenarios.document import format_key, toml_scalar, toml_string, toml_value
 from cmpc.scenarios.fields import Field
 from cmpc.scenarios.scenario import Scenario
@@ -26,9 +27,11 @@ from cmpc.scenarios.sections import (
     SETTINGS_FIELDS,
     ESTIMATOR_FIELDS,
     SIM_FIELDS,
+    SPEED_PLANNING_FIELDS,
     VEHICLE_FIELDS,
     WEIGHTS_FIELDS,
 )
+from cmpc.scenarios.road_users import lead_entries, pedestrian_entries
 from cmpc.solvers.registry import DEFAULT_BACKEND
 
 __all__ = ["dumps"]
@@ -155,8 +158,12 @@ def dumps(scenario: Scenario) -> str:
         table("surface.patches", entries, array=True)
     table("speed", {"ux": float(scenario.speed.ux)}, always=True)
 
-    entries = {"nominal_mu": ctrl.nominal_mu, "contingency_mu": [c.mu for c in ctrl.contingencies]}
-    if any(c.name for c in ctrl.contingencies):
+    # The compact form while every contingency is a friction one, the table form otherwise.
+    tabled = any(c.kind != "friction" for c in ctrl.contingencies)
+    entries = {"nominal_mu": ctrl.nominal_mu}
+    if not tabled:
+        entries["contingency_mu"] = [c.mu for c in ctrl.contingencies]
+    if not tabled and any(c.name for c in ctrl.contingencies):
         entries["contingency_names"] = [c.name for c in ctrl.contingencies]
     if ctrl.contingency_probability is not None:
         entries["contingency_probability"] = list(ctrl.contingency_probability)
@@ -168,8 +175,11 @@ def dumps(scenario: Scenario) -> str:
     table("controller.horizon", _horizon_entries(ctrl.horizon))
     table("controller.backend_settings", _changed(ctrl.backend_settings, SETTINGS_FIELDS))
     table("controller.estimator", _changed(ctrl.estimator, ESTIMATOR_FIELDS))
+    table("controller.speed_planning", _changed(ctrl.speed_planning, SPEED_PLANNING_FIELDS))
     base = road.edges
     for i, c in enumerate(ctrl.contingencies):
+        if tabled:
+            table("controller.contingencies", contingency_entries(c), array=True)
         if c.edges is None:
             continue
         n = len(base.overrides)
@@ -178,13 +188,20 @@ def dumps(scenario: Scenario) -> str:
             raise ValueError(f"contingency {i}'s edges are not the road's edges plus overrides; "
                              "they cannot be written")
         for ov in c.edges.overrides[n:]:
-            table("controller.contingency_edges", {"index": i, **_override_entries(ov)}, array=True)
+            if tabled:
+                table("controller.contingencies.edge_overrides", _override_entries(ov), array=True)
+            else:
+                table("controller.contingency_edges", {"index": i, **_override_entries(ov)}, array=True)
     table("vehicle", _changed(scenario.vehicle, VEHICLE_FIELDS))
     table("plant", _changed(scenario.plant, PLANT_FIELDS))
     table("simulation", _changed(scenario.sim, SIM_FIELDS))
     no_faults = FaultConfig()
     table("faults", {k: list(v) if isinstance(v, tuple) else v for k in FAULT_KEYS
                      if (v := getattr(scenario.faults, k)) != getattr(no_faults, k)})
+    for p in scenario.pedestrians:
+        table("pedestrians", pedestrian_entries(p), array=True)
+    if scenario.lead is not None:
+        table("lead", lead_entries(scenario.lead), always=True)
     cr = scenario.commonroad
     if cr is not None:
         entries = {k: getattr(cr, k) for k in ("scenario_id", "planning_problem_id", "time_step",
