@@ -7,8 +7,20 @@ through the delay queue (:class:`cmpc.sim.actuator.CommandDelay`); then, for eac
 (:class:`cmpc.sim.actuator.SteeringActuator`) follows the command and the plant
 (:class:`cmpc.sim.plant.Plant`, or :class:`cmpc.sim.std_plant.StdPlant` with
 ``[plant] model = "commonroad-std"``) integrates one step. Solver faults wrap the controller's
-backend (:mod:`cmpc.sim.solver_faults`). A run ends at the end of the path, at ``t_max``, or
-when the plant state stops being finite. See docs/design.md, "Closed loop".
+backend (:mod:`cmpc.sim.solver_faults`). A run ends at the end of the path, at ``t_max``, when
+the plant state stops being finite, when the car's body hits a road user, or when the car has
+stopped for good (``ux < STOP_SPEED`` for ``STOP_TIME`` while no road user will move again);
+``SimResult.end_reason`` says which. See docs/design.md, "Closed loop" and "Road users and the
+closed loop".
+
+Road users (:mod:`cmpc.sim.road_users`): the plant holds the truth; each control step the loop
+hands the controller an :class:`~cmpc.physics.obstacles.Observation` of what a car sees. A
+controller whose output carries ``fx`` (the longitudinal MPC) sets the plant's longitudinal
+force; otherwise the speed law drives. Any object with a ``config`` (a
+:class:`~cmpc.config.controller.ControllerConfig`) and
+``step(state, t, delta_applied=None, *, fx_applied=None, observation=None)`` can drive; one
+whose ``step`` takes no ``observation`` keyword (the steering-only
+:class:`~cmpc.mpc.controller.CMPCController`) is called without the two keywords.
 
 Faults (``Scenario.faults``) enter between the plant and the controller, never inside either:
 the measurement may be NaN, jumped or noisy (the plant state stays clean), chosen solves fail or
@@ -18,8 +30,11 @@ surface friction may be scaled. Each kind is counted in ``metrics["faults_inject
 
 from __future__ import annotations
 
+import inspect
 import math
+from collections import deque
 from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -27,22 +42,57 @@ from threadpoolctl import threadpool_limits
 from cmpc.config.controller import ControllerConfig
 from cmpc.config.faults import FAULT_KINDS, delay_steps
 from cmpc.mpc.controller import CMPCController, ControlOutput
+from cmpc.physics.obstacles import Observation
 from cmpc.scenarios.scenario import Scenario
 from cmpc.sim.actuator import CommandDelay, SteeringActuator
 from cmpc.sim.estimation import EstimationLoop
 from cmpc.sim.metrics import compute_metrics
 from cmpc.sim.plant import Plant
 from cmpc.sim.result import PlanSnapshot, SimResult
+from cmpc.sim.road_users import RoadUsers
 from cmpc.sim.sensors import MeasurementFaults
 from cmpc.sim.solver_faults import SolverFaultInjector
 from cmpc.sim.std_plant import StdPlant
 
-__all__ = ["simulate"]
+__all__ = ["simulate", "Controller", "make_controller", "STOP_SPEED", "STOP_TIME"]
+
+STOP_SPEED = 0.05  # [m/s] below it the car counts as standing
+STOP_TIME = 2.0  # [s] standing this long, with every road user at rest for good, ends the run
+
+
+class Controller(Protocol):
+    """What the loop drives with: a configuration and one step per control period."""
+
+    config: ControllerConfig
+
+    def step(self, state: Any, t: float, delta_applied: float | None = None, **world: Any) -> ControlOutput:
+        """One control step: the command for the measured ``state`` at time ``t``."""
+
+
+def make_controller(config: ControllerConfig, scenario: Scenario) -> Controller:
+    """The controller of ``config`` for ``scenario``: ``cmpc.mpc.make_controller`` where it exists.
+
+    The longitudinal MPC's factory (``cmpc.mpc.make_controller(config, road, speed, params)``)
+    builds either controller; where it is not installed, the steering-only
+    :class:`~cmpc.mpc.controller.CMPCController` drives and the speed law holds the speed.
+
+    Parameters
+    ----------
+    config : ControllerConfig
+        The controller's set-up.
+    scenario : Scenario
+        Its road, speed profile and vehicle.
+    """
+    try:
+        from cmpc.mpc import make_controller as factory
+    except ImportError:
+        factory = CMPCController
+    return factory(config, scenario.road, scenario.speed, scenario.vehicle)
 
 
 def simulate(
     scenario: Scenario,
-    controller: str | ControllerConfig | CMPCController = "cmpc",
+    controller: str | ControllerConfig | Controller = "cmpc",
     *,
     progress: Callable[[float], None] | None = None,
 ) -> SimResult:
@@ -51,8 +101,9 @@ def simulate(
     Parameters
     ----------
     scenario : Scenario
-    controller : {"dmpc", "cmpc"}, ControllerConfig or CMPCController
-        Which controller drives; a name takes the scenario's set-up. A controller passed in keeps
+    controller : {"dmpc", "cmpc"}, ControllerConfig or Controller
+        Which controller drives; a name takes the scenario's set-up (:func:`make_controller`).
+        A controller passed in (any object with ``config`` and ``step``, module docstring) keeps
         the plans it ends the run with, and gets its backend wrapper back.
     progress : callable, optional
         Called with the fraction of the path covered (0..1) after each control step.
@@ -77,26 +128,41 @@ def simulate(
         return _simulate(scenario, _controller_for(scenario, controller), progress)
 
 
-def _controller_for(scenario: Scenario, controller: str | ControllerConfig | CMPCController) -> CMPCController:
+def _controller_for(scenario: Scenario, controller: str | ControllerConfig | Controller) -> Controller:
     """The controller a run drives with: made from a name or a configuration, or the one given."""
-    if isinstance(controller, CMPCController):
-        return controller
     if isinstance(controller, str):
-        controller = scenario.controller_config(controller)
-    elif not isinstance(controller, ControllerConfig):
-        raise ValueError(f"controller must be 'dmpc', 'cmpc', a ControllerConfig or a CMPCController, got {controller!r}")
-    return CMPCController(controller, scenario.road, scenario.speed, scenario.vehicle)
+        return make_controller(scenario.controller_config(controller), scenario)
+    if isinstance(controller, ControllerConfig):
+        return make_controller(controller, scenario)
+    if callable(getattr(controller, "step", None)) and isinstance(getattr(controller, "config", None), ControllerConfig):
+        return controller
+    raise ValueError("controller must be 'dmpc', 'cmpc', a ControllerConfig or a controller (an object "
+                     f"with a ControllerConfig 'config' and a 'step' method), got {controller!r}")
+
+
+def _takes_world(ctrl: Controller) -> bool:
+    """Whether ``ctrl.step`` takes the ``fx_applied`` and ``observation`` keywords."""
+    try:
+        params = inspect.signature(ctrl.step).parameters
+    except (TypeError, ValueError):
+        return False
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return True
+    return "observation" in params and "fx_applied" in params
 
 
 def _simulate(
     scenario: Scenario,
-    ctrl: CMPCController,
+    ctrl: Controller,
     progress: Callable[[float], None] | None,
 ) -> SimResult:
     """The run, with the solver-fault injector installed on the controller for its length."""
     faults = scenario.faults
     if not faults.solver_faults:
         return _run(scenario, ctrl, progress, None)
+    if not callable(getattr(ctrl, "set_backend_wrapper", None)):
+        raise ValueError(f"scenario {scenario.name!r} injects solver faults, which need a controller with "
+                         f"set_backend_wrapper; {type(ctrl).__name__} has none")
     injector = SolverFaultInjector(faults, ctrl.config.backend, ctrl.config.backend_settings)
     previous = ctrl.backend_wrapper
     ctrl.set_backend_wrapper(injector.wrap)
@@ -117,7 +183,7 @@ class _Log:
         Keep the plans of every n-th control step (0: none).
     """
 
-    def __init__(self, n_samples: int, plan_every: int):
+    def __init__(self, n_samples: int, plan_every: int, n_pedestrians: int = 0, lead: bool = False):
         self.plan_every = plan_every
         self.n = 0
         self.t = np.empty(n_samples)
@@ -125,15 +191,27 @@ class _Log:
         self.delta = np.empty(n_samples)
         self.mu_front = np.empty(n_samples)
         self.mu_rear = np.empty(n_samples)
-        keys = ("t", "cmd", "status", "solve", "step", "iters", "fb", "ss", "se", "bad", "reinit")
+        self.fx = np.empty(n_samples)
+        self.accel = np.empty((n_samples, 2))
+        self.peds = np.empty((n_samples if n_pedestrians else 0, n_pedestrians, 2))
+        self.lead = np.empty((n_samples if lead else 0, 2))
+        keys = ("t", "cmd", "status", "solve", "step", "iters", "fb", "ss", "se", "bad", "reinit", "fx")
         self.ctrl: dict[str, list] = {k: [] for k in keys}
         self.snapshots: list[PlanSnapshot] = []
 
-    def plant(self, t: float, state: np.ndarray, delta: float, mu: tuple[float, float]) -> None:
-        """Append one plant-rate sample: time, state, applied steer, axle friction."""
+    def plant(self, t: float, state: np.ndarray, delta: float, mu: tuple[float, float], fx: float,
+              accel: tuple[float, float], users: RoadUsers | None) -> None:
+        """Append one plant-rate sample: time, state, applied steer and force, axle friction, road users."""
         i = self.n
         self.t[i], self.state[i], self.delta[i] = t, state, delta
         self.mu_front[i], self.mu_rear[i] = mu
+        self.fx[i], self.accel[i] = fx, accel
+        if users is not None:
+            peds, lead = users.positions(t)
+            if peds:
+                self.peds[i] = peds
+            if lead is not None:
+                self.lead[i] = lead
         self.n = i + 1
 
     def control(self, t: float, step: int, out: ControlOutput) -> None:
@@ -148,6 +226,7 @@ class _Log:
         rec["fb"].append(out.fallback)
         rec["bad"].append(out.invalid_measurement)
         rec["reinit"].append(out.reinitialized)
+        rec["fx"].append(math.nan if out.fx is None else float(out.fx))
         if out.plans:
             rec["ss"].append(max(float(np.max(p.slack_stab)) for p in out.plans))
             rec["se"].append(max(float(np.max(p.slack_env)) for p in out.plans))
@@ -180,64 +259,101 @@ class _Log:
             plans=self.snapshots,
             invalid_measurement=np.asarray(rec["bad"], dtype=bool),
             reinitialized=np.asarray(rec["reinit"], dtype=bool),
+            fx=self.fx[:n],
+            accel=self.accel[:n],
+            fx_cmd=np.asarray(rec["fx"]) if not np.all(np.isnan(rec["fx"])) else np.zeros(0),
+            pedestrians=self.peds[:n] if self.peds.size else np.zeros((0, 0, 2)),
+            lead=self.lead[:n],
             **extra,
         )
 
 
+def _make_plant(scenario: Scenario, ctrl: Controller) -> Plant | StdPlant:
+    """The scenario's plant at its initial state (the brake split from the controller's set-up)."""
+    sim = scenario.sim
+    ux0 = float(scenario.speed.ux_des(0.0)) if sim.ux0 is None else sim.ux0
+    args = (scenario.vehicle, scenario.road, scenario.speed, [0.0, sim.e0, sim.dpsi0, ux0, sim.uy0, sim.r0])
+    if scenario.plant.model == "commonroad-std":
+        return StdPlant(*args, options=scenario.plant, friction_scale=scenario.faults.friction_scale)
+    return Plant(*args, options=scenario.plant, friction_scale=scenario.faults.friction_scale,
+                 brake_front_fraction=scenario.controller.speed_planning.brake_front_fraction)
+
+
 def _run(
     scenario: Scenario,
-    ctrl: CMPCController,
+    ctrl: Controller,
     progress: Callable[[float], None] | None,
     injector: SolverFaultInjector | None,
 ) -> SimResult:
-    """Wire sensors, controller, delay, actuator and plant together and run the loop."""
+    """Wire sensors, controller, delay, actuator, plant and road users together and run the loop."""
     sim, faults, path = scenario.sim, scenario.faults, scenario.road.path
     period = ctrl.config.control_period
     substeps = max(1, int(round(period / sim.dt_plant)))
     dt = period / substeps
     n_ctrl_max = int(math.ceil(scenario.t_max / period))
 
-    ux0 = float(scenario.speed.ux_des(0.0)) if sim.ux0 is None else sim.ux0
-    plant = (StdPlant if scenario.plant.model == "commonroad-std" else Plant)(
-        scenario.vehicle,
-        scenario.road,
-        scenario.speed,
-        [0.0, sim.e0, sim.dpsi0, ux0, sim.uy0, sim.r0],
-        options=scenario.plant,
-        friction_scale=faults.friction_scale,
-    )
+    plant = _make_plant(scenario, ctrl)
+    users = None
+    if scenario.pedestrians or scenario.lead is not None:
+        users = RoadUsers(scenario.pedestrians, scenario.lead, scenario.road.edges, scenario.vehicle)
+    world = _takes_world(ctrl)
     actuator = SteeringActuator(scenario.vehicle.delta_rate_max, sim.actuator_tau, delta0=0.0)
-    # The command of step k reaches the actuator at step k + n_delay; until then, the initial steer.
+    # The command of step k reaches the actuator at step k + n_delay; until then, the initial steer
+    # (and the speed law for the force).
     delay = CommandDelay(delay_steps(faults.actuator_delay, period), initial=actuator.delta)
+    fx_delay: deque[float | None] = deque([None] * delay.steps)
     sensors = MeasurementFaults(faults)
-    log = _Log(n_ctrl_max * substeps + 1, sim.plan_every)
-    log.plant(0.0, plant.state, actuator.delta, plant.axle_friction())
-    resets0 = ctrl.resets
+    log = _Log(n_ctrl_max * substeps + 1, sim.plan_every, len(scenario.pedestrians), scenario.lead is not None)
+    log.plant(0.0, plant.state, actuator.delta, plant.axle_friction(), plant.force_now(),
+              plant.accelerations(actuator.delta), users)
+    resets0 = getattr(ctrl, "resets", 0)
     estimation = EstimationLoop(ctrl) if ctrl.config.friction_estimation else None
 
-    completed = False
+    end, hit = "t_max", ""
     n_steps = 0
     t = 0.0
+    standing_since: float | None = None
     for step in range(n_ctrl_max):
         n_steps += 1
         if injector is not None:
             injector.step = step
         if estimation is not None:
             estimation.step(t, plant, actuator.delta, ctrl)
-        out = ctrl.step(sensors.measure(plant.state, step), t, actuator.delta)
+        measured = sensors.measure(plant.state, step)
+        if world:
+            seen = users.observe(t) if users is not None else Observation()
+            out = ctrl.step(measured, t, actuator.delta, fx_applied=plant.fx_applied, observation=seen)
+        else:
+            out = ctrl.step(measured, t, actuator.delta)
         log.control(t, step, out)
         command = delay.push(out.delta)
+        fx_delay.append(None if out.fx is None else float(out.fx))
+        plant.fx_command = fx_delay.popleft()
         for _ in range(substeps):
             delta = actuator.step(command, dt)
             mu = plant.step(delta, dt)
             t += dt
-            log.plant(t, plant.state, delta, mu)
+            log.plant(t, plant.state, delta, mu, plant.fx_applied, plant.accel, users)
+            if users is not None and (hit := users.collision(plant.state, t) or ""):
+                break
         if progress is not None:
             progress(min(1.0, plant.state[0] / path.length))
+        if hit:
+            end = "collision"
+            break
         if plant.state[0] >= path.length:
-            completed = True
+            end = "completed"
             break
         if not np.all(np.isfinite(plant.state)):
+            end = "diverged"
+            break
+        if plant.state[3] >= STOP_SPEED:
+            standing_since = None
+        elif standing_since is None:
+            standing_since = t
+        if (standing_since is not None and t - standing_since >= STOP_TIME - 1e-9
+                and (users is None or users.at_rest(t))):
+            end = "stopped"
             break
 
     injected = dict.fromkeys(FAULT_KINDS, 0)
@@ -249,9 +365,11 @@ def _run(
     result = log.result(
         scenario.name,
         ctrl.config.kind,
-        completed=completed,
-        resets=ctrl.resets - resets0,
+        completed=end == "completed",
+        resets=getattr(ctrl, "resets", 0) - resets0,
         faults_injected=injected,
+        end_reason=end,
+        collision=hit,
         **({} if estimation is None else estimation.arrays()),
     )
     if estimation is not None:

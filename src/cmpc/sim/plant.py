@@ -4,9 +4,18 @@ The vehicle model is :func:`cmpc.physics.vehicle.derivatives_axles` (the paper's
 Fiala tires, (3a)-(3b), and the exact path kinematics; docs/design.md, "Physics"). Friction comes
 from the road's surface map under each axle, the axle position approximated as
 ``(s + a cos dpsi, e + a sin dpsi)`` for the front and ``(s - b cos dpsi, e - b sin dpsi)`` for the
-rear (the error is second order in ``a kappa``). The speed is held by the feedforward-feedback law
-:func:`cmpc.physics.speed.longitudinal_force`. Friction and drive force are evaluated at the start
-of each step and held over it; the path curvature is evaluated at every RK4 stage.
+rear (the error is second order in ``a kappa``). The longitudinal force is the controller's
+command when it gives one (:attr:`Plant.fx_command`, the longitudinal MPC), else the
+feedforward-feedback speed law :func:`cmpc.physics.speed.longitudinal_force`. Friction and
+longitudinal force are evaluated at the start of each step and held over it; the path curvature
+is evaluated at every RK4 stage.
+
+With ``PlantOptions.friction_circle`` each axle carries its share of the force (drive on the front
+axle; braking split ``brake_front_fraction`` front, the rest rear), clipped to ``mu Fz`` of that
+axle, and its lateral capacity is what the circle leaves, ``sqrt((mu Fz)^2 - Fx^2)``
+(:func:`axle_longitudinal_forces`). Without it the whole force acts with no limit and no
+derating (the paper's plant). Brakes never drive the car backwards: a braking force that would
+reverse ``ux`` within the step is cut to the one that stops it.
 """
 
 from __future__ import annotations
@@ -20,9 +29,26 @@ from numpy.typing import ArrayLike
 from cmpc.checks import check_real
 from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile, longitudinal_force
-from cmpc.physics.vehicle import DEFAULT_OPTIONS, STATE_NAMES, PlantOptions, VehicleParams, derivatives_axles
+from cmpc.physics.tire import fiala
+from cmpc.physics.vehicle import (
+    DEFAULT_OPTIONS,
+    STATE_NAMES,
+    PlantOptions,
+    VehicleParams,
+    derivatives_axles,
+    normal_loads,
+    progress_rate,
+    slip_angles,
+)
 
-__all__ = ["Plant", "plant_state", "rk4_step", "surface_under_axles"]
+__all__ = [
+    "Plant",
+    "plant_state",
+    "rk4_step",
+    "surface_under_axles",
+    "axle_longitudinal_forces",
+    "derivatives_split",
+]
 
 
 def rk4_step(f: Callable[[np.ndarray], np.ndarray], y: np.ndarray, h: float) -> np.ndarray:
@@ -88,6 +114,93 @@ def surface_under_axles(road: Road, params: VehicleParams, state: np.ndarray) ->
     return float(mu[0]), float(mu[1])
 
 
+def axle_longitudinal_forces(
+    fx: float, mu_f: float, mu_r: float, fz_f: float, fz_r: float, brake_front_fraction: float
+) -> tuple[float, float]:
+    """The force on each axle: drive on the front, braking split, each clipped to ``mu Fz``.
+
+    Parameters
+    ----------
+    fx : float
+        Total longitudinal force [N] (> 0 drives, < 0 brakes).
+    mu_f, mu_r : float
+        Friction under the front and the rear axle [-].
+    fz_f, fz_r : float
+        Normal loads of the axles [N].
+    brake_front_fraction : float
+        Share of a braking force on the front axle, in [0, 1].
+
+    Returns
+    -------
+    tuple of float
+        ``(fx_front, fx_rear)`` [N].
+    """
+    if fx >= 0.0:
+        front, rear = fx, 0.0
+    else:
+        front, rear = brake_front_fraction * fx, (1.0 - brake_front_fraction) * fx
+    cap_f, cap_r = mu_f * fz_f, mu_r * fz_r
+    return min(max(front, -cap_f), cap_f), min(max(rear, -cap_r), cap_r)
+
+
+def derivatives_split(
+    state: np.ndarray,
+    delta: float,
+    fx_axles: tuple[float, float],
+    params: VehicleParams,
+    mu_f: float,
+    mu_r: float,
+    kappa: float,
+    options: PlantOptions,
+) -> np.ndarray:
+    """The plant's derivative with a longitudinal force on each axle, each derating its own tire.
+
+    :func:`cmpc.physics.vehicle.derivatives_axles` with the front-only derating replaced by the
+    friction circle of both axles (module docstring).
+
+    Parameters
+    ----------
+    state : ndarray, shape (6,)
+        ``[s, e, dpsi, ux, uy, r]``.
+    delta : float
+        Road-wheel steer [rad].
+    fx_axles : tuple of float
+        ``(fx_front, fx_rear)`` [N] (:func:`axle_longitudinal_forces`).
+    params : VehicleParams
+    mu_f, mu_r : float
+        Friction under the front and the rear axle [-].
+    kappa : float
+        Path curvature at the car's progress [1/m].
+    options : PlantOptions
+        Sliding ratio, load transfer and kinematics options.
+
+    Returns
+    -------
+    ndarray, shape (6,)
+    """
+    e, dpsi, ux, uy, r = state[1], state[2], state[3], state[4], state[5]
+    fxf, fxr = fx_axles
+    fx = fxf + fxr
+    alpha_f, alpha_r = slip_angles(uy, r, ux, delta, params)
+    fzf, fzr = normal_loads(params, fx, options)
+    ratio = options.sliding_ratio
+    fyf = float(fiala(alpha_f, mu_f, fzf, params.cf, mu_s=mu_f * ratio, fx=fxf))
+    fyr = float(fiala(alpha_r, mu_r, fzr, params.cr, mu_s=mu_r * ratio, fx=fxr))
+    if options.small_angle_kinematics:
+        ds = ux - uy * dpsi
+        de = uy + ux * dpsi
+        ddpsi = r - kappa * ux
+    else:
+        ds = float(progress_rate(e, dpsi, ux, uy, kappa))
+        de = ux * math.sin(dpsi) + uy * math.cos(dpsi)
+        ddpsi = r - kappa * ds
+    resist = params.drag_coeff * ux * abs(ux) + params.rolling_resistance * math.tanh(ux / 0.1)
+    dux = (fx - resist) / params.mass + r * uy  # paper (2d)
+    duy = (fyf + fyr) / params.mass - r * ux  # paper (2e)
+    dr = (params.a * fyf - params.b * fyr) / params.yaw_inertia  # paper (2f)
+    return np.array([ds, de, ddpsi, dux, duy, dr])
+
+
 class Plant:
     """The vehicle the controller drives: its state, and one integration step at a time.
 
@@ -104,11 +217,19 @@ class Plant:
         Tire and kinematics options of the plant.
     friction_scale : float, optional
         Factor on the surface map's friction (a fault: the road is slicker than mapped); > 0.
+    brake_front_fraction : float, optional
+        Share of a braking force on the front axle, in [0, 1] (with the friction circle).
 
     Attributes
     ----------
     state : ndarray, shape (6,)
         The current state; each :meth:`step` replaces it with a new array.
+    fx_command : float or None
+        The controller's longitudinal force command [N], held until changed; None: the speed law.
+    fx_applied : float
+        The total longitudinal force of the last step [N], after the friction and the brakes' stop.
+    accel : tuple of float
+        ``(ax, ay)`` [m/s^2] at the current state with the last step's inputs.
     """
 
     def __init__(
@@ -120,14 +241,43 @@ class Plant:
         *,
         options: PlantOptions = DEFAULT_OPTIONS,
         friction_scale: float = 1.0,
+        brake_front_fraction: float = 0.6,
     ):
         state = plant_state("Plant", state)
         self.friction_scale = check_real("Plant", "friction_scale", friction_scale, gt=0)
+        self.brake_front_fraction = check_real("Plant", "brake_front_fraction", brake_front_fraction,
+                                               ge=0, le=1)
         self.params = params
         self.road = road
         self.speed = speed
         self.options = options
         self.state = state
+        self.fx_command: float | None = None
+        self.fx_applied = 0.0
+        self.accel = (0.0, 0.0)
+
+    def _forces(self, y: np.ndarray, mu_f: float, mu_r: float, dt: float | None) -> tuple[float, float]:
+        """``(fx_front, fx_rear)`` at state ``y``: the command or the law, limited (module docstring)."""
+        fx = self.fx_command
+        if fx is None:
+            fx = longitudinal_force(y[0], y[3], self.speed, self.params)
+        if dt is not None and fx < 0.0:  # brakes stop the car; they do not reverse it
+            fx = max(fx, -self.params.mass * max(float(y[3]), 0.0) / dt)
+        if not self.options.friction_circle:
+            return fx, 0.0
+        fzf, fzr = normal_loads(self.params, fx, self.options)
+        return axle_longitudinal_forces(fx, mu_f, mu_r, float(fzf), float(fzr), self.brake_front_fraction)
+
+    def force_now(self) -> float:
+        """The total longitudinal force [N] the plant would apply at its current state."""
+        mu_f, mu_r = self.axle_friction()
+        front, rear = self._forces(self.state, mu_f, mu_r, None)
+        return front + rear
+
+    def _derivative(self, y, delta, forces, mu_f, mu_r, kappa):
+        if self.options.friction_circle:
+            return derivatives_split(y, delta, forces, self.params, mu_f, mu_r, kappa, self.options)
+        return derivatives_axles(y, delta, forces[0], self.params, mu_f, mu_r, kappa, self.options)
 
     def axle_friction(self, state: np.ndarray | None = None) -> tuple[float, float]:
         """Friction under the front and the rear axle: the surface map's, times the scale.
@@ -157,9 +307,9 @@ class Plant:
         """
         y = self.state
         mu_f, mu_r = self.axle_friction(y)
-        fx = longitudinal_force(y[0], y[3], self.speed, self.params)
+        forces = self._forces(y, mu_f, mu_r, None)
         kappa = float(self.road.path.curvature(y[0]))
-        d = derivatives_axles(y, delta, fx, self.params, mu_f, mu_r, kappa, self.options)
+        d = self._derivative(y, delta, forces, mu_f, mu_r, kappa)
         return float(d[3] - y[5] * y[4]), float(d[4] + y[5] * y[3])
 
     def step(self, delta: float, dt: float) -> tuple[float, float]:
@@ -181,12 +331,17 @@ class Plant:
             raise ValueError(f"Plant.step: dt must be > 0 s, got {dt!r}")
         y0 = self.state
         mu_f, mu_r = self.axle_friction(y0)
-        fx = longitudinal_force(y0[0], y0[3], self.speed, self.params)
-        params, options, path = self.params, self.options, self.road.path
+        forces = self._forces(y0, mu_f, mu_r, dt)
+        path = self.road.path
 
         def f(y):
-            kappa = float(path.curvature(y[0]))
-            return derivatives_axles(y, delta, fx, params, mu_f, mu_r, kappa, options)
+            return self._derivative(y, delta, forces, mu_f, mu_r, float(path.curvature(y[0])))
 
-        self.state = rk4_step(f, y0, dt)
+        y1 = rk4_step(f, y0, dt)
+        if forces[0] + forces[1] < 0.0 and y1[3] < 0.0:  # braked to a stop within the step
+            y1[3] = 0.0
+        self.state = y1
+        self.fx_applied = forces[0] + forces[1]
+        d = f(y1)
+        self.accel = (float(d[3] - y1[5] * y1[4]), float(d[4] + y1[5] * y1[3]))
         return mu_f, mu_r

@@ -14,7 +14,12 @@ from cmpc.config.faults import FAULT_KINDS
 from cmpc.mpc.plan import Plan
 from cmpc.solvers import SolveStatus
 
-__all__ = ["SimResult", "PlanSnapshot"]
+__all__ = ["SimResult", "PlanSnapshot", "END_REASONS"]
+
+# Why a run ends: the end of the path; stopped for good (ux < STOP_SPEED for STOP_TIME while no
+# road user will move again, cmpc.sim.loop); the body hit a road user; the time limit; the plant
+# state stopped being finite.
+END_REASONS = ("completed", "stopped", "collision", "t_max", "diverged")
 
 
 @dataclass(frozen=True)
@@ -103,6 +108,11 @@ class SimResult:
         The lead vehicle's rear-bumper progress and speed ``(s_rear, ux)`` (empty without one).
     pedestrians : ndarray, shape (T, P, 2)
         Each pedestrian's position ``(s, e)`` (empty without pedestrians).
+    end_reason : str
+        Why the run ended: one of :data:`END_REASONS` (``""``: not recorded).
+    collision : str
+        What the car's body hit, when ``end_reason == "collision"`` (``"pedestrian 0"``,
+        ``"lead"``); ``""`` otherwise.
     """
 
     scenario: str
@@ -138,3 +148,5 @@ class SimResult:
     fx_cmd: np.ndarray = field(default_factory=lambda: np.zeros(0))
     lead: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     pedestrians: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))
+    end_reason: str = ""
+    collision: str = ""

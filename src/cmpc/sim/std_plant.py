@@ -146,6 +146,9 @@ class StdPlant:
         self.std_state = [x, y, 0.0, v, psi, r, beta, v * math.cos(beta) / rw, v * math.cos(beta) / rw]
         self._s_hint = s
         self._cache: np.ndarray | None = state
+        self.fx_command: float | None = None  # [N] the controller's, held; None: the speed law
+        self.fx_applied = 0.0  # [N] the last step's longitudinal force (the model limits it itself)
+        self.accel = (0.0, 0.0)  # [m/s^2] (ax, ay) after the last step
 
     # ------------------------------------------------------------------ state mapping
     @property
@@ -204,9 +207,20 @@ class StdPlant:
 
     def _accel_input(self, y: np.ndarray) -> float:
         p = self.params
-        fx = longitudinal_force(y[0], y[3], self.speed, p)
+        fx = self.fx_command
+        if fx is None:
+            fx = longitudinal_force(y[0], y[3], self.speed, p)
+        elif fx < 0.0 and y[3] <= 0.0:  # brakes hold a stopped car; they do not reverse it
+            fx = 0.0
+        self.fx_applied = fx
         resist = p.drag_coeff * y[3] * abs(y[3]) + p.rolling_resistance * math.tanh(y[3] / 0.1)
         return (fx - resist) / p.mass
+
+    def force_now(self) -> float:
+        """The longitudinal force [N] the plant would apply now: the command, or the speed law's."""
+        y = self.state
+        return longitudinal_force(y[0], y[3], self.speed, self.params) if self.fx_command is None \
+            else self.fx_command
 
     # ------------------------------------------------------------------ stepping
     def accelerations(self, delta: float) -> tuple[float, float]:
@@ -265,4 +279,7 @@ class StdPlant:
             z[7], z[8] = max(0.0, z[7]), max(0.0, z[8])  # the model forbids negative wheel spin
         self.std_state = [float(v) for v in z]
         self._cache = None
+        fx_step = self.fx_applied
+        self.accel = self.accelerations(delta)
+        self.fx_applied = fx_step
         return mu_f, mu_r
