@@ -55,6 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
     animate_flags(r)
     r.add_argument("--commonroad-solution", metavar="FILE.xml", default=None,
                    help="also write the closed-loop trajectory as a CommonRoad solution file")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="change one value of a TOML scenario before the run (repeatable): a key path as "
+                        "in sweep files and a TOML value, e.g. --set controller.longitudinal=false "
+                        "or --set 'surface.patches[0].mu=0.12'")
     r.set_defaults(func=cmd_run)
 
     r = sub.add_parser("convert", help="convert a CommonRoad scenario to a cmpc scenario file (TOML)")
@@ -94,10 +98,25 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--dry-run", action="store_true", help="check the sweep file and count its trials; run nothing")
     r.set_defaults(func=cmd_sweep)
 
-    r = sub.add_parser("scenarios", help="list the built-in scenarios; 'show NAME' prints one")
-    r.add_argument("action", nargs="?", choices=["show"], help="show: print a scenario as cmpc reads it")
-    r.add_argument("name", nargs="?", help="built-in name or scenario file (with show)")
-    r.set_defaults(func=cmd_scenarios)
+    r = sub.add_parser(
+        "scenarios", help="list the built-in scenarios; 'show NAME' prints one's TOML to copy and edit",
+        description="List the built-in scenarios (the default), or print one's TOML.",
+        epilog="examples:\n"
+               "  cmpc scenarios                          list the built-ins and the example sweeps\n"
+               "  cmpc scenarios show pedestrian_crossing > mine.toml   copy one, then edit it\n"
+               "  cmpc run mine.toml --out runs/mine      run the copy",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.set_defaults(func=cmd_scenarios, action="list")
+    acts = r.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
+    acts.add_parser("list", help="list the built-in scenarios and example sweeps (the default)")
+    show = acts.add_parser(
+        "show", help="print a scenario's TOML (a built-in as shipped, with its comments)",
+        description="Print a scenario as TOML: a built-in as shipped (with the comments that explain its "
+                    "numbers), a file as cmpc reads it. The text loads to the same scenario.")
+    show.add_argument("name", help="built-in name (see `cmpc scenarios`) or scenario file (TOML or CommonRoad)")
+    show.add_argument("--as-read", action="store_true",
+                      help="print the scenario as cmpc reads it, every setting that differs from the "
+                           "defaults, without comments (always so for a file)")
     return p
 
 

@@ -26,6 +26,12 @@ __all__ = ["cmd_bench", "cmd_convert", "cmd_reproduce", "cmd_run", "cmd_scenario
 
 
 # ---------------------------------------------------------------------------------- commands
+def _describe_contingencies(controller) -> str:
+    """``"contingency mu 0.1"``, with the kind of each obstacle contingency."""
+    items = [f"{c.mu:g}" + ("" if c.kind == "friction" else f" ({c.kind})") for c in controller.contingencies]
+    return "contingency mu " + (", ".join(items) or "none")
+
+
 def cmd_scenarios(args) -> int:
     """``cmpc scenarios``: list the built-in scenarios and example sweeps; ``show NAME`` prints one.
 
@@ -39,32 +45,35 @@ def cmd_scenarios(args) -> int:
     int
         The exit code.
     """
-    from cmpc.scenarios import builtin_names, dumps, load
+    from cmpc.scenarios import builtin_names, builtin_text, dumps, load
 
     if args.action == "show":
-        if args.name is None:
-            raise UsageError("cmpc scenarios show needs a scenario: a built-in name or a file")
-        # The scenario as cmpc reads it, every non-default setting spelled out (a file or a name).
-        print(dumps(_load_scenario(args.name)), end="")
+        if args.name in builtin_names() and not args.as_read:
+            print(builtin_text(args.name), end="")  # as shipped: its comments explain its numbers
+        else:
+            print(dumps(_load_scenario(args.name)), end="")  # as read, every non-default setting
         return EXIT_OK
-    if args.name is not None:
-        raise UsageError(f"cmpc scenarios takes a name only after 'show', got {args.name!r}")
     for name in builtin_names():
         sc = load(name)
         path = sc.road.path
         patches = len(sc.road.surface.patches)
-        mus = ", ".join(f"{c.mu:g}" for c in sc.controller.contingencies) or "none"
+        ctrl = sc.controller
+        users = ([f"{len(sc.pedestrians)} pedestrian{'s' if len(sc.pedestrians) != 1 else ''}"]
+                 if sc.pedestrians else []) + (["a lead car"] if sc.lead is not None else [])
         print(
-            f"{name:<14} path {path.length:6.1f} m, surface mu {sc.road.surface.mu:g}"
+            f"{name:<20} path {path.length:6.1f} m, surface mu {sc.road.surface.mu:g}"
             f" ({patches} patch{'es' if patches != 1 else ''}), speed {float(sc.speed.ux_des(0.0)):g} m/s,"
-            f" nominal mu {sc.controller.nominal_mu:g}, contingency mu {mus}"
-            + (f" (P {', '.join(f'{p:g}' for p in sc.controller.contingency_probability)})"
-               if sc.controller.contingency_probability else "")
-            + (", friction estimated online" if sc.controller.friction_estimation else "")
+            f" nominal mu {ctrl.nominal_mu:g}, {_describe_contingencies(ctrl)}"
+            + (f" (P {', '.join(f'{p:g}' for p in ctrl.contingency_probability)})"
+               if ctrl.contingency_probability else "")
+            + (", friction estimated online" if ctrl.friction_estimation else "")
+            + (", speed planned (longitudinal)" if ctrl.longitudinal else "")
+            + (f", {' and '.join(users)}" if users else "")
         )
     from cmpc.campaigns.sweep import builtin_sweeps
     from cmpc.scenarios.loader import builtin_commonroad
 
+    print("show one's TOML: cmpc scenarios show NAME")
     print("example sweeps (cmpc sweep NAME --out DIR): " + ", ".join(builtin_sweeps()))
     files = builtin_commonroad()
     if files:
@@ -89,7 +98,8 @@ def cmd_run(args) -> int:
     from cmpc.sim.loop import simulate
 
     _check_animate_args(args)
-    scenario = _load_scenario(args.scenario)
+    scenario = _load_scenario(args.scenario, overrides=args.overrides) if args.overrides \
+        else _load_scenario(args.scenario)
     solution = Path(args.commonroad_solution) if args.commonroad_solution else None
     if solution is not None:
         if solution.exists() and not args.force:
@@ -147,6 +157,9 @@ def cmd_run(args) -> int:
 
         write_commonroad_solution(result, scenario, solution)
     print(_metrics_table(metrics["runs"]))
+    if result.end_reason not in ("", "completed"):
+        what = f" ({result.collision})" if result.collision else ""
+        print(f"the run ended before the end of the path: {result.end_reason}{what} at t = {result.t[-1]:.2f} s")
     print(f"results: {out}/metrics.json" + ("" if args.no_figures else f", report: {out}/report.html")
           + ("" if solution is None else f", CommonRoad solution: {solution}"))
     return EXIT_OK

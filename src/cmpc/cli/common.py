@@ -28,11 +28,81 @@ def _progress(total: float, desc: str, unit: str = "run"):
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=False)
 
 
-def _load_scenario(name_or_path: str, **commonroad):
+def _parse_override(text: str) -> tuple[tuple, object]:
+    """``"controller.longitudinal=false"`` -> ``(("controller", "longitudinal"), False)``.
+
+    The key is a key path as in sweep files, the value a TOML value.
+    """
+    import tomllib
+
+    from cmpc.campaigns.sweep.paths import parse_path
+
+    key, sep, value = text.partition("=")
+    key, value = key.strip(), value.strip()
+    if not sep or not key or not value:
+        raise UsageError(f"--set needs KEY=VALUE (e.g. controller.longitudinal=false), got {text!r}")
+    try:
+        path = parse_path(key)
+    except ValueError as exc:
+        raise UsageError(f"--set {text}: {exc}") from None
+    try:
+        parsed = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        raise UsageError(f"--set {text}: {value!r} is not a TOML value (a number, true/false, "
+                         "a quoted string or an array)") from None
+    return path, parsed
+
+
+def _with_overrides(name_or_path: str, overrides) -> object:
+    """The TOML scenario ``name_or_path`` with each ``KEY=VALUE`` of ``--set`` applied, checked whole."""
+    from cmpc.campaigns.sweep.paths import apply_path
+    from cmpc.scenarios import ScenarioError, builtin_names, builtin_text, from_dict
+    from cmpc.scenarios.commonroad import is_commonroad_file
+    from cmpc.scenarios.document import Doc, FileProblem, parse_toml, read_text
+
+    if is_commonroad_file(name_or_path):
+        raise UsageError(f"{name_or_path}: --set changes TOML scenarios; convert the CommonRoad file "
+                         "first (cmpc convert)")
+    if name_or_path in builtin_names():
+        text = builtin_text(name_or_path)
+    else:
+        path = Path(name_or_path)
+        if not path.exists():
+            from cmpc.scenarios import load
+
+            try:
+                load(name_or_path)  # the loader's message (a close built-in name, or no such file)
+            except ScenarioError as exc:
+                raise UsageError(str(exc)) from None
+        try:
+            text = read_text(path, "scenario file")
+        except FileProblem as exc:
+            raise UsageError(str(exc)) from None
+    try:
+        doc = parse_toml(Doc(str(name_or_path)), text.removeprefix("\ufeff"))
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+    for item in overrides:
+        key_path, value = _parse_override(item)
+        try:
+            apply_path(doc, key_path, value)
+        except ValueError as exc:
+            raise UsageError(f"--set {item}: {exc}") from None
+    label = f"{name_or_path} (with --set {', '.join(overrides)})"
+    try:
+        return from_dict(doc, source=label)
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _load_scenario(name_or_path: str, *, overrides=(), **commonroad):
     """A scenario by name or file; a CommonRoad file with the ``read_commonroad`` keywords given.
 
-    Warnings of the import (dynamic obstacles not used) go to stderr as one line each.
+    ``overrides`` are ``--set KEY=VALUE`` items applied to a TOML scenario's document. Warnings
+    of the import (dynamic obstacles not used) go to stderr as one line each.
     """
+    if overrides:
+        return _with_overrides(name_or_path, overrides)
     import warnings
 
     from cmpc.scenarios import ScenarioError, load

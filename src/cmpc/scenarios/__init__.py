@@ -1,8 +1,8 @@
 """Scenario files (TOML) and the built-in scenarios shipped with cmpc.
 
 >>> from cmpc import scenarios
->>> scenarios.builtin_names()
-['ice_turn', 'snow_turn']
+>>> scenarios.builtin_names()[:3]
+['ice_turn', 'ice_turn_fast', 'ice_unknown']
 >>> sc = scenarios.load("ice_turn")          # a built-in name, or a path to a .toml file
 >>> sc.road.surface.patches[0].mu
 0.1
@@ -18,10 +18,12 @@ from cmpc.scenarios.loader import (
     ScenarioError,
     builtin_names,
     builtin_path,
+    builtin_text,
     dumps,
     from_dict,
     load,
     loads,
 )
 
-__all__ = ["ScenarioError", "load", "loads", "from_dict", "dumps", "builtin_names", "builtin_path"]
+__all__ = ["ScenarioError", "load", "loads", "from_dict", "dumps", "builtin_names", "builtin_path",
+           "builtin_text"]

@@ -99,6 +99,7 @@ __all__ = [
     "dumps",
     "builtin_names",
     "builtin_path",
+    "builtin_text",
     "builtin_commonroad",
     "MAX_PATH_LENGTH",
     "MAX_PATH_TURN",
@@ -233,6 +234,24 @@ def builtin_path(name: str) -> pathlib.Path:
     return res
 
 
+def builtin_text(name: str) -> str:
+    """The TOML text of the built-in scenario ``name`` as shipped, comments included.
+
+    Parameters
+    ----------
+    name : str
+        One of :func:`builtin_names`.
+
+    Raises
+    ------
+    ScenarioError
+        If there is no such built-in.
+    """
+    if name not in builtin_names():
+        raise _unknown_builtin(str(name))
+    return _builtin_dir().joinpath(f"{name}.toml").read_text(encoding="utf-8")
+
+
 def _looks_like_name(text: str) -> bool:
     separators = {"/", os.sep} | ({os.altsep} if os.altsep else set())
     return not any(sep in text for sep in separators) and not text.endswith(".toml")
@@ -258,7 +277,7 @@ def load(name_or_path: str | os.PathLike) -> Scenario:
     if isinstance(name_or_path, str) and name_or_path in builtin_names():
         res = _builtin_dir().joinpath(f"{name_or_path}.toml")
         source = str(res) if isinstance(res, pathlib.Path) else f"{name_or_path}.toml"
-        return loads(res.read_text(encoding="utf-8"), source=source)
+        return loads(builtin_text(name_or_path), source=source)
     path = pathlib.Path(os.fspath(name_or_path))
     if path.suffix.lower() in (".xml", ".pb"):
         from cmpc.scenarios.commonroad import read_commonroad

@@ -375,4 +375,5 @@ def _run(
     if estimation is not None:
         ctrl.set_nominal_mu(ctrl.config.nominal_mu)  # a controller passed in leaves as it came
     result.metrics = compute_metrics(result, scenario)
+    result.metrics.setdefault("end_reason", end)  # why the run ended (END_REASONS)
     return result
