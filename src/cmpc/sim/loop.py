@@ -66,7 +66,21 @@ class Controller(Protocol):
     config: ControllerConfig
 
     def step(self, state: Any, t: float, delta_applied: float | None = None, **world: Any) -> ControlOutput:
-        """One control step: the command for the measured ``state`` at time ``t``."""
+        """One control step: the command for the measured ``state`` at time ``t``.
+
+        Parameters
+        ----------
+        state : ndarray, shape (6,)
+            The measured ``[s, e, dpsi, ux, uy, r]``.
+        t : float
+            Scenario time [s].
+        delta_applied : float, optional
+            The steer the actuator applies now [rad].
+        **world
+            ``fx_applied`` (the plant's longitudinal force over the last period [N]) and
+            ``observation`` (:class:`~cmpc.physics.obstacles.Observation`), for a controller
+            whose ``step`` takes them.
+        """
 
 
 def make_controller(config: ControllerConfig, scenario: Scenario) -> Controller:
