@@ -248,7 +248,7 @@ def test_brakes_stop_the_car_and_never_drive_it_backwards():
     for _ in range(500):
         plant.step(0.0, 0.002)
     assert plant.state[0] == s_stop and plant.state[3] == 0.0
-    assert plant.fx_applied == 0.0 and plant.accel[0] == pytest.approx(0.0, abs=1e-9)
+    assert plant.fx_applied == 0.0 and plant.accel_at_start[0] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_without_the_friction_circle_the_force_is_neither_split_nor_limited():
@@ -256,7 +256,7 @@ def test_without_the_friction_circle_the_force_is_neither_split_nor_limited():
     plant.fx_command = -8.0 * P.mass  # far beyond 0.1 g
     plant.step(0.0, 0.002)
     assert plant.fx_applied == -8.0 * P.mass
-    assert plant.accel[0] == pytest.approx(-8.0)
+    assert plant.accel_at_start[0] == pytest.approx(-8.0)
 
 
 def test_the_speed_law_drives_when_there_is_no_command():

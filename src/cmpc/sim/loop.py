@@ -214,12 +214,15 @@ class _Log:
         self.snapshots: list[PlanSnapshot] = []
 
     def plant(self, t: float, state: np.ndarray, delta: float, mu: tuple[float, float], fx: float,
-              accel: tuple[float, float], users: RoadUsers | None) -> None:
-        """Append one plant-rate sample: time, state, applied steer and force, axle friction, road users."""
+              users: RoadUsers | None) -> None:
+        """Append one plant-rate sample: time, state, applied steer and force, axle friction, road users.
+
+        Its accelerations come with the next step (:meth:`accel`), the last one's at the end.
+        """
         i = self.n
         self.t[i], self.state[i], self.delta[i] = t, state, delta
         self.mu_front[i], self.mu_rear[i] = mu
-        self.fx[i], self.accel[i] = fx, accel
+        self.fx[i] = fx
         if users is not None:
             peds, lead = users.positions(t)
             if peds:
@@ -227,6 +230,10 @@ class _Log:
             if lead is not None:
                 self.lead[i] = lead
         self.n = i + 1
+
+    def set_accel(self, i: int, accel: tuple[float, float]) -> None:
+        """The body-frame accelerations ``(ax, ay)`` at sample ``i``."""
+        self.accel[i] = accel
 
     def control(self, t: float, step: int, out: ControlOutput) -> None:
         """Append one control step's output; keep its plans every ``plan_every`` steps."""
@@ -318,8 +325,7 @@ def _run(
     fx_delay: deque[float | None] = deque([None] * delay.steps)
     sensors = MeasurementFaults(faults)
     log = _Log(n_ctrl_max * substeps + 1, sim.plan_every, len(scenario.pedestrians), scenario.lead is not None)
-    log.plant(0.0, plant.state, actuator.delta, plant.axle_friction(), plant.force_now(),
-              plant.accelerations(actuator.delta), users)
+    log.plant(0.0, plant.state, actuator.delta, plant.axle_friction(), plant.force_now(), users)
     resets0 = getattr(ctrl, "resets", 0)
     estimation = EstimationLoop(ctrl) if ctrl.config.friction_estimation else None
 
@@ -346,8 +352,9 @@ def _run(
         for _ in range(substeps):
             delta = actuator.step(command, dt)
             mu = plant.step(delta, dt)
+            log.set_accel(log.n - 1, plant.accel_at_start)  # the sample the step started from
             t += dt
-            log.plant(t, plant.state, delta, mu, plant.fx_applied, plant.accel, users)
+            log.plant(t, plant.state, delta, mu, plant.fx_applied, users)
             if users is not None and (hit := users.collision(plant.state, t) or ""):
                 break
         if progress is not None:
@@ -370,6 +377,8 @@ def _run(
             end = "stopped"
             break
 
+    log.set_accel(log.n - 1, plant.accelerations(actuator.delta) if np.all(np.isfinite(plant.state))
+                  else (math.nan, math.nan))
     injected = dict.fromkeys(FAULT_KINDS, 0)
     injected.update(sensors.counts)
     if injector is not None:

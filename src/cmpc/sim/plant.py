@@ -228,8 +228,9 @@ class Plant:
         The controller's longitudinal force command [N], held until changed; None: the speed law.
     fx_applied : float
         The total longitudinal force of the last step [N], after the friction and the brakes' stop.
-    accel : tuple of float
-        ``(ax, ay)`` [m/s^2] at the current state with the last step's inputs.
+    accel_at_start : tuple of float
+        ``(ax, ay)`` [m/s^2] at the state the last step started from, with that step's inputs
+        (its first RK4 stage: no extra evaluation).
     """
 
     def __init__(
@@ -254,15 +255,17 @@ class Plant:
         self.state = state
         self.fx_command: float | None = None
         self.fx_applied = 0.0
-        self.accel = (0.0, 0.0)
+        self.accel_at_start = (0.0, 0.0)
 
     def _forces(self, y: np.ndarray, mu_f: float, mu_r: float, dt: float | None) -> tuple[float, float]:
         """``(fx_front, fx_rear)`` at state ``y``: the command or the law, limited (module docstring)."""
         fx = self.fx_command
         if fx is None:
             fx = longitudinal_force(y[0], y[3], self.speed, self.params)
-        if dt is not None and fx < 0.0:  # brakes stop the car; they do not reverse it
-            fx = max(fx, -self.params.mass * max(float(y[3]), 0.0) / dt)
+        if fx < 0.0 and y[3] <= 0.0:  # brakes hold a standing car; they do not reverse it
+            fx = 0.0
+        elif fx < 0.0 and dt is not None:  # nor within a step
+            fx = max(fx, -self.params.mass * float(y[3]) / dt)
         if not self.options.friction_circle:
             return fx, 0.0
         fzf, fzr = normal_loads(self.params, fx, self.options)
@@ -337,11 +340,14 @@ class Plant:
         def f(y):
             return self._derivative(y, delta, forces, mu_f, mu_r, float(path.curvature(y[0])))
 
-        y1 = rk4_step(f, y0, dt)
+        k1 = f(y0)  # rk4_step written out, to keep its first stage: the accelerations at y0
+        k2 = f(y0 + 0.5 * dt * k1)
+        k3 = f(y0 + 0.5 * dt * k2)
+        k4 = f(y0 + dt * k3)
+        y1 = y0 + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         if forces[0] + forces[1] < 0.0 and y1[3] < 0.0:  # braked to a stop within the step
             y1[3] = 0.0
         self.state = y1
         self.fx_applied = forces[0] + forces[1]
-        d = f(y1)
-        self.accel = (float(d[3] - y1[5] * y1[4]), float(d[4] + y1[5] * y1[3]))
+        self.accel_at_start = (float(k1[3] - y0[5] * y0[4]), float(k1[4] + y0[5] * y0[3]))
         return mu_f, mu_r

@@ -148,7 +148,7 @@ class StdPlant:
         self._cache: np.ndarray | None = state
         self.fx_command: float | None = None  # [N] the controller's, held; None: the speed law
         self.fx_applied = 0.0  # [N] the last step's longitudinal force (the model limits it itself)
-        self.accel = (0.0, 0.0)  # [m/s^2] (ax, ay) after the last step
+        self.accel_at_start = (0.0, 0.0)  # [m/s^2] (ax, ay) where the last step started, its inputs
 
     # ------------------------------------------------------------------ state mapping
     @property
@@ -259,6 +259,7 @@ class StdPlant:
         if not dt > 0:
             raise ValueError(f"StdPlant.step: dt must be > 0 s, got {dt!r}")
         y0 = self.state
+        accel = self.accelerations(delta)
         mu_f, mu_r = self.axle_friction(y0)
         p = self.model_params(self._mu(mu_f, mu_r))
         u = [(float(delta) - self.std_state[2]) / dt, self._accel_input(y0)]
@@ -279,7 +280,5 @@ class StdPlant:
             z[7], z[8] = max(0.0, z[7]), max(0.0, z[8])  # the model forbids negative wheel spin
         self.std_state = [float(v) for v in z]
         self._cache = None
-        fx_step = self.fx_applied
-        self.accel = self.accelerations(delta)
-        self.fx_applied = fx_step
+        self.accel_at_start = accel
         return mu_f, mu_r
