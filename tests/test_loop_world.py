@@ -181,16 +181,23 @@ def test_bad_controllers_are_refused():
         simulate(faulty, SteerOnly(sc.controller))
 
 
-def test_make_controller_falls_back_to_the_steering_mpc(monkeypatch):
+def test_the_mpc_factory_builds_the_controller_where_it_exists_else_the_steering_mpc(monkeypatch):
     import cmpc.mpc
 
     sc = load("ice_turn")
-    if hasattr(cmpc.mpc, "make_controller"):
-        made = []
-        monkeypatch.setattr(cmpc.mpc, "make_controller", lambda *a, **k: made.append(a) or SteerOnly(a[0]))
-        assert isinstance(loop.make_controller(sc.controller, sc), SteerOnly) and made
-        monkeypatch.delattr(cmpc.mpc, "make_controller")
-    assert isinstance(loop.make_controller(sc.controller, sc), CMPCController)
+    made = []
+
+    def factory(config, road, speed, params, **kwargs):
+        made.append((config, road, speed, params))
+        return SteerOnly(config)
+
+    monkeypatch.setattr(cmpc.mpc, "make_controller", factory, raising=False)
+    assert isinstance(loop.build_controller(sc.controller, sc), SteerOnly)
+    assert made == [(sc.controller, sc.road, sc.speed, sc.vehicle)]
+    r = simulate(replace(sc, sim=replace(sc.sim, t_max=0.04)), "dmpc")
+    assert r.t_ctrl.size == 2 and made[-1][0] == sc.controller_config("dmpc")
+    monkeypatch.delattr(cmpc.mpc, "make_controller")
+    assert isinstance(loop.build_controller(sc.controller, sc), CMPCController)
 
 
 def test_end_reasons_are_the_documented_ones():

@@ -529,7 +529,7 @@ def test_directory(tmp_path):
 def test_unknown_builtin_name_suggests_the_closest():
     with pytest.raises(ScenarioError, match=r"^ice_trun: no such built-in scenario or file \(did you mean 'ice_turn'\?\)"):
         scenarios.load("ice_trun")
-    with pytest.raises(ScenarioError, match="built-ins: ice_turn, ice_unknown, snow_turn"):
+    with pytest.raises(ScenarioError, match="built-ins: " + ", ".join(scenarios.builtin_names()) + "$"):
         scenarios.builtin_path("nope")
 
 

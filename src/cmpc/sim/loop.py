@@ -54,7 +54,7 @@ from cmpc.sim.sensors import MeasurementFaults
 from cmpc.sim.solver_faults import SolverFaultInjector
 from cmpc.sim.std_plant import StdPlant
 
-__all__ = ["simulate", "Controller", "make_controller", "STOP_SPEED", "STOP_TIME"]
+__all__ = ["simulate", "Controller", "build_controller", "STOP_SPEED", "STOP_TIME"]
 
 STOP_SPEED = 0.05  # [m/s] below it the car counts as standing
 STOP_TIME = 2.0  # [s] standing this long, with every road user at rest for good, ends the run
@@ -83,7 +83,7 @@ class Controller(Protocol):
         """
 
 
-def make_controller(config: ControllerConfig, scenario: Scenario) -> Controller:
+def build_controller(config: ControllerConfig, scenario: Scenario) -> Controller:
     """The controller of ``config`` for ``scenario``: ``cmpc.mpc.make_controller`` where it exists.
 
     The longitudinal MPC's factory (``cmpc.mpc.make_controller(config, road, speed, params)``)
@@ -116,7 +116,7 @@ def simulate(
     ----------
     scenario : Scenario
     controller : {"dmpc", "cmpc"}, ControllerConfig or Controller
-        Which controller drives; a name takes the scenario's set-up (:func:`make_controller`).
+        Which controller drives; a name takes the scenario's set-up (:func:`build_controller`).
         A controller passed in (any object with ``config`` and ``step``, module docstring) keeps
         the plans it ends the run with, and gets its backend wrapper back.
     progress : callable, optional
@@ -145,9 +145,9 @@ def simulate(
 def _controller_for(scenario: Scenario, controller: str | ControllerConfig | Controller) -> Controller:
     """The controller a run drives with: made from a name or a configuration, or the one given."""
     if isinstance(controller, str):
-        return make_controller(scenario.controller_config(controller), scenario)
+        return build_controller(scenario.controller_config(controller), scenario)
     if isinstance(controller, ControllerConfig):
-        return make_controller(controller, scenario)
+        return build_controller(controller, scenario)
     if callable(getattr(controller, "step", None)) and isinstance(getattr(controller, "config", None), ControllerConfig):
         return controller
     raise ValueError("controller must be 'dmpc', 'cmpc', a ControllerConfig or a controller (an object "
