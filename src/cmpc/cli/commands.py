@@ -111,7 +111,7 @@ def cmd_run(args) -> int:
         except ImportError:
             raise UsageError("--commonroad-solution needs commonroad-io: pip install 'cmpc[commonroad]'") from None
     if args.controller == "cmpc" and not scenario.controller.contingencies:
-        raise UsageError(f"scenario {scenario.name!r} defines no contingency (controller.contingency_mu is empty); use --controller dmpc")
+        raise UsageError(f"scenario {scenario.name!r} defines no contingency (controller.contingency_mu is empty, no [[controller.contingencies]]); use --controller dmpc")
     if scenario.plant.model == "commonroad-std":
         from cmpc.sim.std_plant import import_vehiclemodels
 
