@@ -202,3 +202,16 @@ def test_the_mpc_factory_builds_the_controller_where_it_exists_else_the_steering
 
 def test_end_reasons_are_the_documented_ones():
     assert set(END_REASONS) == {"completed", "stopped", "collision", "t_max", "diverged"}
+
+
+@pytest.mark.slow
+def test_ice_turn_fast_is_beyond_what_steering_alone_can_save():
+    """Measured (AMD EPYC, one core, about 9 s each): with controller.longitudinal=false the steering
+    MPC leaves the road, DMPC by 9.99 m and CMPC by 7.96 m (the issue asks at least 1 m and 0.5 m)."""
+    from cmpc.cli.common import _load_scenario
+
+    sc = _load_scenario("ice_turn_fast", overrides=["controller.longitudinal=false"])
+    dmpc, cmpc_ = simulate(sc, "dmpc").metrics, simulate(sc, "cmpc").metrics
+    assert dmpc["max_edge_excess_m"] >= 1.0
+    assert cmpc_["max_edge_excess_m"] >= 0.5
+    assert dmpc["solver_failures"] == 0 and cmpc_["solver_failures"] == 0
