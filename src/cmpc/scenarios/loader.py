@@ -39,9 +39,18 @@ Schema (the paper's reference scenario, Section IV, plus optional extras; ``[...
     [controller.horizon]                # n_short, dt_short, n_long, dt_long, long_hold
     [controller.backend_settings]       # any field of cmpc.solvers.settings.BackendSettings
     [[controller.contingency_edges]]    # index (0-based), s_start, s_end, left and/or right
+    [[controller.contingencies]]        # instead of contingency_mu/_names/_edges (not both):
+                                        # name, mu, kind = "friction" | "pop_out" | "lead_brakes",
+                                        # the PopOut or LeadBraking fields, [[...edge_overrides]]
+                                        # (cmpc.scenarios.contingencies)
+    [controller.speed_planning]         # LongitudinalConfig fields (with longitudinal = true,
+                                        # which needs [plant] friction_circle = true)
     [vehicle]                           # VehicleParams fields; delta_max_deg, delta_rate_max_deg_s
     [plant]                             # PlantOptions fields
     [simulation]                        # SimConfig fields
+    [[pedestrians]]                     # s, e_start, e_end (required), speed, t_cross, size
+    [lead]                              # gap0, ux0 (required), t_brake, decel, length
+                                        # (cmpc.scenarios.road_users)
     [commonroad]                        # scenario_id, planning_problem_id, time_step (required);
                                         # initial_time_step, source, fit_max_error_m, lanelets, static_obstacles,
                                         # static_obstacles_off_route, dynamic_obstacles_not_used:
@@ -90,6 +99,7 @@ __all__ = [
     "dumps",
     "builtin_names",
     "builtin_path",
+    "builtin_text",
     "builtin_commonroad",
     "MAX_PATH_LENGTH",
     "MAX_PATH_TURN",
@@ -224,6 +234,24 @@ def builtin_path(name: str) -> pathlib.Path:
     return res
 
 
+def builtin_text(name: str) -> str:
+    """The TOML text of the built-in scenario ``name`` as shipped, comments included.
+
+    Parameters
+    ----------
+    name : str
+        One of :func:`builtin_names`.
+
+    Raises
+    ------
+    ScenarioError
+        If there is no such built-in.
+    """
+    if name not in builtin_names():
+        raise _unknown_builtin(str(name))
+    return _builtin_dir().joinpath(f"{name}.toml").read_text(encoding="utf-8")
+
+
 def _looks_like_name(text: str) -> bool:
     separators = {"/", os.sep} | ({os.altsep} if os.altsep else set())
     return not any(sep in text for sep in separators) and not text.endswith(".toml")
@@ -249,7 +277,7 @@ def load(name_or_path: str | os.PathLike) -> Scenario:
     if isinstance(name_or_path, str) and name_or_path in builtin_names():
         res = _builtin_dir().joinpath(f"{name_or_path}.toml")
         source = str(res) if isinstance(res, pathlib.Path) else f"{name_or_path}.toml"
-        return loads(res.read_text(encoding="utf-8"), source=source)
+        return loads(builtin_text(name_or_path), source=source)
     path = pathlib.Path(os.fspath(name_or_path))
     if path.suffix.lower() in (".xml", ".pb"):
         from cmpc.scenarios.commonroad import read_commonroad
