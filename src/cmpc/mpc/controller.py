@@ -404,7 +404,10 @@ class CMPCController:
         return command
 
     # ------------------------------------------------------------------ step
-    def step(self, state: np.ndarray, t: float, delta_applied: float | None = None) -> ControlOutput:
+    def step(
+        self, state: np.ndarray, t: float, delta_applied: float | None = None, *,
+        fx_applied: float | None = None, observation: object = None,
+    ) -> ControlOutput:
         """One control step: shift, predict, solve, fall back (see the module notes).
 
         Parameters
@@ -417,6 +420,10 @@ class CMPCController:
         delta_applied : float, optional
             The steer angle currently applied (slew reference); defaults to the last command
             (also when it is not finite).
+        fx_applied, observation : optional
+            Ignored: this controller steers only (the speed law drives, and it sees no road
+            users). Accepted so that a loop calls every controller alike
+            (:class:`cmpc.mpc.longitudinal.controller.LongitudinalController` uses them).
 
         Raises
         ------
