@@ -884,7 +884,8 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, con
     return status;
 }
 
-/* One solver body for the contingency QP's sizes (cmpc.mpc.qp: nx 5, nu 4, nc 13), one for any. */
+/* One solver body for the steering-only contingency QP's sizes (cmpc.mpc.qp: nx 5, nu 4, nc 13), one
+ * for the longitudinal QP's, one for any. */
 static __attribute__((noinline)) int solve_5_4_13(int M, int N, const double *A, const double *B, const double *c,
                                                    const double *H, const double *h, const double *C,
                                                    const double *lo, const double *hi, const double *x0, double *w,
@@ -892,6 +893,16 @@ static __attribute__((noinline)) int solve_5_4_13(int M, int N, const double *A,
                                                    const double *settings, double *info, double *work)
 {
     return solve_impl(M, N, 5, 4, 13, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
+}
+
+/* The longitudinal contingency QP's sizes (cmpc.mpc.longitudinal.qp: nx 8, nu 6, nc 24). */
+static __attribute__((noinline)) int solve_8_6_24(int M, int N, const double *A, const double *B, const double *c,
+                                                   const double *H, const double *h, const double *C,
+                                                   const double *lo, const double *hi, const double *x0, double *w,
+                                                   double *pi, double *tl, double *tu, double *ll, double *lu,
+                                                   const double *settings, double *info, double *work)
+{
+    return solve_impl(M, N, 8, 6, 24, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
 }
 
 static __attribute__((noinline)) int solve_any(int M, int N, int nx, int nu, int nc, const double *A,
@@ -919,6 +930,8 @@ int treeqp_solve(int M, int N, int nx, int nu, int nc, const double *A, const do
         if (isnan(lo[r]) || isnan(hi[r])) return TREEQP_BAD_DATA;
     if (nx == 5 && nu == 4 && nc == 13)
         return solve_5_4_13(M, N, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
+    if (nx == 8 && nu == 6 && nc == 24)
+        return solve_8_6_24(M, N, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
     return solve_any(M, N, nx, nu, nc, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
 }
 

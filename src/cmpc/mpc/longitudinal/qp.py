@@ -10,8 +10,9 @@ Rows of a node (:data:`LONG_ROWS`), soft ones one per side, each priced linearly
 
 - stability envelope (``sigma_stab``, ``w_stab``): yaw rate within ``mu g / ux_bar``, rear slip
   ``(uy - b r) / ux_bar`` within the derated rear peak;
-- tire (``sigma_tire``, ``w_steer``): front slip inside the derated band; the total force within
-  ``band_fraction mu m g`` (nodes 1..N-1: the root's force is bounded through the slew);
+- tire (``sigma_tire``, ``w_steer``): front slip inside the derated band; each axle's share of
+  the force within ``band_fraction mu Fz`` of that axle (drive on the front, braking split), a
+  bound on the total force per trajectory (nodes 1..N-1: the root's is bounded through the slew);
 - road edges (``sigma_env``, ``w_env``);
 - obstacles (``sigma_obs``, ``w_obstacle``): ``ux >= 0``, the lead gap, four region rows
   ``a_e e + a_s s <= b`` (:mod:`cmpc.mpc.longitudinal.obstacle_rows`);
@@ -192,6 +193,12 @@ class LongitudinalQP:
         C[:, :N, R["steer_limit"], V["delta"]] = 1.0
         lo[:, inp, R["steer_limit"]], hi[:, inp, R["steer_limit"]] = -prm.delta_max, prm.delta_max
         self._fxs_lo, self._fxs_hi = -sp.brake_accel_max / g, sp.drive_accel_max / g
+        # Friction bound of the total force in units of mu m g: each axle's share within its own
+        # circle, |Fx_axle| <= band mu Fz_axle. Drive is on the front axle; braking is split.
+        fzf, fzr = prm.b / prm.wheelbase, prm.a / prm.wheelbase  # static loads / (m g)
+        bf = sp.brake_front_fraction
+        self._drive_share = fzf
+        self._brake_share = min(fzf / bf if bf > 0 else np.inf, fzr / (1.0 - bf) if bf < 1 else np.inf)
         C[:, :N, R["fx_limit"], V["fxs"]] = 1.0
         lo[:, inp, R["fx_limit"]], hi[:, inp, R["fx_limit"]] = self._fxs_lo, self._fxs_hi
         C[:, :N, R["fx_rate"], V["fxs"]] = 1.0
@@ -212,7 +219,6 @@ class LongitudinalQP:
         for name in ("edge_hi", "edge_lo"):
             C[:, st, R[name], V["s_env"]] = -1.0
         C[:, st, R["ux_min"], V["ux"]] = -1.0
-        hi[:, st, R["ux_min"]] = 0.0
         C[:, st, R["lead"], V["s"]] = 1.0
         for name in ("ux_min", "lead", *(f"region{i}" for i in range(N_REGION_ROWS))):
             C[:, st, R[name], V["s_obs"]] = -1.0
@@ -309,6 +315,11 @@ class LongitudinalQP:
             C[:, st, R[name], V["ux"]] = sign * ja[..., 2]
             C[:, st, R[name], V["delta_prev"]] = -sign
             hi[:, st, R[name]] = band - sign * a0
+        # ux >= 0 only where the previous plan is within one stage's braking of standstill:
+        # elsewhere it cannot bind, and a row whose side the solver's start (ux = 0) sits on
+        # costs about 12 interior-point iterations (measured: 17 -> 29 at the median).
+        near = stages.ux_bar <= self.speed.brake_accel_max * self.horizon.dt + SLIP_MIN_SPEED
+        hi[:, st, R["ux_min"]] = np.where(near, 0.0, np.inf)
         hi[:, st, R["edge_hi"]] = stages.e_hi
         hi[:, st, R["edge_lo"]] = -stages.e_lo
         hi[:, st, R["lead"]] = stages.lead
@@ -316,9 +327,9 @@ class LongitudinalQP:
             C[:, st, R[f"region{i}"], V["e"]] = stages.region_e[..., i]
             C[:, st, R[f"region{i}"], V["s"]] = stages.region_s[..., i]
             hi[:, st, R[f"region{i}"]] = stages.region_b[..., i]
-        fric = self.band_fraction * stages.mu[:, None]
-        hi[:, 1:N, R["friction_hi"]] = fric
-        hi[:, 1:N, R["friction_lo"]] = fric
+        band_mu = self.band_fraction * stages.mu[:, None]
+        hi[:, 1:N, R["friction_hi"]] = band_mu * self._drive_share
+        hi[:, 1:N, R["friction_lo"]] = band_mu * self._brake_share
 
         # The root: the shared input's bounds (branch 0), from the applied steer and force.
         d_lo, d_hi = _widen(*prm.steer_window(float(delta_prev), self.control_period))
