@@ -93,12 +93,11 @@ def test_jacobian_with_drag_and_rolling_resistance():
     assert np.all(lin.A[:, 4, 4] < 0)
 
 
-def _one_step_error(dt, eps, rng_seed=3):
+def _one_step_error(dt, eps, fx, rng_seed=3):
     """Largest error of the discrete model's one-step prediction against the plant (RK4, 1 ms),
     from a deviation of size ``eps`` about straight driving under a constant drive force."""
     rng = np.random.default_rng(rng_seed)
     x_op = np.array([0.0, 0.0, 0.0, 0.0, 12.0, 10.0])
-    fx = 900.0
     op = LongOperatingPoint(x_op[None], np.zeros(1), np.array([fx]), np.zeros(1), np.zeros(1), np.array([0.9]))
     disc = discretize_zoh(linearize_long(op, P, brake_front_fraction=0.6), np.array([dt]))
     worst = 0.0
@@ -117,12 +116,14 @@ def _one_step_error(dt, eps, rng_seed=3):
 
 @pytest.mark.parametrize("dt", [0.02, 0.3])
 def test_one_step_prediction_matches_the_plant(dt):
-    """A 20 ms and a 300 ms stage from small deviations about straight driving: the discrete
-    model against the plant integrated with RK4. Speed and progress are exact there (linear
-    equations), so the error is the linearization's: second order in the deviation."""
-    e1, e2 = _one_step_error(dt, 1e-2), _one_step_error(dt, 5e-3)
-    assert e1 < 1e-3 * max(dt / 0.02, 1.0)
+    """A 20 ms and a 300 ms stage from small deviations about straight driving at constant speed:
+    the discrete model against the plant integrated with RK4. The error is the linearization's,
+    second order in the deviation; under a drive force the speed changes along the stage and the
+    lateral rows see it to first order (measured 7.5e-5 at a 1 cm deviation over 300 ms)."""
+    e1, e2 = _one_step_error(dt, 1e-2, 0.0), _one_step_error(dt, 5e-3, 0.0)
+    assert e1 < 3e-4  # measured 1.6e-4 (20 ms) and 2.8e-5 (300 ms)
     assert e2 < 0.3 * e1  # halving the deviation quarters the error
+    assert _one_step_error(dt, 1e-2, 900.0) < 2e-4
 
 
 def test_straight_line_braking_distance_is_v2_over_2a():

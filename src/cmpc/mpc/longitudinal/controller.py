@@ -115,9 +115,10 @@ class LongitudinalController(CMPCController):
             t0 = time.perf_counter()
             try:
                 stages = self.predictor.stages(plans, t, state, self._stage0_steer(delta_prev), observation,
-                                               have_plans=have_plans or i > 0)
+                                               have_plans=have_plans or i > 0, fx0=fx_prev)
                 prox = np.stack([p.delta for p in plans])
-                qp = self.qp.update(long_state(state), delta_prev, fx_prev, stages, prox)
+                prox_fx = np.stack([p.fx for p in plans])
+                qp = self.qp.update(long_state(state), delta_prev, fx_prev, stages, prox, prox_fx)
             except ValueError as exc:  # non-finite numbers in the model (a broken plan)
                 res = SolveResult(SolveStatus.INVALID_DATA, None, float("nan"), 0, 0.0, message=f"model: {exc}")
                 break

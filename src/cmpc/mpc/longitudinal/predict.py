@@ -181,7 +181,8 @@ class LongPredictor:
         return tasks
 
     def stages(self, plans, t: float, state: np.ndarray, delta0: float | None = None,
-               observation: Observation | None = None, have_plans: bool = True) -> LongStages:
+               observation: Observation | None = None, have_plans: bool = True,
+               fx0: float | None = None) -> LongStages:
         """Linearize, discretize and bound every trajectory about its plan, in one batch.
 
         Parameters
@@ -198,6 +199,8 @@ class LongPredictor:
             Obstacles in the road and the lead vehicle.
         have_plans : bool
             False on a fresh guess: the region modes come from the stopping-distance test.
+        fx0 : float, optional
+            Stage 0's force [N] for every trajectory (the shared input's operating point).
 
         Returns
         -------
@@ -210,6 +213,8 @@ class LongPredictor:
         F = np.stack([pl.fx for pl in plans]).astype(float)
         if delta0 is not None:
             D[:, 0] = delta0
+        if fx0 is not None:
+            F[:, 0] = fx0
         S = X[..., 5]
         mus = np.array([pl.mu for pl in plans], dtype=float)
         kappa, kslope = self.stage_curvature(S)

@@ -241,6 +241,7 @@ class LongitudinalQP:
         H = self._H != 0
         if self._n_prox:
             H[1:, 1 : self._n_prox + 1, V["delta"], V["delta"]] = True
+            H[1:, 1 : self._n_prox + 1, V["fxs"], V["fxs"]] = True
         C = self._C != 0
         st = slice(1, N + 1)
         for name in ("rear_hi", "rear_lo"):
@@ -254,7 +255,7 @@ class LongitudinalQP:
 
     # ------------------------------------------------------------------ every step
     def tree(self, x0: np.ndarray, delta_prev: float, fx_prev: float, stages: LongStages,
-             prox_ref: np.ndarray | None = None) -> TreeQP:
+             prox_ref: np.ndarray | None = None, prox_ref_fx: np.ndarray | None = None) -> TreeQP:
         """The tree form of one control step's QP.
 
         Parameters
@@ -268,6 +269,8 @@ class LongitudinalQP:
         stages : LongStages
         prox_ref : ndarray, shape (M, N), optional
             Steers the stages were linearized about (reference of the proximal term).
+        prox_ref_fx : ndarray, shape (M, N), optional
+            Forces [N] the stages were linearized about (reference of the force's proximal term).
 
         Returns
         -------
@@ -296,6 +299,13 @@ class LongitudinalQP:
             nodes = slice(1, self._n_prox + 1)
             H[1:, nodes, V["delta"], V["delta"]] += self._prox2[:, None]
             h[1:, nodes, V["delta"]] -= self._prox2[:, None] * ref[1:, nodes]
+        if prox_ref_fx is not None and self._n_prox:
+            ref = np.asarray(prox_ref_fx, dtype=float) / (prm.mass * GRAVITY)
+            if ref.shape != (M, N) or not np.all(np.isfinite(ref)):
+                raise ValueError(f"prox_ref_fx must be finite with shape ({M}, {N}), got {ref.shape}")
+            nodes = slice(1, self._n_prox + 1)
+            H[1:, nodes, V["fxs"], V["fxs"]] += self._prox2[:, None]
+            h[1:, nodes, V["fxs"]] -= self._prox2[:, None] * ref[1:, nodes]
 
         C, lo, hi = self._C.copy(), self._lo.copy(), self._hi.copy()
         st = slice(1, N + 1)
@@ -352,15 +362,15 @@ class LongitudinalQP:
         self._last = tree
         return tree
 
-    def update(self, x0, delta_prev, fx_prev, stages: LongStages, prox_ref=None) -> QPData:
+    def update(self, x0, delta_prev, fx_prev, stages: LongStages, prox_ref=None, prox_ref_fx=None) -> QPData:
         """The QP of one control step, flat form deferred with its tree (as :meth:`tree`).
 
         Parameters
         ----------
-        x0, delta_prev, fx_prev, stages, prox_ref
+        x0, delta_prev, fx_prev, stages, prox_ref, prox_ref_fx
             As in :meth:`tree`.
         """
-        return self.tree(x0, delta_prev, fx_prev, stages, prox_ref).flat()
+        return self.tree(x0, delta_prev, fx_prev, stages, prox_ref, prox_ref_fx).flat()
 
     def unpack(self, z: np.ndarray, qp: "QPData | TreeQP | None" = None) -> dict[str, np.ndarray]:
         """The trajectories of a flat solution.
