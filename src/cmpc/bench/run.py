@@ -10,6 +10,8 @@ What it measures:
 
 * DMPC and CMPC on the ice reference scenario in closed loop: per control step the QP solve
   time, the whole step time (shift, linearize, discretize, assemble, solve) and the iterations.
+* The same scenario's CMPC with ``longitudinal = true`` (:mod:`cmpc.mpc.longitudinal`) in the
+  same closed loop, and the ratios of its step and solve times to the steering-only CMPC's.
 * A CVXPY + Clarabel baseline: the same QPs (recorded in the CMPC/DMPC runs), written with CVXPY
   parameters (:mod:`cmpc.bench.cvxpy_baseline`) and solved in the same process; its step time is our model
   time of that step plus the parameter update and the CVXPY solve.
@@ -35,6 +37,7 @@ from threadpoolctl import threadpool_limits
 
 from cmpc.config.controller import Contingency, Horizon
 from cmpc.mpc.controller import CMPCController
+from cmpc.mpc.factory import make_controller
 from cmpc.scenarios.scenario import Scenario, reference_turn
 from cmpc.sim.loop import simulate
 from cmpc.sim.metrics import stats
@@ -121,6 +124,44 @@ def _closed_loop(scenario: Scenario, kind: str, backend: str, t_max: float | Non
     return result, rec, ctrl
 
 
+def _longitudinal_loop(scenario: Scenario, backend: str, t_max: float | None):
+    """The same scenario's CMPC with ``longitudinal = true``, in the closed loop of cmpc.sim."""
+    cfg = replace(scenario.controller_config("cmpc"), backend=backend, longitudinal=True)
+    ctrl = make_controller(cfg, scenario.road, scenario.speed, scenario.vehicle)
+    sc = scenario if t_max is None else replace(scenario, sim=replace(scenario.sim, t_max=t_max, plan_every=0))
+    return simulate(sc, ctrl)
+
+
+def _interleaved(scenario: Scenario, backend: str, result) -> dict:
+    """Steering-only and longitudinal CMPC stepped in turn on the same measured states.
+
+    The states are those of the steering-only closed loop at its control instants; each
+    controller keeps its own plans. Stepping them in turn exposes both to the same machine load,
+    so the ratio of their times holds on a shared machine where two runs one after the other
+    need not (measured: a 2x swing of the longitudinal run's p50 between two such runs).
+    """
+    cfg = replace(scenario.controller_config("cmpc"), backend=backend)
+    ctrls = {"steering": make_controller(cfg, scenario.road, scenario.speed, scenario.vehicle),
+             "longitudinal": make_controller(replace(cfg, longitudinal=True), scenario.road, scenario.speed,
+                                             scenario.vehicle)}
+    idx = np.searchsorted(result.t, result.t_ctrl - 1e-9)
+    idx = np.minimum(idx, result.t.size - 1)
+    times = {k: ([], [], []) for k in ctrls}
+    applied = {k: 0.0 for k in ctrls}
+    force = 0.0
+    for i, t in zip(idx, result.t_ctrl):
+        for name, ctrl in ctrls.items():
+            out = ctrl.step(result.state[i], float(t), applied[name], fx_applied=force if name == "longitudinal" else None)
+            applied[name] = out.delta
+            if out.fx is not None:
+                force = out.fx
+            times[name][0].append(out.step_time * 1e3)
+            times[name][1].append(out.solve_time * 1e3)
+            times[name][2].append(out.iterations)
+    return {name: {"step_ms": stats(np.asarray(s)), "solve_ms": stats(np.asarray(v)),
+                   "iterations": stats(np.asarray(it)), "steps": len(s)} for name, (s, v, it) in times.items()}
+
+
 def _run_stats(result) -> dict:
     return {
         "solve_ms": stats(result.solve_ms),
@@ -205,7 +246,17 @@ def _run_bench(config: BenchConfig, say) -> dict:
         ctrls[kind] = (ctrl, result, rec)
         if config.profile:
             report.setdefault("profile", {})[kind] = ctrl.profile.p50_ms()
+    say("closed loop cmpc, longitudinal")
+    report["runs"]["cmpc_longitudinal"] = _run_stats(_longitudinal_loop(scenario, config.backend, config.t_max))
+    say("cmpc steering-only and longitudinal, interleaved on the cmpc run's states")
+    inter = _interleaved(scenario, config.backend, ctrls["cmpc"][1])
+    report["longitudinal_interleaved"] = inter
     d, c = report["runs"]["dmpc"], report["runs"]["cmpc"]
+    for what in ("step", "solve"):
+        for q in ("p50", "p95"):
+            report[f"ratio_longitudinal_cmpc_{what}_{q}"] = (
+                inter["longitudinal"][f"{what}_ms"][q] / inter["steering"][f"{what}_ms"][q]
+            )
     report["ratio_cmpc_dmpc_step_p50"] = c["step_ms"]["p50"] / d["step_ms"]["p50"]
     report["ratio_cmpc_dmpc_solve_p50"] = c["solve_ms"]["p50"] / d["solve_ms"]["p50"]
     report["cmpc_step_p95_over_p50"] = c["step_ms"]["p95"] / c["step_ms"]["p50"]
@@ -297,13 +348,16 @@ def format_table(report: dict) -> str:
     lines = [f"CPU: {report['cpu']}   Python {report['python']}   solver: {report['solver']}", ""]
     head = f"{'':<22} {'mean':>8} {'p50':>8} {'p95':>8} {'max':>8}   (ms)"
     lines.append(head)
-    for kind in ("dmpc", "cmpc"):
+    for kind in ("dmpc", "cmpc", "cmpc_longitudinal"):
+        if kind not in report["runs"]:
+            continue
         r = report["runs"][kind]
+        name = "CMPC long." if kind == "cmpc_longitudinal" else kind.upper()
         for what in ("solve_ms", "step_ms"):
             s = r[what]
-            lines.append(f"{kind.upper() + ' ' + what[:-3]:<22} {s['mean']:8.2f} {s['p50']:8.2f} {s['p95']:8.2f} {s['max']:8.2f}")
+            lines.append(f"{name + ' ' + what[:-3]:<22} {s['mean']:8.2f} {s['p50']:8.2f} {s['p95']:8.2f} {s['max']:8.2f}")
         it = r["iterations"]
-        lines.append(f"{kind.upper() + ' iterations':<22} {it['mean']:8.1f} {it['p50']:8.1f} {it['p95']:8.1f} {it['max']:8.1f}")
+        lines.append(f"{name + ' iterations':<22} {it['mean']:8.1f} {it['p50']:8.1f} {it['p95']:8.1f} {it['max']:8.1f}")
     base = report["baselines"].get("cvxpy_clarabel", {})
     for kind in ("dmpc", "cmpc"):
         if kind in base:
@@ -325,6 +379,14 @@ def format_table(report: dict) -> str:
                 f"solve {alt['speedup_cmpc_solve_p50']:.2f}x"
             )
     lines.append(f"CMPC/DMPC step p50: {report['ratio_cmpc_dmpc_step_p50']:.2f}    CMPC step p95/p50: {report['cmpc_step_p95_over_p50']:.2f}")
+    if "longitudinal_interleaved" in report:
+        for name, r in report["longitudinal_interleaved"].items():
+            s, v = r["step_ms"], r["solve_ms"]
+            lines.append(f"interleaved {name}: step p50 {s['p50']:.2f} p95 {s['p95']:.2f}, "
+                         f"solve p50 {v['p50']:.2f} p95 {v['p95']:.2f} ms")
+        lines.append(f"CMPC longitudinal/steering-only (interleaved) step p50: "
+                     f"{report['ratio_longitudinal_cmpc_step_p50']:.2f}, p95: {report['ratio_longitudinal_cmpc_step_p95']:.2f}; "
+                     f"solve p50: {report['ratio_longitudinal_cmpc_solve_p50']:.2f}")
     if "speedup_vs_cvxpy_cmpc_p50" in report:
         lines.append(f"speed-up vs CVXPY+Clarabel (CMPC step p50): {report['speedup_vs_cvxpy_cmpc_p50']:.1f}x")
     h = report["scaling"]["horizon"]
