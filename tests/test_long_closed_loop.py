@@ -84,4 +84,4 @@ def test_ice_turn_longitudinal_keeps_the_road():
     assert np.max(excess) <= 0.0, np.max(excess)
     assert np.abs(x[:, 1]).max() < 3.0 - half
     assert not run["fallback"].any()
-    assert x[-1, 0] > 60.0  # it went into the turn, not stopped before it
+    assert x[-1, 0] > 50.0  # it went into the iced turn (from 48 m), not stopped before it

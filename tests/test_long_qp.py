@@ -103,7 +103,9 @@ def _references(data):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_riccati_matches_clarabel_and_piqp_on_random_qps(M, seed):
     rng = np.random.default_rng(seed)
-    qp = make_qp(M)
+    # seed 2 also carries the contingencies' proximal term on the force
+    speed = LongitudinalConfig(r_prox_force=1e4 if seed == 2 else 0.0)
+    qp = LongitudinalQP(HORIZON, M, Weights(), speed, P, PERIOD)
     stages = random_stages(rng, M)
     x0 = np.array([0.02, 0.1, -0.02, 0.4, 8.0, 0.0])
     prox = rng.normal(0, 0.01, (M, HORIZON.n))

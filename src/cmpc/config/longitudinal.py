@@ -44,6 +44,10 @@ class LongitudinalConfig:
         Clearance kept from an obstacle the nominal trajectory sees in the road [m] (>= 0).
     w_obstacle : float
         Price of the obstacle and gap slack [1/m] (> 0).
+    r_prox_force : float
+        Proximal term on the contingencies' first ``Weights.prox_stages`` forces,
+        ``r (fxs - fxs_lin)^2`` with ``fxs = fx / (m g)`` and ``fxs_lin`` the force the stages
+        were linearized about (>= 0; 0: none). See docs/design.md, "Speed and braking".
     """
 
     drive_accel_max: float = 2.0
@@ -54,6 +58,7 @@ class LongitudinalConfig:
     r_jerk: float = 1.0
     obstacle_clearance: float = 0.5
     w_obstacle: float = 5000.0
+    r_prox_force: float = 0.0
 
     def __post_init__(self) -> None:
         own = "LongitudinalConfig"
@@ -65,6 +70,7 @@ class LongitudinalConfig:
         check_real(own, "r_jerk", self.r_jerk, gt=0)
         check_real(own, "obstacle_clearance", self.obstacle_clearance, ge=0, unit="m")
         check_real(own, "w_obstacle", self.w_obstacle, gt=0)
+        check_real(own, "r_prox_force", self.r_prox_force, ge=0)
         for name in self.__dataclass_fields__:
             object.__setattr__(self, name, float(getattr(self, name)))
 

@@ -21,7 +21,8 @@ Rows of a node (:data:`LONG_ROWS`), soft ones one per side, each priced linearly
 
 Costs: the nominal tracks ``Q`` on ``x^k`` and ``q_ux (ux - ux_des(s_bar))^2`` at nodes 1..N, the
 steer slew ``r_slew``; a contingency has ``Q`` on ``x^N`` only, no speed cost, its slew
-``r_slew_contingency`` and the proximal term on its first steers; every trajectory pays the jerk
+``r_slew_contingency`` and the proximal term on its first steers (and, with
+``LongitudinalConfig.r_prox_force``, on its first forces); every trajectory pays the jerk
 ``r_jerk (fxs^k - fxs^(k-1))^2``. Trajectory weights scale a trajectory's whole cost.
 """
 
@@ -179,6 +180,8 @@ class LongitudinalQP:
         n_prox = min(w.prox_stages, N - 1) if (M > 1 and w.r_prox_contingency > 0) else 0
         self._n_prox = n_prox
         self._prox2 = 2.0 * w.r_prox_contingency * self._scale[1:]
+        self._n_prox_fx = min(w.prox_stages, N - 1) if (M > 1 and sp.r_prox_force > 0) else 0
+        self._prox2_fx = 2.0 * sp.r_prox_force * self._scale[1:]
         self._H, self._h = H, h
 
         # Rows whose numbers do not change.
@@ -241,7 +244,8 @@ class LongitudinalQP:
         H = self._H != 0
         if self._n_prox:
             H[1:, 1 : self._n_prox + 1, V["delta"], V["delta"]] = True
-            H[1:, 1 : self._n_prox + 1, V["fxs"], V["fxs"]] = True
+        if self._n_prox_fx:
+            H[1:, 1 : self._n_prox_fx + 1, V["fxs"], V["fxs"]] = True
         C = self._C != 0
         st = slice(1, N + 1)
         for name in ("rear_hi", "rear_lo"):
@@ -299,13 +303,13 @@ class LongitudinalQP:
             nodes = slice(1, self._n_prox + 1)
             H[1:, nodes, V["delta"], V["delta"]] += self._prox2[:, None]
             h[1:, nodes, V["delta"]] -= self._prox2[:, None] * ref[1:, nodes]
-        if prox_ref_fx is not None and self._n_prox:
+        if prox_ref_fx is not None and self._n_prox_fx:
             ref = np.asarray(prox_ref_fx, dtype=float) / (prm.mass * GRAVITY)
             if ref.shape != (M, N) or not np.all(np.isfinite(ref)):
                 raise ValueError(f"prox_ref_fx must be finite with shape ({M}, {N}), got {ref.shape}")
-            nodes = slice(1, self._n_prox + 1)
-            H[1:, nodes, V["fxs"], V["fxs"]] += self._prox2[:, None]
-            h[1:, nodes, V["fxs"]] -= self._prox2[:, None] * ref[1:, nodes]
+            nodes = slice(1, self._n_prox_fx + 1)
+            H[1:, nodes, V["fxs"], V["fxs"]] += self._prox2_fx[:, None]
+            h[1:, nodes, V["fxs"]] -= self._prox2_fx[:, None] * ref[1:, nodes]
 
         C, lo, hi = self._C.copy(), self._lo.copy(), self._hi.copy()
         st = slice(1, N + 1)
