@@ -85,3 +85,36 @@ def test_ice_turn_longitudinal_keeps_the_road():
     assert np.abs(x[:, 1]).max() < 3.0 - half
     assert not run["fallback"].any()
     assert x[-1, 0] > 50.0  # it went into the iced turn (from 48 m), not stopped before it
+
+
+def _lead_at(t, s0=25.0, v0=12.0, t_brake=4.0, decel=4.5):
+    """The lead's rear bumper and speed: 12 m/s, braking at 4.5 m/s^2 from 4 s until it stops."""
+    if t <= t_brake:
+        return s0 + v0 * t, v0
+    tau = min(t - t_brake, v0 / decel)
+    return s0 + v0 * t_brake + v0 * tau - 0.5 * decel * tau**2, max(v0 - decel * (t - t_brake), 0.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["cmpc", "dmpc"])
+def test_lead_brakes_cmpc_keeps_its_gap_and_dmpc_collides(kind):
+    """The car wants 14 m/s behind a lead at 12 m/s (mu 0.5); the lead brakes hard. With the
+    lead-braking contingency the car keeps the contingency's 2 m gap; DMPC, which predicts the lead
+    at its measured speed, cannot stop in time (measured: min gap 1.99 m and -3.59 m)."""
+    from cmpc.config.longitudinal import LeadBraking
+    from cmpc.physics.obstacles import LeadState, Observation
+
+    mu = 0.5
+    road = Road(Path([Straight(400.0)]), RoadEdges(3.0, -3.0), SurfaceMap(mu))
+    sc = SimpleNamespace(road=road, speed=ConstantSpeed(14.0), vehicle=VehicleParams())
+    conts = (Contingency(mu=mu, lead_brakes=LeadBraking(decel=4.5, gap=2.0)),) if kind == "cmpc" else ()
+    cfg = ControllerConfig(nominal_mu=mu, contingencies=conts, longitudinal=True, backend="riccati")
+    ctrl = make_controller(cfg, sc.road, sc.speed, sc.vehicle)
+    run = drive(ctrl, sc, 12.0, ux0=12.0, observe=lambda t, x: Observation(lead=LeadState(*_lead_at(t))))
+    front, _ = body_extent(sc.vehicle.a, sc.vehicle.b)
+    gap = np.array([_lead_at(t)[0] for t in run["t"]]) - (run["x"][:, 0] + front)
+    assert not run["fallback"].any()
+    if kind == "cmpc":
+        assert gap.min() > 2.0 - 0.05
+    else:
+        assert gap.min() < 0.0  # a collision
