@@ -147,3 +147,13 @@ def test_observed_obstacle_and_lead_shape_every_plan():
     braking = 40.0 + np.where(t < 10 / 8.0, 10 * t - 4 * t**2, 10**2 / 16)
     assert np.all(lead.s + front <= braking - 3.0 + 1e-3)  # behind a lead braking at 8 m/s^2
     assert np.all(nominal.s + front <= 40.0 + 10 * t - 0.5 + 1e-3)  # behind a lead at its speed
+
+
+def test_set_nominal_mu_reaches_the_next_step():
+    ctrl = make_controller(config(), ROAD, SPEED, P)
+    ctrl.step(STATE, 0.0, 0.0, fx_applied=0.0)
+    ctrl.set_nominal_mu(0.2)
+    out = ctrl.step(STATE + [0.2, 0, 0, 0, 0, 0], 0.02, 0.0, fx_applied=0.0)
+    assert out.plans[0].mu == 0.2 and ctrl.mus == (0.2, 0.3)
+    with pytest.raises(ValueError, match="mu must be in"):
+        ctrl.set_nominal_mu(0.0)
