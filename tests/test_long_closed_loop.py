@@ -1,7 +1,7 @@
 """Closed-loop checks of the longitudinal MPC with the tests' own small loop (long_driver).
 
 A pedestrian pop-out region on a straight snowy road: the longitudinal CMPC slows so that it can
-always stop before the region, and never enters it; DMPC, which does not know the region, keeps
+always stop before the region, no more, and never enters it; DMPC, which does not know the region, keeps
 its speed. The iced turn with ``longitudinal = true``: the car keeps the road.
 """
 
@@ -56,8 +56,8 @@ def test_pop_out_region_makes_the_car_slow_so_that_it_can_stop():
     after = t >= POP.t_active
     margin = limit - (s + front) - ux**2 / (2 * decel)
     assert np.min(margin[after]) > -0.5, np.min(margin[after])
-    assert ux[t < POP.t_active].min() < 9.0  # it slowed before the region became active
-    assert ux[-1] < 0.5  # and it waits before the region, which stays possibly occupied
+    assert np.min(margin[after]) < 1.0  # and no slower than that needs (measured: 0.0 m)
+    assert ux[-1] < 0.5  # it waits before the region, which stays possibly occupied
 
 
 @pytest.mark.slow

@@ -288,3 +288,14 @@ def test_qp_rejects_bad_arguments():
     qp = make_qp(2)
     with pytest.raises(ValueError, match="expected stage data of shape"):
         qp.tree(np.zeros(6), 0.0, 0.0, random_stages(np.random.default_rng(0), 1))
+
+
+def test_regression_a_stop_that_overshoots_stays_a_stop():
+    """A car that stopped 0.3 m past the stop bound (the plant overshoots the plan at low speed)
+    switched to a pass, which it could no longer make, and drove into the region: the mode is the
+    one the previous plan comes closest to meeting."""
+    half = RegionTask(Region(60.0, 62.0, 0.0, 3.0), t_active=0.0, clearance=0.5)
+    stop_at = 60.0 - 0.5 - 2.0
+    stopped = np.full(11, stop_at + 0.3)
+    assert _mode(half, stopped) is Mode.STOP
+    assert _mode(half, stopped, e_plan=np.full(11, -1.3)) is Mode.PASS_RIGHT  # nearly beside it: pass

@@ -14,7 +14,8 @@ turn it into rows that are linear in the stage state, placed with the previous p
   region before it becomes active: rear bumper ``s - rear >= s_end + clearance``) or ``PASS_LEFT``
   / ``PASS_RIGHT`` (``e`` beyond the region's side by ``clearance + width/2`` at the nodes where
   the previous plan's body overlaps the region's s-range widened by the clearance). Rows hold at
-  nodes whose absolute time is at least the region's activation time.
+  nodes whose absolute time is at least the region's activation time. The mode is the one the
+  previous plan comes closest to meeting (:func:`choose_mode`).
 - **Lead vehicle**: ``s + front <= s_lead(t_k) - gap`` at every node, with the lead at its
   measured speed, or braking at ``decel`` until it stops.
 """
@@ -131,10 +132,12 @@ def choose_mode(
 ) -> Mode:
     """The mode of one region for one trajectory (docs/design.md, "Pass or stop").
 
-    With a previous plan: ``STOP`` if it keeps the front bumper before the region at every node
-    from ``t_active`` on, else ``CLEAR`` if its rear bumper is past the region at the first such
-    node, else a pass on the side with room (the side of the plan's mean ``e`` there if both
-    have room), else ``STOP``. Without one (the first step): ``STOP`` if the car can stop
+    With a previous plan: the mode whose row the plan comes closest to meeting (its largest
+    miss over the nodes from ``t_active`` on, in metres: ``STOP`` by the front bumper, ``CLEAR`` by
+    the rear bumper, a pass by ``e`` where the body overlaps the region; a pass only on a side
+    with room), preferring ``STOP``, then ``CLEAR``, then a pass among modes within
+    :data:`MODE_TOLERANCE` of the closest. A plan that meets a mode's row keeps that mode.
+    Without one (the first step): ``STOP`` if the car can stop
     before the region at ``decel``, else ``CLEAR`` if at its speed it is past before
     ``t_active``, else a pass on the side with more room, else ``STOP``.
 
@@ -163,17 +166,23 @@ def choose_mode(
     left_ok, right_ok = _side_room(task, float(edges.left_at(mid)[0]), float(edges.right_at(mid)[0]), width)
     active = t + node_times >= task.t_active
     if s_plan is not None:
-        if not active.any() or np.all(s_plan[active] <= stop_at + MODE_TOLERANCE):
+        if not active.any():
             return Mode.STOP
-        if s_plan[active][0] >= clear_at - MODE_TOLERANCE:
-            return Mode.CLEAR
-        if left_ok and right_ok:
-            over = active & (s_plan + front >= r.s_start - c) & (s_plan - rear <= r.s_end + c)
-            e_mean = float(np.mean(e_plan[over])) if over.any() else 0.0
-            return Mode.PASS_LEFT if e_mean >= 0.5 * (r.e_min + r.e_max) else Mode.PASS_RIGHT
-        if left_ok or right_ok:
-            return Mode.PASS_LEFT if left_ok else Mode.PASS_RIGHT
-        return Mode.STOP
+        # How far the previous plan is from meeting each mode's row [m]; the closest mode wins,
+        # in the order STOP, CLEAR, PASS where they are within MODE_TOLERANCE of each other.
+        miss = {Mode.STOP: float(np.max(s_plan[active] - stop_at)),
+                Mode.CLEAR: float(np.max(clear_at - s_plan[active]))}
+        over = active & (s_plan + front >= r.s_start - c) & (s_plan - rear <= r.s_end + c)
+        half = c + 0.5 * width
+        e_over = e_plan[over] if over.any() else np.zeros(1)
+        if left_ok:
+            miss[Mode.PASS_LEFT] = float(np.max(r.e_max + half - e_over))
+        if right_ok:
+            miss[Mode.PASS_RIGHT] = float(np.max(e_over - (r.e_min - half)))
+        best = min(miss.values())
+        for mode in (Mode.STOP, Mode.CLEAR, Mode.PASS_LEFT, Mode.PASS_RIGHT):
+            if mode in miss and miss[mode] <= max(best, 0.0) + MODE_TOLERANCE:
+                return mode
     ux = max(float(state_ux), 0.0)
     if stop_at - state_s >= ux * ux / (2.0 * decel):
         return Mode.STOP
