@@ -157,3 +157,13 @@ def test_set_nominal_mu_reaches_the_next_step():
     assert out.plans[0].mu == 0.2 and ctrl.mus == (0.2, 0.3)
     with pytest.raises(ValueError, match="mu must be in"):
         ctrl.set_nominal_mu(0.0)
+
+
+def test_step_profile_records_the_phases():
+    ctrl = make_controller(config(), ROAD, SPEED, P)
+    prof = ctrl.enable_profile()
+    for k in range(3):
+        ctrl.step(STATE + [0.2 * k, 0, 0, 0, 0, 0], 0.02 * k, 0.0, fx_applied=0.0)
+    p50 = prof.p50_ms()
+    assert p50["solve"] > 0 and p50["linearize"] > 0 and p50["shift"] > 0
+    assert p50["step"] >= p50["solve"]

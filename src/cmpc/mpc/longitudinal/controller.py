@@ -146,6 +146,11 @@ class LongitudinalController(CMPCController):
             if not res.status.ok:
                 break
             plans = self._plans_of(res, plans, t)
+            if self.profile is not None:  # linearize and discretize are one phase here
+                self.profile.add("linearize", t1 - t0)
+                self.profile.add("assemble", t2 - t1)
+                self.profile.add("solve", t3 - t2)
+                self.profile.add("unpack", time.perf_counter() - t3)
         return res, plans, timings, total
 
     def _plans_of(self, res, plans, t):
@@ -210,6 +215,8 @@ class LongitudinalController(CMPCController):
             return _with_fx(out, fx)
 
         shifted, plans, iterations, reinit, have = self._guess_long(state, t, delta_prev, fx_prev)
+        if self.profile is not None:
+            self.profile.add("shift", time.perf_counter() - t_start)
         res, plans, timings, iters = self._solve_long(plans, state, t, delta_prev, fx_prev, observation, have,
                                                       iterations)
         if res is not None and res.status.ok:
