@@ -167,3 +167,12 @@ def test_step_profile_records_the_phases():
     p50 = prof.p50_ms()
     assert p50["solve"] > 0 and p50["linearize"] > 0 and p50["shift"] > 0
     assert p50["step"] >= p50["solve"]
+
+
+def test_a_measurement_jump_reinitializes_the_plans():
+    ctrl = make_controller(config(), ROAD, SPEED, P)
+    first = ctrl.step(STATE, 0.0, 0.0, fx_applied=0.0)
+    jumped = STATE + [5.0, 0, 0, 0, 0, 0]  # 5 m of progress in 20 ms
+    out = ctrl.step(jumped, 0.02, first.delta, fx_applied=first.fx)
+    assert out.reinitialized and ctrl.reinitializations == 1 and out.status.ok
+    assert out.plans[0].s[0] == pytest.approx(5.0)
