@@ -181,23 +181,16 @@ def test_bad_controllers_are_refused():
         simulate(faulty, SteerOnly(sc.controller))
 
 
-def test_the_mpc_factory_builds_the_controller_where_it_exists_else_the_steering_mpc(monkeypatch):
-    import cmpc.mpc
+def test_the_loop_builds_its_controller_with_the_mpc_factory():
+    from cmpc.mpc.longitudinal.controller import LongitudinalController
 
     sc = load("ice_turn")
-    made = []
-
-    def factory(config, road, speed, params, **kwargs):
-        made.append((config, road, speed, params))
-        return SteerOnly(config)
-
-    monkeypatch.setattr(cmpc.mpc, "make_controller", factory, raising=False)
-    assert isinstance(loop.build_controller(sc.controller, sc), SteerOnly)
-    assert made == [(sc.controller, sc.road, sc.speed, sc.vehicle)]
-    r = simulate(replace(sc, sim=replace(sc.sim, t_max=0.04)), "dmpc")
-    assert r.t_ctrl.size == 2 and made[-1][0] == sc.controller_config("dmpc")
-    monkeypatch.delattr(cmpc.mpc, "make_controller")
-    assert isinstance(loop.build_controller(sc.controller, sc), CMPCController)
+    assert type(loop.build_controller(sc.controller, sc)) is CMPCController
+    fast = load("ice_turn_fast")
+    assert fast.controller.longitudinal
+    assert type(loop.build_controller(fast.controller, fast)) is LongitudinalController
+    steer = replace(fast.controller, longitudinal=False)
+    assert type(loop.build_controller(steer, fast)) is CMPCController
 
 
 def test_end_reasons_are_the_documented_ones():

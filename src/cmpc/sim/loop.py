@@ -41,6 +41,7 @@ from threadpoolctl import threadpool_limits
 
 from cmpc.config.controller import ControllerConfig
 from cmpc.config.faults import FAULT_KINDS, delay_steps
+from cmpc.mpc import make_controller
 from cmpc.mpc.controller import CMPCController, ControlOutput
 from cmpc.physics.obstacles import Observation
 from cmpc.scenarios.scenario import Scenario
@@ -84,11 +85,10 @@ class Controller(Protocol):
 
 
 def build_controller(config: ControllerConfig, scenario: Scenario) -> Controller:
-    """The controller of ``config`` for ``scenario``: ``cmpc.mpc.make_controller`` where it exists.
+    """The controller of ``config`` for ``scenario`` (:func:`cmpc.mpc.make_controller`).
 
-    The longitudinal MPC's factory (``cmpc.mpc.make_controller(config, road, speed, params)``)
-    builds either controller; where it is not installed, the steering-only
-    :class:`~cmpc.mpc.controller.CMPCController` drives and the speed law holds the speed.
+    The longitudinal MPC with ``config.longitudinal``, else the steering-only
+    :class:`~cmpc.mpc.controller.CMPCController` (the speed law then holds the speed).
 
     Parameters
     ----------
@@ -97,11 +97,7 @@ def build_controller(config: ControllerConfig, scenario: Scenario) -> Controller
     scenario : Scenario
         Its road, speed profile and vehicle.
     """
-    try:
-        from cmpc.mpc import make_controller as factory
-    except ImportError:
-        factory = CMPCController
-    return factory(config, scenario.road, scenario.speed, scenario.vehicle)
+    return make_controller(config, scenario.road, scenario.speed, scenario.vehicle)
 
 
 def simulate(
