@@ -213,3 +213,73 @@ def test_cvxpy_statement_refuses_options_it_does_not_write():
         name = next(iter(kwargs))
         with pytest.raises(ValueError, match=f"Weights.{name} must be 0 here"):
             CvxpyContingencyQP(HORIZON, (Role.NOMINAL, Role.CONTINGENCY), Weights(**kwargs), PARAMS, PERIOD)
+
+
+# ============================================================================ averaged linearization
+def _spy_on_stages(ctrl):
+    """Record the plans every predict step linearizes about."""
+    seen = []
+    original = ctrl.predictor.stages
+
+    def stages(plans, delta0=None):
+        seen.append(tuple(plans))
+        return original(plans, delta0)
+
+    ctrl.predictor.stages = stages
+    return seen
+
+
+@pytest.mark.parametrize("average", [True, False])
+def test_linearization_point_is_the_mean_of_the_last_two_plans_shifted(average):
+    """With ``average_linearization`` the stages of step k are linearized about the mean of the
+    plans of steps k-1 and k-2, both shifted to step k's time; without, about step k-1's."""
+    from cmpc.mpc.controller import CMPCController
+
+    sc = reference_turn(ice=True)
+    cfg = dataclasses.replace(sc.controller, average_linearization=average)
+    ctrl = CMPCController(cfg, sc.road, sc.speed, sc.vehicle)
+    seen = _spy_on_stages(ctrl)
+    state = np.array([40.0, 0.3, 0.01, 5.0, 0.02, 0.01])
+    kept = []
+    for k in range(3):
+        t = 0.02 * k
+        state = state + np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+        ctrl.step(state, t)
+        kept.append(ctrl.plans)
+    used = seen[-1]  # the third step's one linearization
+    shift = lambda plans: [ctrl.predictor.shift(p, 0.04, state) for p in plans]  # noqa: E731
+    last, before = shift(kept[1]), shift(kept[0])
+    for j, p in enumerate(used):
+        want_x = 0.5 * (last[j].x + before[j].x) if average else last[j].x
+        want_d = 0.5 * (last[j].delta + before[j].delta) if average else last[j].delta
+        np.testing.assert_allclose(p.x, want_x, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(p.delta, want_d, rtol=0, atol=1e-14)
+    if average:  # the two plans differ, so the mean is not either of them
+        assert np.max(np.abs(last[1].delta - before[1].delta)) > 1e-6
+
+
+def test_averaging_is_constant_on_a_period_two_alternation():
+    """The mean of two alternating plans is the same at every step: the loop plan ->
+    linearization -> plan of docs/design.md, "Steering smoothness", has nothing to feed on."""
+    from cmpc.mpc.controller import _mean_plan
+    from cmpc.mpc.plan import Plan
+
+    n = 5
+    t = np.linspace(0, 1, n + 1)
+
+    def plan(sign):
+        return Plan(0.0, t, sign * np.ones((n + 1, 4)), sign * np.ones(n), np.arange(n + 1.0),
+                    np.zeros(n), np.zeros(n), np.zeros(n), 0.25)
+
+    a, b = plan(1.0), plan(-1.0)
+    np.testing.assert_array_equal(_mean_plan(a, b).x, _mean_plan(b, a).x)
+    np.testing.assert_array_equal(_mean_plan(a, b).delta, np.zeros(n))
+
+
+def test_average_linearization_option():
+    assert ControllerConfig().average_linearization is True
+    with pytest.raises(ValueError, match="average_linearization must be true or false"):
+        ControllerConfig(average_linearization=1)
+    text = scenarios.dumps(reference_turn(ice=False)).replace(
+        "[controller]\n", "[controller]\naverage_linearization = false\n", 1)
+    assert scenarios.loads(text).controller.average_linearization is False

@@ -299,6 +299,9 @@ class ControllerConfig:
     contingency_probability: tuple[float, ...] | None = None
     friction_estimation: bool = False  # estimate the friction online; the nominal uses it on low mu
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    # Linearize about the mean of the last two plans, both shifted to now (docs/design.md,
+    # "Steering smoothness"); False: about the last plan alone (the plain successive linearization).
+    average_linearization: bool = True
     longitudinal: bool = False  # plan the speed too: state + (ux, s), input + fx
     speed_planning: LongitudinalConfig = field(default_factory=LongitudinalConfig)
 
@@ -324,6 +327,10 @@ class ControllerConfig:
             raise ValueError(f"ControllerConfig.friction_estimation must be true or false, got {self.friction_estimation!r}")
         if not isinstance(self.estimator, EstimatorConfig):
             raise ValueError(f"ControllerConfig.estimator must be an EstimatorConfig, got {type(self.estimator).__name__}")
+        if not isinstance(self.average_linearization, bool):
+            raise ValueError(
+                f"ControllerConfig.average_linearization must be true or false, got {self.average_linearization!r}"
+            )
         if not isinstance(self.longitudinal, bool):
             raise ValueError(f"ControllerConfig.longitudinal must be true or false, got {self.longitudinal!r}")
         if not isinstance(self.speed_planning, LongitudinalConfig):

@@ -201,6 +201,7 @@ class CMPCController:
     def reset(self) -> None:
         """Forget the plans, the last command and the backend; the next step starts afresh."""
         self._plans: tuple[Plan, ...] | None = None
+        self._plans_before: tuple[Plan, ...] | None = None  # the plans of the step before
         self._backend = self._make_backend()
         self._backend_ready = False
         self._delta_prev: float | None = None
@@ -273,7 +274,11 @@ class CMPCController:
         shifted = tuple(self.predictor.shift(pl, t, state) for pl in self._plans)
         if self._far_from_plan(state, t):
             self.reinitializations += 1
+            self._plans = None  # nothing from before the jump is averaged in
             return shifted, self._initial_plans(state, t, delta_prev), self.config.init_iterations, True
+        if self.config.average_linearization and self._plans_before is not None:
+            before = (self.predictor.shift(pl, t, state) for pl in self._plans_before)
+            return shifted, tuple(_mean_plan(a, b) for a, b in zip(shifted, before)), 1, False
         return shifted, shifted, 1, False
 
     # ------------------------------------------------------------------ predict and solve
@@ -360,6 +365,7 @@ class CMPCController:
     # ------------------------------------------------------------------ accept or fall back
     def _accept(self, plans: tuple[Plan, ...]) -> float:
         """Keep the new plans; their shared first steer is the command."""
+        self._plans_before = self._plans
         self._plans = plans
         self.consecutive_failures = 0
         return float(plans[0].delta[0])
@@ -371,6 +377,7 @@ class CMPCController:
         self.consecutive_failures += 1
         if shifted is not None:
             command = float(shifted[0].delta[0])
+            self._plans_before = None
             self._plans = shifted
         else:
             command = delta_prev
@@ -488,6 +495,17 @@ class CMPCController:
             timings={"model": 0.0, "assemble": 0.0, "solve": 0.0},
             invalid_measurement=True,
         )
+
+
+def _mean_plan(a: Plan, b: Plan) -> Plan:
+    """The plan halfway between two plans on the same nodes (states, steer and progress).
+
+    Parameters
+    ----------
+    a, b : Plan
+        Plans shifted to the same time; ``a`` gives everything else.
+    """
+    return replace(a, x=0.5 * (a.x + b.x), delta=0.5 * (a.delta + b.delta), s=0.5 * (a.s + b.s))
 
 
 def _clip(value: float, lo: float, hi: float) -> float:
