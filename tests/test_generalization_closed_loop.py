@@ -26,12 +26,10 @@ CASES = {f"{c['vehicle']}-{c['speed']:g}-{c['pair']}-{c['direction']}": c for c 
 
 # Measured on the controller of this branch (shared 2-core AMD EPYC; docs/design.md, "The
 # generalization suite"): where the proof does not hold yet.
-_EDGE_FAILS = {"me227_gti-10-wet_snow-right": "CMPC leaves the road by 1.16 m"}
+_EDGE_FAILS: dict[str, str] = {}
 _REVERSAL_FAILS = {
-    ("default-5-snow_ice-left", "cmpc"): "2.4 per 100 m",
     ("default-5-snow_ice-left", "dmpc"): "3.2 per 100 m",
-    ("me227_gti-10-wet_snow-right", "cmpc"): "278 per 100 m",
-    ("audi_tts-15-dry_wet-left", "dmpc"): "31 per 100 m",
+    ("me227_gti-10-wet_snow-right", "cmpc"): "2.9 per 100 m",
 }
 
 
