@@ -266,3 +266,15 @@ def test_the_speed_law_drives_when_there_is_no_command():
     plant.fx_command = -100.0
     assert plant.force_now() == -100.0
     assert math.isfinite(plant.accelerations(0.0)[0])
+
+
+def test_a_lead_that_has_stopped_is_exactly_at_rest():
+    """12 m/s at 2.45 m/s^2: v - decel * (v / decel) rounds to 1.8e-15, which is not at rest."""
+    from cmpc.config.actors import LeadVehicle
+    from cmpc.sim.road_users import lead_motion
+
+    lead = LeadVehicle(gap0=5.0, ux0=12.0, t_brake=6.0, decel=2.45)
+    s_stop, v_stop = lead_motion(lead, 6.0 + 12.0 / 2.45 + 1e-9, 0.0)
+    s_late, v_late = lead_motion(lead, 30.0, 0.0)
+    assert v_stop == 0.0 and v_late == 0.0
+    assert s_late == s_stop == 12.0 * 6.0 + 12.0**2 / (2 * 2.45)

@@ -143,7 +143,10 @@ def lead_motion(lead: LeadVehicle, t: float, s_rear0: float) -> tuple[float, flo
     if tb is None or t <= tb:
         return s_rear0 + v * t, v
     s_b = s_rear0 + v * tb
-    tau = min(t - tb, v / lead.decel)  # braking time so far, up to the stop
+    t_stop = v / lead.decel
+    if t - tb >= t_stop:  # stopped: exactly at rest (v - decel t_stop rounds to a few 1e-15)
+        return s_b + 0.5 * v * t_stop, 0.0
+    tau = t - tb  # braking time so far
     return s_b + v * tau - 0.5 * lead.decel * tau * tau, max(v - lead.decel * tau, 0.0)
 
 
