@@ -79,9 +79,14 @@ class LongitudinalConfig:
 class PopOut:
     """A region an obstacle (a pedestrian) may occupy from a time on: the pop-out contingency.
 
-    The region is a box in path coordinates. The contingency assumes it occupied from
-    ``t_active`` (scenario time) on, and must either stop before it or pass beside it, keeping
-    ``clearance`` between the car's body and the box.
+    The region is a box in path coordinates. Without ``speed`` the contingency assumes it
+    occupied, whole, from ``t_active`` (scenario time) on. With ``speed`` the obstacle enters it
+    from ``from_side`` at that lateral speed, and the contingency assumes it steps out now (at
+    ``max(t, t_active)``, ``t`` the step's time): ``tau`` seconds later it occupies ``[e_min,
+    min(e_max, e_min + speed tau)]`` (from the right; from the left the mirror, ``[max(e_min,
+    e_max - speed tau), e_max]``), nothing before. The contingency must either stop before the
+    occupied part or pass beside it, keeping ``clearance`` between the car's body and it
+    (docs/design.md, "Pass or stop").
 
     Attributes
     ----------
@@ -93,6 +98,12 @@ class PopOut:
         Scenario time from which the region may be occupied [s] (>= 0).
     clearance : float
         Distance kept between the body and the region [m] (>= 0).
+    speed : float or None
+        Lateral speed of the obstacle entering the region [m/s] (> 0); None: the whole region
+        at once.
+    from_side : {"right", "left"}
+        The side it enters from: ``"right"`` at ``e_min``, moving toward ``e_max``; ``"left"``
+        the reverse. Used only with ``speed``.
     """
 
     s_start: float
@@ -101,6 +112,8 @@ class PopOut:
     e_max: float
     t_active: float = 0.0
     clearance: float = 0.5
+    speed: float | None = None
+    from_side: str = "right"
 
     def __post_init__(self) -> None:
         own = "PopOut"
@@ -112,6 +125,10 @@ class PopOut:
             raise ValueError(f"PopOut needs e_min < e_max, got {self.e_min:g} and {self.e_max:g}")
         object.__setattr__(self, "t_active", check_real(own, "t_active", self.t_active, ge=0, unit="s"))
         object.__setattr__(self, "clearance", check_real(own, "clearance", self.clearance, ge=0, unit="m"))
+        if self.speed is not None:
+            object.__setattr__(self, "speed", check_real(own, "speed", self.speed, gt=0, unit="m/s"))
+        if self.from_side not in ("right", "left"):
+            raise ValueError(f"PopOut.from_side must be 'right' or 'left', got {self.from_side!r}")
 
 
 @dataclass(frozen=True)

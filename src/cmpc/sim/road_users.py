@@ -10,7 +10,8 @@ Pure functions of time (docs/design.md, "Road users and the closed loop"):
 
 What the car sees (:func:`observe`): a pedestrian only once any part of its footprint is
 inside the road edges, as the region of the rest of its crossing (its footprint swept from
-where it is to ``e_end``); the lead always, as its rear bumper's progress and its speed.
+where it is to ``e_end``), which, while it walks, it enters at its speed (:func:`seen_region`);
+the lead always, as its rear bumper's progress and its speed.
 
 Bodies in path coordinates: the ego car spans ``[s - rear, s + front]`` by
 ``[e - width/2, e + width/2]`` (:func:`cmpc.physics.obstacles.body_extent`; the heading error
@@ -92,8 +93,11 @@ def pedestrian_footprint(p: Pedestrian, t: float) -> Region:
 def seen_region(p: Pedestrian, t: float, edges: RoadEdges) -> Region | None:
     """What the car sees of a pedestrian at ``t``: the rest of its crossing, or None.
 
-    None while no part of its footprint is inside the road edges (at its ``s``); else its
-    footprint swept from where it is to ``e_end``.
+    None while no part of its footprint is inside the road edges (at its ``s``). Else its
+    footprint swept from where it is to ``e_end``; while it walks, as a region it enters at its
+    speed from the side it comes from, its footprint occupied now (``Region.depth0``): at
+    ``tau`` seconds later the footprint swept over ``tau``, clipped at ``e_end``. Standing in the
+    road before it walks, or arrived, the whole swept box.
 
     Parameters
     ----------
@@ -109,7 +113,13 @@ def seen_region(p: Pedestrian, t: float, edges: RoadEdges) -> Region | None:
     if box.e_min >= float(edges.left_at(s)) or box.e_max <= float(edges.right_at(s)):
         return None
     h = 0.5 * p.size
-    return Region(box.s_start, box.s_end, min(box.e_min, p.e_end - h), max(box.e_max, p.e_end + h))
+    e_min, e_max = min(box.e_min, p.e_end - h), max(box.e_max, p.e_end + h)
+    walking = p.t_cross is not None and t > p.t_cross and not pedestrian_done(p, t)
+    if not walking:
+        return Region(box.s_start, box.s_end, e_min, e_max)
+    side = "right" if p.e_end > p.e_start else "left"
+    return Region(box.s_start, box.s_end, e_min, e_max, speed=p.speed, from_side=side,
+                  depth0=min(p.size, e_max - e_min))
 
 
 def lead_start(lead: LeadVehicle, params: VehicleParams, s0: float = 0.0) -> float:

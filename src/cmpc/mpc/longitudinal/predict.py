@@ -19,6 +19,7 @@ from cmpc.config.controller import ControllerConfig
 from cmpc.mpc.longitudinal.model import LongOperatingPoint, discretize_zoh, linearize_long
 from cmpc.mpc.longitudinal.model import LongDiscreteModel, LongLinearModel
 from cmpc.mpc.longitudinal.obstacle_rows import (
+    CarLimits,
     Mode,
     RegionTask,
     choose_mode,
@@ -170,7 +171,8 @@ class LongPredictor:
         if j > 0:
             pop = self.config.contingencies[j - 1].pop_out
             if pop is not None:
-                region = Region(pop.s_start, pop.s_end, pop.e_min, pop.e_max)
+                region = Region(pop.s_start, pop.s_end, pop.e_min, pop.e_max, speed=pop.speed,
+                                from_side=pop.from_side)
                 tasks.append(RegionTask(region, pop.t_active, pop.clearance))
         if observation is not None:
             clearance = self.config.speed_planning.obstacle_clearance
@@ -241,17 +243,20 @@ class LongPredictor:
         reg_e, reg_s = np.zeros((m, n, N_REGION_ROWS)), np.zeros((m, n, N_REGION_ROWS))
         reg_b = np.full((m, n, N_REGION_ROWS), np.inf)
         self.modes = []
+        # The modes: what the car can still meet from the measured state, then where the nominal's
+        # previous plan goes (obstacle_rows.choose_mode); without plans, the first of the feasible.
+        s_nom, e_nom = (S[0], X[0, :, 3]) if have_plans else (None, None)
         for j in range(m):
             modes = []
-            decel = min(sp.brake_accel_max, cfg.band_fraction * mus[j] * GRAVITY)
+            car = CarLimits(front=self.front, rear=self.rear, width=p.width,
+                            decel=min(sp.brake_accel_max, cfg.band_fraction * mus[j] * GRAVITY),
+                            jerk=sp.jerk_max, lateral_accel=cfg.band_fraction * mus[j] * GRAVITY)
             for i, task in enumerate(self._tasks(j, t, state, observation)):
-                mode = choose_mode(
-                    task, t, self.node_times, S[j] if have_plans else None, X[j, :, 3] if have_plans else None,
-                    float(state[0]), float(state[3]), front=self.front, rear=self.rear, width=p.width,
-                    decel=decel, edges=self.edges[j],
-                )
+                mode = choose_mode(task, t, self.node_times, float(state[0]), float(state[1]), float(state[3]),
+                                   s_nom, e_nom, car=car, edges=self.edges[j])
                 reg_e[j, :, i], reg_s[j, :, i], reg_b[j, :, i] = region_row(
-                    task, mode, t, self.node_times, S[j], front=self.front, rear=self.rear, width=p.width)
+                    task, mode, t, self.node_times, S[j], X[j, :, 3], front=self.front, rear=self.rear,
+                    width=p.width)
                 modes.append(mode)
             self.modes.append(modes)
             if observation is not None and observation.lead is not None:
