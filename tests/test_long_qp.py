@@ -19,9 +19,14 @@ from cmpc.config.longitudinal import LongitudinalConfig
 from cmpc.mpc.longitudinal.model import LongDiscreteModel, LongLinearModel, LongOperatingPoint
 from cmpc.mpc.longitudinal.model import discretize_zoh, linearize_long
 from cmpc.mpc.longitudinal.obstacle_rows import (
+    MODE_TOLERANCE,
+    CarLimits,
     Mode,
     RegionTask,
     choose_mode,
+    feasibility_misses,
+    occupied_at,
+    stopping_distance,
     lead_bound,
     region_row,
     tight_edges,
@@ -227,47 +232,138 @@ def test_lead_bound_stops_at_v2_over_2d():
     np.testing.assert_allclose(const, 16.0 + 10.0 * t[1:])
 
 
-def _mode(task, s_plan, e_plan=None, **kw):
-    t = np.linspace(0.0, 5.0, 11)
-    args = dict(front=2.0, rear=2.0, width=1.8, decel=5.0, edges=RoadEdges(3.0, -3.0))
-    args.update(kw)
+CAR = CarLimits(front=2.0, rear=2.0, width=1.8, decel=5.0, jerk=10.0, lateral_accel=5.0)
+ROAD = RoadEdges(3.0, -3.0)
+T11 = np.linspace(0.0, 5.0, 11)
+
+
+def _mode(task, s_plan, e_plan=None, *, s=0.0, e=0.0, ux=10.0, t=0.0, car=CAR):
     e_plan = np.zeros(11) if e_plan is None and s_plan is not None else e_plan
-    return choose_mode(task, 0.0, t, s_plan, e_plan, 0.0, 10.0, **args)
+    return choose_mode(task, t, T11, s, e, ux, s_plan, e_plan, car=car, edges=ROAD)
 
 
-def test_region_modes_from_the_previous_plan():
-    whole = RegionTask(Region(40.0, 42.0, -3.0, 3.0), t_active=1.0, clearance=0.5)
-    half = RegionTask(Region(40.0, 42.0, 0.0, 3.0), t_active=1.0, clearance=0.5)
-    stops = np.minimum(np.linspace(0, 50, 11), 37.0)
-    goes = np.linspace(0, 50, 11)
-    far = np.linspace(0, 100, 11)  # past the region before it is active
-    assert _mode(whole, stops) is Mode.STOP
-    assert _mode(whole, goes) is Mode.STOP  # no room beside it: only a stop
-    assert _mode(half, goes) is Mode.PASS_RIGHT
-    assert _mode(half, goes, e_plan=np.full(11, 1.0)) is Mode.PASS_RIGHT  # the left has no room
-    assert _mode(RegionTask(Region(40.0, 42.0, -0.5, 0.5), 1.0, 0.5), goes, e_plan=np.full(11, 1.0)) is Mode.PASS_LEFT
-    late = RegionTask(Region(40.0, 42.0, -3.0, 3.0), t_active=4.5, clearance=0.5)
-    assert _mode(late, far) is Mode.CLEAR
-    # First step: the stopping-distance test (10 m/s at 5 m/s^2 needs 10 m).
-    assert _mode(whole, None) is Mode.STOP
-    near = RegionTask(Region(12.0, 14.0, -3.0, 3.0), t_active=0.0, clearance=0.5)
-    assert _mode(near, None) is Mode.STOP  # cannot pass: a stop is all that is left
-    near_half = RegionTask(Region(12.0, 14.0, 0.0, 3.0), t_active=0.0, clearance=0.5)
-    assert _mode(near_half, None) is Mode.PASS_RIGHT
+def test_stopping_distance_with_the_jerk_ramp():
+    # 10 m/s, 8 m/s^2 reached at 10 m/s^3 in 0.8 s: 10 * 0.8 - 10 * 0.8^3 / 6 = 7.147 m on the
+    # ramp, 6.8 m/s left, 6.8^2 / 16 = 2.89 m after it.
+    assert stopping_distance(10.0, 8.0, 10.0) == pytest.approx(7.146667 + 2.89, abs=1e-5)
+    assert stopping_distance(10.0, 8.0, 10.0, decel_now=8.0) == pytest.approx(6.25)
+    # Stopped within the ramp: 0.5 m/s at 10 m/s^3 takes sqrt(0.1) s, 2/3 of v t.
+    assert stopping_distance(0.5, 8.0, 10.0) == pytest.approx(0.5 * np.sqrt(0.1) * 2 / 3)
+    assert stopping_distance(0.0, 8.0, 10.0) == 0.0
 
 
-def test_region_rows():
-    task = RegionTask(Region(40.0, 42.0, 0.0, 3.0), t_active=1.0, clearance=0.5)
-    t = np.linspace(0.0, 5.0, 11)
-    s_bar = 10.0 * t
-    a_e, a_s, b = region_row(task, Mode.STOP, 0.0, t, s_bar, front=2.0, rear=2.0, width=1.8)
+def test_the_occupied_part_grows_at_the_speed_from_its_side():
+    right = Region(10.0, 11.0, -3.0, 3.0, speed=2.0, from_side="right")
+    lo, hi = right.occupied([-0.1, 0.0, 1.0, 2.5, 10.0])
+    assert lo[0] == np.inf and hi[0] == -np.inf  # nothing before the onset
+    np.testing.assert_allclose(lo[1:], -3.0)
+    np.testing.assert_allclose(hi[1:], [-3.0, -1.0, 2.0, 3.0])  # e_min + speed tau, clipped at e_max
+    left = Region(10.0, 11.0, -3.0, 3.0, speed=2.0, from_side="left", depth0=0.5)
+    lo, hi = left.occupied([0.0, 1.0, 5.0])
+    np.testing.assert_allclose(lo, [2.5, 0.5, -3.0])  # e_max - depth0 - speed tau
+    np.testing.assert_allclose(hi, 3.0)
+    whole = Region(10.0, 11.0, -1.0, 1.0)
+    np.testing.assert_allclose(np.column_stack(whole.occupied([0.0, 3.0])), [[-1.0, 1.0], [-1.0, 1.0]])
+    assert right.reach_time(-1.0, 1.0) == pytest.approx(1.0)
+    assert left.reach_time(-1.0, 1.0) == pytest.approx((2.5 - 1.0) / 2.0)
+    assert right.reach_time(4.0, 5.0) == np.inf and whole.reach_time(0.0, 0.5) == 0.0
+
+
+def test_a_pop_out_onset_is_now_or_t_active():
+    task = RegionTask(Region(10.0, 11.0, -3.0, 3.0, speed=2.0), t_active=3.0, clearance=0.5)
+    lo, hi = occupied_at(task, 1.0, np.array([1.0, 2.0, 4.0]))  # absolute 2, 3, 5 s
+    assert hi[0] == -np.inf and hi[1] == pytest.approx(-3.0) and hi[2] == pytest.approx(1.0)
+    lo, hi = occupied_at(task, 5.0, np.array([0.0, 1.0]))  # later: it steps out now
+    np.testing.assert_allclose(hi, [-3.0, -1.0])
+
+
+def test_region_rows_hold_where_the_occupied_part_is():
+    task = RegionTask(Region(40.0, 42.0, -3.0, 3.0, speed=2.0), t_active=0.0, clearance=0.5)
+    s_bar, e_bar = 10.0 * T11, np.zeros(11)
+    # The band is e +- 1.4: the occupied part [-3, -3 + 2 t] reaches it from t = 0.8 s on.
+    reach = T11[1:] >= 0.8
+    a_e, a_s, b = region_row(task, Mode.STOP, 0.0, T11, s_bar, e_bar, front=2.0, rear=2.0, width=1.8)
     assert np.all(a_s == 1) and np.all(a_e == 0)
-    assert np.all(np.isinf(b[t[1:] < 1.0])) and np.all(b[t[1:] >= 1.0] == 40.0 - 0.5 - 2.0)
-    a_e, a_s, b = region_row(task, Mode.PASS_RIGHT, 0.0, t, s_bar, front=2.0, rear=2.0, width=1.8)
+    assert np.all(np.isinf(b[~reach])) and np.all(b[reach] == 40.0 - 0.5 - 2.0)
+    a_e, a_s, b = region_row(task, Mode.CLEAR, 0.0, T11, s_bar, e_bar, front=2.0, rear=2.0, width=1.8)
+    assert np.all(a_s == -1) and np.all(b[reach] == -(42.0 + 0.5 + 2.0)) and np.all(np.isinf(b[~reach]))
+    # A band further left is reached later: from (1.6 - 1.4 + 3) / 2 = 1.6 s on.
+    _, _, b = region_row(task, Mode.STOP, 0.0, T11, s_bar, np.full(11, 1.6), front=2.0, rear=2.0, width=1.8)
+    np.testing.assert_array_equal(np.isfinite(b), T11[1:] >= 1.6)
+    a_e, a_s, b = region_row(task, Mode.PASS_LEFT, 0.0, T11, s_bar, e_bar, front=2.0, rear=2.0, width=1.8)
     over = (s_bar[1:] + 2.0 >= 39.5) & (s_bar[1:] - 2.0 <= 42.5)
-    assert over.any() and np.all(b[over] == -(0.5 + 0.9)) and np.all(np.isinf(b[~over]))
-    a_e, a_s, b = region_row(task, Mode.CLEAR, 0.0, t, s_bar, front=2.0, rear=2.0, width=1.8)
-    assert np.all(a_s == -1) and b[-1] == -(42.0 + 0.5 + 2.0)
+    assert over.any() and np.all(a_e == -1)
+    hi = np.minimum(-3.0 + 2.0 * T11[1:], 3.0)  # e_min + speed t, clipped at e_max
+    np.testing.assert_allclose(b[over], -(hi[over] + 0.5 + 0.9))  # e >= hi + c + w/2
+    assert np.all(np.isinf(b[~over]))
+    a_e, a_s, b = region_row(task, Mode.PASS_RIGHT, 0.0, T11, s_bar, e_bar, front=2.0, rear=2.0, width=1.8)
+    np.testing.assert_allclose(b[over], -3.0 - 1.4)
+
+
+def test_static_region_rows_are_the_whole_region_from_t_active():
+    task = RegionTask(Region(40.0, 42.0, 0.0, 3.0), t_active=1.0, clearance=0.5)
+    s_bar = 10.0 * T11
+    _, _, b = region_row(task, Mode.STOP, 0.0, T11, s_bar, np.zeros(11), front=2.0, rear=2.0, width=1.8)
+    assert np.all(np.isinf(b[T11[1:] < 1.0])) and np.all(b[T11[1:] >= 1.0] == 37.5)
+    # A band entirely right of a half-road region never meets it: no stop row.
+    _, _, b = region_row(task, Mode.STOP, 0.0, T11, s_bar, np.full(11, -1.5), front=2.0, rear=2.0, width=1.8)
+    assert np.all(np.isinf(b))
+
+
+def test_the_mode_is_stop_when_far():
+    cross = RegionTask(Region(60.0, 61.0, -3.0, 3.0, speed=3.0), 0.0, 0.5)
+    goes = np.linspace(0.0, 50.0, 11)
+    assert _mode(cross, goes) is Mode.STOP  # 57.5 m to stop in; nothing else can be met
+    assert _mode(cross, None) is Mode.STOP
+    misses = feasibility_misses(cross, 0.0, 0.0, 0.0, 10.0, CAR, ROAD)
+    assert misses[Mode.STOP] < 0 < min(misses[Mode.CLEAR], misses[Mode.PASS_LEFT], misses[Mode.PASS_RIGHT])
+
+
+def test_the_mode_is_a_pass_or_clear_when_close_and_fast():
+    # 20 m/s, the front bumper 1 m before the stop line: no stop (40 m at 5 m/s^2); the body is
+    # past 61.5 m after (61.5 + 2 - 56.5) / 20 = 0.35 s, before the pedestrian (1.5 m/s from
+    # the right kerb) reaches the band |e| <= 1.4 after 1.07 s.
+    cross = RegionTask(Region(60.0, 61.0, -3.0, 3.0, speed=1.5), 0.0, 0.5)
+    goes = 56.5 + 20.0 * T11
+    mode = _mode(cross, goes, s=56.5, ux=20.0)
+    assert mode in (Mode.CLEAR, Mode.PASS_LEFT)
+    misses = feasibility_misses(cross, 0.0, 56.5, 0.0, 20.0, CAR, ROAD)
+    assert misses[Mode.STOP] > 0 and misses[Mode.CLEAR] <= 0
+    assert _mode(cross, None, s=56.5, ux=20.0) in (Mode.CLEAR, Mode.PASS_LEFT)
+
+
+def test_a_plan_that_stopped_switches_when_the_nominal_passes_and_a_pass_is_feasible():
+    """The old rule chose the mode the contingency's own plan came closest to, so a contingency
+    that planned a stop kept stopping; the mode now follows where the nominal goes."""
+    cross = RegionTask(Region(60.0, 61.0, -3.0, 3.0, speed=1.0), 0.0, 0.5)
+    # 8 m/s at e = 1.5, 9 m before the stop line (57.5): a stop needs 3.79 + 6.75^2 / 10 =
+    # 8.35 m, and the body is past after (63.5 - 48.5) / 8 = 1.875 s, the occupied part then
+    # reaching -1.125 m: a pass with the CG at e >= 0.275 m fits.
+    state = dict(s=48.5, e=1.5, ux=8.0)
+    misses = feasibility_misses(cross, 0.0, 48.5, 1.5, 8.0, CAR, ROAD)
+    assert misses[Mode.STOP] <= 0 and misses[Mode.PASS_LEFT] <= 0
+    nominal_goes = 48.5 + 8.0 * T11
+    assert _mode(cross, nominal_goes, np.full(11, 1.5), **state) in (Mode.PASS_LEFT, Mode.CLEAR)
+    nominal_stops = np.minimum(48.5 + 8.0 * T11, 57.0)
+    assert _mode(cross, nominal_stops, np.full(11, 1.5), **state) is Mode.STOP
+
+
+def test_no_feasible_mode_gives_the_least_infeasible():
+    cross = RegionTask(Region(60.0, 61.0, -3.0, 3.0, speed=3.0), 0.0, 0.5)
+    misses = feasibility_misses(cross, 0.0, 50.0, 0.0, 10.0, CAR, ROAD)
+    assert min(misses.values()) > MODE_TOLERANCE
+    best = min(misses, key=misses.get)
+    assert _mode(cross, 50.0 + 10.0 * T11, s=50.0) is best
+
+
+def test_the_first_step_rule_is_the_same_rule():
+    static_half = RegionTask(Region(12.0, 14.0, 0.0, 3.0), t_active=0.0, clearance=0.5)
+    assert _mode(static_half, None) is Mode.PASS_RIGHT  # cannot stop in 9.5 m; right of it fits
+    whole = RegionTask(Region(40.0, 42.0, -3.0, 3.0), t_active=1.0, clearance=0.5)
+    assert _mode(whole, None) is Mode.STOP
+    late = RegionTask(Region(40.0, 42.0, -3.0, 3.0), t_active=4.5, clearance=0.5)
+    assert _mode(late, None) is Mode.STOP  # a stop is feasible and comes first
+    assert _mode(late, np.linspace(0, 100, 11)) is Mode.CLEAR  # the nominal goes: past before 4.5 s
 
 
 def test_tight_edges_take_the_narrowest_over_the_window():
@@ -292,10 +388,9 @@ def test_qp_rejects_bad_arguments():
 
 def test_regression_a_stop_that_overshoots_stays_a_stop():
     """A car that stopped 0.3 m past the stop bound (the plant overshoots the plan at low speed)
-    switched to a pass, which it could no longer make, and drove into the region: the mode is the
-    one the previous plan comes closest to meeting."""
+    switched to a pass, which it could no longer make, and drove into the region: standing, no
+    mode can be met, and the stop is the least infeasible."""
     half = RegionTask(Region(60.0, 62.0, 0.0, 3.0), t_active=0.0, clearance=0.5)
     stop_at = 60.0 - 0.5 - 2.0
-    stopped = np.full(11, stop_at + 0.3)
-    assert _mode(half, stopped) is Mode.STOP
-    assert _mode(half, stopped, e_plan=np.full(11, -1.3)) is Mode.PASS_RIGHT  # nearly beside it: pass
+    goes = stop_at + 0.3 + 5.0 * T11
+    assert _mode(half, goes, s=stop_at + 0.3, ux=0.0) is Mode.STOP

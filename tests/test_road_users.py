@@ -97,6 +97,33 @@ def test_the_seen_region_is_the_rest_of_the_crossing_and_shrinks_as_it_walks():
     assert (r.e_min, r.e_max) == pytest.approx((1.7, 4.3))
 
 
+def test_a_walking_pedestrian_is_seen_as_a_region_it_enters_at_its_speed():
+    p = Pedestrian(s=50.0, e_start=-4.0, e_end=4.0, speed=1.0, t_cross=0.0)
+    r = seen_region(p, 2.0, EDGES)  # at -2.0, walking left
+    assert r.speed == 1.0 and r.from_side == "right" and r.depth0 == pytest.approx(p.size)
+    lo, hi = r.occupied([0.0, 1.0, 10.0])  # its footprint now, swept, clipped at e_end + size/2
+    np.testing.assert_allclose(lo, -2.3)
+    np.testing.assert_allclose(hi, [-1.7, -0.7, 4.3])
+    back = Pedestrian(s=50.0, e_start=4.0, e_end=-4.0, speed=2.0, t_cross=0.0)
+    r = seen_region(back, 2.0, EDGES)  # at 0.0, walking right
+    assert r.from_side == "left" and (r.e_min, r.e_max) == pytest.approx((-4.3, 0.3))
+    lo, hi = r.occupied([0.0, 1.0])
+    np.testing.assert_allclose(lo, [-0.3, -2.3])
+    np.testing.assert_allclose(hi, 0.3)
+    standing = Pedestrian(s=50.0, e_start=-2.0, e_end=2.0, speed=1.0, t_cross=5.0)
+    r = seen_region(standing, 1.0, EDGES)  # in the road before it walks: the whole rest, at once
+    assert r.speed is None and (r.e_min, r.e_max) == pytest.approx((-2.3, 2.3))
+
+
+def test_a_region_rejects_a_bad_speed_side_or_depth():
+    with pytest.raises(ValueError, match="Region.speed must be > 0 m/s"):
+        Region(0.0, 1.0, -1.0, 1.0, speed=-1.0)
+    with pytest.raises(ValueError, match="Region.from_side must be 'right' or 'left', got 'up'"):
+        Region(0.0, 1.0, -1.0, 1.0, speed=1.0, from_side="up")
+    with pytest.raises(ValueError, match=r"Region.depth0 must be in \[0, 2\] m"):
+        Region(0.0, 1.0, -1.0, 1.0, speed=1.0, depth0=3.0)
+
+
 def test_a_pedestrian_leaving_the_road_is_unseen_again():
     p = Pedestrian(s=50.0, e_start=-4.0, e_end=4.0, speed=1.0, t_cross=0.0)
     assert seen_region(p, 7.0, EDGES) is not None  # at 3.0, footprint 2.7 .. 3.3

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import tomllib
 
+import numpy as np
 import pytest
 
 from cmpc import scenarios
@@ -13,6 +14,7 @@ from cmpc.cli import main
 from cmpc.cli.common import UsageError, _load_scenario
 from cmpc.config.actors import LeadVehicle, Pedestrian
 from cmpc.config.longitudinal import LeadBraking, LongitudinalConfig, PopOut
+from cmpc.mpc.longitudinal.obstacle_rows import stopping_distance
 from cmpc.physics.road import EdgeOverride
 from cmpc.physics.vehicle import GRAVITY, VehicleParams
 from cmpc.scenarios import ScenarioError
@@ -98,7 +100,18 @@ def test_every_new_piece_reaches_its_dataclass():
     assert sc.lead == LeadVehicle(20.0, 8.0, t_brake=3.0, length=4.0)
 
 
-@pytest.mark.parametrize("text", [WORLD, HEAD + "[controller]\nnominal_mu = 0.9\ncontingency_mu = []\n"])
+MOVING = WORLD.replace("clearance = 0.4\n", 'clearance = 0.4\nspeed = 1.5\nfrom_side = "left"\n', 1)
+
+
+def test_a_pop_out_that_enters_at_a_speed():
+    pop = scenarios.loads(MOVING).controller.contingencies[0].pop_out
+    assert pop == PopOut(40.0, 41.0, -3.3, 0.0, t_active=1.0, clearance=0.4, speed=1.5, from_side="left")
+    text = scenarios.dumps(scenarios.loads(MOVING))
+    assert "speed = 1.5" in text and 'from_side = "left"' in text
+    assert "from_side" not in scenarios.dumps(scenarios.loads(WORLD))  # the defaults are not written
+
+
+@pytest.mark.parametrize("text", [WORLD, MOVING, HEAD + "[controller]\nnominal_mu = 0.9\ncontingency_mu = []\n"])
 def test_round_trips(text):
     sc = scenarios.loads(text)
     again = scenarios.loads(scenarios.dumps(sc), source="dumped.toml")
@@ -143,6 +156,10 @@ WORLD_BAD = [
      r"my\.toml: controller\.contingencies\[0\]: PopOut needs s_start < s_end, got 40 and 39"),
     ("pop-out-clearance", WORLD.replace("clearance = 0.4", "clearance = -1.0"),
      r"controller\.contingencies\[0\]\.clearance: must be >= 0"),
+    ("pop-out-speed", MOVING.replace("speed = 1.5", "speed = 0.0"),
+     r"controller\.contingencies\[0\]\.speed: must be > 0 m/s, got 0"),
+    ("pop-out-side", MOVING.replace('from_side = "left"', 'from_side = "top"'),
+     r"controller\.contingencies\[0\]\.from_side: must be 'right' or 'left', got 'top'"),
     ("lead-decel", WORLD.replace("decel = 7.0", "decel = 0.0"),
      r"controller\.contingencies\[1\]\.decel: must be > 0"),
     ("contingency-mu", WORLD.replace("mu = 0.5", "mu = 3.0"), r"controller\.contingencies\[1\]\.mu: must be in \(0, 2\]"),
@@ -210,16 +227,28 @@ def test_ice_turn_fast_is_the_iced_turn_faster_than_ice_allows_on_any_line():
     assert v**2 / rho < 0.25 * GRAVITY  # ... while snow holds the widest one
 
 
-def test_pedestrian_crossing_steps_in_closer_than_the_shortest_stop():
+def test_pedestrian_crossing_steps_in_too_late_to_stop_or_pass_ahead():
     sc = scenarios.load("pedestrian_crossing")
     (p,) = sc.pedestrians
-    v, mu = float(sc.speed.ux), sc.road.surface.mu
-    front = VehicleParams().a + 0.9
+    v = float(sc.speed.ux)
+    sp = sc.controller.speed_planning
+    params = VehicleParams()
+    front, rear = params.a + 0.9, params.b + 0.9
     gap = (p.s - p.size / 2) - (front + v * p.t_cross)  # front bumper to the footprint at t_cross
-    assert 0 < gap < v**2 / (2 * mu * GRAVITY)
+    assert 0 < gap < stopping_distance(v, sp.brake_accel_max, sp.jerk_max)  # the file's 9.61 < 10.04 m
+    # Passing ahead: the body right of the leading edge by the clearance, the CG at most at the
+    # edge less half the width; the rear bumper past the footprint even at the drive limit.
+    lead_edge = p.e_start + p.size / 2
+    band = (3.0 - params.width / 2) - params.width / 2 - sp.obstacle_clearance
+    reached = (band - lead_edge) / p.speed
+    travel = gap + p.size + front + rear
+    passed = (-v + np.sqrt(v * v + 2 * sp.drive_accel_max * travel)) / sp.drive_accel_max
+    assert reached == pytest.approx(1.23, abs=0.01) and passed > reached
     pop = sc.controller.contingencies[0].pop_out
     assert (pop.s_start, pop.s_end) == (p.s - p.size / 2, p.s + p.size / 2)
-    assert pop.e_min == pytest.approx(p.e_start - p.size / 2)
+    # The whole crossing, entered from the right at the pedestrian's speed from its leading edge.
+    assert pop.e_min == pytest.approx(lead_edge) and pop.e_max == pytest.approx(p.e_end + p.size / 2)
+    assert pop.speed == p.speed and pop.from_side == "right"
     stays = scenarios.load("pedestrian_stays")
     assert stays.pedestrians[0].t_cross is None
     assert stays.road == sc.road and stays.controller == sc.controller

@@ -136,10 +136,8 @@ def occupied_at(task: RegionTask, t: float, node_times: np.ndarray) -> tuple[np.
     return task.region.occupied(t + node_times - max(t, task.t_active))
 
 
-def stopping_distance(ux: float, decel: float, jerk: float) -> float:
-    """Distance to a standstill from ``ux``, braking with a ramp of ``jerk`` up to ``decel`` [m].
-
-    The deceleration starts at 0 (the conservative start: the car may be driving).
+def stopping_distance(ux: float, decel: float, jerk: float, decel_now: float = 0.0) -> float:
+    """Distance to a standstill from ``ux``, the deceleration ramped at ``jerk`` from ``decel_now`` up to ``decel`` [m].
 
     Parameters
     ----------
@@ -149,14 +147,18 @@ def stopping_distance(ux: float, decel: float, jerk: float) -> float:
         Full deceleration [m/s^2] (> 0).
     jerk : float
         Ramp of the deceleration [m/s^3] (> 0).
+    decel_now : float
+        Deceleration at the start [m/s^2] (clipped to ``[0, decel]``; 0: the car may be driving).
     """
     v = max(float(ux), 0.0)
-    t_ramp = decel / jerk
-    if v <= 0.5 * decel * t_ramp:  # stopped during the ramp: v = jerk t^2 / 2
-        ts = math.sqrt(2.0 * v / jerk)
-        return v * ts - jerk * ts**3 / 6.0
-    v1 = v - 0.5 * decel * t_ramp
-    return v * t_ramp - jerk * t_ramp**3 / 6.0 + v1 * v1 / (2.0 * decel)
+    a0 = min(max(float(decel_now), 0.0), decel)
+    t_ramp = (decel - a0) / jerk
+    v_ramp = a0 * t_ramp + 0.5 * jerk * t_ramp**2  # speed lost over the ramp
+    if v <= v_ramp:  # stopped during the ramp: a0 t + jerk t^2 / 2 = v
+        ts = (-a0 + math.sqrt(a0 * a0 + 2.0 * jerk * v)) / jerk
+        return v * ts - 0.5 * a0 * ts**2 - jerk * ts**3 / 6.0
+    v1 = v - v_ramp
+    return v * t_ramp - 0.5 * a0 * t_ramp**2 - jerk * t_ramp**3 / 6.0 + v1 * v1 / (2.0 * decel)
 
 
 @dataclass(frozen=True)
@@ -173,6 +175,8 @@ class CarLimits:
         Ramp of that deceleration [m/s^3] (> 0).
     lateral_accel : float
         Lateral acceleration of a move aside, rest to rest [m/s^2] (> 0).
+    decel_now : float
+        The deceleration the ramp starts from [m/s^2] (the applied force's; 0 when driving).
     """
 
     front: float
@@ -181,6 +185,7 @@ class CarLimits:
     decel: float
     jerk: float
     lateral_accel: float
+    decel_now: float = 0.0
 
 
 def _bounds(task: RegionTask, car: CarLimits) -> tuple[float, float, float]:
@@ -222,7 +227,7 @@ def feasibility_misses(task: RegionTask, t: float, state_s: float, state_e: floa
     if math.isinf(reach):
         out[Mode.STOP] = out[Mode.CLEAR] = -math.inf
     else:
-        out[Mode.STOP] = state_s + stopping_distance(ux, car.decel, car.jerk) - stop_at
+        out[Mode.STOP] = state_s + stopping_distance(ux, car.decel, car.jerk, car.decel_now) - stop_at
         out[Mode.CLEAR] = clear_at - state_s - ux * reach
     # At its speed: when the body starts and stops overlapping the widened s-range.
     moving = ux > 1e-3

@@ -250,7 +250,8 @@ class LongPredictor:
             modes = []
             car = CarLimits(front=self.front, rear=self.rear, width=p.width,
                             decel=min(sp.brake_accel_max, cfg.band_fraction * mus[j] * GRAVITY),
-                            jerk=sp.jerk_max, lateral_accel=cfg.band_fraction * mus[j] * GRAVITY)
+                            jerk=sp.jerk_max, lateral_accel=cfg.band_fraction * mus[j] * GRAVITY,
+                            decel_now=0.0 if fx0 is None else -float(fx0) / p.mass)
             for i, task in enumerate(self._tasks(j, t, state, observation)):
                 mode = choose_mode(task, t, self.node_times, float(state[0]), float(state[1]), float(state[3]),
                                    s_nom, e_nom, car=car, edges=self.edges[j])
