@@ -141,8 +141,10 @@ def test_driving_into_a_crossing_pedestrian_ends_the_run_as_a_collision():
     r = simulate(sc, SteerOnly(sc.controller))  # the speed law holds 10 m/s
     assert r.end_reason == "collision" and r.collision == "pedestrian 0"
     # The arithmetic of the file: at 3 m/s the pedestrian reaches the car's half-width 0.7 s
-    # after stepping off the kerb at 5.25 s, while the car is on the crossing.
-    assert r.t[-1] == pytest.approx(5.25 + 0.7, abs=0.005)
+    # after stepping off the kerb at 4.8 s, before the car is on the crossing; the front
+    # bumper (2.09 m ahead of the CG) reaches its footprint at 59.7 m after 5.761 s.
+    front = sc.vehicle.a + 0.9
+    assert r.t[-1] == pytest.approx((59.7 - front) / 10.0, abs=0.005)
 
 
 def test_standing_behind_a_stopped_lead_ends_the_run_but_not_while_it_still_moves():
