@@ -1,0 +1,65 @@
+"""Closed-loop outcomes of the pop-out contingency in the built-in pedestrian scenarios
+(docs/design.md, "Pass or stop: obstacles that enter at a speed", Measured).
+
+Each run is the real loop (:func:`cmpc.sim.loop.simulate`) of a built-in, or of its text with a
+few values changed: the pedestrian from the left kerb, or walking instead of running.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from cmpc import scenarios
+from cmpc.sim.loop import simulate
+from cmpc.solvers import available_backends
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif("riccati" not in available_backends(), reason="the C tree solver is not built"),
+]
+
+
+def _variant(name: str, *changes: tuple[str, str]):
+    text = scenarios.builtin_text(name)
+    for old, new in changes:
+        assert old in text, old
+        text = text.replace(old, new)
+    return scenarios.loads(text)
+
+
+FROM_LEFT = (("e_min = -3.0", "e_min = -3.6"), ("e_max = 3.6", "e_max = 3.0"),
+             ('from_side = "right"', 'from_side = "left"'),
+             ("e_start = -3.3", "e_start = 3.3"), ("e_end = 3.3", "e_end = -3.3"))
+WALKING = (("speed = 3.0        # [m/s] entering", "speed = 1.4        # [m/s] entering"),
+           ("speed = 3.0        # [m/s] running", "speed = 1.4        # [m/s] walking"))
+
+
+@pytest.mark.parametrize("changes", [(), FROM_LEFT], ids=["from-right", "from-left"])
+def test_pedestrian_crossing_cmpc_stops_short_and_dmpc_collides(changes):
+    sc = _variant("pedestrian_crossing", *changes)
+    cmpc = simulate(sc, "cmpc").metrics
+    assert not cmpc["collided"]
+    assert cmpc["min_clearance_m"] >= 0.3  # measured: 0.763 m from either side
+    dmpc = simulate(sc, "dmpc").metrics
+    assert dmpc["collided"]
+
+
+def test_pedestrian_stays_dmpc_completes_at_its_speed():
+    m = simulate(scenarios.load("pedestrian_stays"), "dmpc").metrics
+    assert m["end_reason"] == "completed" and m["travel_time_s"] == pytest.approx(12.0, abs=0.05)
+
+
+@pytest.mark.xfail(strict=True, reason="measured: CMPC stops before the crossing for good (end_reason "
+                   "'stopped', 0 m/s); no speed lets a car both stop and clear a region a pedestrian "
+                   "running at 3 m/s may enter at any moment (docs/design.md, 'Pass or stop')")
+def test_pedestrian_stays_cmpc_completes():
+    m = simulate(scenarios.load("pedestrian_stays"), "cmpc").metrics
+    assert m["end_reason"] == "completed"
+
+
+def test_a_walking_pedestrian_who_stays_costs_cmpc_little():
+    """At 1.4 m/s a stop and a pass overlap: the car moves over and passes at about its speed
+    (measured: 12.02 s against 12.00 s, 9.89 m/s at the slowest)."""
+    m = simulate(_variant("pedestrian_stays", *WALKING), "cmpc").metrics
+    assert m["end_reason"] == "completed" and not m["collided"]
+    assert m["travel_time_s"] < 12.0 * 1.05
