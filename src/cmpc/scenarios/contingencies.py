@@ -17,8 +17,8 @@ both need ``[controller] longitudinal = true``)::
     mu = 0.9
     kind = "pop_out"                      # "friction" (default), "pop_out" or "lead_brakes"
     s_start = 38.7                        # pop_out: s_start, s_end, e_min, e_max [m] (required),
-    s_end = 40.3                          #          t_active [s], clearance [m] (optional)
-    e_min = -3.3
+    s_end = 40.3                          #          t_active [s], clearance [m], speed [m/s],
+    e_min = -3.3                          #          from_side = "right" | "left" (optional)
     e_max = 4.3
     [[controller.contingencies.edge_overrides]]  # this contingency's own edges, as in [road]
 
