@@ -19,9 +19,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cmpc.checks import check_real
 from cmpc.config.controller import Horizon
-from cmpc.mpc.expm import expm_batched
-from cmpc.physics.tire import _tangent
+from cmpc.mpc import ckernels as _ck
+from cmpc.mpc.expm import _NONFINITE, _OVERFLOW, expm_batched
+from cmpc.physics.tire import _MIN_CAPACITY, _tangent
 from cmpc.physics.vehicle import (
     KINEMATIC_MIN_DENOM,
     SLIP_MIN_SPEED,
@@ -144,7 +146,63 @@ def linearize(
     -------
     LinearModel
         ``dx/dt = A x + B delta + c`` per stage, with the front-slip model and envelopes.
+        The arrays are views of one buffer where the C kernel ran (``_predict.c``; the same
+        expressions as the numpy code, see :mod:`cmpc.mpc.ckernels`).
     """
+    if _ck.linearize is not None:
+        model = _linearize_c(op, params, band_fraction, friction_circle, small_angle_kinematics)
+        if model is not None:
+            return model
+    return _linearize_numpy(
+        op, params, band_fraction=band_fraction, friction_circle=friction_circle,
+        small_angle_kinematics=small_angle_kinematics,
+    )
+
+
+_prm_cache: list = [None, None, None]  # (params, band_fraction, packed parameters) of the last call
+
+
+def _linearize_c(op: OperatingPoint, params: VehicleParams, band_fraction: float, friction_circle: bool,
+                 small_angle_kinematics: bool) -> "LinearModel | None":
+    """:func:`linearize` by the C kernel; None where the operating point is not plain (N, ...) arrays."""
+    x = np.ascontiguousarray(op.x, dtype=float)
+    if x.ndim != 2 or x.shape[1] != NX:
+        return None
+    n = x.shape[0]
+    cols = []
+    for v in (op.delta, op.ux, op.kappa, op.mu, op.fx):
+        v = np.ascontiguousarray(v, dtype=float)
+        if v.shape != (n,):
+            return None  # broadcasting and shape errors: the numpy code's behaviour
+        cols.append(v)
+    if _prm_cache[0] is not params or _prm_cache[1] != band_fraction:
+        check_real("linearize", "band_fraction", band_fraction, gt=0, lt=1)
+        fzf, fzr = normal_loads(params)
+        prm = np.array([
+            params.a, params.b, params.mass, params.yaw_inertia, params.cf, params.cr, float(fzf), float(fzr),
+            1.0 - (1.0 - band_fraction) ** (1.0 / 3.0), KINEMATIC_MIN_DENOM, SLIP_MIN_SPEED, _MIN_CAPACITY,
+        ])
+        _prm_cache[:] = (params, band_fraction, prm)
+    prm = _prm_cache[2]
+    flags = (1 if friction_circle else 0) | (2 if small_angle_kinematics else 0)
+    out = np.empty(29 * n)
+    _ck.linearize(n, x.ctypes.data, *(v.ctypes.data for v in cols), prm.ctypes.data, flags, out.ctypes.data)
+    return LinearModel(
+        A=out[: 16 * n].reshape(n, NX, NX), B=out[16 * n : 20 * n].reshape(n, NX),
+        c=out[20 * n : 24 * n].reshape(n, NX), alpha_f0=out[24 * n : 25 * n], ja_f=out[25 * n : 27 * n].reshape(n, 2),
+        alpha_f_band=out[27 * n : 28 * n], alpha_r_peak=out[28 * n :],
+    )
+
+
+def _linearize_numpy(
+    op: OperatingPoint,
+    params: VehicleParams,
+    *,
+    band_fraction: float = 0.95,
+    friction_circle: bool = False,
+    small_angle_kinematics: bool = False,
+) -> LinearModel:
+    """:func:`linearize` in numpy (the reference of the C kernel, and its stand-in where it is not built)."""
     x = np.asarray(op.x, dtype=float)
     uy, r, dpsi, e = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
     ux = np.asarray(op.ux, dtype=float)
@@ -252,12 +310,36 @@ def discretize(model: LinearModel, horizon: Horizon) -> DiscreteModel:
     Returns
     -------
     DiscreteModel
+        The arrays are views of one buffer where the C kernel ran (``_expm.c``: the same
+        augmented matrices and exponential as the numpy code).
     """
     n = model.A.shape[0]
     if n == 0 or n % horizon.n:
         raise ValueError(
             f"model has {n} stages: not a whole number of horizons of {horizon.n} stages"
         )
+    if _ck.discretize is not None:
+        A = np.ascontiguousarray(model.A, dtype=float)
+        B = np.ascontiguousarray(model.B, dtype=float)
+        c = np.ascontiguousarray(model.c, dtype=float)
+        if A.shape == (n, NX, NX) and B.shape == (n, NX) and c.shape == (n, NX):
+            dt = np.ascontiguousarray(horizon._dt, dtype=float)
+            foh = np.ascontiguousarray(horizon._foh, dtype=np.uint8)
+            out = np.empty(28 * n)
+            code = _ck.discretize(n, horizon.n, A.ctypes.data, B.ctypes.data, c.ctypes.data, dt.ctypes.data,
+                                  foh.ctypes.data, out.ctypes.data)
+            if code:
+                raise ValueError(_NONFINITE if code == 1 else _OVERFLOW)
+            return DiscreteModel(
+                Phi=out[: 16 * n].reshape(n, NX, NX), Bu=out[16 * n : 20 * n].reshape(n, NX),
+                Bn=out[20 * n : 24 * n].reshape(n, NX), cd=out[24 * n :].reshape(n, NX),
+            )
+    return _discretize_numpy(model, horizon)
+
+
+def _discretize_numpy(model: LinearModel, horizon: Horizon) -> DiscreteModel:
+    """:func:`discretize` in numpy around :func:`cmpc.mpc.expm.expm_batched` (the C kernel's reference)."""
+    n = model.A.shape[0]
     reps = n // horizon.n  # several trajectories discretized in one batch
     N = horizon.n
     dt = horizon._dt

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from cmpc.config.controller import ControllerConfig, Linearization
+from cmpc.mpc import ckernels as _ck
 from cmpc.mpc.ltv import OperatingPoint, discretize, linearize
 from cmpc.mpc.qp import StageBatch
 from cmpc.physics.road import Road, RoadEdges
@@ -183,10 +184,8 @@ class Predictor:
             A copy of ``plan`` (same type) with ``t0 = t`` and the shifted ``x``, ``delta``, ``s``.
         """
         tau = (t - plan.t0) + self.node_times
-        x = np.column_stack([np.interp(tau, plan.t, plan.x[:, i]) for i in range(4)])
+        x, delta, s = _interp_plan(tau, plan)
         x[0] = mpc_state(state)
-        delta = np.interp(tau[:-1], plan.t[:-1], plan.delta)
-        s = np.interp(tau, plan.t, plan.s)
         beyond = tau > plan.t[-1]
         if np.any(beyond):
             s[beyond] = plan.s[-1] + (tau[beyond] - plan.t[-1]) * self.speed.ux_des(plan.s[-1])
@@ -349,6 +348,32 @@ class Predictor:
         s[..., 0] = s0 + 0.0
         s[..., 1:] = s0 + np.cumsum(ds, axis=-1)
         return s
+
+
+def _interp_plan(tau: np.ndarray, plan: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``np.interp`` of the plan's states, steer and progress at ``tau`` (steer at ``tau[:-1]``).
+
+    One call of the C kernel (:mod:`cmpc.mpc.ckernels`; numpy's formula) where it is built and
+    the plan's arrays have the shapes of a plan, numpy's six calls otherwise.
+    """
+    t = plan.t
+    nt = np.shape(t)[0] if np.ndim(t) == 1 else -1
+    if _ck.interp_plan is not None and nt >= 1 and tau.ndim == 1 and tau.size >= 1:
+        t = np.ascontiguousarray(t, dtype=float)
+        x = np.ascontiguousarray(plan.x, dtype=float)
+        delta = np.ascontiguousarray(plan.delta, dtype=float)
+        s = np.ascontiguousarray(plan.s, dtype=float)
+        if x.shape == (nt, 4) and delta.shape == (nt - 1,) and s.shape == (nt,) and nt >= 2:
+            tau = np.ascontiguousarray(tau, dtype=float)
+            m = tau.size
+            x_out, d_out, s_out = np.empty((m, 4)), np.empty(m - 1), np.empty(m)
+            _ck.interp_plan(m, tau.ctypes.data, nt, t.ctypes.data, x.ctypes.data, delta.ctypes.data, s.ctypes.data,
+                            x_out.ctypes.data, d_out.ctypes.data, s_out.ctypes.data)
+            return x_out, d_out, s_out
+    x = np.column_stack([np.interp(tau, plan.t, plan.x[:, i]) for i in range(4)])
+    delta = np.interp(tau[:-1], plan.t[:-1], plan.delta)
+    s = np.interp(tau, plan.t, plan.s)
+    return x, delta, s
 
 
 def _per_trajectory(model: Any, m: int, n: int) -> Any:
