@@ -29,8 +29,42 @@ static inline __attribute__((always_inline)) void matmul(int m, const double *a,
     }
 }
 
-static inline __attribute__((always_inline)) int expm_one(int m, const double *M, double *E)
+/* c = a b for 7 x 7 matrices that are zero in rows 4..6, columns 0..3 (block upper triangular:
+ * the discretization's augmented matrices and every product of them). The same sums as matmul,
+ * term by term in the same order, less the terms that are structurally zero: adding a product
+ * 0 * x (x finite) to a running sum that started at +0 leaves it unchanged, so the result is
+ * matmul's to the bit, for a quarter of the multiplications. */
+static inline __attribute__((always_inline)) void matmul_aug7(const double *a, const double *b, double *restrict c)
 {
+    for (int i = 0; i < 4; i++) {
+        double *ci = c + 7 * i;
+        for (int j = 0; j < 7; j++) ci[j] = 0.0;
+        for (int k = 0; k < 4; k++) {
+            double aik = a[7 * i + k];
+            const double *bk = b + 7 * k;
+            for (int j = 0; j < 7; j++) ci[j] += aik * bk[j];
+        }
+        for (int k = 4; k < 7; k++) {
+            double aik = a[7 * i + k];
+            const double *bk = b + 7 * k;
+            for (int j = 4; j < 7; j++) ci[j] += aik * bk[j];
+        }
+    }
+    for (int i = 4; i < 7; i++) {
+        double *ci = c + 7 * i;
+        for (int j = 0; j < 7; j++) ci[j] = 0.0;
+        for (int k = 4; k < 7; k++) {
+            double aik = a[7 * i + k];
+            const double *bk = b + 7 * k;
+            for (int j = 4; j < 7; j++) ci[j] += aik * bk[j];
+        }
+    }
+}
+
+/* expm of one m x m matrix; aug (a constant where inlined): M has matmul_aug7's structure. */
+static inline __attribute__((always_inline)) int expm_one_any(int m, const double *M, double *E, int aug)
+{
+#define MATMUL(a, b, c) (aug ? matmul_aug7(a, b, c) : matmul(m, a, b, c))
     double P1[MAXM * MAXM], P2[MAXM * MAXM], P3[MAXM * MAXM], A4[MAXM * MAXM], T[MAXM * MAXM];
     int mm = m * m;
     /* 1-norm (largest absolute column sum); NaN or inf anywhere makes it non-finite */
@@ -49,9 +83,9 @@ static inline __attribute__((always_inline)) int expm_one(int m, const double *M
     int s = norm > THETA18 ? (int)ceil(log2(norm / THETA18)) : 0;
     double scale = ldexp(1.0, -s); /* a power of two: exact */
     for (int q = 0; q < mm; q++) P1[q] = M[q] * scale;
-    matmul(m, P1, P1, P2);
-    matmul(m, P2, P1, P3);
-    matmul(m, P2, P2, A4);
+    MATMUL(P1, P1, P2);
+    MATMUL(P2, P1, P3);
+    MATMUL(P2, P2, A4);
     /* T = B0 + A^4 (B1 + A^4 (B2 + A^4 (B3 + A^4 B4))), B_j = sum_i A^i / (4j + i)!, B4 = A^2 / 18! */
     double c[19], fact = 1.0;
     for (int k = 0; k <= 18; k++) {
@@ -62,16 +96,22 @@ static inline __attribute__((always_inline)) int expm_one(int m, const double *M
     for (int q = 0; q < mm; q++) R[q] = c[18] * P2[q] + c[17] * P1[q];
     for (int i = 0; i < m; i++) R[i * m + i] += c[16];
     for (int j = 3; j >= 0; j--) {
-        matmul(m, A4, R, T);
+        MATMUL(A4, R, T);
         const double c0 = c[4 * j], c1 = c[4 * j + 1], c2 = c[4 * j + 2], c3 = c[4 * j + 3];
         for (int q = 0; q < mm; q++) R[q] = T[q] + c1 * P1[q] + c2 * P2[q] + c3 * P3[q];
         for (int i = 0; i < m; i++) R[i * m + i] += c0;
     }
     for (int k = 0; k < s; k++) {
-        matmul(m, R, R, T);
+        MATMUL(R, R, T);
         memcpy(R, T, sizeof(double) * mm);
     }
     return 0;
+#undef MATMUL
+}
+
+static inline __attribute__((always_inline)) int expm_one(int m, const double *M, double *E)
+{
+    return expm_one_any(m, M, E, 0);
 }
 
 static __attribute__((noinline)) int expm_7(long n, const double *M, double *E)
@@ -121,7 +161,7 @@ int cmpc_discretize(long n, long N, const double *A, const double *B, const doub
             M[7 * r + 6] = ci[r] * h;
         }
         M[7 * 4 + 5] = 1.0; /* (1/dt) * dt */
-        int code = expm_one(7, M, E);
+        int code = expm_one_any(7, M, E, 1);
         if (code) return code;
         for (int r = 0; r < 4; r++) {
             for (int q = 0; q < 4; q++) Phi[16 * i + 4 * r + q] = E[7 * r + q];

@@ -9,9 +9,14 @@
  * tests/test_step_kernels.py holds them within 1e-12 on closed-loop stage data. NaN propagates
  * as in numpy (np.maximum and np.minimum return NaN if either argument is NaN).
  *
- * Called through ctypes; the importable module only lets the build place the library.
+ * The module's functions take numpy arrays (any C-contiguous float64 buffer) and check their
+ * sizes: ctypes spent 1.4 us converting each array's address, more than most kernels take.
+ * The discretization's kernel lives next to the exponential in _expm.c, which this module's
+ * build links in (setup.py).
  */
+#define PY_SSIZE_T_CLEAN
 #include <math.h>
+#include <string.h>
 
 #include <Python.h>
 
@@ -65,7 +70,7 @@ static inline void tangent(double alpha, double mu, double fz, double c, double 
  * Output, one buffer of 29 n doubles: A (n, 4, 4), B (n, 4), c (n, 4), alpha_f0 (n),
  * ja_f (n, 2), alpha_f_band (n), alpha_r_peak (n).
  */
-void cmpc_linearize(long n, const double *x, const double *delta, const double *ux_in, const double *kappa,
+static void linearize(long n, const double *x, const double *delta, const double *ux_in, const double *kappa,
                     const double *mu_in, const double *fx_in, const double *prm, int flags, double *out)
 {
     const double a = prm[P_A], b = prm[P_B], m = prm[P_MASS], iz = prm[P_IZ];
@@ -135,7 +140,8 @@ void cmpc_linearize(long n, const double *x, const double *delta, const double *
         }
         for (int row = 0; row < 4; row++) {
             const double *Ar = Ai + 4 * row;
-            double ax = Ar[0] * uy + Ar[1] * r + Ar[2] * dpsi + Ar[3] * e;
+            /* in the order numpy's einsum sums four terms (two lanes: entries 0 + 2, then 1 + 3) */
+            double ax = (Ar[0] * uy + Ar[2] * dpsi) + (Ar[1] * r + Ar[3] * e);
             c[4 * i + row] = f[row] - ax - Bi[row] * d;
         }
         alpha_f0[i] = alpha_f + d - (daf0 * uy + daf1 * r);
@@ -197,7 +203,7 @@ static void interp_columns(long nx, const double *xv, long nxp, const double *xp
  * (nt - 1, the node times t[:-1]) at tau[:-1]. Out: x_out (n_tau, 4), delta_out (n_tau - 1),
  * s_out (n_tau).
  */
-void cmpc_interp_plan(long n_tau, const double *tau, long nt, const double *t, const double *x, const double *delta,
+static void interp_plan(long n_tau, const double *tau, long nt, const double *t, const double *x, const double *delta,
                       const double *s, double *x_out, double *delta_out, double *s_out)
 {
     interp_columns(n_tau, tau, nt, t, x, 4, 4, x_out);
@@ -205,6 +211,142 @@ void cmpc_interp_plan(long n_tau, const double *tau, long nt, const double *t, c
     interp_columns(n_tau, tau, nt, t, s, 1, 1, s_out);
 }
 
-static struct PyModuleDef predict_module = {PyModuleDef_HEAD_INIT, "_predict", NULL, -1, NULL, NULL, NULL, NULL, NULL};
+/* ------------------------------------------------------------------ Python interface */
+
+int cmpc_discretize(long n, long N, const double *A, const double *B, const double *c, const double *dt,
+                    const unsigned char *foh, double *out); /* _expm.c */
+
+#define MAX_ARGS 12
+
+/* The buffers of a call: each argument a C-contiguous buffer of doubles (bytes for "B" in the
+ * format string), writable where the format letter is upper case ("d": read, "D": written). */
+typedef struct {
+    Py_buffer view[MAX_ARGS];
+    int count;
+} Buffers;
+
+static void release(Buffers *b)
+{
+    for (int i = 0; i < b->count; i++) PyBuffer_Release(&b->view[i]);
+    b->count = 0;
+}
+
+/* Acquire args[0..] by fmt ("d" / "D": float64, "b": uint8 or bool); -1 with an exception set. */
+static int acquire(Buffers *b, PyObject *const *args, Py_ssize_t nargs, const char *fmt, const char *fname)
+{
+    Py_ssize_t want = (Py_ssize_t)strlen(fmt);
+    b->count = 0;
+    if (nargs < want) {
+        PyErr_Format(PyExc_TypeError, "%s: expected %zd arrays, got %zd arguments", fname, want, nargs);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < want; i++) {
+        int write = fmt[i] == 'D';
+        int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (write ? PyBUF_WRITABLE : 0);
+        if (PyObject_GetBuffer(args[i], &b->view[i], flags) < 0) {
+            release(b);
+            return -1;
+        }
+        b->count++;
+        const char *f = b->view[i].format ? b->view[i].format : "B";
+        if (*f == '<' || *f == '=' || *f == '@') f++;
+        int ok = (fmt[i] == 'b') ? (b->view[i].itemsize == 1 && (f[0] == '?' || f[0] == 'B') && f[1] == 0)
+                                 : (b->view[i].itemsize == 8 && f[0] == 'd' && f[1] == 0);
+        if (!ok) {
+            PyErr_Format(PyExc_TypeError, "%s: argument %zd must be a contiguous %s array, got format '%s'", fname,
+                         i, fmt[i] == 'b' ? "bool or uint8" : "float64", f);
+            release(b);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+static Py_ssize_t items(const Buffers *b, int i) { return b->view[i].len / b->view[i].itemsize; }
+static double *dbl(const Buffers *b, int i) { return (double *)b->view[i].buf; }
+
+static PyObject *size_error(Buffers *b, const char *fname, const char *what, Py_ssize_t got, Py_ssize_t want)
+{
+    release(b);
+    PyErr_Format(PyExc_ValueError, "%s: %s has %zd entries, expected %zd", fname, what, got, want);
+    return NULL;
+}
+
+/* linearize(x, delta, ux, kappa, mu, fx, prm, out, flags): see the kernel above. */
+static PyObject *py_linearize(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buffers b;
+    if (nargs != 9) {
+        PyErr_SetString(PyExc_TypeError, "linearize(x, delta, ux, kappa, mu, fx, prm, out, flags)");
+        return NULL;
+    }
+    int flags = (int)PyLong_AsLong(args[8]);
+    if (flags == -1 && PyErr_Occurred()) return NULL;
+    if (acquire(&b, args, nargs, "dddddddD", "linearize") < 0) return NULL;
+    Py_ssize_t n = items(&b, 1);
+    static const char *names[] = {"x", "delta", "ux", "kappa", "mu", "fx", "prm", "out"};
+    const Py_ssize_t want[] = {4 * n, n, n, n, n, n, P_COUNT, 29 * n};
+    for (int i = 0; i < 8; i++)
+        if (items(&b, i) != want[i]) return size_error(&b, "linearize", names[i], items(&b, i), want[i]);
+    linearize(n, dbl(&b, 0), dbl(&b, 1), dbl(&b, 2), dbl(&b, 3), dbl(&b, 4), dbl(&b, 5), dbl(&b, 6), flags,
+              dbl(&b, 7));
+    release(&b);
+    Py_RETURN_NONE;
+}
+
+/* interp_plan(tau, t, x, delta, s, x_out, delta_out, s_out) */
+static PyObject *py_interp_plan(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buffers b;
+    if (nargs != 8) {
+        PyErr_SetString(PyExc_TypeError, "interp_plan(tau, t, x, delta, s, x_out, delta_out, s_out)");
+        return NULL;
+    }
+    if (acquire(&b, args, nargs, "dddddDDD", "interp_plan") < 0) return NULL;
+    Py_ssize_t m = items(&b, 0), nt = items(&b, 1);
+    if (m < 1 || nt < 2) return size_error(&b, "interp_plan", m < 1 ? "tau" : "t", m < 1 ? m : nt, 2);
+    static const char *names[] = {"tau", "t", "x", "delta", "s", "x_out", "delta_out", "s_out"};
+    const Py_ssize_t want[] = {m, nt, 4 * nt, nt - 1, nt, 4 * m, m - 1, m};
+    for (int i = 2; i < 8; i++)
+        if (items(&b, i) != want[i]) return size_error(&b, "interp_plan", names[i], items(&b, i), want[i]);
+    interp_plan(m, dbl(&b, 0), nt, dbl(&b, 1), dbl(&b, 2), dbl(&b, 3), dbl(&b, 4), dbl(&b, 5), dbl(&b, 6),
+                dbl(&b, 7));
+    release(&b);
+    Py_RETURN_NONE;
+}
+
+/* discretize(A, B, c, dt, foh, out) -> int: 0, or cmpc_expm_batched's codes (1 NaN/inf, 2 overflow) */
+static PyObject *py_discretize(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buffers b;
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError, "discretize(A, B, c, dt, foh, out)");
+        return NULL;
+    }
+    if (acquire(&b, args, nargs, "ddddbD", "discretize") < 0) return NULL;
+    Py_ssize_t n = items(&b, 1) / 4, N = items(&b, 3);
+    if (N < 1 || n % N) return size_error(&b, "discretize", "B / 4 (stages)", n, N);
+    static const char *names[] = {"A", "B", "c", "dt", "foh", "out"};
+    const Py_ssize_t want[] = {16 * n, 4 * n, 4 * n, N, N, 28 * n};
+    for (int i = 0; i < 6; i++)
+        if (items(&b, i) != want[i]) return size_error(&b, "discretize", names[i], items(&b, i), want[i]);
+    int code = cmpc_discretize(n, N, dbl(&b, 0), dbl(&b, 1), dbl(&b, 2), dbl(&b, 3),
+                               (const unsigned char *)b.view[4].buf, dbl(&b, 5));
+    release(&b);
+    return PyLong_FromLong(code);
+}
+
+static PyMethodDef predict_methods[] = {
+    {"linearize", (PyCFunction)(void (*)(void))py_linearize, METH_FASTCALL,
+     "linearize(x, delta, ux, kappa, mu, fx, prm, out, flags): the stage linearization into out (29 n)."},
+    {"interp_plan", (PyCFunction)(void (*)(void))py_interp_plan, METH_FASTCALL,
+     "interp_plan(tau, t, x, delta, s, x_out, delta_out, s_out): np.interp of a plan at tau."},
+    {"discretize", (PyCFunction)(void (*)(void))py_discretize, METH_FASTCALL,
+     "discretize(A, B, c, dt, foh, out) -> code: the ZOH/FOH discretization into out (28 n)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef predict_module = {PyModuleDef_HEAD_INIT, "_predict", NULL, -1, predict_methods,
+                                            NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__predict(void) { return PyModule_Create(&predict_module); }

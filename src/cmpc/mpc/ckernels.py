@@ -2,16 +2,15 @@
 
 A control step of the contingency MPC works on arrays of 50-200 entries: in numpy, most of the
 time of the linearization, the discretization and the plan shift is the overhead of some
-hundred array calls, not arithmetic. The optional C extensions run the same arithmetic in one
-call each:
+hundred array calls, not arithmetic. The optional C extension ``cmpc.mpc._predict`` runs the
+same arithmetic in one call each: the stage linearization of :func:`cmpc.mpc.ltv.linearize` and
+the plan interpolation of :meth:`cmpc.mpc.prediction.Predictor.shift` (``_predict.c``), and the
+whole discretization of :func:`cmpc.mpc.ltv.discretize` on the batched exponential
+(``_expm.c``, linked into the same extension). Its functions take the numpy arrays themselves
+and check their sizes (ctypes' conversion of an array's address cost 1.4 us, more than some of
+the kernels).
 
-- ``cmpc.mpc._predict`` (``_predict.c``): the stage linearization of
-  :func:`cmpc.mpc.ltv.linearize` and the plan interpolation of
-  :meth:`cmpc.mpc.prediction.Predictor.shift`;
-- ``cmpc.mpc._expm`` (``_expm.c``): the batched exponential and, on it, the whole
-  discretization of :func:`cmpc.mpc.ltv.discretize`.
-
-Each kernel is None where its extension is not built, and then the numpy code runs (the same
+Each kernel is None where the extension is not built, and then the numpy code runs (the same
 expressions; tests/test_step_kernels.py holds the two within 1e-12). The environment variable
 ``CMPC_PURE_NUMPY=1``, read at import, turns these kernels off (the QP solver's own C is not
 one of them): for comparisons and for debugging.
@@ -19,51 +18,32 @@ one of them): for comparisons and for debugging.
 
 from __future__ import annotations
 
-import ctypes
-import importlib.util
+import importlib
 import os
 
 __all__ = ["PURE_NUMPY", "linearize", "discretize", "interp_plan", "available"]
 
 PURE_NUMPY = os.environ.get("CMPC_PURE_NUMPY", "").strip() not in ("", "0")
 
-_P = ctypes.c_void_p  # double* passed as an address (ndarray.ctypes.data): the cheapest conversion
-_L = ctypes.c_long
 
-
-def _library(name: str):
-    """The shared library of extension ``name``, or None (not built, or not loadable)."""
+def _module():
+    """The extension ``cmpc.mpc._predict``, or None (not built, not loadable, or turned off)."""
     if PURE_NUMPY:
         return None
-    spec = importlib.util.find_spec(name)
-    if spec is None or spec.origin is None:
-        return None
     try:
-        return ctypes.CDLL(spec.origin)
-    except OSError:  # pragma: no cover - a broken build: numpy does the work
+        return importlib.import_module("cmpc.mpc._predict")
+    except ImportError:  # not built: numpy does the work
         return None
 
 
-def _function(lib, name: str, restype, argtypes):
-    if lib is None:
-        return None
-    fn = getattr(lib, name, None)
-    if fn is None:  # pragma: no cover - an older build of the extension
-        return None
-    fn.restype = restype
-    fn.argtypes = argtypes
-    return fn
+_predict = _module()
 
-
-_predict = _library("cmpc.mpc._predict")
-_expm = _library("cmpc.mpc._expm")
-
-linearize = _function(_predict, "cmpc_linearize", None, [_L] + [_P] * 7 + [ctypes.c_int, _P])
-"""``cmpc_linearize(n, x, delta, ux, kappa, mu, fx, prm, flags, out)`` (``_predict.c``), or None."""
-interp_plan = _function(_predict, "cmpc_interp_plan", None, [_L, _P, _L] + [_P] * 7)
-"""``cmpc_interp_plan(n_tau, tau, nt, t, x, delta, s, x_out, delta_out, s_out)``, or None."""
-discretize = _function(_expm, "cmpc_discretize", ctypes.c_int, [_L, _L] + [_P] * 6)
-"""``cmpc_discretize(n, N, A, B, c, dt, foh, out)`` (``_expm.c``), or None."""
+linearize = None if _predict is None else _predict.linearize
+"""``linearize(x, delta, ux, kappa, mu, fx, prm, out, flags)`` (``_predict.c``), or None."""
+interp_plan = None if _predict is None else _predict.interp_plan
+"""``interp_plan(tau, t, x, delta, s, x_out, delta_out, s_out)`` (``_predict.c``), or None."""
+discretize = None if _predict is None else _predict.discretize
+"""``discretize(A, B, c, dt, foh, out) -> code`` (``_expm.c``, linked into ``_predict``), or None."""
 
 
 def available() -> dict[str, bool]:

@@ -186,7 +186,7 @@ def _linearize_c(op: OperatingPoint, params: VehicleParams, band_fraction: float
     prm = _prm_cache[2]
     flags = (1 if friction_circle else 0) | (2 if small_angle_kinematics else 0)
     out = np.empty(29 * n)
-    _ck.linearize(n, x.ctypes.data, *(v.ctypes.data for v in cols), prm.ctypes.data, flags, out.ctypes.data)
+    _ck.linearize(x, *cols, prm, out, flags)
     return LinearModel(
         A=out[: 16 * n].reshape(n, NX, NX), B=out[16 * n : 20 * n].reshape(n, NX),
         c=out[20 * n : 24 * n].reshape(n, NX), alpha_f0=out[24 * n : 25 * n], ja_f=out[25 * n : 27 * n].reshape(n, 2),
@@ -326,8 +326,7 @@ def discretize(model: LinearModel, horizon: Horizon) -> DiscreteModel:
             dt = np.ascontiguousarray(horizon._dt, dtype=float)
             foh = np.ascontiguousarray(horizon._foh, dtype=np.uint8)
             out = np.empty(28 * n)
-            code = _ck.discretize(n, horizon.n, A.ctypes.data, B.ctypes.data, c.ctypes.data, dt.ctypes.data,
-                                  foh.ctypes.data, out.ctypes.data)
+            code = _ck.discretize(A, B, c, dt, foh, out)
             if code:
                 raise ValueError(_NONFINITE if code == 1 else _OVERFLOW)
             return DiscreteModel(

@@ -367,8 +367,7 @@ def _interp_plan(tau: np.ndarray, plan: Any) -> tuple[np.ndarray, np.ndarray, np
             tau = np.ascontiguousarray(tau, dtype=float)
             m = tau.size
             x_out, d_out, s_out = np.empty((m, 4)), np.empty(m - 1), np.empty(m)
-            _ck.interp_plan(m, tau.ctypes.data, nt, t.ctypes.data, x.ctypes.data, delta.ctypes.data, s.ctypes.data,
-                            x_out.ctypes.data, d_out.ctypes.data, s_out.ctypes.data)
+            _ck.interp_plan(tau, t, x, delta, s, x_out, d_out, s_out)
             return x_out, d_out, s_out
     x = np.column_stack([np.interp(tau, plan.t, plan.x[:, i]) for i in range(4)])
     delta = np.interp(tau[:-1], plan.t[:-1], plan.delta)

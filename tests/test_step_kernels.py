@@ -1,0 +1,229 @@
+"""The C kernels of the control step (cmpc.mpc.ckernels) against the numpy code they replace.
+
+The kernels (``_predict.c``, ``_expm.c``) follow the numpy expressions term for term: the
+linearization within 1e-12 (the transcendental functions may differ from numpy's by an ulp), the
+discretization and the plan interpolation to the bit. Checked on the stage data of a closed-loop
+run of the iced turn (the operating points the controller really linearizes about) and on
+operating points far outside it (slips past saturation, the kinematic floor, standstill, friction
+circle, small-angle kinematics); then the closed loop itself, with and without the kernels.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from cmpc.mpc import ckernels, ltv, prediction
+from cmpc.mpc.controller import CMPCController
+from cmpc.mpc.ltv import OperatingPoint
+from cmpc.scenarios.scenario import reference_turn
+from cmpc.sim.loop import simulate
+
+needs_c = pytest.mark.skipif(
+    not all(ckernels.available().values()),
+    reason="the C extension cmpc.mpc._predict is not built (or CMPC_PURE_NUMPY is set): only numpy runs",
+)
+
+REL = 1e-12
+
+
+def _rel_err(a, b) -> float:
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape
+    return float(np.max(np.abs(a - b) / np.maximum(1.0, np.abs(b)), initial=0.0))
+
+
+def _no_kernels(monkeypatch):
+    for name in ("linearize", "discretize", "interp_plan"):
+        monkeypatch.setattr(ckernels, name, None)
+
+
+@pytest.fixture(scope="module")
+def closed_loop_data():
+    """Operating points and plans of 9 s of CMPC on the iced turn (straight, arc entry, ice)."""
+    sc = reference_turn(ice=True)
+    ctrl = CMPCController(sc.controller_config("cmpc"), sc.road, sc.speed, sc.vehicle)
+    ops, shifts = [], []
+    lin, shift = prediction.linearize, ctrl.predictor.shift
+
+    def record_lin(op, params, **kw):
+        if len(ops) % 4 == 0 or ops[-1] is None:
+            ops.append((op, kw))
+        else:
+            ops.append(None)
+        return lin(op, params, **kw)
+
+    def record_shift(plan, t, state):
+        shifts.append((plan, t))
+        return shift(plan, t, state)
+
+    prediction.linearize = record_lin
+    ctrl.predictor.shift = record_shift
+    try:
+        simulate(dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, t_max=9.0, plan_every=0)), ctrl)
+    finally:
+        prediction.linearize = lin
+    return sc, ctrl, [o for o in ops if o is not None], shifts[::4]
+
+
+def _wide_points(n: int, seed: int) -> OperatingPoint:
+    """Operating points well outside the closed loop's: large slips, both signs, the kinematic floor."""
+    rng = np.random.default_rng(seed)
+    x = np.column_stack([rng.normal(0, 2.0, n), rng.normal(0, 1.5, n), rng.normal(0, 0.6, n), rng.normal(0, 3.0, n)])
+    ux = rng.uniform(0.0, 30.0, n)
+    ux[:3] = (0.0, 0.3, 0.5)  # standstill, below and at the slip floor
+    kappa = rng.normal(0, 0.1, n)
+    kappa[3:6] = (0.5, -0.5, 1.0)  # with |e| of metres: 1 - kappa e below the kinematic floor
+    x[3:6, 3] = (3.0, -3.0, 2.0)
+    return OperatingPoint(x=x, delta=rng.normal(0, 0.3, n), ux=ux, kappa=kappa,
+                          fx=rng.uniform(-6000, 6000, n), mu=rng.uniform(0.05, 1.2, n))
+
+
+def _compare_models(a, b, rel=REL):
+    for f in a.__dataclass_fields__:
+        err = _rel_err(getattr(a, f), getattr(b, f))
+        assert err <= rel, f"{f}: relative difference {err:.2e}"
+
+
+@needs_c
+@pytest.mark.parametrize("small_angle", [False, True])
+@pytest.mark.parametrize("circle", [False, True])
+def test_linearize_kernel_matches_numpy_far_from_the_closed_loop(small_angle, circle):
+    sc = reference_turn(ice=True)
+    op = _wide_points(400, seed=7 + 2 * small_angle + circle)
+    kw = dict(band_fraction=0.9, friction_circle=circle, small_angle_kinematics=small_angle)
+    c_model = ltv.linearize(op, sc.vehicle, **kw)
+    n_model = ltv._linearize_numpy(op, sc.vehicle, **kw)
+    _compare_models(c_model, n_model)
+    # the cases are there: saturated slips (clipped to the band) and the kinematic floor
+    assert np.any(np.abs(n_model.alpha_f_band) < np.abs(n_model.alpha_f0 + n_model.ja_f[:, 0] * op.x[:, 0]))
+    if not small_angle:
+        assert np.any(n_model.A[:, 2, 3] == 0.0)
+
+
+@needs_c
+def test_step_kernels_match_numpy_on_closed_loop_stage_data(closed_loop_data):
+    sc, ctrl, ops, _ = closed_loop_data
+    horizon = ctrl.config.horizon
+    assert len(ops) > 50
+    kappas = np.concatenate([op.kappa for op, _ in ops])
+    assert kappas.max() > 0.05  # the data reach the arc
+    for op, kw in ops:
+        c_model = ltv.linearize(op, sc.vehicle, **kw)
+        n_model = ltv._linearize_numpy(op, sc.vehicle, **kw)
+        _compare_models(c_model, n_model)
+        c_disc = ltv.discretize(n_model, horizon)
+        n_disc = ltv._discretize_numpy(n_model, horizon)
+        for f in c_disc.__dataclass_fields__:  # the same augmented matrices and exponential
+            np.testing.assert_array_equal(getattr(c_disc, f), getattr(n_disc, f), err_msg=f)
+
+
+def _numpy_interp(tau, plan):
+    x = np.column_stack([np.interp(tau, plan.t, plan.x[:, i]) for i in range(4)])
+    return x, np.interp(tau[:-1], plan.t[:-1], plan.delta), np.interp(tau, plan.t, plan.s)
+
+
+@needs_c
+def test_plan_interpolation_is_numpys_to_the_bit(closed_loop_data):
+    _, ctrl, _, shifts = closed_loop_data
+    nodes = ctrl.predictor.node_times
+    assert len(shifts) > 50
+    for plan, t in shifts:
+        # this step's nodes, a step on the node grid (exact node hits), before the plan, past its end
+        for tau in ((t - plan.t0) + nodes, nodes + 0.3, nodes - 0.05, nodes + 11.0, nodes[::-1] * 0.5):
+            for got, want in zip(prediction._interp_plan(tau, plan), _numpy_interp(tau, plan)):
+                np.testing.assert_array_equal(got, want)
+    plan = shifts[0][0]
+    tau = nodes.copy()
+    tau[[3, 7]] = np.nan
+    for got, want in zip(prediction._interp_plan(tau, plan), _numpy_interp(tau, plan)):
+        np.testing.assert_array_equal(got, want)
+
+
+@needs_c
+def test_discretize_kernel_rejects_non_finite_stages_like_numpy():
+    sc = reference_turn(ice=True)
+    horizon = sc.controller_config("cmpc").horizon
+    op = _wide_points(horizon.n, seed=1)
+    model = ltv._linearize_numpy(op, sc.vehicle)
+    A = model.A.copy()
+    A[4, 1, 1] = np.nan
+    bad = dataclasses.replace(model, A=A)
+    with pytest.raises(ValueError, match="NaN or inf") as c_err:
+        ltv.discretize(bad, horizon)
+    with pytest.raises(ValueError, match="NaN or inf") as n_err:
+        ltv._discretize_numpy(bad, horizon)
+    assert str(c_err.value) == str(n_err.value)
+
+
+@needs_c
+def test_kernels_check_their_arguments():
+    from cmpc.mpc import _predict
+
+    x, out = np.zeros((10, 4)), np.empty(29 * 10)
+    col = np.zeros(10)
+    prm = np.zeros(12)
+    with pytest.raises(ValueError, match="linearize: ux has 9 entries, expected 10"):
+        _predict.linearize(x, col, col[:9].copy(), col, col, col, prm, out, 0)
+    with pytest.raises(ValueError, match="out has 10 entries"):
+        _predict.linearize(x, col, col, col, col, col, prm, np.empty(10), 0)
+    with pytest.raises(TypeError, match="float64"):
+        _predict.linearize(x, col.astype(np.float32), col, col, col, col, prm, out, 0)
+    with pytest.raises(ValueError, match="contiguous"):
+        _predict.linearize(x, col, col, col, col, col, prm, out[::2], 0)
+    with pytest.raises(ValueError, match="interp_plan: delta has 5 entries, expected 9"):
+        _predict.interp_plan(col, col, x, col[:5].copy(), col, np.empty(40), np.empty(9), np.empty(10))
+    with pytest.raises(TypeError, match="bool or uint8"):
+        _predict.discretize(np.zeros(32), np.zeros(8), np.zeros(8), np.ones(2), np.zeros(2), np.empty(56))
+
+
+def test_the_numpy_path_is_what_runs_without_the_kernels(monkeypatch):
+    sc = reference_turn(ice=True)
+    horizon = sc.controller_config("cmpc").horizon
+    op = _wide_points(horizon.n, seed=3)
+    reference = ltv._linearize_numpy(op, sc.vehicle)
+    _no_kernels(monkeypatch)
+    model = ltv.linearize(op, sc.vehicle)
+    for f in model.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(model, f), getattr(reference, f))
+    disc = ltv.discretize(model, horizon)
+    ref_disc = ltv._discretize_numpy(model, horizon)
+    for f in disc.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(disc, f), getattr(ref_disc, f))
+
+
+def test_pure_numpy_environment_variable_turns_the_kernels_off():
+    env = dict(os.environ, CMPC_PURE_NUMPY="1")
+    code = "from cmpc.mpc import ckernels; print(sorted(ckernels.available().values()))"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[False, False, False]"
+
+
+@needs_c
+@pytest.mark.slow
+def test_closed_loop_is_the_same_with_and_without_the_kernels(monkeypatch):
+    """8 s of CMPC on the iced turn: the same commands and iterations.
+
+    Where numpy sums in the kernels' order (einsum's two lanes, as on x86-64 and aarch64 builds)
+    the stage data are equal to the bit and so is the closed loop. A last-ulp difference in
+    the stage data would move the commands by up to the solver's tolerance (the QP is flat in the
+    later contingency inputs, docs/design.md, "Peers and the step profile"): 1e-6 rad bounds that.
+    """
+    sc = reference_turn(ice=True)
+    sc = dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, t_max=8.0, plan_every=0))
+
+    def run():
+        ctrl = CMPCController(sc.controller_config("cmpc"), sc.road, sc.speed, sc.vehicle)
+        return simulate(sc, ctrl)
+
+    with_c = run()
+    _no_kernels(monkeypatch)
+    without = run()
+    assert with_c.t_ctrl.size == without.t_ctrl.size > 300
+    np.testing.assert_allclose(with_c.delta_cmd, without.delta_cmd, rtol=0, atol=1e-6)
+    assert abs(int(with_c.iterations.sum()) - int(without.iterations.sum())) <= 0.02 * without.iterations.sum()
