@@ -14,8 +14,8 @@ setup(
         ),
         # The batched matrix exponential and the discretization (cmpc/mpc/expm.py and ltv.py have numpy's).
         Extension("cmpc.mpc._expm", sources=["src/cmpc/mpc/_expm.c"], extra_compile_args=["-O3"], optional=True),
-        # The step's linearization, discretization and plan interpolation as Python functions
-        # (cmpc/mpc/ckernels.py; numpy's where absent). It links _expm.c for the exponential.
-        Extension("cmpc.mpc._predict", sources=["src/cmpc/mpc/_predict.c", "src/cmpc/mpc/_expm.c"], extra_compile_args=["-O3"], optional=True),
+        # The step's linearization, discretization, plan interpolation and QP dynamics as Python
+        # functions (cmpc/mpc/ckernels.py; numpy's where absent). It links _expm.c for the exponential.
+        Extension("cmpc.mpc._step", sources=["src/cmpc/mpc/_step.c", "src/cmpc/mpc/_expm.c"], extra_compile_args=["-O3"], optional=True),
     ]
 )

@@ -1,6 +1,6 @@
 """The C kernels of the control step (cmpc.mpc.ckernels) against the numpy code they replace.
 
-The kernels (``_predict.c``, ``_expm.c``) follow the numpy expressions term for term: the
+The kernels (``_step.c``, ``_expm.c``) follow the numpy expressions term for term: the
 linearization within 1e-12 (the transcendental functions may differ from numpy's by an ulp), the
 discretization and the plan interpolation to the bit. Checked on the stage data of a closed-loop
 run of the iced turn (the operating points the controller really linearizes about) and on
@@ -26,7 +26,7 @@ from cmpc.sim.loop import simulate
 
 needs_c = pytest.mark.skipif(
     not all(ckernels.available().values()),
-    reason="the C extension cmpc.mpc._predict is not built (or CMPC_PURE_NUMPY is set): only numpy runs",
+    reason="the C extension cmpc.mpc._step is not built (or CMPC_PURE_NUMPY is set): only numpy runs",
 )
 
 REL = 1e-12
@@ -39,7 +39,7 @@ def _rel_err(a, b) -> float:
 
 
 def _no_kernels(monkeypatch):
-    for name in ("linearize", "discretize", "interp_plan"):
+    for name in ("linearize", "discretize", "interp_plan", "assemble_dynamics"):
         monkeypatch.setattr(ckernels, name, None)
 
 
@@ -48,8 +48,8 @@ def closed_loop_data():
     """Operating points and plans of 9 s of CMPC on the iced turn (straight, arc entry, ice)."""
     sc = reference_turn(ice=True)
     ctrl = CMPCController(sc.controller_config("cmpc"), sc.road, sc.speed, sc.vehicle)
-    ops, shifts = [], []
-    lin, shift = prediction.linearize, ctrl.predictor.shift
+    ops, shifts, updates = [], [], []
+    lin, shift, update = prediction.linearize, ctrl.predictor.shift, ctrl.qp.update
 
     def record_lin(op, params, **kw):
         if len(ops) % 4 == 0 or ops[-1] is None:
@@ -62,13 +62,18 @@ def closed_loop_data():
         shifts.append((plan, t))
         return shift(plan, t, state)
 
+    def record_update(*args):
+        updates.append(args)
+        return update(*args)
+
     prediction.linearize = record_lin
     ctrl.predictor.shift = record_shift
+    ctrl.qp.update = record_update
     try:
         simulate(dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, t_max=9.0, plan_every=0)), ctrl)
     finally:
         prediction.linearize = lin
-    return sc, ctrl, [o for o in ops if o is not None], shifts[::4]
+    return sc, ctrl, [o for o in ops if o is not None], shifts[::4], updates[::4]
 
 
 def _wide_points(n: int, seed: int) -> OperatingPoint:
@@ -108,7 +113,7 @@ def test_linearize_kernel_matches_numpy_far_from_the_closed_loop(small_angle, ci
 
 @needs_c
 def test_step_kernels_match_numpy_on_closed_loop_stage_data(closed_loop_data):
-    sc, ctrl, ops, _ = closed_loop_data
+    sc, ctrl, ops, _, _ = closed_loop_data
     horizon = ctrl.config.horizon
     assert len(ops) > 50
     kappas = np.concatenate([op.kappa for op, _ in ops])
@@ -130,7 +135,7 @@ def _numpy_interp(tau, plan):
 
 @needs_c
 def test_plan_interpolation_is_numpys_to_the_bit(closed_loop_data):
-    _, ctrl, _, shifts = closed_loop_data
+    _, ctrl, _, shifts, _ = closed_loop_data
     nodes = ctrl.predictor.node_times
     assert len(shifts) > 50
     for plan, t in shifts:
@@ -143,6 +148,19 @@ def test_plan_interpolation_is_numpys_to_the_bit(closed_loop_data):
     tau[[3, 7]] = np.nan
     for got, want in zip(prediction._interp_plan(tau, plan), _numpy_interp(tau, plan)):
         np.testing.assert_array_equal(got, want)
+
+
+@needs_c
+def test_qp_dynamics_kernel_is_numpys_to_the_bit(closed_loop_data, monkeypatch):
+    _, ctrl, _, _, updates = closed_loop_data
+    assert len(updates) > 50
+    with_c = [ctrl.qp.tree(*args) for args in updates]
+    monkeypatch.setattr(ckernels, "assemble_dynamics", None)
+    for args, tree in zip(updates, with_c):
+        ref = ctrl.qp.tree(*args)
+        for f in ("A", "B", "c", "H", "h", "C", "lo", "hi", "x0"):
+            np.testing.assert_array_equal(getattr(tree, f), getattr(ref, f), err_msg=f)
+        np.testing.assert_array_equal(tree.context.Bn_prev, ref.context.Bn_prev)
 
 
 @needs_c
@@ -163,23 +181,32 @@ def test_discretize_kernel_rejects_non_finite_stages_like_numpy():
 
 @needs_c
 def test_kernels_check_their_arguments():
-    from cmpc.mpc import _predict
+    from cmpc.mpc import _step
 
     x, out = np.zeros((10, 4)), np.empty(29 * 10)
     col = np.zeros(10)
     prm = np.zeros(12)
     with pytest.raises(ValueError, match="linearize: ux has 9 entries, expected 10"):
-        _predict.linearize(x, col, col[:9].copy(), col, col, col, prm, out, 0)
+        _step.linearize(x, col, col[:9].copy(), col, col, col, prm, out, 0)
     with pytest.raises(ValueError, match="out has 10 entries"):
-        _predict.linearize(x, col, col, col, col, col, prm, np.empty(10), 0)
+        _step.linearize(x, col, col, col, col, col, prm, np.empty(10), 0)
     with pytest.raises(TypeError, match="float64"):
-        _predict.linearize(x, col.astype(np.float32), col, col, col, col, prm, out, 0)
+        _step.linearize(x, col.astype(np.float32), col, col, col, col, prm, out, 0)
     with pytest.raises(ValueError, match="contiguous"):
-        _predict.linearize(x, col, col, col, col, col, prm, out[::2], 0)
+        _step.linearize(x, col, col, col, col, col, prm, out[::2], 0)
     with pytest.raises(ValueError, match="interp_plan: delta has 5 entries, expected 9"):
-        _predict.interp_plan(col, col, x, col[:5].copy(), col, np.empty(40), np.empty(9), np.empty(10))
+        _step.interp_plan(col, col, x, col[:5].copy(), col, np.empty(40), np.empty(9), np.empty(10))
     with pytest.raises(TypeError, match="bool or uint8"):
-        _predict.discretize(np.zeros(32), np.zeros(8), np.zeros(8), np.ones(2), np.zeros(2), np.empty(56))
+        _step.discretize(np.zeros(32), np.zeros(8), np.zeros(8), np.ones(2), np.zeros(2), np.empty(56))
+    M, N = 2, 3
+    good = [np.zeros((M, N, 4, 4)), *(np.zeros((M, N, 4)) for _ in range(3)), np.zeros((M, N + 1)), np.zeros(4),
+            np.empty((M, N, 5, 5)), np.zeros((M, N, 5, 4)), np.empty((M, N, 5)), np.zeros((M, N + 1, 9, 9)),
+            np.empty((M, N + 1, 4))]
+    _step.assemble_dynamics(*good, 5)
+    with pytest.raises(ValueError, match="assemble_dynamics: H has"):
+        _step.assemble_dynamics(*good[:9], np.zeros((M, N, 9, 9)), good[10], 5)
+    with pytest.raises(ValueError, match="steer column 9"):
+        _step.assemble_dynamics(*good, 9)
 
 
 def test_the_numpy_path_is_what_runs_without_the_kernels(monkeypatch):
@@ -201,7 +228,7 @@ def test_pure_numpy_environment_variable_turns_the_kernels_off():
     env = dict(os.environ, CMPC_PURE_NUMPY="1")
     code = "from cmpc.mpc import ckernels; print(sorted(ckernels.available().values()))"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[False, False, False]"
+    assert out.stdout.strip() == "[False, False, False, False]"
 
 
 @needs_c

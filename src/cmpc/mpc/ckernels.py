@@ -1,14 +1,18 @@
-"""The C kernels of the control step, loaded through ctypes (docs/design.md, "The step in C").
+"""The C kernels of the control step (docs/design.md, "The step in C").
 
 A control step of the contingency MPC works on arrays of 50-200 entries: in numpy, most of the
-time of the linearization, the discretization and the plan shift is the overhead of some
-hundred array calls, not arithmetic. The optional C extension ``cmpc.mpc._predict`` runs the
-same arithmetic in one call each: the stage linearization of :func:`cmpc.mpc.ltv.linearize` and
-the plan interpolation of :meth:`cmpc.mpc.prediction.Predictor.shift` (``_predict.c``), and the
-whole discretization of :func:`cmpc.mpc.ltv.discretize` on the batched exponential
-(``_expm.c``, linked into the same extension). Its functions take the numpy arrays themselves
-and check their sizes (ctypes' conversion of an array's address cost 1.4 us, more than some of
-the kernels).
+time of the linearization, the discretization, the plan shift and the QP's dynamics blocks is
+the overhead of some hundred array calls, not arithmetic. The optional C extension
+``cmpc.mpc._step`` runs the same arithmetic in one call each:
+
+- the stage linearization of :func:`cmpc.mpc.ltv.linearize`,
+- the plan interpolation of :meth:`cmpc.mpc.prediction.Predictor.shift`,
+- the dynamics and cost blocks of :meth:`cmpc.mpc.qp.ContingencyQP.tree` (all in ``_step.c``),
+- the whole discretization of :func:`cmpc.mpc.ltv.discretize` on the batched exponential
+  (``_expm.c``, linked into the same extension).
+
+Its functions take the numpy arrays themselves (the buffer protocol) and check their sizes;
+through ctypes, converting one array's address cost 1.4 us, more than some of the kernels.
 
 Each kernel is None where the extension is not built, and then the numpy code runs (the same
 expressions; tests/test_step_kernels.py holds the two within 1e-12). The environment variable
@@ -21,29 +25,31 @@ from __future__ import annotations
 import importlib
 import os
 
-__all__ = ["PURE_NUMPY", "linearize", "discretize", "interp_plan", "available"]
+__all__ = ["PURE_NUMPY", "linearize", "discretize", "interp_plan", "assemble_dynamics", "available"]
 
 PURE_NUMPY = os.environ.get("CMPC_PURE_NUMPY", "").strip() not in ("", "0")
 
 
 def _module():
-    """The extension ``cmpc.mpc._predict``, or None (not built, not loadable, or turned off)."""
+    """The extension ``cmpc.mpc._step``, or None (not built, not loadable, or turned off)."""
     if PURE_NUMPY:
         return None
     try:
-        return importlib.import_module("cmpc.mpc._predict")
+        return importlib.import_module("cmpc.mpc._step")
     except ImportError:  # not built: numpy does the work
         return None
 
 
-_predict = _module()
+_step = _module()
 
-linearize = None if _predict is None else _predict.linearize
-"""``linearize(x, delta, ux, kappa, mu, fx, prm, out, flags)`` (``_predict.c``), or None."""
-interp_plan = None if _predict is None else _predict.interp_plan
-"""``interp_plan(tau, t, x, delta, s, x_out, delta_out, s_out)`` (``_predict.c``), or None."""
-discretize = None if _predict is None else _predict.discretize
-"""``discretize(A, B, c, dt, foh, out) -> code`` (``_expm.c``, linked into ``_predict``), or None."""
+linearize = None if _step is None else _step.linearize
+"""``linearize(x, delta, ux, kappa, mu, fx, prm, out, flags)`` (``_step.c``), or None."""
+interp_plan = None if _step is None else _step.interp_plan
+"""``interp_plan(tau, t, x, delta, s, x_out, delta_out, s_out)`` (``_step.c``), or None."""
+discretize = None if _step is None else _step.discretize
+"""``discretize(A, B, c, dt, foh, out) -> code`` (``_expm.c``, linked into ``_step``), or None."""
+assemble_dynamics = None if _step is None else _step.assemble_dynamics
+"""``assemble_dynamics(Phi, Bu, Bn, cd, track, qd2, A, B, c, H, Bn_prev, d)`` (``_step.c``), or None."""
 
 
 def available() -> dict[str, bool]:
@@ -52,7 +58,7 @@ def available() -> dict[str, bool]:
     Returns
     -------
     dict of str to bool
-        ``"linearize"``, ``"discretize"``, ``"interp_plan"``.
+        ``"linearize"``, ``"discretize"``, ``"interp_plan"``, ``"assemble_dynamics"``.
     """
     return {"linearize": linearize is not None, "discretize": discretize is not None,
-            "interp_plan": interp_plan is not None}
+            "interp_plan": interp_plan is not None, "assemble_dynamics": assemble_dynamics is not None}

@@ -146,7 +146,7 @@ def linearize(
     -------
     LinearModel
         ``dx/dt = A x + B delta + c`` per stage, with the front-slip model and envelopes.
-        The arrays are views of one buffer where the C kernel ran (``_predict.c``; the same
+        The arrays are views of one buffer where the C kernel ran (``_step.c``; the same
         expressions as the numpy code, see :mod:`cmpc.mpc.ckernels`).
     """
     if _ck.linearize is not None:

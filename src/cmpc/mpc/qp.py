@@ -36,6 +36,7 @@ from enum import Enum
 import numpy as np
 
 from cmpc.config.controller import Horizon, Weights
+from cmpc.mpc import ckernels as _ck
 from cmpc.mpc.plan import Plan
 from cmpc.mpc.rows import MODEL_STATE as _X
 from cmpc.mpc.rows import NU, NW, NX, ROW_KINDS, SLACKS, STAGE_VARIABLES, RowKind
@@ -145,6 +146,9 @@ class ContingencyQP:
         self.N = horizon.n
         self._foh = horizon.foh_mask  # (N,) True on FOH stages (never the last)
         self.end_input = np.where(self._foh, np.arange(self.N) + 1, np.arange(self.N))
+        # The FOH and the ZOH stages among the first n (n = N or N - 1), as slices where they are
+        # runs (the usual two-rate horizon), else as indices: what boolean masks select, cheaper.
+        self._holds = {n: (_selector(self._foh[:n]), _selector(~self._foh[:n])) for n in (self.N, self.N - 1)}
         rows, r = {}, 0
         for kind in self.ROW_KINDS:
             rows[kind.name] = tuple(range(r, r + kind.n_rows))
@@ -301,9 +305,9 @@ class ContingencyQP:
                 part = a * Bn[:, :n, i]
                 sub = part if sub is None else sub + part
             elif t == "delta_end":
-                foh = self._foh[:n]
+                foh, zoh = self._holds[n]
                 E[:, foh, _D] += a[:, foh] if np.ndim(a) == 2 else a
-                E[:, ~foh, _DPREV] += a[:, ~foh] if np.ndim(a) == 2 else a
+                E[:, zoh, _DPREV] += a[:, zoh] if np.ndim(a) == 2 else a
             else:
                 E[..., _VAR[t]] += a
         if sub is not None:
@@ -403,27 +407,8 @@ class ContingencyQP:
             raise ValueError(f"expected {M} trajectories of stage data, got {len(stages)}")
         batch = StageBatch.of(stages)
         disc = batch.disc
-        Phi, Bu, cd = disc.Phi, disc.Bu, disc.cd  # (M, N, 4, 4), (M, N, 4), (M, N, 4)
-        Bn_prev = np.zeros((M, N + 1, 4))
-        Bn_prev[:, 1:] = disc.Bn  # Bn_(k-1) of node k; 0 on the last stage
+        A, B, c, H, Bn_prev = self._dynamics(disc)
         Bn = Bn_prev[:, 1:]
-
-        # Dynamics.
-        A = np.zeros((M, N, NX, NX))
-        A[:, :, :4, :4] = Phi
-        B = self._B.copy()
-        B[:, :, :4, 0] = np.einsum("mkij,mkj->mki", Phi, Bn_prev[:, :N]) + Bu
-        c = np.zeros((M, N, NX))
-        c[:, :, :4] = cd
-
-        # Costs: x^k = y_k + Bn_(k-1) delta^k, so the tracking cost x'Qx adds Q Bn to the (y, delta)
-        # entries and Bn'Q Bn to (delta, delta).
-        H = self._H.copy()
-        qb = self._track[:, 1:, None] * Bn * self._qd2  # (M, N, 4), zero where a node has no tracking cost
-        H1 = H[:, 1:]
-        H1[:, :, 0:4, _D] += qb
-        H1[:, :, _D, 0:4] += qb
-        H1[:, :, _D, _D] += np.einsum("mka,mka->mk", qb, Bn)
         h = self._h if prox_ref is None else self._proximal(H, prox_ref)
 
         # Rows whose numbers change with the stage data.
@@ -455,6 +440,38 @@ class ContingencyQP:
                       context=_Readback(Bn_prev))
         self._last = tree
         return tree
+
+    def _dynamics(self, disc) -> tuple[np.ndarray, ...]:
+        """The dynamics ``A, B, c``, the cost Hessian ``H`` and ``Bn_prev`` of the discrete stages.
+
+        One call of the C kernel (:mod:`cmpc.mpc.ckernels`, the same sums) where it is built.
+        """
+        N, M = self.N, self.n_traj
+        Phi, Bu, Bn_d, cd = disc.Phi, disc.Bu, disc.Bn, disc.cd  # (M, N, 4, 4), (M, N, 4) x 3
+        B, H = self._B.copy(), self._H.copy()
+        if _ck.assemble_dynamics is not None:
+            arrs = [np.ascontiguousarray(a, dtype=float) for a in (Phi, Bu, Bn_d, cd)]
+            if arrs[0].shape == (M, N, 4, 4) and all(a.shape == (M, N, 4) for a in arrs[1:]):
+                A, c, Bn_prev = np.empty((M, N, NX, NX)), np.empty((M, N, NX)), np.empty((M, N + 1, 4))
+                _ck.assemble_dynamics(*arrs, self._track, self._qd2, A, B, c, H, Bn_prev, _D)
+                return A, B, c, H, Bn_prev
+        Bn_prev = np.zeros((M, N + 1, 4))
+        Bn_prev[:, 1:] = Bn_d  # Bn_(k-1) of node k; 0 on the last stage
+        Bn = Bn_prev[:, 1:]
+        # Dynamics.
+        A = np.zeros((M, N, NX, NX))
+        A[:, :, :4, :4] = Phi
+        B[:, :, :4, 0] = np.einsum("mkij,mkj->mki", Phi, Bn_prev[:, :N]) + Bu
+        c = np.zeros((M, N, NX))
+        c[:, :, :4] = cd
+        # Costs: x^k = y_k + Bn_(k-1) delta^k, so the tracking cost x'Qx adds Q Bn to the (y, delta)
+        # entries and Bn'Q Bn to (delta, delta).
+        qb = self._track[:, 1:, None] * Bn * self._qd2  # (M, N, 4), zero where a node has no tracking cost
+        H1 = H[:, 1:]
+        H1[:, :, 0:4, _D] += qb
+        H1[:, :, _D, 0:4] += qb
+        H1[:, :, _D, _D] += np.einsum("mka,mka->mk", qb, Bn)
+        return A, B, c, H, Bn_prev
 
     def _proximal(self, H: np.ndarray, prox_ref: np.ndarray) -> np.ndarray:
         """Add the proximal term's quadratic part to ``H`` (in place); ``h`` with its linear part."""
@@ -551,3 +568,11 @@ class ContingencyQP:
                 w[j, 1:, _VAR[s]] = getattr(p, name)
         w[:, 0, _D] = plans[0].delta[0]
         return tree.to_flat(w)
+
+
+def _selector(mask: np.ndarray) -> "slice | np.ndarray":
+    """The entries a boolean mask selects: a slice if they are one run, else their indices."""
+    idx = np.flatnonzero(mask)
+    if idx.size and idx[-1] - idx[0] + 1 == idx.size:
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx

@@ -1,12 +1,15 @@
 /*
- * C kernels of the per-step prediction: the stage linearization of cmpc/mpc/ltv.py and the
- * plan interpolation of cmpc/mpc/prediction.py (Predictor.shift).
+ * C kernels of the control step: the stage linearization of cmpc/mpc/ltv.py, the plan
+ * interpolation of cmpc/mpc/prediction.py (Predictor.shift), the dynamics and cost blocks of the
+ * tree QP of cmpc/mpc/qp.py (ContingencyQP.tree), and (in _expm.c, linked in) the discretization.
  *
- * Both run on arrays of 50-200 entries every control step; in numpy each is a few dozen array
+ * Each runs on arrays of 50-200 entries every control step; in numpy each is a few dozen array
  * operations whose per-call overhead is most of their time. Here the same arithmetic runs in
  * one pass. The expressions follow the numpy code term for term and in the same order, so the
  * two agree to the last few ulps (transcendental functions may differ from numpy's SIMD ones);
- * tests/test_step_kernels.py holds them within 1e-12 on closed-loop stage data. NaN propagates
+ * tests/test_step_kernels.py holds them equal on closed-loop stage data (within 1e-12
+ * where a transcendental function may differ). Sums of four products are taken in the order of
+ * numpy's einsum (two lanes: terms 0 + 2, then 1 + 3), which makes most of them bit for bit. NaN propagates
  * as in numpy (np.maximum and np.minimum return NaN if either argument is NaN).
  *
  * The module's functions take numpy arrays (any C-contiguous float64 buffer) and check their
@@ -211,6 +214,51 @@ static void interp_plan(long n_tau, const double *tau, long nt, const double *t,
     interp_columns(n_tau, tau, nt, t, s, 1, 1, s_out);
 }
 
+/*
+ * The dynamics and cost blocks of the tree QP (ContingencyQP.tree) from the discrete stages of
+ * M trajectories of N stages. In: Phi (M, N, 4, 4), Bu, Bn, cd (M, N, 4), track (M, N+1) the
+ * tracking weight of each node, qd2 (4) twice the tracking cost's diagonal. Out: A (M, N, nx, nx)
+ * with Phi in its model-state block, c (M, N, nx), Bn_prev (M, N+1, 4) (Bn of the stage before
+ * each node, 0 at the root). In and out: B (M, N, nx, nu) and H (M, N+1, nw, nw), the
+ * assembler's constant parts on entry: B gains the steer column Phi Bn_prev + Bu (column 0),
+ * H the tracking cost's FOH terms on the steer (column d).
+ */
+static void assemble_dynamics(long M, long N, long nx, long nu, long d, const double *Phi, const double *Bu,
+                              const double *Bn, const double *cd, const double *track, const double *qd2, double *A,
+                              double *B, double *c, double *H, double *Bn_prev)
+{
+    const long nw = nx + nu;
+    for (long m = 0; m < M; m++) {
+        double *bp = Bn_prev + m * (N + 1) * 4;
+        for (int a = 0; a < 4; a++) bp[a] = 0.0;
+        for (long k = 0; k < N; k++) {
+            const long st = m * N + k;
+            const double *P = Phi + 16 * st, *bu = Bu + 4 * st, *bn = Bn + 4 * st, *cc = cd + 4 * st;
+            const double *prev = bp + 4 * k; /* Bn_(k-1) of node k */
+            double *Ak = A + st * nx * nx, *Bk = B + st * nx * nu, *ck = c + st * nx;
+            for (long q = 0; q < nx * nx; q++) Ak[q] = 0.0;
+            for (int i = 0; i < 4; i++) {
+                for (int j = 0; j < 4; j++) Ak[i * nx + j] = P[4 * i + j];
+                const double *Pi = P + 4 * i;
+                Bk[i * nu] = ((Pi[0] * prev[0] + Pi[2] * prev[2]) + (Pi[1] * prev[1] + Pi[3] * prev[3])) + bu[i];
+                ck[i] = cc[i];
+            }
+            for (long i = 4; i < nx; i++) ck[i] = 0.0;
+            for (int a = 0; a < 4; a++) bp[4 * (k + 1) + a] = bn[a];
+            /* x^k = y_k + Bn_(k-1) delta^k at node k + 1: the tracking cost x'Qx adds Q Bn to the
+             * (y, delta) entries and Bn'Q Bn to (delta, delta) */
+            const double tr = track[m * (N + 1) + k + 1];
+            double *Hk = H + (m * (N + 1) + k + 1) * nw * nw, qb[4];
+            for (int a = 0; a < 4; a++) {
+                qb[a] = tr * bn[a] * qd2[a];
+                Hk[a * nw + d] += qb[a];
+                Hk[d * nw + a] += qb[a];
+            }
+            Hk[d * nw + d] += (qb[0] * bn[0] + qb[2] * bn[2]) + (qb[1] * bn[1] + qb[3] * bn[3]);
+        }
+    }
+}
+
 /* ------------------------------------------------------------------ Python interface */
 
 int cmpc_discretize(long n, long N, const double *A, const double *B, const double *c, const double *dt,
@@ -336,17 +384,54 @@ static PyObject *py_discretize(PyObject *self, PyObject *const *args, Py_ssize_t
     return PyLong_FromLong(code);
 }
 
-static PyMethodDef predict_methods[] = {
+/* assemble_dynamics(Phi, Bu, Bn, cd, track, qd2, A, B, c, H, Bn_prev, d): see the kernel above;
+ * the sizes M, N, nx, nu from the arrays' numbers of entries and d < nx + nu. */
+static PyObject *py_assemble_dynamics(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buffers b;
+    if (nargs != 12) {
+        PyErr_SetString(PyExc_TypeError, "assemble_dynamics(Phi, Bu, Bn, cd, track, qd2, A, B, c, H, Bn_prev, d)");
+        return NULL;
+    }
+    long d = PyLong_AsLong(args[11]);
+    if (d == -1 && PyErr_Occurred()) return NULL;
+    if (acquire(&b, args, nargs, "ddddddDDDDD", "assemble_dynamics") < 0) return NULL;
+    Py_ssize_t mn = items(&b, 1) / 4, mn1 = items(&b, 4); /* M N stages, M (N + 1) nodes */
+    Py_ssize_t M = mn1 - mn, N = M > 0 ? mn / M : 0;
+    Py_ssize_t nx = 0, nu = 0;
+    if (M < 1 || N < 1 || M * N != mn) return size_error(&b, "assemble_dynamics", "track", mn1, mn + 1);
+    nx = (Py_ssize_t)llround(sqrt((double)(items(&b, 6) / mn)));
+    if (nx < 4 || nx * nx * mn != items(&b, 6)) return size_error(&b, "assemble_dynamics", "A", items(&b, 6), 25 * mn);
+    nu = items(&b, 7) / (nx * mn);
+    static const char *names[] = {"Phi", "Bu", "Bn", "cd", "track", "qd2", "A", "B", "c", "H", "Bn_prev"};
+    const Py_ssize_t want[] = {16 * mn, 4 * mn, 4 * mn, 4 * mn, mn1, 4, nx * nx * mn, nx * nu * mn, nx * mn,
+                               (nx + nu) * (nx + nu) * mn1, 4 * mn1};
+    for (int i = 0; i < 11; i++)
+        if (items(&b, i) != want[i]) return size_error(&b, "assemble_dynamics", names[i], items(&b, i), want[i]);
+    if (nu < 1 || d < 4 || d >= nx + nu) {
+        release(&b);
+        PyErr_Format(PyExc_ValueError, "assemble_dynamics: steer column %ld outside the stage (nx %zd, nu %zd)", d, nx, nu);
+        return NULL;
+    }
+    assemble_dynamics(M, N, nx, nu, d, dbl(&b, 0), dbl(&b, 1), dbl(&b, 2), dbl(&b, 3), dbl(&b, 4), dbl(&b, 5),
+                      dbl(&b, 6), dbl(&b, 7), dbl(&b, 8), dbl(&b, 9), dbl(&b, 10));
+    release(&b);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef step_methods[] = {
     {"linearize", (PyCFunction)(void (*)(void))py_linearize, METH_FASTCALL,
      "linearize(x, delta, ux, kappa, mu, fx, prm, out, flags): the stage linearization into out (29 n)."},
     {"interp_plan", (PyCFunction)(void (*)(void))py_interp_plan, METH_FASTCALL,
      "interp_plan(tau, t, x, delta, s, x_out, delta_out, s_out): np.interp of a plan at tau."},
     {"discretize", (PyCFunction)(void (*)(void))py_discretize, METH_FASTCALL,
      "discretize(A, B, c, dt, foh, out) -> code: the ZOH/FOH discretization into out (28 n)."},
+    {"assemble_dynamics", (PyCFunction)(void (*)(void))py_assemble_dynamics, METH_FASTCALL,
+     "assemble_dynamics(Phi, Bu, Bn, cd, track, qd2, A, B, c, H, Bn_prev, d): the tree QP's dynamics and costs."},
     {NULL, NULL, 0, NULL},
 };
 
-static struct PyModuleDef predict_module = {PyModuleDef_HEAD_INIT, "_predict", NULL, -1, predict_methods,
+static struct PyModuleDef step_module = {PyModuleDef_HEAD_INIT, "_step", NULL, -1, step_methods,
                                             NULL, NULL, NULL, NULL};
 
-PyMODINIT_FUNC PyInit__predict(void) { return PyModule_Create(&predict_module); }
+PyMODINIT_FUNC PyInit__step(void) { return PyModule_Create(&step_module); }
