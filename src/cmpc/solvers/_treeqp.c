@@ -20,8 +20,8 @@
  *
  * Arrays given are row-major and contiguous over (branch, node): A (M,N,nx,nx), B (M,N,nx,nu),
  * c (M,N,nx), H (M,N+1,nw,nw), h (M,N+1,nw), C (M,N+1,nc,nw), lo/hi (M,N+1,nc), nw = nx + nu;
- * the solver copies them into its workspace with the branch pairs interleaved. The plain C
- * interface (no Python API) is called through ctypes.
+ * the solver copies them into its workspace with the branch pairs interleaved. The module's
+ * functions (end of the file) take numpy arrays and check their sizes.
  *
  * Each row keeps a slack and a multiplier per finite side; an absent side has slack,
  * multiplier, inverse slack and residual 0, so the row loops need no branches.
@@ -922,8 +922,96 @@ int treeqp_solve(int M, int N, int nx, int nu, int nc, const double *A, const do
     return solve_any(M, N, nx, nu, nc, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
 }
 
-/* An importable module so that the build places and names the shared library like any
- * extension; the functions above are reached through ctypes. */
-static struct PyModuleDef treeqp_module = {PyModuleDef_HEAD_INIT, "_treeqp", NULL, -1, NULL, NULL, NULL, NULL, NULL};
+/* ------------------------------------------------------------------ Python interface */
+
+/* The module's functions take the numpy arrays themselves (C-contiguous float64 buffers) and
+ * check their sizes: through ctypes, converting the 18 arrays' addresses cost some 25 us a solve. */
+
+/* work_size(M, N, nx, nu, nc) -> doubles the workspace needs (-1: bad dimensions) */
+static PyObject *py_work_size(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    long v[5];
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "work_size(M, N, nx, nu, nc)");
+        return NULL;
+    }
+    for (int i = 0; i < 5; i++) {
+        v[i] = PyLong_AsLong(args[i]);
+        if (v[i] == -1 && PyErr_Occurred()) return NULL;
+        if (v[i] < -1 || v[i] > 1000000) return PyLong_FromLong(-1);
+    }
+    return PyLong_FromLong(treeqp_work_size((int)v[0], (int)v[1], (int)v[2], (int)v[3], (int)v[4]));
+}
+
+#define SOLVE_ARRAYS 18
+
+/* solve(M, N, nx, nu, nc, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work)
+ * -> status (treeqp_solve's); w is the start on entry. */
+static PyObject *py_solve(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    static const char *names[SOLVE_ARRAYS] = {"A", "B", "c", "H", "h", "C", "lo", "hi", "x0", "w", "pi", "tl",
+                                              "tu", "ll", "lu", "settings", "info", "work"};
+    if (nargs != 5 + SOLVE_ARRAYS) {
+        PyErr_SetString(PyExc_TypeError, "solve(M, N, nx, nu, nc, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, "
+                                         "lu, settings, info, work)");
+        return NULL;
+    }
+    long dim[5];
+    for (int i = 0; i < 5; i++) {
+        dim[i] = PyLong_AsLong(args[i]);
+        if (dim[i] == -1 && PyErr_Occurred()) return NULL;
+    }
+    long M = dim[0], N = dim[1], nx = dim[2], nu = dim[3], nc = dim[4];
+    if (M < 1 || N < 1 || nx < 1 || nu < 1 || nc < 0 || nx + nu > 255 || M > 100000 || N > 100000 || nc > 100000)
+        return PyLong_FromLong(TREEQP_BAD_DIMS);
+    long nw = nx + nu, nn = N + 1;
+    const Py_ssize_t want[SOLVE_ARRAYS] = {
+        M * N * nx * nx, M * N * nx * nu, M * N * nx, M * nn * nw * nw, M * nn * nw, M * nn * nc * nw,
+        M * nn * nc, M * nn * nc, nx, M * nn * nw, M * N * nx, M * nn * nc, M * nn * nc, M * nn * nc,
+        M * nn * nc, 11, 4, treeqp_work_size((int)M, (int)N, (int)nx, (int)nu, (int)nc)};
+    Py_buffer view[SOLVE_ARRAYS];
+    int got = 0;
+    PyObject *result = NULL;
+    for (; got < SOLVE_ARRAYS; got++) {
+        int write = got >= 9 && got != 15; /* the data and the settings are read, the rest written */
+        if (PyObject_GetBuffer(args[5 + got], &view[got], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (write ? PyBUF_WRITABLE : 0)) < 0)
+            goto done;
+        const char *f = view[got].format ? view[got].format : "B";
+        if (*f == '<' || *f == '=' || *f == '@') f++;
+        if (view[got].itemsize != 8 || f[0] != 'd' || f[1] != 0) {
+            PyErr_Format(PyExc_TypeError, "treeqp solve: %s must be a contiguous float64 array, got format '%s'",
+                         names[got], f);
+            got++;
+            goto done;
+        }
+        if (view[got].len / 8 < want[got] || (got < 17 && view[got].len / 8 != want[got])) {
+            PyErr_Format(PyExc_ValueError, "treeqp solve: %s has %zd entries, expected %zd", names[got],
+                         view[got].len / 8, want[got]);
+            got++;
+            goto done;
+        }
+    }
+    {
+        double *p[SOLVE_ARRAYS];
+        for (int i = 0; i < SOLVE_ARRAYS; i++) p[i] = (double *)view[i].buf;
+        int status = treeqp_solve((int)M, (int)N, (int)nx, (int)nu, (int)nc, p[0], p[1], p[2], p[3], p[4], p[5],
+                                  p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14], p[15], p[16], p[17]);
+        result = PyLong_FromLong(status);
+    }
+done:
+    for (int i = 0; i < got; i++) PyBuffer_Release(&view[i]);
+    return result;
+}
+
+static PyMethodDef treeqp_methods[] = {
+    {"work_size", (PyCFunction)(void (*)(void))py_work_size, METH_FASTCALL,
+     "work_size(M, N, nx, nu, nc) -> doubles of workspace (-1: bad dimensions)."},
+    {"solve", (PyCFunction)(void (*)(void))py_solve, METH_FASTCALL,
+     "solve(M, N, nx, nu, nc, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work) -> status."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef treeqp_module = {PyModuleDef_HEAD_INIT, "_treeqp", NULL, -1, treeqp_methods,
+                                           NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__treeqp(void) { return PyModule_Create(&treeqp_module); }

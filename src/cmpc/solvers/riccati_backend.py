@@ -13,8 +13,7 @@ sparse QP has no stages to recurse over. Its fallback solves the flat form of th
 
 from __future__ import annotations
 
-import ctypes
-import importlib.util
+import importlib
 import time
 from dataclasses import replace
 
@@ -73,19 +72,16 @@ _MU_FRACTION = 0.001
 _lib = None
 
 
-def _library() -> ctypes.CDLL:
+def _library():
+    """The C solver's module (``cmpc.solvers._treeqp``); ImportError where it is not built."""
     global _lib
     if _lib is None:
-        spec = importlib.util.find_spec("cmpc.solvers._treeqp")
-        if spec is None or spec.origin is None:
-            raise ImportError("the C extension cmpc.solvers._treeqp is not built (pip install -e . builds it)")
-        lib = ctypes.CDLL(spec.origin)
-        lib.treeqp_work_size.restype = ctypes.c_long
-        lib.treeqp_work_size.argtypes = [ctypes.c_int] * 5
-        lib.treeqp_solve.restype = ctypes.c_int
-        # double* arguments passed as addresses (ndarray.ctypes.data): the cheapest conversion
-        lib.treeqp_solve.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p] * 18
-        _lib = lib
+        try:
+            _lib = importlib.import_module("cmpc.solvers._treeqp")
+        except ImportError as exc:
+            raise ImportError(
+                "the C extension cmpc.solvers._treeqp is not built (pip install -e . builds it)"
+            ) from exc
     return _lib
 
 
@@ -156,7 +152,7 @@ def solve_tree_arrays(
     bufs = None if workspace is None else workspace.get(key)
     if bufs is None:
         bufs = (
-            np.empty(lib.treeqp_work_size(M, N, nx, nu, nc)), np.empty((M, N + 1, nx + nu)), np.empty((M, N, nx)),
+            np.empty(lib.work_size(M, N, nx, nu, nc)), np.empty((M, N + 1, nx + nu)), np.empty((M, N, nx)),
             *(np.empty((M, N + 1, nc)) for _ in range(4)), np.empty(11), np.empty(4),
         )
         if workspace is not None:
@@ -170,10 +166,7 @@ def solve_tree_arrays(
         w[...] = w0
     settings[:] = (tol[0], tol[1], tol[2], reg, tau_min, float(max_iter), t_min, mu0, tau_max, acceptable,
                    _REFINE * tol[2] if refine_mu is None else refine_mu)
-    status = lib.treeqp_solve(
-        M, N, nx, nu, nc, *(a.ctypes.data for a in arrs), w.ctypes.data, pi.ctypes.data, tl.ctypes.data,
-        tu.ctypes.data, ll.ctypes.data, lu.ctypes.data, settings.ctypes.data, info.ctypes.data, work.ctypes.data,
-    )
+    status = lib.solve(M, N, nx, nu, nc, *arrs, w, pi, tl, tu, ll, lu, settings, info, work)
     return TreeSolution(status, w, pi, tl, tu, ll, lu, info)
 
 
