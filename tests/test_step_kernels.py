@@ -39,7 +39,7 @@ def _rel_err(a, b) -> float:
 
 
 def _no_kernels(monkeypatch):
-    for name in ("linearize", "discretize", "interp_plan", "assemble_dynamics"):
+    for name in ("linearize", "discretize", "interp_plan", "assemble_dynamics", "write_rows"):
         monkeypatch.setattr(ckernels, name, None)
 
 
@@ -151,16 +151,46 @@ def test_plan_interpolation_is_numpys_to_the_bit(closed_loop_data):
 
 
 @needs_c
-def test_qp_dynamics_kernel_is_numpys_to_the_bit(closed_loop_data, monkeypatch):
+def test_qp_kernels_are_numpys_to_the_bit(closed_loop_data, monkeypatch):
     _, ctrl, _, _, updates = closed_loop_data
     assert len(updates) > 50
     with_c = [ctrl.qp.tree(*args) for args in updates]
     monkeypatch.setattr(ckernels, "assemble_dynamics", None)
+    monkeypatch.setattr(ckernels, "write_rows", None)
     for args, tree in zip(updates, with_c):
         ref = ctrl.qp.tree(*args)
         for f in ("A", "B", "c", "H", "h", "C", "lo", "hi", "x0"):
             np.testing.assert_array_equal(getattr(tree, f), getattr(ref, f), err_msg=f)
         np.testing.assert_array_equal(tree.context.Bn_prev, ref.context.Bn_prev)
+
+
+@needs_c
+def test_row_writer_matches_numpy_on_every_kind_of_row(closed_loop_data, monkeypatch):
+    """Relative slacks, a scaled lower-only soft row, a hard row on the inputs with 1-D bounds."""
+    from cmpc.config.controller import Weights
+    from cmpc.mpc.qp import ContingencyQP, Role
+    from cmpc.mpc.rows import RowKind
+
+    sc, ctrl, _, _, updates = closed_loop_data
+
+    class ExtendedQP(ContingencyQP):
+        ROW_KINDS = ContingencyQP.ROW_KINDS + (
+            RowKind("steer_band", {"delta": 1.0, "delta_prev": 0.5}, lo=lambda v: -10.0 * v.slew_max,
+                    hi=lambda v: 10.0 * v.slew_max, nodes="inputs"),
+            RowKind("min_e", {"e": 1.0, "uy": lambda v: 0.1 * v.inv_ux}, lo=lambda v: v.batch.e_lo - 1.0,
+                    slack="s_env", scale=lambda v: v.inv_ux, slack_ref=lambda v: v.corridor),
+        )
+
+    cfg = ctrl.config
+    qp = ExtendedQP(cfg.horizon, (Role.NOMINAL, Role.CONTINGENCY), Weights(slack_priority=10.0), sc.vehicle,
+                    cfg.control_period)
+    with_c = [qp.tree(*args) for args in updates[::5]]
+    monkeypatch.setattr(ckernels, "write_rows", None)
+    for args, tree in zip(updates[::5], with_c):
+        ref = qp.tree(*args)
+        for f in ("C", "lo", "hi", "h"):
+            np.testing.assert_array_equal(getattr(tree, f), getattr(ref, f), err_msg=f)
+    assert np.isfinite(ref.lo).sum() > 0 and (ref.C != 0).sum() > (ctrl.qp.tree(*updates[0]).C != 0).sum()
 
 
 @needs_c
@@ -207,6 +237,16 @@ def test_kernels_check_their_arguments():
         _step.assemble_dynamics(*good[:9], np.zeros((M, N, 9, 9)), good[10], 5)
     with pytest.raises(ValueError, match="steer column 9"):
         _step.assemble_dynamics(*good, 9)
+    C, lo, hi = np.zeros((M, N + 1, 13, 9)), np.zeros((M, N + 1, 13)), np.zeros((M, N + 1, 13))
+    bn, foh = np.zeros((M, N + 1, 4)), np.zeros(N, dtype=np.uint8)
+    _step.write_rows(C, lo, hi, bn, foh, 5, 4, N, 0, 1, ((1, 0, 1.0),), None, -1.0, 1.0, 6, None)
+    assert C[0, 1, 0, 1] == 1.0 and C[0, 1, 1, 1] == -1.0 and C[0, 1, 0, 6] == -1.0 and hi[1, N, 1] == 1.0
+    with pytest.raises(ValueError, match=r"a term's coefficient has shape \(3, 3\)"):
+        _step.write_rows(C, lo, hi, bn, foh, 5, 4, N, 0, 1, ((1, 0, np.ones((3, 3))),), None, -1.0, 1.0, 6, None)
+    with pytest.raises(TypeError, match="terms must be a tuple"):
+        _step.write_rows(C, lo, hi, bn, foh, 5, 4, N, 0, 1, [(1, 0, 1.0)], None, -1.0, 1.0, 6, None)
+    with pytest.raises(ValueError, match="out of range"):
+        _step.write_rows(C, lo, hi, bn, foh, 5, 4, N, 0, 1, ((7, 0, 1.0),), None, -1.0, 1.0, 6, None)
 
 
 def test_the_numpy_path_is_what_runs_without_the_kernels(monkeypatch):
@@ -228,7 +268,7 @@ def test_pure_numpy_environment_variable_turns_the_kernels_off():
     env = dict(os.environ, CMPC_PURE_NUMPY="1")
     code = "from cmpc.mpc import ckernels; print(sorted(ckernels.available().values()))"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[False, False, False, False]"
+    assert out.stdout.strip() == "[False, False, False, False, False]"
 
 
 @needs_c

@@ -419,6 +419,204 @@ static PyObject *py_assemble_dynamics(PyObject *self, PyObject *const *args, Py_
     Py_RETURN_NONE;
 }
 
+/* ------------------------------------------------------------------ the rows of a RowKind */
+
+/* A coefficient or bound of a row kind at (trajectory m, node k): a number, an (n,) array or an
+ * (M, >= n) array (any strides: numpy's views and slices are read in place). */
+typedef struct {
+    const char *buf;
+    Py_ssize_t s0, s1; /* byte strides over m and k (0 where broadcast) */
+    double scalar;
+    int is_view; /* a buffer is held (release it) */
+    Py_buffer view;
+} Value;
+
+static inline double at(const Value *v, long m, long k)
+{
+    return *(const double *)(v->buf + m * v->s0 + k * v->s1);
+}
+
+static void value_release(Value *v)
+{
+    if (v->is_view) PyBuffer_Release(&v->view);
+    v->is_view = 0;
+}
+
+/* Read obj as a Value for M trajectories and n nodes; -1 with an exception set. */
+static int value_of(PyObject *obj, long M, long n, const char *what, Value *v)
+{
+    v->is_view = 0;
+    if (PyFloat_Check(obj) || PyLong_Check(obj)) {
+        v->scalar = PyFloat_AsDouble(obj);
+        if (v->scalar == -1.0 && PyErr_Occurred()) return -1;
+        v->buf = (const char *)&v->scalar;
+        v->s0 = v->s1 = 0;
+        return 0;
+    }
+    if (PyObject_GetBuffer(obj, &v->view, PyBUF_STRIDES | PyBUF_FORMAT) < 0) return -1;
+    v->is_view = 1;
+    const char *f = v->view.format ? v->view.format : "B";
+    if (*f == '<' || *f == '=' || *f == '@') f++;
+    int nd = v->view.ndim;
+    if (v->view.itemsize != 8 || f[0] != 'd' || f[1] != 0 || nd > 2) {
+        PyErr_Format(PyExc_TypeError, "write_rows: %s must be a number or a float64 array of at most 2 dimensions", what);
+        value_release(v);
+        return -1;
+    }
+    v->buf = (const char *)v->view.buf;
+    if (nd == 0) {
+        v->s0 = v->s1 = 0;
+    } else if (nd == 1 && v->view.shape[0] >= n) {
+        v->s0 = 0;
+        v->s1 = v->view.strides[0];
+    } else if (nd == 2 && v->view.shape[0] == M && v->view.shape[1] >= n) {
+        v->s0 = v->view.strides[0];
+        v->s1 = v->view.strides[1];
+    } else {
+        PyErr_Format(PyExc_ValueError, "write_rows: %s has shape (%zd%s%zd), expected (%ld, >= %ld), (>= %ld,) or ()",
+                     what, nd > 0 ? v->view.shape[0] : 0, nd == 2 ? ", " : "", nd == 2 ? v->view.shape[1] : 0, M, n, n);
+        value_release(v);
+        return -1;
+    }
+    return 0;
+}
+
+#define MAX_TERMS 16
+enum { TERM_STATE = 0, TERM_DELTA_END = 1, TERM_PLAIN = 2 };
+
+/*
+ * write_rows(C, lo, hi, Bn_prev, foh, d, dprev, n, r0, r1, terms, scale, lo_val, hi_val, slack, ref)
+ *
+ * ContingencyQP._write in one call: one row kind's coefficients and bounds at nodes 1..n of every
+ * trajectory, in the numpy code's order of operations (so to the bit). C (M, N+1, nc, nw), lo,
+ * hi (M, N+1, nc), Bn_prev (M, N+1, 4), foh (N) uint8; d, dprev the steer columns; r0 the
+ * kind's first row, r1 its second (the lower side of a soft row) or -1; terms a tuple of
+ * (column, code, value), code 0 for a model-state entry (its FOH substitution goes to column d),
+ * 1 for delta_end, 2 for any other column; scale, lo_val, hi_val, ref None or values; slack the
+ * slack's column or -1 (a hard row).
+ */
+static PyObject *py_write_rows(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 16) {
+        PyErr_SetString(PyExc_TypeError, "write_rows(C, lo, hi, Bn_prev, foh, d, dprev, n, r0, r1, terms, scale, "
+                                         "lo_val, hi_val, slack, ref)");
+        return NULL;
+    }
+    long iv[6];
+    for (int i = 0; i < 6; i++) {
+        iv[i] = PyLong_AsLong(args[i < 5 ? 5 + i : 14]);
+        if (iv[i] == -1 && PyErr_Occurred()) return NULL;
+    }
+    const long d = iv[0], dprev = iv[1], n = iv[2], r0 = iv[3], r1 = iv[4], slack = iv[5];
+    Buffers b;
+    if (acquire(&b, args, 5, "DDDdb", "write_rows") < 0) return NULL;
+    PyObject *result = NULL;
+    Value vals[MAX_TERMS + 4];
+    int nv = 0;
+    /* sizes: N from foh, M from Bn_prev, nc and nw from C and lo */
+    Py_ssize_t N = items(&b, 4), nn = N + 1;
+    Py_ssize_t M = N > 0 ? items(&b, 3) / (4 * nn) : 0;
+    Py_ssize_t nc = M > 0 ? items(&b, 1) / (M * nn) : 0;
+    Py_ssize_t nw = nc > 0 ? items(&b, 0) / (M * nn * nc) : 0;
+    if (M < 1 || 4 * nn * M != items(&b, 3) || nc < 1 || M * nn * nc != items(&b, 1) || items(&b, 2) != items(&b, 1)
+        || nw < 1 || M * nn * nc * nw != items(&b, 0)) {
+        PyErr_SetString(PyExc_ValueError, "write_rows: C, lo, hi, Bn_prev and foh do not have the shapes of one tree QP");
+        goto done;
+    }
+    if (n < 1 || n > N || r0 < 0 || r0 >= nc || r1 >= nc || r1 < -1 || d < 0 || d >= nw || dprev < 0 || dprev >= nw
+        || slack < -1 || slack >= nw) {
+        PyErr_SetString(PyExc_ValueError, "write_rows: a node count, row or column out of range");
+        goto done;
+    }
+    PyObject *terms = args[10];
+    if (!PyTuple_Check(terms) || PyTuple_GET_SIZE(terms) > MAX_TERMS) {
+        PyErr_Format(PyExc_TypeError, "write_rows: terms must be a tuple of at most %d (column, code, value)", MAX_TERMS);
+        goto done;
+    }
+    Py_ssize_t nt = PyTuple_GET_SIZE(terms);
+    long col[MAX_TERMS], code[MAX_TERMS];
+    for (Py_ssize_t i = 0; i < nt; i++) {
+        PyObject *t = PyTuple_GET_ITEM(terms, i);
+        if (!PyTuple_Check(t) || PyTuple_GET_SIZE(t) != 3) {
+            PyErr_SetString(PyExc_TypeError, "write_rows: each term is a (column, code, value) tuple");
+            goto done;
+        }
+        col[i] = PyLong_AsLong(PyTuple_GET_ITEM(t, 0));
+        code[i] = PyLong_AsLong(PyTuple_GET_ITEM(t, 1));
+        if (PyErr_Occurred()) goto done;
+        if (col[i] < 0 || col[i] >= nw || code[i] < 0 || code[i] > 2 || (code[i] == TERM_STATE && col[i] >= 4)) {
+            PyErr_SetString(PyExc_ValueError, "write_rows: a term's column or code is out of range");
+            goto done;
+        }
+        if (value_of(PyTuple_GET_ITEM(t, 2), M, n, "a term's coefficient", &vals[nv]) < 0) goto done;
+        nv++;
+    }
+    /* scale, lo, hi, ref: None or a value */
+    const Value *opt[4] = {NULL, NULL, NULL, NULL};
+    static const char *onames[4] = {"scale", "lo", "hi", "ref"};
+    PyObject *oargs[4] = {args[11], args[12], args[13], args[15]};
+    for (int i = 0; i < 4; i++) {
+        if (oargs[i] == Py_None) continue;
+        if (value_of(oargs[i], M, n, onames[i], &vals[nv]) < 0) goto done;
+        opt[i] = &vals[nv++];
+    }
+    const Value *scale = opt[0], *lov = opt[1], *hiv = opt[2], *ref = opt[3];
+    double *Cd = dbl(&b, 0), *lod = dbl(&b, 1), *hid = dbl(&b, 2);
+    const double *Bnp = dbl(&b, 3);
+    const unsigned char *foh = (const unsigned char *)b.view[4].buf;
+    for (long m = 0; m < M; m++)
+        for (long k = 0; k < n; k++) {
+            long node = m * nn + k + 1;
+            double *E = Cd + (node * nc + r0) * nw;
+            const double *bn = Bnp + node * 4;
+            const double sc = scale ? at(scale, m, k) : 1.0;
+            double sub = 0.0;
+            int has_sub = 0;
+            for (Py_ssize_t i = 0; i < nt; i++) {
+                const double a = at(&vals[i], m, k);
+                if (code[i] == TERM_STATE) {
+                    E[col[i]] = scale ? sc * a : a;
+                    const double part = a * bn[col[i]];
+                    sub = has_sub ? sub + part : part;
+                    has_sub = 1;
+                } else if (code[i] == TERM_DELTA_END) {
+                    if (foh[k]) E[d] += a;
+                    else E[dprev] += a;
+                } else {
+                    E[col[i]] += a;
+                }
+            }
+            if (has_sub) E[d] += scale ? sc * sub : sub;
+            double *lo_n = lod + node * nc, *hi_n = hid + node * nc;
+            if (slack < 0) {
+                if (lov) lo_n[r0] = at(lov, m, k);
+                if (hiv) hi_n[r0] = at(hiv, m, k);
+                continue;
+            }
+            int r = 0;
+            if (hiv) {
+                hi_n[r0] = at(hiv, m, k);
+                r = 1;
+            }
+            long rows[2] = {r0, r1};
+            if (lov) {
+                /* the lower side: -expr - sigma <= -lo (0 - a: a zero coefficient stays +0) */
+                double *Elow = r ? Cd + (node * nc + r1) * nw : E;
+                for (long q = 0; q < nw; q++) Elow[q] = 0.0 - E[q];
+                hi_n[rows[r]] = -at(lov, m, k);
+            }
+            const double rv = ref ? -at(ref, m, k) : -1.0;
+            int nrows = (hiv != NULL) + (lov != NULL);
+            for (int q = 0; q < nrows; q++) Cd[(node * nc + rows[q]) * nw + slack] = rv;
+        }
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    for (int i = 0; i < nv; i++) value_release(&vals[i]);
+    release(&b);
+    return result;
+}
+
 static PyMethodDef step_methods[] = {
     {"linearize", (PyCFunction)(void (*)(void))py_linearize, METH_FASTCALL,
      "linearize(x, delta, ux, kappa, mu, fx, prm, out, flags): the stage linearization into out (29 n)."},
@@ -426,6 +624,8 @@ static PyMethodDef step_methods[] = {
      "interp_plan(tau, t, x, delta, s, x_out, delta_out, s_out): np.interp of a plan at tau."},
     {"discretize", (PyCFunction)(void (*)(void))py_discretize, METH_FASTCALL,
      "discretize(A, B, c, dt, foh, out) -> code: the ZOH/FOH discretization into out (28 n)."},
+    {"write_rows", (PyCFunction)(void (*)(void))py_write_rows, METH_FASTCALL,
+     "write_rows(C, lo, hi, Bn_prev, foh, d, dprev, n, r0, r1, terms, scale, lo_val, hi_val, slack, ref): one row kind."},
     {"assemble_dynamics", (PyCFunction)(void (*)(void))py_assemble_dynamics, METH_FASTCALL,
      "assemble_dynamics(Phi, Bu, Bn, cd, track, qd2, A, B, c, H, Bn_prev, d): the tree QP's dynamics and costs."},
     {NULL, NULL, 0, NULL},

@@ -7,7 +7,9 @@ the overhead of some hundred array calls, not arithmetic. The optional C extensi
 
 - the stage linearization of :func:`cmpc.mpc.ltv.linearize`,
 - the plan interpolation of :meth:`cmpc.mpc.prediction.Predictor.shift`,
-- the dynamics and cost blocks of :meth:`cmpc.mpc.qp.ContingencyQP.tree` (all in ``_step.c``),
+- the dynamics and cost blocks of :meth:`cmpc.mpc.qp.ContingencyQP.tree` and the rows of each
+  :class:`cmpc.mpc.rows.RowKind` (its coefficient functions still run in Python; the writes,
+  the FOH substitution and the lower sides in C) (all in ``_step.c``),
 - the whole discretization of :func:`cmpc.mpc.ltv.discretize` on the batched exponential
   (``_expm.c``, linked into the same extension).
 
@@ -25,7 +27,8 @@ from __future__ import annotations
 import importlib
 import os
 
-__all__ = ["PURE_NUMPY", "linearize", "discretize", "interp_plan", "assemble_dynamics", "available"]
+__all__ = ["PURE_NUMPY", "linearize", "discretize", "interp_plan", "assemble_dynamics", "write_rows",
+           "available"]
 
 PURE_NUMPY = os.environ.get("CMPC_PURE_NUMPY", "").strip() not in ("", "0")
 
@@ -48,6 +51,8 @@ interp_plan = None if _step is None else _step.interp_plan
 """``interp_plan(tau, t, x, delta, s, x_out, delta_out, s_out)`` (``_step.c``), or None."""
 discretize = None if _step is None else _step.discretize
 """``discretize(A, B, c, dt, foh, out) -> code`` (``_expm.c``, linked into ``_step``), or None."""
+write_rows = None if _step is None else _step.write_rows
+"""``write_rows(C, lo, hi, Bn_prev, foh, d, dprev, n, r0, r1, terms, scale, lo, hi, slack, ref)``, or None."""
 assemble_dynamics = None if _step is None else _step.assemble_dynamics
 """``assemble_dynamics(Phi, Bu, Bn, cd, track, qd2, A, B, c, H, Bn_prev, d)`` (``_step.c``), or None."""
 
@@ -58,7 +63,8 @@ def available() -> dict[str, bool]:
     Returns
     -------
     dict of str to bool
-        ``"linearize"``, ``"discretize"``, ``"interp_plan"``, ``"assemble_dynamics"``.
+        ``"linearize"``, ``"discretize"``, ``"interp_plan"``, ``"assemble_dynamics"``, ``"write_rows"``.
     """
     return {"linearize": linearize is not None, "discretize": discretize is not None,
-            "interp_plan": interp_plan is not None, "assemble_dynamics": assemble_dynamics is not None}
+            "interp_plan": interp_plan is not None, "assemble_dynamics": assemble_dynamics is not None,
+            "write_rows": write_rows is not None}

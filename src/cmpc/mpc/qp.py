@@ -41,6 +41,7 @@ from cmpc.mpc.plan import Plan
 from cmpc.mpc.rows import MODEL_STATE as _X
 from cmpc.mpc.rows import NU, NW, NX, ROW_KINDS, SLACKS, STAGE_VARIABLES, RowKind
 from cmpc.mpc.rows import VAR as _VAR
+from cmpc.mpc.rows import coefficient as _coef
 from cmpc.mpc.rows import value_of as _value
 from cmpc.mpc.stages import StageBatch, StageData, StageView
 from cmpc.physics.vehicle import VehicleParams
@@ -149,6 +150,7 @@ class ContingencyQP:
         # The FOH and the ZOH stages among the first n (n = N or N - 1), as slices where they are
         # runs (the usual two-rate horizon), else as indices: what boolean masks select, cheaper.
         self._holds = {n: (_selector(self._foh[:n]), _selector(~self._foh[:n])) for n in (self.N, self.N - 1)}
+        self._foh_u8 = self._foh.astype(np.uint8)
         rows, r = {}, 0
         for kind in self.ROW_KINDS:
             rows[kind.name] = tuple(range(r, r + kind.n_rows))
@@ -292,6 +294,9 @@ class ContingencyQP:
         N = self.N
         n = N if kind.nodes == "states" else N - 1
         rows = self._rows[kind.name]
+        if _ck.write_rows is not None and Bn is not None:
+            self._write_c(kind, C, lo, hi, view, n, rows)
+            return
         E = C[:, 1 : n + 1, rows[0]]  # (M, n, NW): the expression's coefficients
         scale = None if kind.scale is None else kind.scale(view)[:, :n]
         sub = None
@@ -336,6 +341,18 @@ class ContingencyQP:
             ref = -kind.slack_ref(view)[:, :n]
         for row in rows:
             C[:, 1 : n + 1, row, _VAR[kind.slack]] = ref
+
+    def _write_c(self, kind: RowKind, C, lo, hi, view: StageView, n: int, rows: tuple[int, ...]) -> None:
+        """:meth:`_write` by the C kernel (the same operations in the same order, :mod:`cmpc.mpc.ckernels`)."""
+        terms = tuple((_VAR[t], 0, _coef(a, view)) if t in _X else (0, 1, _coef(a, view)) if t == "delta_end"
+                      else (_VAR[t], 2, _coef(a, view)) for t, a in kind.terms.items())
+        scale, l_val, h_val = (None if c is None else _coef(c, view) for c in (kind.scale, kind.lo, kind.hi))
+        relative = kind.slack is not None and self.weights.relative_slacks and kind.slack_ref is not None
+        ref = _coef(kind.slack_ref, view) if relative else None
+        _ck.write_rows(
+            C, lo, hi, view.bn_prev, self._foh_u8, _D, _DPREV, n, rows[0], rows[1] if len(rows) > 1 else -1, terms,
+            scale, l_val, h_val, -1 if kind.slack is None else _VAR[kind.slack], ref,
+        )
 
     def _relative_prices(self, h: np.ndarray, view: StageView) -> np.ndarray:
         """``h`` with each node's slack prices ``q_e L^2 F^rank`` (relative slacks).
@@ -414,6 +431,7 @@ class ContingencyQP:
         # Rows whose numbers change with the stage data.
         C, lo, hi = self._C.copy(), self._lo.copy(), self._hi.copy()
         view = StageView(self.params, self.horizon, batch)
+        view.bn_prev = Bn_prev  # the C row writer reads Bn_(k-1) of node k from it
         if self.weights.relative_slacks:
             h = self._relative_prices(h, view)
         r_move = self.weights.r_move_change

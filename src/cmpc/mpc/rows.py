@@ -16,7 +16,8 @@ import numpy as np
 
 from cmpc.mpc.stages import StageView
 
-__all__ = ["STAGE_VARIABLES", "NX", "NU", "NW", "VAR", "MODEL_STATE", "SLACKS", "RowKind", "ROW_KINDS", "value_of"]
+__all__ = ["STAGE_VARIABLES", "NX", "NU", "NW", "VAR", "MODEL_STATE", "SLACKS", "RowKind", "ROW_KINDS", "value_of",
+           "coefficient"]
 
 STAGE_VARIABLES = ("uy", "r", "dpsi", "e", "delta_prev", "delta", "s_stab", "s_env", "s_steer")
 """Entries of a stage point ``w_k = [xi_k; u_k]``: ``y_k`` (the model state shifted by the FOH
@@ -106,6 +107,20 @@ def value_of(c, view: StageView):
         The update's stage data.
     """
     return c(view) if callable(c) else c
+
+
+def coefficient(c, view: StageView):
+    """:func:`value_of` as the C row writer takes it: a Python number as is, else a float array.
+
+    Parameters
+    ----------
+    c : number, array or callable
+        A coefficient or bound of a :class:`RowKind`.
+    view : StageView
+        The update's stage data.
+    """
+    v = c(view) if callable(c) else c
+    return v if isinstance(v, (float, int)) else np.asarray(v, dtype=float)
 
 
 ROW_KINDS: tuple[RowKind, ...] = (
