@@ -186,9 +186,10 @@ class Predictor:
         tau = (t - plan.t0) + self.node_times
         x, delta, s = _interp_plan(tau, plan)
         x[0] = mpc_state(state)
-        beyond = tau > plan.t[-1]
-        if np.any(beyond):
-            s[beyond] = plan.s[-1] + (tau[beyond] - plan.t[-1]) * self.speed.ux_des(plan.s[-1])
+        t_end = plan.t[-1]
+        if tau[-1] > t_end:  # the node times increase: the nodes past the plan's end are a tail
+            k = int(np.searchsorted(tau, t_end, side="right"))
+            s[k:] = plan.s[-1] + (tau[k:] - t_end) * self.speed.ux_des(plan.s[-1])
         s = s + (float(state[0]) - s[0])  # anchor at the measured progress
         return replace(plan, t0=t, t=self.node_times, x=x, delta=delta, s=s)
 
