@@ -15,7 +15,9 @@ threshold (1.09 against 5.37) costs at most three more squarings.
 Where the optional C extension ``cmpc.mpc._expm`` is built, the same algorithm runs there, one
 matrix at a time (``_expm.c``): on 100 7 x 7 matrices numpy spends most of its time in the
 overhead of its thirty-odd array operations. Both give the exponential to double precision;
-:func:`expm_batched_numpy` is the pure-numpy path.
+:func:`expm_batched_numpy` is the pure-numpy path. The discretization of the control step
+(:func:`cmpc.mpc.ltv.discretize`) calls the same C code through ``cmpc.mpc._step``, with a
+product that skips the augmented matrices' structural zeros (the same bits, ``_expm.c``).
 """
 
 from __future__ import annotations
