@@ -370,15 +370,22 @@ def test_batched_discretize_equals_per_stage_expm_of_the_spec_blocks():
             np.testing.assert_allclose(got, ref, rtol=1e-12, atol=atol)
 
 
-def test_discretize_is_one_batched_expm(monkeypatch):
-    calls = []
-    real = cmpc.mpc.ltv.expm_batched
+@pytest.mark.parametrize("kernel", [False, True])
+def test_discretize_is_one_batched_expm(monkeypatch, kernel):
+    """Every stage in one call: one batched expm in numpy, or one call of the C kernel."""
+    import cmpc.mpc.ckernels as ck
 
-    def spy(m):
-        calls.append(np.shape(m))
-        return real(m)
+    if kernel and ck.discretize is None:
+        pytest.skip("the C extension cmpc.mpc._step is not built")
+    calls = []
+    real = cmpc.mpc.ltv.expm_batched if not kernel else ck.discretize
+
+    def spy(*args):
+        calls.append(np.shape(args[0]))
+        return real(*args)
 
     monkeypatch.setattr(cmpc.mpc.ltv, "expm_batched", spy)
+    monkeypatch.setattr(ck, "discretize", spy if kernel else None)
     lin = linearize(make_op(np.tile(X_SS, (100, 1)), D_SS, UX, KAPPA, MU_SNOW), P)
     discretize(lin, Horizon.two_rate())  # two trajectories of 50 stages
     assert len(calls) == 1 and calls[0][0] == 100  # SPEC §3: vectorized, not 50 calls
@@ -456,7 +463,7 @@ def test_expm_c_path_agrees_with_numpy_on_discretization_blocks():
     real = cmpc.mpc.ltv.expm_batched
     try:
         cmpc.mpc.ltv.expm_batched = lambda M: captured.append(M.copy()) or real(M)
-        discretize(lin, Horizon.two_rate())
+        cmpc.mpc.ltv._discretize_numpy(lin, Horizon.two_rate())  # the path that builds M in numpy
     finally:
         cmpc.mpc.ltv.expm_batched = real
     (M,) = captured
