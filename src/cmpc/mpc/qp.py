@@ -294,8 +294,8 @@ class ContingencyQP:
         N = self.N
         n = N if kind.nodes == "states" else N - 1
         rows = self._rows[kind.name]
-        if _ck.write_rows is not None and Bn is not None:
-            self._write_c(kind, C, lo, hi, view, n, rows)
+        if _ck.write_rows is not None and Bn is not None and Bn.shape[-1] == 4 and C.shape[-1] == NW:
+            self._write_c(kind, C, lo, hi, view, n, rows)  # the stage layout of cmpc.mpc.rows
             return
         E = C[:, 1 : n + 1, rows[0]]  # (M, n, NW): the expression's coefficients
         scale = None if kind.scale is None else kind.scale(view)[:, :n]
