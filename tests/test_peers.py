@@ -183,7 +183,9 @@ def test_bench_quick_with_peers_and_profile_writes_the_schema(tmp_path):
         for key in (f"ratio_ours_hpipm_{kind}_solve_p50", f"ratio_ours_do_mpc_{kind}_step_p50"):
             assert rep[key] > 0
         prof = rep["profile"][kind]
-        assert set(prof) == {"shift", "linearize", "discretize", "assemble", "solve", "unpack", "other", "step"}
+        assert set(prof) == {"shift", "linearize", "discretize", "assemble", "solve", "unpack", "other", "step",
+                             "step_cpu"}
+        assert 0 < prof["step_cpu"] <= prof["step"] + 1e-3
         assert all(prof[k] > 0 for k in ("linearize", "discretize", "assemble", "solve"))
     assert "peers (ms)" in proc.stdout and "step phases" in proc.stdout
 

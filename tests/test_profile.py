@@ -30,11 +30,21 @@ def test_profile_records_every_phase_and_changes_no_command():
         assert rec["other"] >= 0
         assert abs(sum(rec[k] for k in PHASES) + rec["other"] - rec["step"]) < 1e-12
         assert rec["step"] * 1e3 == step_ms
+        assert 0 < rec["step_cpu"] <= rec["step"] + 1e-4  # a thread's CPU time within its wall time
     p50 = prof.p50_ms()
-    assert set(p50) == set(PHASES) | {"other", "step"}
+    assert set(p50) == set(PHASES) | {"other", "step", "step_cpu"}
     ctrl.disable_profile()
     assert ctrl.profile is None and ctrl.predictor.profile is None
 
 
 def test_empty_profile_has_no_medians():
     assert StepProfile().p50_ms() == {}
+
+
+def test_cpu_time_is_optional_in_a_profile():
+    prof = StepProfile()
+    prof.add("solve", 0.001)
+    prof.end_step(0.002)
+    assert set(prof.p50_ms()) == set(PHASES) | {"other", "step"}
+    prof.end_step(0.001, 0.0009)
+    assert "step_cpu" not in prof.p50_ms()  # not every step has it

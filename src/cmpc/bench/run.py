@@ -341,7 +341,7 @@ def _format_profile(report: dict) -> list[str]:
         return []
     from cmpc.mpc.profile import PHASES
 
-    keys = PHASES + ("other", "step")
+    keys = PHASES + ("other", "step") + (("step_cpu",) if all("step_cpu" in p for p in prof.values()) else ())
     lines = ["", "step phases, p50 (ms): " + " ".join(f"{k:>10}" for k in keys)]
     for kind, p in prof.items():
         lines.append(f"{kind.upper():<22} " + " ".join(f"{p[k]:10.3f}" for k in keys))

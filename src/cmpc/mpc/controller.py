@@ -430,6 +430,7 @@ class CMPCController:
             The rate-limited command and what the step did.
         """
         t_start = time.perf_counter()
+        cpu_start = time.thread_time() if self.profile is not None else 0.0
         state = np.asarray(state, dtype=float)
         if state.shape != (6,):
             raise ValueError(f"state must have shape (6,), got {state.shape}")
@@ -457,7 +458,7 @@ class CMPCController:
         self._delta_prev = command
         step_time = time.perf_counter() - t_start
         if self.profile is not None:
-            self.profile.end_step(step_time)
+            self.profile.end_step(step_time, time.thread_time() - cpu_start)
         return ControlOutput(
             delta=command,
             status=res.status if res is not None else SolveStatus.FAILED,

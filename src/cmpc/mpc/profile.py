@@ -7,6 +7,9 @@ and kinematics linearization), ``discretize`` (the batched matrix exponentials a
 data), ``assemble`` (the QP's numbers and the backend's update), ``solve`` (the backend's solve)
 and ``unpack`` (the solution read back into plans); ``other`` is the rest of the step (checks,
 rate limit). Without a profile installed the controller only tests one attribute per phase.
+
+``step_cpu`` is the thread's CPU time of the whole step: on a machine shared with other jobs a
+step's wall time includes the time it waited for a core, which its CPU time does not.
 """
 
 from __future__ import annotations
@@ -24,7 +27,8 @@ class StepProfile:
     Attributes
     ----------
     steps : list of dict
-        Per step: seconds per phase of :data:`PHASES`, ``"other"`` and ``"step"`` (the whole step).
+        Per step: seconds per phase of :data:`PHASES`, ``"other"`` and ``"step"`` (the whole step),
+        and ``"step_cpu"`` (its CPU time) where the caller gave it.
     """
 
     def __init__(self):
@@ -42,17 +46,28 @@ class StepProfile:
         """
         self._current[phase] += seconds
 
-    def end_step(self, step_time: float) -> None:
-        """Close the current step, whose whole time was ``step_time`` [s]."""
+    def end_step(self, step_time: float, cpu_time: float | None = None) -> None:
+        """Close the current step, whose whole time was ``step_time`` [s].
+
+        Parameters
+        ----------
+        step_time : float
+            Wall time of the whole step [s].
+        cpu_time : float, optional
+            The thread's CPU time of the whole step [s].
+        """
         rec = dict(self._current)
         rec["other"] = step_time - sum(rec.values())
         rec["step"] = step_time
+        if cpu_time is not None:
+            rec["step_cpu"] = cpu_time
         self.steps.append(rec)
         self._current = dict.fromkeys(PHASES, 0.0)
 
     def p50_ms(self) -> dict[str, float]:
-        """Median over the steps of each phase, ``"other"`` and ``"step"`` [ms] (empty: no step)."""
+        """Median over the steps of each phase, ``"other"``, ``"step"`` and, where every step has
+        it, ``"step_cpu"`` [ms] (empty: no step)."""
         if not self.steps:
             return {}
-        keys = PHASES + ("other", "step")
+        keys = PHASES + ("other", "step") + (("step_cpu",) if all("step_cpu" in s for s in self.steps) else ())
         return {k: float(np.median([s[k] for s in self.steps]) * 1e3) for k in keys}
