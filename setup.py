@@ -12,7 +12,10 @@ setup(
             extra_compile_args=["-O3"],
             optional=True,
         ),
-        # The batched matrix exponential of the discretization (cmpc/expm.py has numpy's).
+        # The batched matrix exponential and the discretization (cmpc/mpc/expm.py and ltv.py have numpy's).
         Extension("cmpc.mpc._expm", sources=["src/cmpc/mpc/_expm.c"], extra_compile_args=["-O3"], optional=True),
+        # The step's linearization, discretization, plan interpolation and QP dynamics as Python
+        # functions (cmpc/mpc/ckernels.py; numpy's where absent). It links _expm.c for the exponential.
+        Extension("cmpc.mpc._step", sources=["src/cmpc/mpc/_step.c", "src/cmpc/mpc/_expm.c"], extra_compile_args=["-O3"], optional=True),
     ]
 )
