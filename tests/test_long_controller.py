@@ -176,3 +176,22 @@ def test_a_measurement_jump_reinitializes_the_plans():
     out = ctrl.step(jumped, 0.02, first.delta, fx_applied=first.fx)
     assert out.reinitialized and ctrl.reinitializations == 1 and out.status.ok
     assert out.plans[0].s[0] == pytest.approx(5.0)
+
+
+def test_a_pop_out_that_has_been_seen_is_no_longer_a_contingency():
+    """Once an observed obstacle overlaps the pop-out's s-range the event it prepared for has
+    happened: the region leaves the contingency (the observation binds every trajectory), and an
+    obstacle elsewhere does not retire it."""
+    pop = PopOut(s_start=40.0, s_end=41.0, e_min=-3.0, e_max=3.0, speed=3.0, from_side="right")
+    ctrl = make_controller(config((Contingency(mu=0.8, pop_out=pop),)), ROAD, SPEED, P)
+    state = np.array([0.0, 0.0, 0.0, 8.0, 0.0, 0.0])
+    ctrl.step(state, 0.0, observation=Observation())
+    assert len(ctrl.predictor._tasks(1, 0.0, state, Observation())) == 1
+    elsewhere = Observation(obstacles=(Region(70.0, 71.0, -1.0, 1.0),))
+    assert len(ctrl.predictor._tasks(1, 0.0, state, elsewhere)) == 2  # the pop-out and the obstacle
+    assert ctrl.predictor.happened == set()
+    stepped_out = Observation(obstacles=(Region(40.2, 40.8, -3.0, -2.4, speed=3.0, from_side="right"),))
+    ctrl.step(state + [0.16, 0, 0, 0, 0, 0], 0.02, observation=stepped_out)
+    assert ctrl.predictor.happened == {0}
+    tasks = ctrl.predictor._tasks(1, 0.04, state, Observation())
+    assert tasks == []  # retired, and nothing is observed any more

@@ -40,6 +40,9 @@ def test_pedestrian_crossing_cmpc_stops_short_and_dmpc_collides(changes):
     cmpc = simulate(sc, "cmpc").metrics
     assert not cmpc["collided"]
     assert cmpc["min_clearance_m"] >= 0.3  # measured: 0.763 m from either side
+    # Once its pedestrian has stepped out the contingency has happened: the car waits for the
+    # pedestrian to cross, then drives on (measured: completed in 15.7 s, DMPC's plan 12 s).
+    assert cmpc["end_reason"] == "completed" and cmpc["travel_time_s"] > 12.5
     dmpc = simulate(sc, "dmpc").metrics
     assert dmpc["collided"]
 

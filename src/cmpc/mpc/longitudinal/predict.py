@@ -67,6 +67,10 @@ class LongPredictor:
         Node times after a step's time [s] (read-only).
     modes : list of list of Mode
         The region modes of the last :meth:`stages` call, per trajectory.
+    happened : set of int
+        Contingencies whose pop-out has been seen: an observed obstacle overlapped the
+        region's s-range. Their region is no longer a contingency (it has happened; the observed
+        obstacle binds every trajectory), docs/design.md, "Pass or stop".
     """
 
     def __init__(self, config: ControllerConfig, road: Road, speed: SpeedProfile, params: VehicleParams):
@@ -77,6 +81,7 @@ class LongPredictor:
         self._dt = config.horizon.dt
         self.front, self.rear = body_extent(params.a, params.b)
         self.modes: list[list[Mode]] = []
+        self.happened: set[int] = set()
         self.profile = None  # a cmpc.mpc.profile.StepProfile receives phase times (None: off)
 
     # ------------------------------------------------------------------ guesses
@@ -170,7 +175,10 @@ class LongPredictor:
         tasks: list[RegionTask] = []
         if j > 0:
             pop = self.config.contingencies[j - 1].pop_out
-            if pop is not None:
+            if pop is not None and observation is not None and any(
+                    r.s_start <= pop.s_end and r.s_end >= pop.s_start for r in observation.obstacles):
+                self.happened.add(j - 1)  # the obstacle it prepared for has stepped out
+            if pop is not None and j - 1 not in self.happened:
                 region = Region(pop.s_start, pop.s_end, pop.e_min, pop.e_max, speed=pop.speed,
                                 from_side=pop.from_side)
                 tasks.append(RegionTask(region, pop.t_active, pop.clearance))
