@@ -294,23 +294,7 @@ class CMPCController:
         if self._delta_prev is not None and self._delta_prev2 is not None:
             last_move = self._delta_prev - self._delta_prev2
         qp = self.qp.update(_mpc_state(state), delta_prev, stages, prox_ref, last_move)
-        try:
-            if self._backend_ready:
-                self._backend.update(qp)
-            else:
-                self._backend.setup(qp)
-                self._backend_ready = True
-            t2 = time.perf_counter()
-            warm = None
-            if getattr(self._backend, "supports_warm_start", False):
-                warm = self.qp.warm_vector(plans, qp)
-            res = self._backend.solve(warm_start=warm)
-        except Exception as exc:  # a backend is a plug-in: its exception is a failed solve
-            self._backend_ready = False  # set it up afresh next time
-            t2 = time.perf_counter()
-            res = SolveResult(SolveStatus.FAILED, None, float("nan"), 0, 0.0, message=f"backend raised: {exc!r}")
-        if res.status.ok and (res.z is None or not np.all(np.isfinite(res.z))):
-            res = replace(res, status=SolveStatus.NUMERICAL_ERROR, z=None, message="non-finite solution")
+        res, t2 = self._backend_solve(qp, lambda: self.qp.warm_vector(plans, qp))
         t3 = time.perf_counter()
         if self.profile is not None:
             self.profile.add("assemble", t2 - t1)
@@ -319,6 +303,41 @@ class CMPCController:
         timings["assemble"] = t2 - t1
         timings["solve"] = t3 - t2
         return res, timings
+
+    def _backend_solve(self, qp, warm_start: Callable[[], np.ndarray] | None = None) -> tuple[SolveResult, float]:
+        """Hand ``qp`` to the backend (set up on first use) and solve it; never raises.
+
+        Parameters
+        ----------
+        qp : QPData
+            The update's QP.
+        warm_start : callable, optional
+            Gives the primal start, called only for a backend that takes one.
+
+        Returns
+        -------
+        (SolveResult, float)
+            The result (``FAILED`` if the backend raised, ``NUMERICAL_ERROR`` on a non-finite
+            solution) and the ``perf_counter`` time at which the backend had the numbers.
+        """
+        try:
+            if self._backend_ready:
+                self._backend.update(qp)
+            else:
+                self._backend.setup(qp)
+                self._backend_ready = True
+            t_ready = time.perf_counter()
+            warm = None
+            if warm_start is not None and getattr(self._backend, "supports_warm_start", False):
+                warm = warm_start()
+            res = self._backend.solve(warm_start=warm)
+        except Exception as exc:  # a backend is a plug-in: its exception is a failed solve
+            self._backend_ready = False  # set it up afresh next time
+            t_ready = time.perf_counter()
+            res = SolveResult(SolveStatus.FAILED, None, float("nan"), 0, 0.0, message=f"backend raised: {exc!r}")
+        if res.status.ok and (res.z is None or not np.all(np.isfinite(res.z))):
+            res = replace(res, status=SolveStatus.NUMERICAL_ERROR, z=None, message="non-finite solution")
+        return res, t_ready
 
     def _stage0_steer(self, delta_prev: float) -> float | None:
         """The steer of the stage-0 operating point (``ControllerConfig.stage0_steer``)."""

@@ -123,21 +123,7 @@ class LongitudinalController(CMPCController):
                 res = SolveResult(SolveStatus.INVALID_DATA, None, float("nan"), 0, 0.0, message=f"model: {exc}")
                 break
             t1 = time.perf_counter()
-            try:
-                if self._backend_ready:
-                    self._backend.update(qp)
-                else:
-                    self._backend.setup(qp)
-                    self._backend_ready = True
-                t2 = time.perf_counter()
-                res = self._backend.solve(warm_start=None)
-            except Exception as exc:  # a backend is a plug-in: its exception is a failed solve
-                self._backend_ready = False
-                t2 = time.perf_counter()
-                res = SolveResult(SolveStatus.FAILED, None, float("nan"), 0, 0.0, message=f"backend raised: {exc!r}")
-            if res.status.ok and (res.z is None or not np.all(np.isfinite(res.z))):
-                res = SolveResult(SolveStatus.NUMERICAL_ERROR, None, float("nan"), res.iterations, res.solve_time,
-                                  message="non-finite solution")
+            res, t2 = self._backend_solve(qp)
             t3 = time.perf_counter()
             timings["model"] += t1 - t0
             timings["assemble"] += t2 - t1
