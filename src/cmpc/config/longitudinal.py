@@ -17,6 +17,9 @@ from cmpc.checks import check_real
 __all__ = ["LongitudinalConfig", "PopOut", "LeadBraking"]
 
 
+_FLAGS = ("average_linearization", "standstill_rows_off")
+
+
 @dataclass(frozen=True)
 class LongitudinalConfig:
     """Force limits, brake split and costs of the longitudinal MPC.
@@ -48,6 +51,18 @@ class LongitudinalConfig:
         Proximal term on the contingencies' first ``Weights.prox_stages`` forces,
         ``r (fxs - fxs_lin)^2`` with ``fxs = fx / (m g)`` and ``fxs_lin`` the force the stages
         were linearized about (>= 0; 0: none). See docs/design.md, "Speed and braking".
+    q_progress : float
+        Price per metre of progress a contingency gives up: ``-q_progress s^N`` in every
+        contingency's cost [1/m] (>= 0; 0: none, a contingency is indifferent to how far it
+        gets). Below every slack price per metre, so that no row is traded for progress. See
+        docs/design.md, "Speed and braking", "Why the contingency braked".
+    average_linearization : bool
+        Linearize about the mean of the last two plans, both shifted to now (False: about the
+        last plan alone).
+    standstill_rows_off : bool
+        Leave out the yaw-rate and slip rows at the nodes the previous plan reaches below
+        ``SLIP_MIN_SPEED`` (a car at rest does not slide; its slip angles there are quotients of
+        the speed floor).
     """
 
     drive_accel_max: float = 2.0
@@ -59,6 +74,9 @@ class LongitudinalConfig:
     obstacle_clearance: float = 0.5
     w_obstacle: float = 5000.0
     r_prox_force: float = 0.0
+    q_progress: float = 1.0
+    average_linearization: bool = True
+    standstill_rows_off: bool = True
 
     def __post_init__(self) -> None:
         own = "LongitudinalConfig"
@@ -71,8 +89,13 @@ class LongitudinalConfig:
         check_real(own, "obstacle_clearance", self.obstacle_clearance, ge=0, unit="m")
         check_real(own, "w_obstacle", self.w_obstacle, gt=0)
         check_real(own, "r_prox_force", self.r_prox_force, ge=0)
+        check_real(own, "q_progress", self.q_progress, ge=0)
+        for name in _FLAGS:
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{own}.{name} must be true or false, got {getattr(self, name)!r}")
         for name in self.__dataclass_fields__:
-            object.__setattr__(self, name, float(getattr(self, name)))
+            if name not in _FLAGS:
+                object.__setattr__(self, name, float(getattr(self, name)))
 
 
 @dataclass(frozen=True)

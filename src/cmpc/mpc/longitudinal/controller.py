@@ -84,6 +84,7 @@ class LongitudinalController(CMPCController):
         """Forget the plans, the last commands and the backend."""
         super().reset()
         self._fx_prev: float | None = None
+        self._plans_before = None  # the plans of the step before the last accepted one
 
     def _restart(self) -> None:
         last_d, last_f = self._delta_prev, self._fx_prev
@@ -103,9 +104,22 @@ class LongitudinalController(CMPCController):
         shifted = tuple(self.predictor.shift(pl, t, state) for pl in self._plans)
         if self._far_from_plan(state, t):
             self.reinitializations += 1
+            self._plans_before = None
             fresh = self._initial_plans(state, t, delta_prev, fx_prev)
             return shifted, fresh, self.config.init_iterations, True, False
+        if self.config.speed_planning.average_linearization and self._plans_before is not None:
+            before = (self.predictor.shift(pl, t, state) for pl in self._plans_before)
+            return shifted, tuple(_mean_plan(a, b) for a, b in zip(shifted, before)), 1, False, True
         return shifted, shifted, 1, False, True
+
+    def _accept(self, plans):
+        self._plans_before = self._plans
+        return super()._accept(plans)
+
+    def _fall_back(self, shifted, delta_prev):
+        command = super()._fall_back(shifted, delta_prev)
+        self._plans_before = None
+        return command
 
     def _solve_long(self, plans, state, t, delta_prev, fx_prev, observation, have_plans, iterations):
         res = None
@@ -237,6 +251,18 @@ class LongitudinalController(CMPCController):
             fallback=fallback, iterations=iters, solve_time=timings["solve"], step_time=step_time,
             timings=timings, reinitialized=reinit, fx=fx,
         )
+
+
+def _mean_plan(a: Plan, b: Plan) -> Plan:
+    """The plan halfway between two longitudinal plans on the same nodes (``a`` gives the rest).
+
+    Parameters
+    ----------
+    a, b : Plan
+        Plans shifted to the same time.
+    """
+    return replace(a, x=0.5 * (a.x + b.x), delta=0.5 * (a.delta + b.delta), s=0.5 * (a.s + b.s),
+                   ux=0.5 * (a.ux + b.ux), fx=0.5 * (a.fx + b.fx))
 
 
 def _with_fx(out: ControlOutput, fx: float) -> ControlOutput:

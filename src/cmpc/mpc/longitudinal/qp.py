@@ -173,6 +173,8 @@ class LongitudinalQP:
         for s, price in zip(SLACKS, (w.w_stab, w.w_env, w.w_steer, sp.w_obstacle)):
             h[:, 1:, V[s]] = price
             H[:, 0, V[s], V[s]] += 1.0  # not variables at the root
+        if M > 1 and sp.q_progress > 0:
+            h[1:, N, V["s"]] -= sp.q_progress  # the contingency's progress at the horizon's end
         h *= self._scale[:, None, None]
         H[:, N, V["delta"], V["delta"]] += 1.0  # not variables at the last node
         H[:, N, V["fxs"], V["fxs"]] += 1.0
@@ -341,6 +343,12 @@ class LongitudinalQP:
             C[:, st, R[f"region{i}"], V["e"]] = stages.region_e[..., i]
             C[:, st, R[f"region{i}"], V["s"]] = stages.region_s[..., i]
             hi[:, st, R[f"region{i}"]] = stages.region_b[..., i]
+        if self.speed.standstill_rows_off:
+            # A node the previous plan reaches at a standstill: a car at rest does not slide, and
+            # the slip angles there are quotients of the speed floor; the rows are not applied.
+            still = stages.ux_bar < SLIP_MIN_SPEED
+            for name in ("yaw_hi", "yaw_lo", "rear_hi", "rear_lo", "front_hi", "front_lo"):
+                hi[:, st, R[name]] = np.where(still, np.inf, hi[:, st, R[name]])
         band_mu = self.band_fraction * stages.mu[:, None]
         hi[:, 1:N, R["friction_hi"]] = band_mu * self._drive_share
         hi[:, 1:N, R["friction_lo"]] = band_mu * self._brake_share
