@@ -119,3 +119,72 @@ def test_linearization_point_is_the_mean_of_the_last_two_plans_shifted(average):
             a, b = getattr(last[j], f), getattr(before[j], f)
             np.testing.assert_allclose(getattr(p, f), 0.5 * (a + b) if average else a, rtol=0, atol=1e-12)
     assert np.max(np.abs(last[1].fx - before[1].fx)) > 1e-6  # the two plans differ
+
+
+# ============================================================================ friction coupling
+def _stages_of_a_braking_plan(monkeypatch, fx_g):
+    """Stage data of ice_turn_fast's controller about its first guess with every force at
+    ``fx_g`` (units of m g), and the operating point the predictor linearized about."""
+    import cmpc.mpc.longitudinal.predict as predict
+    from cmpc.mpc.longitudinal.controller import LongitudinalController
+    from cmpc.scenarios import load
+
+    sc = load("ice_turn_fast")
+    ctrl = LongitudinalController(sc.controller_config("cmpc"), sc.road, sc.speed, sc.vehicle)
+    state = np.array([40.0, 0.2, 0.01, 7.0, 0.05, 0.1])
+    fx = fx_g * sc.vehicle.mass * 9.81
+    plans = ctrl._initial_plans(state, 0.0, 0.02, fx)
+    seen = []
+    original = predict.linearize_long
+
+    def spy(op, *args, **kwargs):
+        seen.append(op)
+        return original(op, *args, **kwargs)
+
+    monkeypatch.setattr(predict, "linearize_long", spy)
+    stages = ctrl.predictor.stages(plans, 0.0, state, fx0=fx)
+    return ctrl, stages, seen[0], original
+
+
+@pytest.mark.parametrize("fx_g", [-0.05, 0.03])
+def test_coupled_bands_are_chords_below_the_friction_circle(monkeypatch, fx_g):
+    """The slip band's line in the force lies below the band itself between the operating force
+    and the force limit on its side (braking shrinks the band, and so does drive)."""
+    ctrl, stages, op, linearize = _stages_of_a_braking_plan(monkeypatch, fx_g)
+    sp, cfg, p = ctrl.config.speed_planning, ctrl.config, ctrl.params
+    M, n = stages.fxs_bar.shape
+    assert stages.band_slope.shape == (M, n, 2)
+    slope = stages.band_slope.reshape(M * n, 2)
+    fbar = stages.fxs_bar.reshape(M * n)
+    assert np.all(np.sign(slope[:, 0]) == -np.sign(fx_g))  # the band shrinks away from zero force
+    lin0 = linearize(op, p, brake_front_fraction=sp.brake_front_fraction, band_fraction=cfg.band_fraction)
+    fzf, fzr = p.b / p.wheelbase, p.a / p.wheelbase  # each axle's share of m g
+    bf = sp.brake_front_fraction
+    if fx_g < 0:  # braking: the axle whose circle the split fills first
+        per = -np.maximum(-sp.brake_accel_max / 9.81, -cfg.band_fraction * stages.mu * min(fzf / bf, fzr / (1 - bf)))
+        limit = np.repeat(-per, n)
+    else:  # drive, on the front axle
+        limit = np.repeat(np.minimum(sp.drive_accel_max / 9.81, cfg.band_fraction * stages.mu * fzf), n)
+    for frac in (0.25, 0.5, 0.75, 1.0):
+        f = fbar + frac * (limit - fbar)  # between the operating force and the limit on its side
+        true = linearize(replace_fx(op, f * p.mass * 9.81), p, brake_front_fraction=sp.brake_front_fraction,
+                         band_fraction=cfg.band_fraction)
+        line = lin0.alpha_f_band + slope[:, 0] * (f - fbar)
+        assert np.all(line <= true.alpha_f_band + 1e-9), np.max(line - true.alpha_f_band)
+
+
+def replace_fx(op, fx):
+    return dataclasses.replace(op, fx=fx)
+
+
+def test_without_coupling_the_stages_carry_no_slopes(monkeypatch):
+    from cmpc.mpc.longitudinal.controller import LongitudinalController
+    from cmpc.scenarios import load
+
+    sc = load("ice_turn_fast")
+    cfg = sc.controller_config("cmpc")
+    cfg = dataclasses.replace(cfg, speed_planning=dataclasses.replace(cfg.speed_planning, friction_coupling=False))
+    ctrl = LongitudinalController(cfg, sc.road, sc.speed, sc.vehicle)
+    state = np.array([40.0, 0.2, 0.01, 7.0, 0.05, 0.1])
+    stages = ctrl.predictor.stages(ctrl._initial_plans(state, 0.0, 0.02, -500.0), 0.0, state, fx0=-500.0)
+    assert stages.band_slope is None and stages.fxs_bar is None

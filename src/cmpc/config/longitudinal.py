@@ -17,7 +17,7 @@ from cmpc.checks import check_real
 __all__ = ["LongitudinalConfig", "PopOut", "LeadBraking"]
 
 
-_FLAGS = ("average_linearization", "standstill_rows_off")
+_FLAGS = ("average_linearization", "standstill_rows_off", "friction_coupling")
 
 
 @dataclass(frozen=True)
@@ -63,6 +63,10 @@ class LongitudinalConfig:
         Leave out the yaw-rate and slip rows at the nodes the previous plan reaches below
         ``SLIP_MIN_SPEED`` (a car at rest does not slide; its slip angles there are quotients of
         the speed floor).
+    friction_coupling : bool
+        Linearize the front slip band and the rear peak slip in the stage's own force (the
+        friction circle: braking shrinks the lateral capacity), not only at the previous plan's
+        force.
     """
 
     drive_accel_max: float = 2.0
@@ -77,6 +81,7 @@ class LongitudinalConfig:
     q_progress: float = 1.0
     average_linearization: bool = True
     standstill_rows_off: bool = True
+    friction_coupling: bool = True
 
     def __post_init__(self) -> None:
         own = "LongitudinalConfig"

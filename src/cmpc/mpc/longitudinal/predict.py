@@ -224,6 +224,39 @@ class LongPredictor:
             kappa=kappa.reshape(m * n), kappa_slope=kslope.reshape(m * n), mu=np.repeat(mus, n),
         )
         lin = linearize_long(op, p, brake_front_fraction=sp.brake_front_fraction, band_fraction=cfg.band_fraction)
+        band_slope = fxs_bar = None
+        if sp.friction_coupling:
+            # The bands are concave in the force (sqrt((mu Fz)^2 - Fx^2), largest at Fx = 0): their
+            # chord from the operating force to the trajectory's force limit on the same side
+            # (braking or drive) is below them over that range, so the row never promises lateral
+            # capacity that more of the same force would not leave; at Fx = 0, the tangent.
+            mg = p.mass * GRAVITY
+            fzf, fzr = p.b / p.wheelbase, p.a / p.wheelbase
+            bf = sp.brake_front_fraction
+            share = min(fzf / bf if bf > 0 else np.inf, fzr / (1.0 - bf) if bf < 1 else np.inf)
+            lo = np.repeat(np.maximum(-sp.brake_accel_max / GRAVITY, -cfg.band_fraction * mus * share), n)
+            hi = np.repeat(np.minimum(sp.drive_accel_max / GRAVITY, cfg.band_fraction * mus * fzf), n)
+            fxs_op = op.fx / mg
+            limit = np.where(fxs_op < 0.0, lo, hi)
+            # At zero force, or within 1e-3 g of the limit: a difference of 1e-3 g toward zero.
+            target = np.where(np.abs(fxs_op) < 1e-3, fxs_op + 1e-4,
+                              np.where(np.abs(limit - fxs_op) < 1e-3, fxs_op - np.sign(fxs_op) * 1e-3, limit))
+            moved = linearize_long(replace(op, fx=target * mg), p,
+                                   brake_front_fraction=bf, band_fraction=cfg.band_fraction)
+            step = target - fxs_op
+            band_slope = np.stack(((moved.alpha_f_band - lin.alpha_f_band) / step,
+                                   (moved.alpha_r_peak - lin.alpha_r_peak) / step), axis=-1).reshape(m, n, 2)
+            fxs_bar = F / (p.mass * GRAVITY)
+            # The lateral forces' chord in the force too: the yaw and lateral rows of f(x, u).
+            u_op = np.stack((op.delta, fxs_op), axis=-1)
+            f_lin = lin.c + np.einsum("nij,nj->ni", lin.A, op.x) + np.einsum("nij,nj->ni", lin.B, u_op)
+            f_mov = moved.c + np.einsum("nij,nj->ni", moved.A, op.x) + np.einsum("nij,nj->ni", moved.B, u_op)
+            lat = (f_mov[:, :2] - f_lin[:, :2]) / step[:, None]
+            B = lin.B.copy()
+            B[:, :2, 1] += lat
+            c = lin.c.copy()
+            c[:, :2] -= lat * fxs_op[:, None]
+            lin = replace(lin, B=B, c=c)
         disc = discretize_zoh(lin, np.tile(self._dt, m))
         lin = LongLinearModel(*(getattr(lin, f).reshape((m, n) + getattr(lin, f).shape[1:])
                                 for f in LongLinearModel.__dataclass_fields__))
@@ -262,4 +295,5 @@ class LongPredictor:
         return LongStages(
             disc=disc, lin=lin, ux_bar=X[:, 1:, 4], mu=mus, e_lo=e_lo, e_hi=e_hi,
             ux_ref=self.speed.ux_des(S[0, 1:]), lead=lead, region_e=reg_e, region_s=reg_s, region_b=reg_b,
+            band_slope=band_slope, fxs_bar=fxs_bar,
         )

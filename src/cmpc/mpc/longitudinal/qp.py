@@ -82,6 +82,13 @@ class LongStages:
         Largest CG progress behind the lead [m] (inf: no lead).
     region_e, region_s, region_b : ndarray, shape (M, N, N_REGION_ROWS)
         Region rows ``region_e e + region_s s <= region_b`` (inf: no row).
+    band_slope : ndarray, shape (M, N, 2), optional
+        Slopes of the front slip band and of the rear peak slip in the stage's force
+        ``fxs = fx / (m g)`` about the force the stage was linearized at [rad]; with
+        ``fxs_bar`` (M, N), the friction circle's coupling in the rows (None: the bands are
+        frozen at that force).
+    fxs_bar : ndarray, shape (M, N), optional
+        The stages' operating force ``fx / (m g)``.
     """
 
     disc: LongDiscreteModel
@@ -95,6 +102,8 @@ class LongStages:
     region_e: np.ndarray
     region_s: np.ndarray
     region_b: np.ndarray
+    band_slope: np.ndarray | None = None
+    fxs_bar: np.ndarray | None = None
 
 
 class LongitudinalQP:
@@ -251,9 +260,9 @@ class LongitudinalQP:
         C = self._C != 0
         st = slice(1, N + 1)
         for name in ("rear_hi", "rear_lo"):
-            C[:, st, R[name], [V["uy"], V["r"]]] = True
+            C[:, st, R[name], [V["uy"], V["r"], V["fxs_prev"]]] = True
         for name in ("front_hi", "front_lo"):
-            C[:, st, R[name], [V["uy"], V["r"], V["ux"], V["delta_prev"]]] = True
+            C[:, st, R[name], [V["uy"], V["r"], V["ux"], V["delta_prev"], V["fxs_prev"]]] = True
         for i in range(N_REGION_ROWS):
             C[:, st, R[f"region{i}"], [V["e"], V["s"]]] = True
         C[0, 0, R["fx_rate"], V["fxs_prev"]] = True
@@ -324,6 +333,9 @@ class LongitudinalQP:
             C[:, st, R[name], V["uy"]] = sign * inv
             C[:, st, R[name], V["r"]] = -sign * prm.b * inv
             hi[:, st, R[name]] = lin.alpha_r_peak
+            if stages.band_slope is not None:  # peak(fxs) ~ peak + slope (fxs - fxs_bar), stage k-1's force
+                C[:, st, R[name], V["fxs_prev"]] = -stages.band_slope[..., 1]
+                hi[:, st, R[name]] -= stages.band_slope[..., 1] * stages.fxs_bar
         ja, a0, band = lin.ja_f, lin.alpha_f0, lin.alpha_f_band
         for name, sign in (("front_hi", 1.0), ("front_lo", -1.0)):
             C[:, st, R[name], V["uy"]] = sign * ja[..., 0]
@@ -331,6 +343,9 @@ class LongitudinalQP:
             C[:, st, R[name], V["ux"]] = sign * ja[..., 2]
             C[:, st, R[name], V["delta_prev"]] = -sign
             hi[:, st, R[name]] = band - sign * a0
+            if stages.band_slope is not None:
+                C[:, st, R[name], V["fxs_prev"]] = -stages.band_slope[..., 0]
+                hi[:, st, R[name]] -= stages.band_slope[..., 0] * stages.fxs_bar
         # ux >= 0 only where the previous plan is within one stage's braking of standstill:
         # elsewhere it cannot bind, and a row whose side the solver's start (ux = 0) sits on
         # costs about 12 interior-point iterations (measured: 17 -> 29 at the median).
