@@ -9,7 +9,9 @@ has the stage state ``xi_k = [uy, r, dpsi, e, ux, s, delta^(k-1), fxs^(k-1)]`` a
 Rows of a node (:data:`LONG_ROWS`), soft ones one per side, each priced linearly:
 
 - stability envelope (``sigma_stab``, ``w_stab``): yaw rate within ``mu g / ux_bar``, rear slip
-  ``(uy - b r) / ux_bar`` within the derated rear peak;
+  ``(uy - b r) / ux_bar`` within the derated rear peak (with ``LongStages.band_slope``, the
+  front band and the rear peak are affine in the force of the stage before the node; with
+  ``LongitudinalConfig.standstill_rows_off``, left out where ``ux_bar`` is below the slip floor);
 - tire (``sigma_tire``, ``w_steer``): front slip inside the derated band; each axle's share of
   the force within ``band_fraction mu Fz`` of that axle (drive on the front, braking split), a
   bound on the total force per trajectory (nodes 1..N-1: the root's is bounded through the slew);
@@ -20,8 +22,8 @@ Rows of a node (:data:`LONG_ROWS`), soft ones one per side, each priced linearly
   ``m jerk_max dt``; at the root these bound the shared input from the applied steer and force.
 
 Costs: the nominal tracks ``Q`` on ``x^k`` and ``q_ux (ux - ux_des(s_bar))^2`` at nodes 1..N, the
-steer slew ``r_slew``; a contingency has ``Q`` on ``x^N`` only, no speed cost, its slew
-``r_slew_contingency`` and the proximal term on its first steers (and, with
+steer slew ``r_slew``; a contingency has ``Q`` on ``x^N`` only, no speed cost, the price
+``-q_progress s^N`` of the progress it gives up, its slew ``r_slew_contingency`` and the proximal term on its first steers (and, with
 ``LongitudinalConfig.r_prox_force``, on its first forces); every trajectory pays the jerk
 ``r_jerk (fxs^k - fxs^(k-1))^2``. Trajectory weights scale a trajectory's whole cost.
 """

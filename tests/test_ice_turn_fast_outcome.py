@@ -1,0 +1,93 @@
+"""ice_turn_fast in the real loop: the longitudinal CMPC keeps the road by slowing down for the
+ice, and no more than that (docs/design.md, "Speed and braking", "Why the contingency braked").
+
+Measured on a shared 2-core AMD EPYC, one run about 20-40 s each. The speed limits of the iced
+turn (mu 0.1, centerline radius 16.5 m, the widest line 28.74 m: the scenario file's arithmetic):
+sqrt(0.1 g 16.5) = 4.02 m/s on the centerline, sqrt(0.1 g 28.74) = 5.31 m/s on the widest line.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cmpc.scenarios import builtin_path, load, loads
+from cmpc.sim.loop import simulate
+from cmpc.solvers import available_backends
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif("riccati" not in available_backends(), reason="the C tree solver is not built"),
+]
+
+G = 9.81
+CENTERLINE_LIMIT = math.sqrt(0.1 * G * 16.5)  # 4.02 m/s
+WIDEST_LIMIT = math.sqrt(0.1 * G * 28.74)  # 5.31 m/s
+ICE_START = 48.0  # [m], the patch's s_start
+
+
+def _variant(speed=None, audi=False):
+    text = builtin_path("ice_turn_fast").read_text()
+    if speed is not None:
+        text = text.replace("ux = 7.0", f"ux = {speed}")
+    if audi:  # the Audi TTS
+        text += "\n[vehicle]\nmass = 1512.4\nyaw_inertia = 2250.0\na = 1.0441\nb = 1.4248\ncf = 160e3\ncr = 180e3\n"
+    return loads(text)
+
+
+@pytest.fixture(scope="module")
+def run7():
+    sc = load("ice_turn_fast")
+    return sc, simulate(sc, "cmpc")
+
+
+def test_cmpc_stays_within_0_3_m_of_the_road_and_does_not_crawl(run7):
+    """Measured: edge excess 0.21 m, slowest 3.75 m/s, 21.9 s, no fall-back (before the
+    contingency saw the friction circle: 0.00 m, 1.27 m/s, not finished in t_max)."""
+    sc, run = run7
+    m = run.metrics
+    assert m["max_edge_excess_m"] <= 0.3
+    assert m["completed"]
+    assert m["min_speed_mps"] >= 0.75 * CENTERLINE_LIMIT  # the centerline's ice limit is 4.02 m/s
+    assert m["fallbacks"] == 0
+
+
+@pytest.mark.xfail(strict=True, reason="measured: the car reaches the ice at 5.88 m/s, above the widest "
+                                       "line's 5.31 m/s, and slides (friction use 1.35)")
+def test_cmpc_reaches_the_ice_no_faster_than_the_widest_line_holds(run7):
+    sc, run = run7
+    s, ux = run.state[:, 0], run.state[:, 3]
+    assert np.interp(ICE_START, s, ux) <= WIDEST_LIMIT
+
+
+@pytest.mark.parametrize("speed", [
+    pytest.param(6.0, marks=pytest.mark.xfail(strict=True, reason="measured: 0.309 m beyond the edge (slowest 4.41 m/s, 21.7 s)")),
+    pytest.param(8.0, marks=pytest.mark.xfail(strict=True, reason="measured: 0.556 m beyond the edge (slowest 3.96 m/s, 21.3 s)")),
+])
+def test_other_speeds_stay_within_0_3_m(speed):
+    m = simulate(_variant(speed=speed), "cmpc").metrics
+    assert m["completed"]
+    assert m["max_edge_excess_m"] <= 0.3
+
+
+def test_the_audi_tts_stays_on_the_road_and_does_not_crawl():
+    """Measured: on the road (0.00 m), slowest 3.54 m/s, 22.0 s, at the ice 5.10 m/s."""
+    m = simulate(_variant(audi=True), "cmpc").metrics
+    assert m["completed"]
+    assert m["max_edge_excess_m"] <= 0.3
+    assert m["min_speed_mps"] >= 0.75 * CENTERLINE_LIMIT
+
+
+def test_ice_turn_with_speed_planning_slows_only_for_the_ice():
+    """ice_turn with longitudinal = true. Measured: on the road, slowest 4.40 m/s (was 1.05 m/s,
+    not finished in 26 s), 22.6 s."""
+    import dataclasses
+
+    sc = load("ice_turn")
+    sc = dataclasses.replace(sc, controller=dataclasses.replace(sc.controller, longitudinal=True))
+    m = simulate(sc, "cmpc").metrics
+    assert m["completed"]
+    assert m["max_edge_excess_m"] <= 0.0
+    assert m["min_speed_mps"] >= 0.75 * CENTERLINE_LIMIT
