@@ -53,8 +53,9 @@ class LongitudinalConfig:
         were linearized about (>= 0; 0: none). See docs/design.md, "Speed and braking".
     q_progress : float
         Price per metre of progress a contingency gives up: ``-q_progress s^N`` in every
-        contingency's cost [1/m] (>= 0; 0: none, a contingency is indifferent to how far it
-        gets). Below every slack price per metre, so that no row is traded for progress. See
+        contingency's cost [1/m] (>= 0; 0, the default: none, a contingency is indifferent to
+        how far it gets). Keep it below every slack price per metre, so that no row is traded
+        for progress. See
         docs/design.md, "Speed and braking", "Why the contingency braked".
     average_linearization : bool
         Linearize about the mean of the last two plans, both shifted to now (False: about the
@@ -78,7 +79,7 @@ class LongitudinalConfig:
     obstacle_clearance: float = 0.5
     w_obstacle: float = 5000.0
     r_prox_force: float = 0.0
-    q_progress: float = 1.0
+    q_progress: float = 0.0
     average_linearization: bool = True
     standstill_rows_off: bool = True
     friction_coupling: bool = True
