@@ -70,36 +70,21 @@ def test_without_the_contingency_the_car_keeps_its_speed():
     assert run["x"][-1, 0] + front > POP.s_end  # drives through the region
 
 
-@pytest.fixture(scope="module")
-def ice_turn_run():
+@pytest.mark.slow
+def test_ice_turn_longitudinal_keeps_the_road():
     from cmpc.scenarios.loader import load
 
     sc = load("ice_turn")
     cfg = dataclasses.replace(sc.controller, longitudinal=True)
     ctrl = make_controller(cfg, sc.road, sc.speed, sc.vehicle)
-    return sc, drive(ctrl, sc, 26.0)
-
-
-@pytest.mark.slow
-def test_ice_turn_longitudinal_keeps_the_road(ice_turn_run):
-    sc, run = ice_turn_run
+    run = drive(ctrl, sc, 26.0)
     x = run["x"]
     half = 0.5 * sc.vehicle.width
     excess = sc.road.edge_excess(x[:, 0], x[:, 1], sc.vehicle.width)
-    assert np.max(excess) <= 0.3, np.max(excess)  # the tolerance on the iced turn
-    assert np.abs(x[:, 1]).max() < 3.0 - half + 0.3
+    assert np.max(excess) <= 0.0, np.max(excess)
+    assert np.abs(x[:, 1]).max() < 3.0 - half
     assert not run["fallback"].any()
     assert x[-1, 0] > 50.0  # it went into the iced turn (from 48 m), not stopped before it
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured: 0.061 m beyond the edge in this loop since the contingency "
-                                       "sees the friction circle (0.00 m in cmpc.sim's loop; 0.00 m here before, "
-                                       "at 1.05 m/s)")
-def test_ice_turn_longitudinal_stays_inside_the_edges(ice_turn_run):
-    sc, run = ice_turn_run
-    x = run["x"]
-    assert np.max(sc.road.edge_excess(x[:, 0], x[:, 1], sc.vehicle.width)) <= 0.0
 
 
 def _lead_at(t, s0=25.0, v0=12.0, t_brake=4.0, decel=4.5):
