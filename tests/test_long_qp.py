@@ -123,7 +123,12 @@ def test_riccati_matches_clarabel_and_piqp_on_random_qps(M, seed):
 
 @needs_riccati
 def test_riccati_matches_the_references_on_closed_loop_qps():
-    """QPs of the first 1.5 s of ice_turn with longitudinal = true (every 15th step)."""
+    """QPs of the first 1.5 s of ice_turn with longitudinal = true (every 15th step).
+
+    Linearized about the last plan alone: about the mean of the last two (the default), Clarabel
+    and PIQP disagree on u0 by 5e-5 to 1.2e-4 on these QPs (measured), so none of them tests
+    the agreement on a well-determined u0; the tree solver still matched the better of them
+    within 2e-7."""
     import sys
 
     from cmpc.mpc import make_controller
@@ -133,7 +138,8 @@ def test_riccati_matches_the_references_on_closed_loop_qps():
     from long_driver import drive
 
     sc = load("ice_turn")
-    cfg = dataclasses.replace(sc.controller, longitudinal=True, backend="riccati")
+    sp = dataclasses.replace(sc.controller.speed_planning, average_linearization=False)
+    cfg = dataclasses.replace(sc.controller, longitudinal=True, backend="riccati", speed_planning=sp)
     ctrl = make_controller(cfg, sc.road, sc.speed, sc.vehicle)
     trees = []
     orig = ctrl.qp.tree
