@@ -9,7 +9,9 @@ has the stage state ``xi_k = [uy, r, dpsi, e, ux, s, delta^(k-1), fxs^(k-1)]`` a
 Rows of a node (:data:`LONG_ROWS`), soft ones one per side, each priced linearly:
 
 - stability envelope (``sigma_stab``, ``w_stab``): yaw rate within ``mu g / ux_bar``, rear slip
-  ``(uy - b r) / ux_bar`` within the derated rear peak;
+  ``(uy - b r) / ux_bar`` within the derated rear peak (with ``LongStages.band_slope``, the
+  front band and the rear peak are affine in the force of the stage before the node; with
+  ``LongitudinalConfig.standstill_rows_off``, left out where ``ux_bar`` is below the slip floor);
 - tire (``sigma_tire``, ``w_steer``): front slip inside the derated band; each axle's share of
   the force within ``band_fraction mu Fz`` of that axle (drive on the front, braking split), a
   bound on the total force per trajectory (nodes 1..N-1: the root's is bounded through the slew);
@@ -20,8 +22,8 @@ Rows of a node (:data:`LONG_ROWS`), soft ones one per side, each priced linearly
   ``m jerk_max dt``; at the root these bound the shared input from the applied steer and force.
 
 Costs: the nominal tracks ``Q`` on ``x^k`` and ``q_ux (ux - ux_des(s_bar))^2`` at nodes 1..N, the
-steer slew ``r_slew``; a contingency has ``Q`` on ``x^N`` only, no speed cost, its slew
-``r_slew_contingency`` and the proximal term on its first steers (and, with
+steer slew ``r_slew``; a contingency has ``Q`` on ``x^N`` only, no speed cost, the price
+``-q_progress s^N`` of the progress it gives up, its slew ``r_slew_contingency`` and the proximal term on its first steers (and, with
 ``LongitudinalConfig.r_prox_force``, on its first forces); every trajectory pays the jerk
 ``r_jerk (fxs^k - fxs^(k-1))^2``. Trajectory weights scale a trajectory's whole cost.
 """
@@ -82,6 +84,13 @@ class LongStages:
         Largest CG progress behind the lead [m] (inf: no lead).
     region_e, region_s, region_b : ndarray, shape (M, N, N_REGION_ROWS)
         Region rows ``region_e e + region_s s <= region_b`` (inf: no row).
+    band_slope : ndarray, shape (M, N, 2), optional
+        Slopes of the front slip band and of the rear peak slip in the stage's force
+        ``fxs = fx / (m g)`` about the force the stage was linearized at [rad]; with
+        ``fxs_bar`` (M, N), the friction circle's coupling in the rows (None: the bands are
+        frozen at that force).
+    fxs_bar : ndarray, shape (M, N), optional
+        The stages' operating force ``fx / (m g)``.
     """
 
     disc: LongDiscreteModel
@@ -95,6 +104,8 @@ class LongStages:
     region_e: np.ndarray
     region_s: np.ndarray
     region_b: np.ndarray
+    band_slope: np.ndarray | None = None
+    fxs_bar: np.ndarray | None = None
 
 
 class LongitudinalQP:
@@ -173,6 +184,8 @@ class LongitudinalQP:
         for s, price in zip(SLACKS, (w.w_stab, w.w_env, w.w_steer, sp.w_obstacle)):
             h[:, 1:, V[s]] = price
             H[:, 0, V[s], V[s]] += 1.0  # not variables at the root
+        if M > 1 and sp.q_progress > 0:
+            h[1:, N, V["s"]] -= sp.q_progress  # the contingency's progress at the horizon's end
         h *= self._scale[:, None, None]
         H[:, N, V["delta"], V["delta"]] += 1.0  # not variables at the last node
         H[:, N, V["fxs"], V["fxs"]] += 1.0
@@ -249,9 +262,9 @@ class LongitudinalQP:
         C = self._C != 0
         st = slice(1, N + 1)
         for name in ("rear_hi", "rear_lo"):
-            C[:, st, R[name], [V["uy"], V["r"]]] = True
+            C[:, st, R[name], [V["uy"], V["r"], V["fxs_prev"]]] = True
         for name in ("front_hi", "front_lo"):
-            C[:, st, R[name], [V["uy"], V["r"], V["ux"], V["delta_prev"]]] = True
+            C[:, st, R[name], [V["uy"], V["r"], V["ux"], V["delta_prev"], V["fxs_prev"]]] = True
         for i in range(N_REGION_ROWS):
             C[:, st, R[f"region{i}"], [V["e"], V["s"]]] = True
         C[0, 0, R["fx_rate"], V["fxs_prev"]] = True
@@ -322,6 +335,9 @@ class LongitudinalQP:
             C[:, st, R[name], V["uy"]] = sign * inv
             C[:, st, R[name], V["r"]] = -sign * prm.b * inv
             hi[:, st, R[name]] = lin.alpha_r_peak
+            if stages.band_slope is not None:  # peak(fxs) ~ peak + slope (fxs - fxs_bar), stage k-1's force
+                C[:, st, R[name], V["fxs_prev"]] = -stages.band_slope[..., 1]
+                hi[:, st, R[name]] -= stages.band_slope[..., 1] * stages.fxs_bar
         ja, a0, band = lin.ja_f, lin.alpha_f0, lin.alpha_f_band
         for name, sign in (("front_hi", 1.0), ("front_lo", -1.0)):
             C[:, st, R[name], V["uy"]] = sign * ja[..., 0]
@@ -329,6 +345,9 @@ class LongitudinalQP:
             C[:, st, R[name], V["ux"]] = sign * ja[..., 2]
             C[:, st, R[name], V["delta_prev"]] = -sign
             hi[:, st, R[name]] = band - sign * a0
+            if stages.band_slope is not None:
+                C[:, st, R[name], V["fxs_prev"]] = -stages.band_slope[..., 0]
+                hi[:, st, R[name]] -= stages.band_slope[..., 0] * stages.fxs_bar
         # ux >= 0 only where the previous plan is within one stage's braking of standstill:
         # elsewhere it cannot bind, and a row whose side the solver's start (ux = 0) sits on
         # costs about 12 interior-point iterations (measured: 17 -> 29 at the median).
@@ -341,6 +360,12 @@ class LongitudinalQP:
             C[:, st, R[f"region{i}"], V["e"]] = stages.region_e[..., i]
             C[:, st, R[f"region{i}"], V["s"]] = stages.region_s[..., i]
             hi[:, st, R[f"region{i}"]] = stages.region_b[..., i]
+        if self.speed.standstill_rows_off:
+            # A node the previous plan reaches at a standstill: a car at rest does not slide, and
+            # the slip angles there are quotients of the speed floor; the rows are not applied.
+            still = stages.ux_bar < SLIP_MIN_SPEED
+            for name in ("yaw_hi", "yaw_lo", "rear_hi", "rear_lo", "front_hi", "front_lo"):
+                hi[:, st, R[name]] = np.where(still, np.inf, hi[:, st, R[name]])
         band_mu = self.band_fraction * stages.mu[:, None]
         hi[:, 1:N, R["friction_hi"]] = band_mu * self._drive_share
         hi[:, 1:N, R["friction_lo"]] = band_mu * self._brake_share
