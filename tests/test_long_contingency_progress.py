@@ -72,7 +72,7 @@ def test_standstill_nodes_drop_the_slip_and_yaw_rows_only_there():
     np.testing.assert_array_equal(on.hi[..., others], off.hi[..., others])
 
 
-@pytest.mark.parametrize("field", ["average_linearization", "standstill_rows_off"])
+@pytest.mark.parametrize("field", ["standstill_rows_off", "friction_coupling"])
 def test_flags_must_be_booleans(field):
     with pytest.raises(ValueError, match=f"LongitudinalConfig.{field} must be true or false"):
         LongitudinalConfig(**{field: 1})
@@ -95,7 +95,7 @@ def test_linearization_point_is_the_mean_of_the_last_two_plans_shifted(average):
     cfg = sc.controller_config("cmpc")
     if cfg.backend not in available_backends():
         pytest.skip(f"the {cfg.backend} backend is not available")
-    cfg = dataclasses.replace(cfg, speed_planning=dataclasses.replace(cfg.speed_planning, average_linearization=average))
+    cfg = dataclasses.replace(cfg, average_linearization=average)
     ctrl = LongitudinalController(cfg, sc.road, sc.speed, sc.vehicle)
     seen = []
     original = ctrl.predictor.stages

@@ -143,8 +143,7 @@ def test_riccati_matches_the_references_on_closed_loop_qps():
     from long_driver import drive
 
     sc = load("ice_turn")
-    sp = dataclasses.replace(sc.controller.speed_planning, average_linearization=False)
-    cfg = dataclasses.replace(sc.controller, longitudinal=True, backend="riccati", speed_planning=sp)
+    cfg = dataclasses.replace(sc.controller, longitudinal=True, backend="riccati", average_linearization=False)
     ctrl = make_controller(cfg, sc.road, sc.speed, sc.vehicle)
     trees = []
     orig = ctrl.qp.tree

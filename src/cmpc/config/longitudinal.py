@@ -17,7 +17,7 @@ from cmpc.checks import check_real
 __all__ = ["LongitudinalConfig", "PopOut", "LeadBraking"]
 
 
-_FLAGS = ("average_linearization", "standstill_rows_off", "friction_coupling")
+_FLAGS = ("standstill_rows_off", "friction_coupling")
 
 
 @dataclass(frozen=True)
@@ -57,9 +57,6 @@ class LongitudinalConfig:
         how far it gets). Keep it below every slack price per metre, so that no row is traded
         for progress. See
         docs/design.md, "Speed and braking", "Why the contingency braked".
-    average_linearization : bool
-        Linearize about the mean of the last two plans, both shifted to now (False: about the
-        last plan alone).
     standstill_rows_off : bool
         Leave out the yaw-rate and slip rows at the nodes the previous plan reaches below
         ``SLIP_MIN_SPEED`` (a car at rest does not slide; its slip angles there are quotients of
@@ -80,7 +77,6 @@ class LongitudinalConfig:
     w_obstacle: float = 5000.0
     r_prox_force: float = 0.0
     q_progress: float = 0.0
-    average_linearization: bool = True
     standstill_rows_off: bool = True
     friction_coupling: bool = True
 

@@ -107,7 +107,7 @@ class LongitudinalController(CMPCController):
             self._plans_before = None
             fresh = self._initial_plans(state, t, delta_prev, fx_prev)
             return shifted, fresh, self.config.init_iterations, True, False
-        if self.config.speed_planning.average_linearization and self._plans_before is not None:
+        if self.config.average_linearization and self._plans_before is not None:
             before = (self.predictor.shift(pl, t, state) for pl in self._plans_before)
             return shifted, tuple(_mean_plan(a, b) for a, b in zip(shifted, before)), 1, False, True
         return shifted, shifted, 1, False, True
