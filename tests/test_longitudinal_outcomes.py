@@ -1,12 +1,11 @@
 """Closed-loop outcomes of the longitudinal MPC on the built-ins of issue 15 that no other file
 holds: the lead that brakes hard, and the iced turn entered too fast for steering alone
 (docs/design.md, "Speed and braking"). The real loop (:func:`cmpc.sim.loop.simulate`) of each
-built-in as shipped; the pedestrian scenarios are in ``tests/test_pop_out_loop.py``.
+built-in as shipped; the pedestrian scenarios are in ``tests/test_pop_out_loop.py``, the CMPC
+outcome of the fast iced turn in ``tests/test_ice_turn_fast_outcome.py``.
 """
 
 from __future__ import annotations
-
-import math
 
 import pytest
 
@@ -44,20 +43,10 @@ def test_lead_brakes_dmpc_with_the_same_costs_collides(lead_runs):
     assert runs["dmpc"]["min_gap_m"] <= 0.0
 
 
-@pytest.fixture(scope="module")
-def ice_runs():
-    sc = load("ice_turn_fast")
-    return sc, {k: simulate(sc, k).metrics for k in ("dmpc", "cmpc")}
-
-
-def test_ice_turn_fast_longitudinal_dmpc_leaves_the_road(ice_runs):
+def test_ice_turn_fast_longitudinal_dmpc_leaves_the_road():
     """DMPC models snow, on which 7 m/s holds the turn: it does not slow for the ice it is not
-    prepared for (measured: 5.69 m off the road)."""
-    _, runs = ice_runs
-    assert runs["dmpc"]["max_edge_excess_m"] >= 1.0
+    prepared for (measured: 5.55 m off the road). CMPC's outcome is in
+    ``tests/test_ice_turn_fast_outcome.py``."""
+    m = simulate(load("ice_turn_fast"), "dmpc").metrics
+    assert m["max_edge_excess_m"] >= 1.0
 
-
-def test_ice_turn_fast_longitudinal_cmpc_keeps_the_road(ice_runs):
-    _, runs = ice_runs
-    m = runs["cmpc"]
-    assert m["max_edge_excess_m"] <= 0.3 and not m["collided"] and m["solver_failures"] == 0
