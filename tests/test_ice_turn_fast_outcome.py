@@ -13,8 +13,10 @@ import math
 import numpy as np
 import pytest
 
+import dataclasses
+
+from cmpc.campaigns.reproduce import run_many
 from cmpc.scenarios import builtin_path, load, loads
-from cmpc.sim.loop import simulate
 from cmpc.solvers import available_backends
 
 pytestmark = [
@@ -37,10 +39,23 @@ def _variant(speed=None, audi=False):
     return loads(text)
 
 
+def _ice_turn_planned():
+    sc = load("ice_turn")
+    return dataclasses.replace(sc, controller=dataclasses.replace(sc.controller, longitudinal=True))
+
+
 @pytest.fixture(scope="module")
-def run7():
-    sc = load("ice_turn_fast")
-    return sc, simulate(sc, "cmpc")
+def runs():
+    """The file's five CMPC runs, two at a time (about 20-40 s each on one core)."""
+    jobs = {"7": load("ice_turn_fast"), "6": _variant(speed=6.0), "8": _variant(speed=8.0),
+            "audi": _variant(audi=True), "ice_turn": _ice_turn_planned()}
+    results = run_many([(sc, "cmpc") for sc in jobs.values()], workers=2)
+    return dict(zip(jobs, results))
+
+
+@pytest.fixture(scope="module")
+def run7(runs):
+    return load("ice_turn_fast"), runs["7"]
 
 
 def test_cmpc_stays_within_0_3_m_of_the_road_and_does_not_crawl(run7):
@@ -63,16 +78,16 @@ def test_cmpc_reaches_the_ice_no_faster_than_the_widest_line_holds(run7):
 
 
 @pytest.mark.parametrize("speed", [6.0, 8.0])
-def test_other_speeds_stay_within_0_3_m(speed):
+def test_other_speeds_stay_within_0_3_m(runs, speed):
     """Measured: on the road at both; slowest 3.16 and 3.57 m/s, 24.8 and 22.1 s."""
-    m = simulate(_variant(speed=speed), "cmpc").metrics
+    m = runs[f"{speed:g}"].metrics
     assert m["completed"]
     assert m["max_edge_excess_m"] <= 0.3
 
 
 @pytest.fixture(scope="module")
-def audi():
-    return simulate(_variant(audi=True), "cmpc").metrics
+def audi(runs):
+    return runs["audi"].metrics
 
 
 def test_the_audi_tts_stays_on_the_road(audi):
@@ -86,14 +101,10 @@ def test_the_audi_tts_does_not_crawl(audi):
     assert audi["min_speed_mps"] >= 0.75 * CENTERLINE_LIMIT
 
 
-def test_ice_turn_with_speed_planning_slows_only_for_the_ice():
+def test_ice_turn_with_speed_planning_slows_only_for_the_ice(runs):
     """ice_turn with longitudinal = true. Measured: on the road, slowest 3.60 m/s (was 1.17 m/s,
     37.9 s), 26.2 s."""
-    import dataclasses
-
-    sc = load("ice_turn")
-    sc = dataclasses.replace(sc, controller=dataclasses.replace(sc.controller, longitudinal=True))
-    m = simulate(sc, "cmpc").metrics
+    m = runs["ice_turn"].metrics
     assert m["completed"]
     assert m["max_edge_excess_m"] <= 0.0
     assert m["min_speed_mps"] >= 0.75 * CENTERLINE_LIMIT

@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 
 from cmpc import scenarios
-from cmpc.sim.loop import simulate
+from cmpc.campaigns.reproduce import run_many
 from cmpc.solvers import available_backends
 
 pytestmark = [
@@ -34,35 +34,48 @@ WALKING = (("speed = 3.0        # [m/s] entering", "speed = 1.4        # [m/s] e
            ("speed = 3.0        # [m/s] running", "speed = 1.4        # [m/s] walking"))
 
 
-@pytest.mark.parametrize("changes", [(), FROM_LEFT], ids=["from-right", "from-left"])
-def test_pedestrian_crossing_cmpc_stops_short_and_dmpc_collides(changes):
-    sc = _variant("pedestrian_crossing", *changes)
-    cmpc = simulate(sc, "cmpc").metrics
+@pytest.fixture(scope="module")
+def runs():
+    """The file's eight runs, two at a time (about 5-15 s each on one core)."""
+    cases = {
+        ("from-right", "cmpc"): _variant("pedestrian_crossing"),
+        ("from-right", "dmpc"): _variant("pedestrian_crossing"),
+        ("from-left", "cmpc"): _variant("pedestrian_crossing", *FROM_LEFT),
+        ("from-left", "dmpc"): _variant("pedestrian_crossing", *FROM_LEFT),
+        ("stays", "dmpc"): scenarios.load("pedestrian_stays"),
+        ("stays", "cmpc"): scenarios.load("pedestrian_stays"),
+        ("stays-walking", "cmpc"): _variant("pedestrian_stays", *WALKING),
+    }
+    results = run_many([(sc, kind) for (_, kind), sc in cases.items()], workers=2)
+    return {key: r.metrics for key, r in zip(cases, results)}
+
+
+@pytest.mark.parametrize("side", ["from-right", "from-left"])
+def test_pedestrian_crossing_cmpc_stops_short_and_dmpc_collides(runs, side):
+    cmpc = runs[(side, "cmpc")]
     assert not cmpc["collided"]
     assert cmpc["min_clearance_m"] >= 0.3  # measured: 0.763 m from either side
     # Once its pedestrian has stepped out the contingency has happened: the car waits for the
     # pedestrian to cross, then drives on (measured: completed in 15.7 s, DMPC's plan 12 s).
     assert cmpc["end_reason"] == "completed" and cmpc["travel_time_s"] > 12.5
-    dmpc = simulate(sc, "dmpc").metrics
-    assert dmpc["collided"]
+    assert runs[(side, "dmpc")]["collided"]
 
 
-def test_pedestrian_stays_dmpc_completes_at_its_speed():
-    m = simulate(scenarios.load("pedestrian_stays"), "dmpc").metrics
+def test_pedestrian_stays_dmpc_completes_at_its_speed(runs):
+    m = runs[("stays", "dmpc")]
     assert m["end_reason"] == "completed" and m["travel_time_s"] == pytest.approx(12.0, abs=0.05)
 
 
 @pytest.mark.xfail(strict=True, reason="measured: CMPC stops before the crossing for good (end_reason "
                    "'stopped', 0 m/s); no speed lets a car both stop and clear a region a pedestrian "
                    "running at 3 m/s may enter at any moment (docs/design.md, 'Pass or stop')")
-def test_pedestrian_stays_cmpc_completes():
-    m = simulate(scenarios.load("pedestrian_stays"), "cmpc").metrics
-    assert m["end_reason"] == "completed"
+def test_pedestrian_stays_cmpc_completes(runs):
+    assert runs[("stays", "cmpc")]["end_reason"] == "completed"
 
 
-def test_a_walking_pedestrian_who_stays_costs_cmpc_little():
+def test_a_walking_pedestrian_who_stays_costs_cmpc_little(runs):
     """At 1.4 m/s a stop and a pass overlap: the car moves over and passes at about its speed
     (measured: 12.02 s against 12.00 s, 9.89 m/s at the slowest)."""
-    m = simulate(_variant("pedestrian_stays", *WALKING), "cmpc").metrics
+    m = runs[("stays-walking", "cmpc")]
     assert m["end_reason"] == "completed" and not m["collided"]
     assert m["travel_time_s"] < 12.0 * 1.05
