@@ -15,7 +15,7 @@ import numpy as np
 
 from cmpc.checks import check_real
 
-__all__ = ["SIDES", "Region", "LeadState", "Observation", "body_extent", "BODY_OVERHANG"]
+__all__ = ["SIDES", "Region", "LeadState", "Observation", "body_extent", "braking_travel", "BODY_OVERHANG"]
 
 BODY_OVERHANG = 0.9  # [m] bumper beyond each axle (a compact car's; cmpc's choice)
 
@@ -32,6 +32,22 @@ def body_extent(a: float, b: float) -> tuple[float, float]:
 
 
 SIDES = ("right", "left")
+
+
+def braking_travel(ux: float, decel: float, tau: np.ndarray) -> np.ndarray:
+    """Distance a vehicle at ``ux`` covers in ``tau`` braking at ``decel`` until it stops [m].
+
+    Parameters
+    ----------
+    ux : float
+        Its speed now [m/s] (>= 0).
+    decel : float
+        Its deceleration [m/s^2] (> 0).
+    tau : ndarray
+        Times from now [s] (>= 0).
+    """
+    tt = np.minimum(tau, ux / decel)
+    return ux * tt - 0.5 * decel * tt**2
 
 
 @dataclass(frozen=True)

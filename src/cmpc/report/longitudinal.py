@@ -30,7 +30,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
-from cmpc.physics.obstacles import body_extent
+from cmpc.physics.obstacles import body_extent, braking_travel
 from cmpc.physics.vehicle import GRAVITY
 from cmpc.report.canvas import CLOSED_LOOP, ICE, NOMINAL, ROAD, contingency_colors, new_figure, save
 from cmpc.scenarios.scenario import Scenario
@@ -351,8 +351,7 @@ def friction_use_figure(result: SimResult, scenario: Scenario) -> Figure:
 
 def _lead_if_braking(s_rear: float, ux: float, decel: float, t: np.ndarray) -> np.ndarray:
     """Rear-bumper progress of a lead at ``(s_rear, ux)`` that brakes at ``decel`` until it stops."""
-    tau = np.minimum(t, ux / decel)
-    return s_rear + ux * tau - 0.5 * decel * tau**2
+    return s_rear + braking_travel(ux, decel, t)
 
 
 def st_figure(

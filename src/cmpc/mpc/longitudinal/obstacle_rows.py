@@ -30,7 +30,7 @@ from enum import Enum
 
 import numpy as np
 
-from cmpc.physics.obstacles import LeadState, Region
+from cmpc.physics.obstacles import LeadState, Region, braking_travel
 from cmpc.physics.road import RoadEdges
 
 __all__ = [
@@ -395,10 +395,5 @@ def lead_bound(lead: LeadState, node_times: np.ndarray, *, gap: float, front: fl
     """
     tau = node_times[1:]
     v = lead.ux
-    if decel is None:
-        travel = v * tau
-    else:
-        t_stop = v / decel
-        tt = np.minimum(tau, t_stop)
-        travel = v * tt - 0.5 * decel * tt**2
+    travel = v * tau if decel is None else braking_travel(v, decel, tau)
     return lead.s_rear + travel - gap - front
