@@ -302,6 +302,13 @@ class ControllerConfig:
     # Linearize about the mean of the last two plans, both shifted to now (docs/design.md,
     # "Steering smoothness"); False: about the last plan alone (the plain successive linearization).
     average_linearization: bool = True
+    # Sequential linearization within a step (docs/design.md, "Sequential linearization"): up to
+    # sqp_iterations QP solves a step, each about the last solution, until the plans change by
+    # less than both tolerances or the step has spent sqp_budget. 1: one solve a step.
+    sqp_iterations: int = 1
+    sqp_tolerance_deg: float = 0.01  # [deg] largest steer change of any plan between two passes
+    sqp_tolerance_m: float = 0.01  # [m] largest lateral-position change of any plan
+    sqp_budget: float = 0.010  # [s] no pass starts that would end after this much of the step
     longitudinal: bool = False  # plan the speed too: state + (ux, s), input + fx
     speed_planning: LongitudinalConfig = field(default_factory=LongitudinalConfig)
 
@@ -321,8 +328,11 @@ class ControllerConfig:
                 raise ValueError(f"ControllerConfig.contingencies must hold Contingency objects, got {c!r}")
         check_real(own, "control_period", self.control_period, gt=0, unit="s")
         check_real(own, "band_fraction", self.band_fraction, gt=0, lt=1)
-        for name in ("init_iterations", "max_consecutive_failures"):
+        for name in ("init_iterations", "max_consecutive_failures", "sqp_iterations"):
             check_int(own, name, getattr(self, name), ge=1)
+        for name, unit, lower in (("sqp_tolerance_deg", "deg", {"ge": 0}), ("sqp_tolerance_m", "m", {"ge": 0}),
+                                  ("sqp_budget", "s", {"gt": 0})):
+            object.__setattr__(self, name, check_real(own, name, getattr(self, name), unit=unit, **lower))
         if not isinstance(self.friction_estimation, bool):
             raise ValueError(f"ControllerConfig.friction_estimation must be true or false, got {self.friction_estimation!r}")
         if not isinstance(self.estimator, EstimatorConfig):
@@ -336,6 +346,11 @@ class ControllerConfig:
         if not isinstance(self.speed_planning, LongitudinalConfig):
             raise ValueError(
                 f"ControllerConfig.speed_planning must be a LongitudinalConfig, got {type(self.speed_planning).__name__}"
+            )
+        if self.longitudinal and self.sqp_iterations > 1:
+            raise ValueError(
+                f"ControllerConfig.sqp_iterations = {self.sqp_iterations} is for the steering MPC; the "
+                f"longitudinal MPC solves once a step: set sqp_iterations = 1 or longitudinal = false"
             )
         if not self.longitudinal:
             for i, c in enumerate(self.contingencies):

@@ -14,7 +14,10 @@ Each step is the receding-horizon loop (the paper's Sec. III, eqs. (4a)-(5f); do
 3. **Solve.** The contingency QP (:mod:`cmpc.mpc.qp`) takes the new numbers and the backend
    solves it; ``delta^0`` is shared by all trajectories: it is the command. The plans' steer is
    the reference of the contingencies' proximal term (``Weights.r_prox_contingency``). The first step
-   repeats predict and solve ``init_iterations`` times, about each new solution.
+   repeats predict and solve ``init_iterations`` times, about each new solution. With
+   ``ControllerConfig.sqp_iterations > 1`` every other step does too, up to that many times,
+   until the plans stop changing or the step's time budget is spent (docs/design.md,
+   "Sequential linearization"); the command is the last successful QP's ``delta^0``.
 4. **Fall back.** A failed solve never applies garbage: the controller falls back to the previous
    plan's input at this time (rate limited), counts the failure, and after
    ``max_consecutive_failures`` in a row drops its plans and starts again from a fresh guess.
@@ -103,6 +106,8 @@ class ControlOutput:
     fx : float or None
         The longitudinal force command [N] of the longitudinal MPC; None when the MPC steers
         only (the speed law drives).
+    passes : int
+        QP solves (linearizations) the step ran (0 on a held step).
     """
 
     delta: float  # command [rad]
@@ -116,6 +121,7 @@ class ControlOutput:
     invalid_measurement: bool = False  # the measured state was not finite: command held
     reinitialized: bool = False  # the measurement jumped away from the plan: plans started afresh
     fx: float | None = None  # [N] longitudinal force command (longitudinal MPC only)
+    passes: int = 1  # QP solves the step ran
 
 
 class CMPCController:
@@ -144,6 +150,9 @@ class CMPCController:
     failures, resets, invalid_measurements, reinitializations : int
         Failed solves, restarts after ``max_consecutive_failures``, steps held on a non-finite
         measurement, plan re-initializations after a measurement jump (since construction).
+    failed_passes : int
+        Sequential-linearization passes after the first of a step whose solve failed (the step
+        kept the pass before; since construction).
     """
 
     def __init__(
@@ -172,6 +181,7 @@ class CMPCController:
         self.resets = 0
         self.invalid_measurements = 0
         self.reinitializations = 0
+        self.failed_passes = 0
         self.profile: StepProfile | None = None  # per-phase step times (enable_profile)
         self.reset()
 
@@ -356,30 +366,51 @@ class CMPCController:
             Plan.from_solution(sol, j, t0=t, t=self._t_nodes, s=s[j], mu=p.mu) for j, p in enumerate(plans)
         )
 
-    def _solve(self, plans, state, t, delta_prev, iterations):
-        """Predict and solve ``iterations`` times, each about the last solution.
+    def _solve(self, plans, state, t, delta_prev, iterations, t_start=None):
+        """Predict and solve up to ``iterations`` times, each about the last solution.
 
-        Returns ``(result, plans, timings, iterations)``: the last solve's result (None if none
-        ran), the plans of the last successful solve (the guesses if none succeeded), the summed
-        phase timings and the summed backend iterations. Stops at the first failed solve.
+        With ``t_start`` None (the first step, a re-initialization) every pass runs, and a
+        failed solve ends the loop with its result. With the step's start time
+        (``ControllerConfig.sqp_iterations``), the loop also ends once a pass has changed every
+        plan's steer by at most ``sqp_tolerance_deg`` and its lateral position by at most
+        ``sqp_tolerance_m``, or once another pass as long as the last one would end later than
+        ``sqp_budget`` after ``t_start``; a failed pass after a successful one ends it with the
+        successful pass's result and plans (counted in ``failed_passes``).
+
+        Returns ``(result, plans, timings, iterations, passes)``: the result that stands (None
+        if none ran), the plans of the last successful solve (the guesses if none succeeded),
+        the summed phase timings and backend iterations, and the number of solves run.
         """
-        res = None
+        res = ok = None
         timings = {"model": 0.0, "assemble": 0.0, "solve": 0.0}
-        total_iters = 0
+        total_iters = passes = 0
+        cfg = self.config
         for _ in range(iterations):
+            t_pass = time.perf_counter()
             res, tm = self._solve_once(plans, state, t, delta_prev)
+            passes += 1
             for k in timings:
                 timings[k] += tm[k]
             total_iters += res.iterations
             if not res.status.ok:
+                if ok is not None:
+                    self.failed_passes += 1
+                    res = ok
                 break
-            if self.profile is None:
-                plans = self._plans_from(res, plans, state, t)
-            else:
-                t0 = time.perf_counter()
-                plans = self._plans_from(res, plans, state, t)
+            t0 = time.perf_counter()
+            new = self._plans_from(res, plans, state, t)
+            if self.profile is not None:
                 self.profile.add("unpack", time.perf_counter() - t0)
-        return res, plans, timings, total_iters
+            plans, old = new, plans
+            if t_start is None:
+                continue
+            ok = res
+            d_steer, d_e = _plan_change(new, old)
+            now = time.perf_counter()
+            if (d_steer <= math.radians(cfg.sqp_tolerance_deg) and d_e <= cfg.sqp_tolerance_m) \
+                    or now - t_start + (now - t_pass) > cfg.sqp_budget:
+                break
+        return res, plans, timings, total_iters, passes
 
     # ------------------------------------------------------------------ accept or fall back
     def _accept(self, plans: tuple[Plan, ...]) -> float:
@@ -481,7 +512,11 @@ class CMPCController:
         shifted, plans, iterations, reinitialized = self._guess(state, t, delta_prev)
         if self.profile is not None:
             self.profile.add("shift", time.perf_counter() - t_start)
-        res, plans, timings, total_iters = self._solve(plans, state, t, delta_prev, iterations)
+        if iterations == 1 and self.config.sqp_iterations > 1:  # sequential linearization
+            res, plans, timings, total_iters, passes = self._solve(
+                plans, state, t, delta_prev, self.config.sqp_iterations, t_start)
+        else:
+            res, plans, timings, total_iters, passes = self._solve(plans, state, t, delta_prev, iterations)
         if res is not None and res.status.ok:
             command, fallback = self._accept(plans), False
         else:
@@ -502,6 +537,7 @@ class CMPCController:
             step_time=step_time,
             timings=timings,
             reinitialized=reinitialized,
+            passes=passes,
         )
 
     def _hold(self, delta_prev: float, t_start: float) -> ControlOutput:
@@ -521,6 +557,7 @@ class CMPCController:
             step_time=time.perf_counter() - t_start,
             timings={"model": 0.0, "assemble": 0.0, "solve": 0.0},
             invalid_measurement=True,
+            passes=0,
         )
 
 
@@ -533,6 +570,19 @@ def _mean_plan(a: Plan, b: Plan) -> Plan:
         Plans shifted to the same time; ``a`` gives everything else.
     """
     return replace(a, x=0.5 * (a.x + b.x), delta=0.5 * (a.delta + b.delta), s=0.5 * (a.s + b.s))
+
+
+def _plan_change(new: tuple[Plan, ...], old: tuple[Plan, ...]) -> tuple[float, float]:
+    """The largest steer change [rad] and lateral-position change [m] of any plan, any node.
+
+    Parameters
+    ----------
+    new, old : tuple of Plan
+        Plans on the same nodes: a pass's solution and what it was linearized about.
+    """
+    d_steer = max(float(np.max(np.abs(a.delta - b.delta))) for a, b in zip(new, old))
+    d_e = max(float(np.max(np.abs(a.x[:, 3] - b.x[:, 3]))) for a, b in zip(new, old))
+    return d_steer, d_e
 
 
 def _clip(value: float, lo: float, hi: float) -> float:
