@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 import numpy as np
@@ -13,6 +13,7 @@ from cmpc.checks import check_int, check_real
 from cmpc.config.estimation import EstimatorConfig
 from cmpc.config.longitudinal import LeadBraking, LongitudinalConfig, PopOut
 from cmpc.physics.road import RoadEdges
+from cmpc.physics.vehicle import GRAVITY
 from cmpc.solvers.registry import DEFAULT_BACKEND
 from cmpc.solvers.settings import BackendSettings
 
@@ -20,6 +21,10 @@ __all__ = [
     "Hold", "Horizon", "Weights", "Linearization", "Stage0Steer", "Contingency", "ControllerConfig",
     "LongitudinalConfig", "PopOut", "LeadBraking",
 ]
+
+# The horizon rule's multiple is at most this (ten times the smallest radius the friction holds:
+# far beyond any measured use; it bounds the stages a file can ask for).
+_MAX_PREVIEW_MULTIPLE = 10.0
 
 
 class Hold(Enum):
@@ -309,6 +314,10 @@ class ControllerConfig:
     sqp_tolerance_deg: float = 0.01  # [deg] largest steer change of any plan between two passes
     sqp_tolerance_m: float = 0.01  # [m] largest lateral-position change of any plan
     sqp_budget: float = 0.010  # [s] no pass starts that would end after this much of the step
+    # Horizon rule (docs/design.md, "Sequential linearization"): with preview_multiple k > 0 the
+    # controller appends stages like the horizon's last until it covers k V^2 / (mu g), V the top
+    # speed of the profile and mu the lowest friction of any trajectory. 0: the horizon as given.
+    preview_multiple: float = 0.0
     longitudinal: bool = False  # plan the speed too: state + (ux, s), input + fx
     speed_planning: LongitudinalConfig = field(default_factory=LongitudinalConfig)
 
@@ -333,6 +342,8 @@ class ControllerConfig:
         for name, unit, lower in (("sqp_tolerance_deg", "deg", {"ge": 0}), ("sqp_tolerance_m", "m", {"ge": 0}),
                                   ("sqp_budget", "s", {"gt": 0})):
             object.__setattr__(self, name, check_real(own, name, getattr(self, name), unit=unit, **lower))
+        object.__setattr__(self, "preview_multiple", check_real(own, "preview_multiple", self.preview_multiple,
+                                                                ge=0, le=_MAX_PREVIEW_MULTIPLE))
         if not isinstance(self.friction_estimation, bool):
             raise ValueError(f"ControllerConfig.friction_estimation must be true or false, got {self.friction_estimation!r}")
         if not isinstance(self.estimator, EstimatorConfig):
@@ -351,6 +362,11 @@ class ControllerConfig:
             raise ValueError(
                 f"ControllerConfig.sqp_iterations = {self.sqp_iterations} is for the steering MPC; the "
                 f"longitudinal MPC solves once a step: set sqp_iterations = 1 or longitudinal = false"
+            )
+        if self.longitudinal and self.preview_multiple > 0:
+            raise ValueError(
+                f"ControllerConfig.preview_multiple = {self.preview_multiple:g} is for the steering MPC; the "
+                f"longitudinal MPC keeps its horizon: set preview_multiple = 0 or longitudinal = false"
             )
         if not self.longitudinal:
             for i, c in enumerate(self.contingencies):
@@ -380,6 +396,36 @@ class ControllerConfig:
                 f"1 - sum), got sum {math.fsum(probs):.6g}"
             )
         object.__setattr__(self, "contingency_probability", probs)
+
+    def with_preview(self, speed: float) -> "ControllerConfig":
+        """This configuration with the horizon the rule of ``preview_multiple`` asks at ``speed``.
+
+        The rule: the horizon's distance ``V T`` covers ``k V^2 / (mu g)`` (``k =
+        preview_multiple``; ``V^2 / (mu g)`` is the smallest radius the lowest friction ``mu`` of
+        any trajectory holds at ``V``), so ``T >= k V / (mu g)``. Stages with the length and hold
+        of the horizon's last are appended (never removed) until it does; ``k = 0`` or a horizon
+        long enough returns ``self``.
+
+        Parameters
+        ----------
+        speed : float
+            The top speed the controller will drive at [m/s], > 0.
+
+        Raises
+        ------
+        ValueError
+            If ``speed`` is not a finite number > 0.
+        """
+        v = check_real("ControllerConfig.with_preview", "speed", speed, gt=0, unit="m/s")
+        if self.preview_multiple == 0.0:
+            return self
+        mu = min((self.nominal_mu,) + tuple(c.mu for c in self.contingencies))
+        h = self.horizon
+        missing = self.preview_multiple * v / (mu * GRAVITY) - h.length
+        extra = max(0, math.ceil(missing / h.dts[-1] - 1e-9))
+        if extra == 0:
+            return self
+        return replace(self, horizon=Horizon(h.dts + (h.dts[-1],) * extra, h.holds + (h.holds[-1],) * extra))
 
     @property
     def trajectory_weights(self) -> tuple[float, ...] | None:

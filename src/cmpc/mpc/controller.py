@@ -57,7 +57,7 @@ from cmpc.mpc.profile import StepProfile
 from cmpc.mpc.qp import ContingencyQP, Role
 from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile
-from cmpc.physics.vehicle import VehicleParams
+from cmpc.physics.vehicle import SLIP_MIN_SPEED, VehicleParams
 from cmpc.solvers import QPBackend, SolveResult, SolveStatus, make_backend
 
 __all__ = [
@@ -164,7 +164,9 @@ class CMPCController:
         *,
         backend_wrapper: Callable[[QPBackend], QPBackend] | None = None,
     ):
-        self.config = config
+        # The horizon rule (ControllerConfig.preview_multiple) at the profile's top speed.
+        top = float(np.max(speed.ux_des(np.linspace(0.0, road.path.length, 1001))))
+        self.config = config = config.with_preview(max(top, SLIP_MIN_SPEED))
         self.backend_wrapper = backend_wrapper
         self.road = road
         self.speed = speed
