@@ -189,3 +189,23 @@ def test_the_controller_applies_the_rule_at_the_top_speed():
     assert fast.qp.N == fast.config.horizon.n == len(fast.predictor.node_times) - 1
     out = _drive(fast, 2)[-1]
     assert out.status.ok and len(out.plans[1].t) == fast.config.horizon.n + 1
+
+
+def test_the_passes_keep_the_proximal_reference_of_the_first():
+    """The trust region stays about the step's start: every pass of a step has one reference."""
+    ctrl = _controller(sqp_iterations=3, sqp_budget=10.0, sqp_tolerance_deg=0.0, sqp_tolerance_m=0.0)
+    refs = []
+    update = ctrl.qp.update
+
+    def record(x0, delta_prev, stages, prox_ref=None, *rest):
+        refs.append(np.array(prox_ref))
+        return update(x0, delta_prev, stages, prox_ref, *rest)
+
+    ctrl.qp.update = record
+    ctrl.step(_state(0.0, 0.3), 0.0)
+    refs.clear()
+    out = ctrl.step(_state(0.1, 0.3), 0.02)
+    assert out.passes == 3 and len(refs) == 3
+    np.testing.assert_array_equal(refs[1], refs[0])
+    np.testing.assert_array_equal(refs[2], refs[0])
+    assert not np.allclose(refs[0], np.stack([p.delta for p in out.plans]))  # the plans did move

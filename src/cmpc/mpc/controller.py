@@ -294,14 +294,14 @@ class CMPCController:
         return shifted, shifted, 1, False
 
     # ------------------------------------------------------------------ predict and solve
-    def _solve_once(self, plans, state, t, delta_prev):
-        """Predict about ``plans`` and solve the QP once: ``(result, timings)``; never raises."""
+    def _solve_once(self, plans, state, t, delta_prev, anchor=None):
+        """Predict about ``plans``, solve once: ``(result, timings)``; never raises. The proximal
+        term's reference is ``anchor``'s steer (default ``plans``', the linearization's)."""
         timings = {}
         t0 = time.perf_counter()
         stages = self.predictor.stages(plans, self._stage0_steer(delta_prev))
         t1 = time.perf_counter()
-        # The proximal term's reference is the steer the stages were linearized about.
-        prox_ref = np.stack([p.delta for p in plans])
+        prox_ref = np.stack([p.delta for p in (plans if anchor is None else anchor)])
         last_move = None
         if self._delta_prev is not None and self._delta_prev2 is not None:
             last_move = self._delta_prev - self._delta_prev2
@@ -377,7 +377,9 @@ class CMPCController:
         plan's steer by at most ``sqp_tolerance_deg`` and its lateral position by at most
         ``sqp_tolerance_m``, or once another pass as long as the last one would end later than
         ``sqp_budget`` after ``t_start``; a failed pass after a successful one ends it with the
-        successful pass's result and plans (counted in ``failed_passes``).
+        successful pass's result and plans (counted in ``failed_passes``). Its passes keep the
+        proximal term's reference at the first pass's point, so that the term stays a trust
+        region about the step's start instead of vanishing as the passes converge.
 
         Returns ``(result, plans, timings, iterations, passes)``: the result that stands (None
         if none ran), the plans of the last successful solve (the guesses if none succeeded),
@@ -386,10 +388,10 @@ class CMPCController:
         res = ok = None
         timings = {"model": 0.0, "assemble": 0.0, "solve": 0.0}
         total_iters = passes = 0
-        cfg = self.config
+        cfg, anchor = self.config, (None if t_start is None else plans)
         for _ in range(iterations):
             t_pass = time.perf_counter()
-            res, tm = self._solve_once(plans, state, t, delta_prev)
+            res, tm = self._solve_once(plans, state, t, delta_prev, anchor)
             passes += 1
             for k in timings:
                 timings[k] += tm[k]
