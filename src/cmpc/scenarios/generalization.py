@@ -25,7 +25,9 @@ acceleration, relative to the patch's friction, as in the reference (lengths sca
 ``need``, accelerations with ``V^2 / need``). The straight after it is 50 m. The road's edges
 are at ``+-(w + width / 2)`` (the reference's body width, 1.8 m).The controller keeps the paper's
 horizon (10 x 20 ms + 40 x 300 ms) in every case: stretching its long stages with the time the
-turn takes (``need / V``) was measured and made the large turns worse. A case whose
+turn takes (``need / V``) was measured and made the large turns worse, and appending stages of
+the paper's length (``[controller] preview_multiple``) lets the plans see the turn but was not
+enough (docs/design.md, "Sequential linearization and the horizon rule"). A case whose
 widest line needs more steer than the vehicle has (kinematically, ``atan(L / rho)``) is rejected:
 it would test the steer limit, not the friction.
 
