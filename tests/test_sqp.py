@@ -161,6 +161,11 @@ def test_sqp_options_are_checked_and_read_from_a_file():
     assert cfg.sqp_iterations == 4 and cfg.sqp_budget == 0.008
     with pytest.raises(scenarios.ScenarioError, match="sqp_iterations"):
         scenarios.loads(text.replace("sqp_iterations = 4", "sqp_iterations = 0"))
+    options = {"sqp_iterations": 5, "sqp_tolerance_deg": 0.02, "sqp_tolerance_m": 0.05, "sqp_budget": 0.004,
+               "preview_multiple": 2.5}
+    written = dataclasses.replace(SCENARIO, controller=dataclasses.replace(SCENARIO.controller, **options))
+    back = scenarios.loads(scenarios.dumps(written)).controller
+    assert {k: getattr(back, k) for k in options} == options
 
 
 # ============================================================================ the horizon rule
