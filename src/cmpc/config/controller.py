@@ -155,6 +155,9 @@ class Weights:
     r_prox_contingency: float = 10000.0  # [1/rad^2]
     prox_stages: int = 10  # inputs after the shared one that the proximal term covers
     r_prox_nominal: float = 0.0  # the same proximal term on the nominal's inputs [1/rad^2] (0: none)
+    # The proximal term on the shared delta^0, r (delta^0 - delta_lin_j^0)^2 for each trajectory j
+    # with a proximal term (0: none) [1/rad^2].
+    r_prox_shared: float = 0.0
     # Relative slacks priced by priority (docs/design.md, "Relative slacks priced by priority"):
     # 0 keeps the absolute
     # slacks priced w_stab, w_env, w_steer; F > 1 measures every slack as a fraction of the
@@ -165,6 +168,12 @@ class Weights:
     # Cost r ((delta^0 - delta^-1) - (delta^-1 - delta^-2))^2 on the change of the shared move
     # from the last one (0: none); see docs/design.md, "Steering smoothness".
     r_move_change: float = 0.0  # [1/rad^2]
+    # Quadratic parts of the slack prices, w s + w_quad s^2 per node (a smooth exact penalty:
+    # the price of the first unit of violation stays w, so what the linear price holds is held;
+    # 0: the paper's linear prices); see docs/design.md, "Steering smoothness".
+    w_stab_quad: float = 0.0  # [1/unit^2]
+    w_env_quad: float = 0.0  # [1/m^2]
+    w_steer_quad: float = 0.0  # [1/rad^2]
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:

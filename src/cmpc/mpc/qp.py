@@ -200,6 +200,8 @@ class ContingencyQP:
                 H[j, :N, _D, _DPREV] -= 2.0 * r
                 H[j, :N, _DPREV, _D] -= 2.0 * r
         H[:, :, np.arange(4), np.arange(4)] += track[..., None] * qd2  # tracking cost on y
+        for s, quad in zip(SLACKS, (w.w_stab_quad, w.w_env_quad, w.w_steer_quad)):
+            H[:, 1:, _VAR[s], _VAR[s]] += 2.0 * quad  # the slack prices' quadratic parts
         if self.trajectory_weights is not None:  # tracking and slew times the trajectory's weight
             p = np.asarray(self.trajectory_weights)
             H *= p[:, None, None, None]
@@ -238,11 +240,13 @@ class ContingencyQP:
         cont = [j for j in range(M) if r_traj[j] > 0]
         n_prox = min(w.prox_stages, N - 1) if cont else 0
         branches = slice(cont[0], M) if cont == list(range(cont[0] if cont else 0, M)) else np.array(cont, dtype=int)
-        self._prox_at = (branches, slice(1, n_prox + 1)) if n_prox else None
+        first = 0 if cont and w.r_prox_shared > 0 else 1  # node 0: the term on the shared delta^0
+        self._prox_at = (branches, slice(first, n_prox + 1)) if n_prox or not first else None
         # A weighted trajectory's whole cost is scaled, its damping too: two identical
         # contingencies at P/2 are then one at P (docs/design.md, "Probability-weighted cost").
         scale = np.ones(M) if self.trajectory_weights is None else np.asarray(self.trajectory_weights)
-        self._prox2 = (2.0 * r_traj * scale)[branches][:, None]
+        self._prox2 = np.repeat((2.0 * r_traj * scale)[branches][:, None], n_prox + 1 - first, axis=1)
+        self._prox2[:, :1 - first] = (2.0 * w.r_prox_shared * scale)[branches][:, None]
         self._dynamic = tuple(k for k in self.ROW_KINDS if not k.fixed)
         self.structure = self._structure()
 
