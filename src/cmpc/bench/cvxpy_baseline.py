@@ -105,6 +105,9 @@ class CvxpyContingencyQP:
             if r_slew > 0:
                 cost += r_slew * (cp.sum_squares(delta[1:] - delta[:-1]) + cp.square(delta0 - self.d_prev))
             cost += w.w_stab * cp.sum(ss) + w.w_env * cp.sum(se) + w.w_steer * cp.sum(sf)
+            for quad, slack in ((w.w_stab_quad, ss), (w.w_env_quad, se), (w.w_steer_quad, sf)):
+                if quad > 0:  # the slack prices' quadratic parts
+                    cost += quad * cp.sum_squares(slack)
             # Proximal term r (delta^k - ref^k)^2, k = 1..n_prox, as (s delta^k - s ref^k)^2 with
             # s = sqrt(r) or 0 (no reference): a parameter times a variable keeps the problem DPP.
             n_prox = min(w.prox_stages, N - 1)
@@ -112,8 +115,13 @@ class CvxpyContingencyQP:
                 P["prox_s"] = cp.Parameter(nonneg=True, name=f"prox_s{j}")
                 P["prox_sref"] = cp.Parameter(n_prox, name=f"prox_sref{j}")
                 cost += cp.sum_squares(P["prox_s"] * D[:n_prox] - P["prox_sref"])
+            if role is Role.CONTINGENCY and w.r_prox_contingency > 0 and w.r_prox_shared > 0:
+                # The same term on the shared delta^0, r_shared (delta^0 - ref_j^0)^2.
+                P["prox_s0"] = cp.Parameter(nonneg=True, name=f"prox_s0{j}")
+                P["prox_sref0"] = cp.Parameter(name=f"prox_sref0{j}")
+                cost += cp.square(P["prox_s0"] * delta0 - P["prox_sref0"])
             self.per.append(P)
-        self.r_prox = w.r_prox_contingency
+        self.r_prox, self.r_prox_shared = w.r_prox_contingency, w.r_prox_shared
         cons += [delta0 >= self.d_lo, delta0 <= self.d_hi]
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
@@ -146,6 +154,9 @@ class CvxpyContingencyQP:
                 P["prox_s"].value = float(np.sqrt(self.r_prox)) if on else 0.0
                 ref = np.asarray(prox_ref, dtype=float)[j, 1 : 1 + n_prox] if on else np.zeros(n_prox)
                 P["prox_sref"].value = P["prox_s"].value * ref
+            if "prox_s0" in P:
+                P["prox_s0"].value = float(np.sqrt(self.r_prox_shared)) if prox_ref is not None else 0.0
+                P["prox_sref0"].value = P["prox_s0"].value * (float(prox_ref[j][0]) if prox_ref is not None else 0.0)
             for k in range(1, self.N):
                 P["Phi"][k].value = st.disc.Phi[k]
             P["phi0x0"].value = st.disc.Phi[0] @ np.asarray(x0, dtype=float)
