@@ -125,7 +125,9 @@ def test_solver_failures_fall_back_count_reset_and_recover(flaky):
         prev_cmd, last = out.delta, out
         return out
 
-    for _ in range(10):
+    # 20 steps: the proximal term on the shared input holds the first command at the first
+    # plan's (about 0) until the plans turn, about 0.25 s in (docs/design.md, "Steering smoothness").
+    for _ in range(20):
         out = step(False)
         assert out.status is SolveStatus.SOLVED and not out.fallback and out.plans
     assert ctrl.failures == 0

@@ -364,14 +364,16 @@ def test_bounds_of_inputs_and_slacks():
 @pytest.mark.parametrize("proximal", [False, True], ids=["paper", "proximal"])
 @pytest.mark.parametrize(
     "weights",
-    [Weights(), Weights(q_uy=0.3, q_r=0.7, q_e=2.0, r_slew=0.05, r_slew_contingency=0.02, prox_stages=4)],
+    [Weights(), Weights(q_uy=0.3, q_r=0.7, q_e=2.0, r_slew=0.05, r_slew_contingency=0.02, prox_stages=4,
+                        r_prox_shared=3e3, w_stab_quad=7.0, w_env_quad=11.0, w_steer_quad=13.0)],
     ids=["default", "options"],
 )
 def test_objective_is_the_cost_of_5a(weights, proximal):
     """``1/2 z'Pz + q'z`` plus its constant is (5a) written out.
 
     With a proximal reference, plus ``r_prox_contingency sum_(k=1..prox_stages) (delta^k -
-    ref^k)^2`` for each contingency; without one, the paper's cost alone.
+    ref^k)^2 + r_prox_shared (delta^0 - ref^0)^2`` for each contingency; without one, the
+    paper's cost alone (with the slack prices' quadratic parts where they are set).
     """
     rng = np.random.default_rng(4)
     n_traj = 3
@@ -396,7 +398,12 @@ def test_objective_is_the_cost_of_5a(weights, proximal):
         const += r * dp**2
         J += weights.w_stab * t.slack_stab.sum() + weights.w_env * t.slack_env.sum()
         J += weights.w_steer * t.slack_steer.sum()
+        J += weights.w_stab_quad * float(np.sum(t.slack_stab**2)) + weights.w_env_quad * float(np.sum(t.slack_env**2))
+        J += weights.w_steer_quad * float(np.sum(t.slack_steer**2))
         if proximal and not nominal:
+            d0 = trajs[0].delta[0]  # the shared input (warm_vector takes the nominal's)
+            J += weights.r_prox_shared * (d0 - prox_ref[j, 0]) ** 2
+            const += weights.r_prox_shared * prox_ref[j, 0] ** 2
             kp = slice(1, weights.prox_stages + 1)
             J += weights.r_prox_contingency * float(np.sum((t.delta[kp] - prox_ref[j, kp]) ** 2))
             const += weights.r_prox_contingency * float(np.sum(prox_ref[j, kp] ** 2))
@@ -716,6 +723,9 @@ def test_objective_with_relative_slacks_move_change_and_nominal_proximal(weights
         kp = slice(1, weights.prox_stages + 1)
         J += r_prox * float(np.sum((t.delta[kp] - prox_ref[j, kp]) ** 2))
         const += r_prox * float(np.sum(prox_ref[j, kp] ** 2))
+        if r_prox > 0:  # the term on the shared input, toward this trajectory's reference
+            J += weights.r_prox_shared * (trajs[0].delta[0] - prox_ref[j, 0]) ** 2
+            const += weights.r_prox_shared * prox_ref[j, 0] ** 2
     c = dp + last_move
     J += weights.r_move_change * (trajs[0].delta[0] - c) ** 2
     const += weights.r_move_change * c**2

@@ -90,7 +90,7 @@ def test_the_shared_term_pulls_delta0_to_the_contingency_reference(stage_builder
     ref = np.zeros((2, HORIZON.n))
     ref[0, 0] = DPREV - 0.9 * step  # the nominal's own: not the term's reference
     ref[1, 0] = DPREV + 0.6 * step  # inside the window [DPREV - step, DPREV + step]
-    free = _qp(Weights())
+    free = _qp(Weights(r_prox_shared=0.0))
     pinned = _qp(Weights(r_prox_shared=1e9))
     d_free = _solve("piqp", free.update(X0, DPREV, stages, ref)).z[0]
     d_pin = _solve("piqp", pinned.update(X0, DPREV, stages, ref)).z[0]
@@ -117,7 +117,7 @@ def test_the_shared_term_scales_with_the_trajectory_weight(stage_builder):
     stages, ref = _turn(stage_builder), _ref(7)
     kw = dict(trajectory_weights=(0.75, 0.25))
     a = ContingencyQP(HORIZON, (Role.NOMINAL, Role.CONTINGENCY), Weights(r_prox_shared=1e5), PARAMS, PERIOD, **kw)
-    b = ContingencyQP(HORIZON, (Role.NOMINAL, Role.CONTINGENCY), Weights(), PARAMS, PERIOD, **kw)
+    b = ContingencyQP(HORIZON, (Role.NOMINAL, Role.CONTINGENCY), Weights(r_prox_shared=0.0), PARAMS, PERIOD, **kw)
     ta, tb = a.tree(X0, DPREV, stages, ref), b.tree(X0, DPREV, stages, ref)
     D = 5  # the steer's column of a stage (cmpc.mpc.rows.VAR["delta"])
     assert ta.H[1, 0, D, D] - tb.H[1, 0, D, D] == pytest.approx(2 * 1e5 * 0.25)

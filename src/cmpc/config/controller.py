@@ -156,8 +156,10 @@ class Weights:
     prox_stages: int = 10  # inputs after the shared one that the proximal term covers
     r_prox_nominal: float = 0.0  # the same proximal term on the nominal's inputs [1/rad^2] (0: none)
     # The proximal term on the shared delta^0, r (delta^0 - delta_lin_j^0)^2 for each trajectory j
-    # with a proximal term (0: none) [1/rad^2].
-    r_prox_shared: float = 0.0
+    # with a proximal term (0: none) [1/rad^2]; it keeps delta^0 off the vertices of its slew
+    # window where linearly priced slacks leave the cost nearly linear in it (docs/design.md,
+    # "Steering smoothness").
+    r_prox_shared: float = 100000.0
     # Relative slacks priced by priority (docs/design.md, "Relative slacks priced by priority"):
     # 0 keeps the absolute
     # slacks priced w_stab, w_env, w_steer; F > 1 measures every slack as a fraction of the

@@ -4,7 +4,7 @@ One nominal trajectory and K >= 0 contingency trajectories share their first inp
 ``delta^0`` (5f). Each trajectory has its own dynamics (4b), input and slew bounds (5c),
 stability envelope (5d), steering envelope (front slip inside the tire's useful band, see
 docs/design.md, 'Tire band') and environment envelope (5e); the envelopes are soft, with
-per-node slacks priced linearly by W (5a-5b).
+per-node slacks priced linearly by W (5a-5b), optionally plus a quadratic part.
 
 The QP is a tree (:class:`cmpc.solvers.forms.TreeQP`): one root (the measured state and
 ``delta^0``) and one branch of N stages per trajectory. Node k of branch j has
@@ -17,7 +17,7 @@ The QP is a tree (:class:`cmpc.solvers.forms.TreeQP`): one root (the measured st
   model state ``x^k`` is one on ``(y_k, delta^k)`` at node k; carrying ``delta^(k-1)`` in the
   state makes the slew terms stage-local;
 - the costs of its :class:`Role` (tracking, slew, slack prices; for a contingency, with a
-  reference given, the proximal term on its first inputs, docs/design.md, "Steering smoothness");
+  reference given, the proximal term on its first inputs and delta^0, docs/design.md, "Steering smoothness");
 - one row per entry of :attr:`ContingencyQP.ROW_KINDS` (:class:`RowKind`), two for a soft
   envelope (its upper and its lower side), then one ``sigma >= 0`` row per slack.
 
@@ -390,7 +390,7 @@ class ContingencyQP:
         prox_ref : ndarray, shape (M, N), optional
             Steer node values the stages were linearized about: the reference of the
             contingencies' proximal term ``r_prox_contingency sum_(k=1..prox_stages) (delta^k -
-            prox_ref^k)^2`` (:class:`~cmpc.config.controller.Weights`). None: no proximal term
+            prox_ref^k)^2``, and ``r_prox_shared`` at k = 0 (:class:`~cmpc.config.controller.Weights`). None: none
             (the paper's cost).
         last_move : float, optional
             The last move of the command, ``delta^-1 - delta^-2`` [rad]: the reference of the
