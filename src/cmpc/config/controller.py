@@ -170,9 +170,9 @@ class Weights:
     # Cost r ((delta^0 - delta^-1) - (delta^-1 - delta^-2))^2 on the change of the shared move
     # from the last one (0: none); see docs/design.md, "Steering smoothness".
     r_move_change: float = 0.0  # [1/rad^2]
-    # Quadratic parts of the slack prices, w s + w_quad s^2 per node (a smooth exact penalty:
-    # the price of the first unit of violation stays w, so what the linear price holds is held;
-    # 0: the paper's linear prices); see docs/design.md, "Steering smoothness".
+    # Quadratic parts of the slack prices, w s + w_quad s^2 per node (still an exact penalty:
+    # the price of the first unit of violation stays w, so a plan the linear prices keep inside
+    # every envelope is kept; 0: the paper's linear prices); see docs/design.md, "Steering smoothness".
     w_stab_quad: float = 0.0  # [1/unit^2]
     w_env_quad: float = 0.0  # [1/m^2]
     w_steer_quad: float = 0.0  # [1/rad^2]
