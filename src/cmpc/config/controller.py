@@ -160,6 +160,11 @@ class Weights:
     r_prox_contingency: float = 10000.0  # [1/rad^2]
     prox_stages: int = 10  # inputs after the shared one that the proximal term covers
     r_prox_nominal: float = 0.0  # the same proximal term on the nominal's inputs [1/rad^2] (0: none)
+    # The proximal term on the shared delta^0, r (delta^0 - delta_lin_j^0)^2 for each trajectory j
+    # with a proximal term (0: none) [1/rad^2]; it keeps delta^0 off the vertices of its slew
+    # window where linearly priced slacks leave the cost nearly linear in it (docs/design.md,
+    # "Steering smoothness").
+    r_prox_shared: float = 100000.0
     # Relative slacks priced by priority (docs/design.md, "Relative slacks priced by priority"):
     # 0 keeps the absolute
     # slacks priced w_stab, w_env, w_steer; F > 1 measures every slack as a fraction of the
@@ -170,6 +175,12 @@ class Weights:
     # Cost r ((delta^0 - delta^-1) - (delta^-1 - delta^-2))^2 on the change of the shared move
     # from the last one (0: none); see docs/design.md, "Steering smoothness".
     r_move_change: float = 0.0  # [1/rad^2]
+    # Quadratic parts of the slack prices, w s + w_quad s^2 per node (still an exact penalty:
+    # the price of the first unit of violation stays w, so a plan the linear prices keep inside
+    # every envelope is kept; 0: the paper's linear prices); see docs/design.md, "Steering smoothness".
+    w_stab_quad: float = 0.0  # [1/unit^2]
+    w_env_quad: float = 0.0  # [1/m^2]
+    w_steer_quad: float = 0.0  # [1/rad^2]
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:

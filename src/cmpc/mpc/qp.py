@@ -4,7 +4,7 @@ One nominal trajectory and K >= 0 contingency trajectories share their first inp
 ``delta^0`` (5f). Each trajectory has its own dynamics (4b), input and slew bounds (5c),
 stability envelope (5d), steering envelope (front slip inside the tire's useful band, see
 docs/design.md, 'Tire band') and environment envelope (5e); the envelopes are soft, with
-per-node slacks priced linearly by W (5a-5b).
+per-node slacks priced linearly by W (5a-5b), optionally plus a quadratic part.
 
 The QP is a tree (:class:`cmpc.solvers.forms.TreeQP`): one root (the measured state and
 ``delta^0``) and one branch of N stages per trajectory. Node k of branch j has
@@ -17,7 +17,7 @@ The QP is a tree (:class:`cmpc.solvers.forms.TreeQP`): one root (the measured st
   model state ``x^k`` is one on ``(y_k, delta^k)`` at node k; carrying ``delta^(k-1)`` in the
   state makes the slew terms stage-local;
 - the costs of its :class:`Role` (tracking, slew, slack prices; for a contingency, with a
-  reference given, the proximal term on its first inputs, docs/design.md, "Steering smoothness");
+  reference given, the proximal term on its first inputs and delta^0, docs/design.md, "Steering smoothness");
 - one row per entry of :attr:`ContingencyQP.ROW_KINDS` (:class:`RowKind`), two for a soft
   envelope (its upper and its lower side), then one ``sigma >= 0`` row per slack.
 
@@ -200,6 +200,8 @@ class ContingencyQP:
                 H[j, :N, _D, _DPREV] -= 2.0 * r
                 H[j, :N, _DPREV, _D] -= 2.0 * r
         H[:, :, np.arange(4), np.arange(4)] += track[..., None] * qd2  # tracking cost on y
+        for s, quad in zip(SLACKS, (w.w_stab_quad, w.w_env_quad, w.w_steer_quad)):
+            H[:, 1:, _VAR[s], _VAR[s]] += 2.0 * quad  # the slack prices' quadratic parts
         if self.trajectory_weights is not None:  # tracking and slew times the trajectory's weight
             p = np.asarray(self.trajectory_weights)
             H *= p[:, None, None, None]
@@ -238,11 +240,13 @@ class ContingencyQP:
         cont = [j for j in range(M) if r_traj[j] > 0]
         n_prox = min(w.prox_stages, N - 1) if cont else 0
         branches = slice(cont[0], M) if cont == list(range(cont[0] if cont else 0, M)) else np.array(cont, dtype=int)
-        self._prox_at = (branches, slice(1, n_prox + 1)) if n_prox else None
+        first = 0 if cont and w.r_prox_shared > 0 else 1  # node 0: the term on the shared delta^0
+        self._prox_at = (branches, slice(first, n_prox + 1)) if n_prox or not first else None
         # A weighted trajectory's whole cost is scaled, its damping too: two identical
         # contingencies at P/2 are then one at P (docs/design.md, "Probability-weighted cost").
         scale = np.ones(M) if self.trajectory_weights is None else np.asarray(self.trajectory_weights)
-        self._prox2 = (2.0 * r_traj * scale)[branches][:, None]
+        self._prox2 = np.repeat((2.0 * r_traj * scale)[branches][:, None], n_prox + 1 - first, axis=1)
+        self._prox2[:, :1 - first] = (2.0 * w.r_prox_shared * scale)[branches][:, None]
         self._dynamic = tuple(k for k in self.ROW_KINDS if not k.fixed)
         self.structure = self._structure()
 
@@ -386,7 +390,7 @@ class ContingencyQP:
         prox_ref : ndarray, shape (M, N), optional
             Steer node values the stages were linearized about: the reference of the
             contingencies' proximal term ``r_prox_contingency sum_(k=1..prox_stages) (delta^k -
-            prox_ref^k)^2`` (:class:`~cmpc.config.controller.Weights`). None: no proximal term
+            prox_ref^k)^2``, and ``r_prox_shared`` at k = 0 (:class:`~cmpc.config.controller.Weights`). None: none
             (the paper's cost).
         last_move : float, optional
             The last move of the command, ``delta^-1 - delta^-2`` [rad]: the reference of the
