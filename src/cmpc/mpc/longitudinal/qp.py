@@ -42,7 +42,7 @@ from cmpc.mpc.longitudinal.model import LongDiscreteModel, LongLinearModel
 from cmpc.physics.vehicle import GRAVITY, SLIP_MIN_SPEED, VehicleParams
 from cmpc.solvers.forms import QPData, TreeQP, TreeStructure
 
-__all__ = ["LONG_VARIABLES", "LONG_ROWS", "N_REGION_ROWS", "LongStages", "LongitudinalQP"]
+__all__ = ["LONG_VARIABLES", "LONG_ROWS", "N_REGION_ROWS", "LongStages", "LongitudinalQP", "SpeedOffset"]
 
 LONG_VARIABLES = ("uy", "r", "dpsi", "e", "ux", "s", "delta_prev", "fxs_prev",
                   "delta", "fxs", "s_stab", "s_env", "s_tire", "s_obs")
@@ -387,7 +387,10 @@ class LongitudinalQP:
 
         x0 = np.asarray(x0, dtype=float)
         xi0 = np.concatenate((x0, [float(delta_prev), fxs_prev]))
-        tree = TreeQP(A=A, B=B, c=c, H=H, h=h, C=C, lo=lo, hi=hi, x0=xi0, structure=self.structure)
+        offset = float(x0[V["ux"]])
+        _offset_speed(A, c, H, h, C, lo, hi, xi0, offset)
+        tree = TreeQP(A=A, B=B, c=c, H=H, h=h, C=C, lo=lo, hi=hi, x0=xi0, structure=self.structure,
+                      context=SpeedOffset(offset))
         self._last = tree
         return tree
 
@@ -421,14 +424,49 @@ class LongitudinalQP:
             raise ValueError("not a QP of this assembler (build one with update or tree first)")
         w = tree.to_tree(z)
         N = self.N
+        x = w[:, :, :6].copy()
+        if isinstance(tree.context, SpeedOffset):
+            x[..., V["ux"]] += tree.context.ux
         out = {
-            "x": w[:, :, :6].copy(),
+            "x": x,
             "delta": w[:, :N, V["delta"]].copy(),
             "fx": w[:, :N, V["fxs"]] * (self.params.mass * GRAVITY),
         }
         for s in SLACKS:
             out["slack_" + s[2:]] = w[:, 1:, V[s]].copy()
         return out
+
+
+@dataclass(frozen=True)
+class SpeedOffset:
+    """The speed the QP's speed variable is measured from: ``ux = SpeedOffset.ux + ux_qp`` [m/s].
+
+    :meth:`LongitudinalQP.tree` states the QP in ``ux - ux0``, ``ux0`` the measured speed (the
+    tree's ``context``); :meth:`LongitudinalQP.unpack` adds it back. The same QP, translated:
+    the interior point starts at zero, which is the car at its own speed rather than at rest
+    (docs/design.md, "The longitudinal step in C").
+    """
+
+    ux: float
+
+
+def _offset_speed(A, c, H, h, C, lo, hi, xi0, offset: float) -> None:
+    """Translate the speed variable by ``offset`` in place: ``ux = offset + ux'`` at every node.
+
+    ``x_(k+1) = A x_k + ... + c`` becomes ``c' = c + offset (A e_ux - e_ux)``; the cost gains the
+    linear term ``offset H e_ux`` (and a constant, dropped); a row ``lo <= C w <= hi`` shifts
+    both sides by ``offset C e_ux``; the root's speed is ``x0 - offset``.
+    """
+    if offset == 0.0:
+        return
+    u = V["ux"]
+    c += offset * A[..., u]
+    c[..., u] -= offset
+    h += offset * H[..., u]
+    shift = offset * C[..., u]
+    lo -= shift
+    hi -= shift
+    xi0[u] -= offset
 
 
 def _widen(lo: float, hi: float) -> tuple[float, float]:
