@@ -17,5 +17,9 @@ setup(
         # The step's linearization, discretization, plan interpolation and QP dynamics as Python
         # functions (cmpc/mpc/ckernels.py; numpy's where absent). It links _expm.c for the exponential.
         Extension("cmpc.mpc._step", sources=["src/cmpc/mpc/_step.c", "src/cmpc/mpc/_expm.c"], extra_compile_args=["-O3"], optional=True),
+        # The longitudinal step's linearization, coupling and discretization of every stage and its
+        # plan shift (cmpc/mpc/longitudinal/kernels.py; numpy's where absent).
+        Extension("cmpc.mpc.longitudinal._longstep", sources=["src/cmpc/mpc/longitudinal/_longstep.c"],
+                  extra_compile_args=["-O3"], optional=True),
     ]
 )

@@ -134,16 +134,18 @@ def _stages_of_a_braking_plan(monkeypatch, fx_g):
     state = np.array([40.0, 0.2, 0.01, 7.0, 0.05, 0.1])
     fx = fx_g * sc.vehicle.mass * 9.81
     plans = ctrl._initial_plans(state, 0.0, 0.02, fx)
+    from cmpc.mpc.longitudinal.model import linearize_long
+
     seen = []
-    original = predict.linearize_long
+    original = predict.stage_models  # linearizes, couples and discretizes the stages of one operating point
 
     def spy(op, *args, **kwargs):
         seen.append(op)
         return original(op, *args, **kwargs)
 
-    monkeypatch.setattr(predict, "linearize_long", spy)
+    monkeypatch.setattr(predict, "stage_models", spy)
     stages = ctrl.predictor.stages(plans, 0.0, state, fx0=fx)
-    return ctrl, stages, seen[0], original
+    return ctrl, stages, seen[0], linearize_long
 
 
 @pytest.mark.parametrize("fx_g", [-0.05, 0.03])

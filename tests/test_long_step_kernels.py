@@ -1,5 +1,10 @@
 """Tests of the longitudinal step's speed work (docs/design.md, "The longitudinal step in C").
 
+- The C kernels (``cmpc.mpc.longitudinal._longstep``) against the numpy code they replace
+  (``kernels.stage_models_numpy``, ``kernels.shift_plan_numpy``), within 1e-12, on the stage data
+  and plans of a real closed loop and on operating points far outside it (standstill floor,
+  kinematic floor, slips past saturation, zero force, forces at the limit), with and without
+  the friction circle's coupling; bad arguments are errors, not reads out of bounds.
 - The QP in the speed offset (``ux`` measured from the measured speed, ``SpeedOffset``) is the
   same QP: on closed-loop QPs of the iced turn, the untranslated statement and the translated one
   give the same plans (Clarabel at 1e-10), and the tree solver takes fewer iterations on it.
@@ -12,13 +17,18 @@ import dataclasses
 import numpy as np
 import pytest
 
+import cmpc.mpc.longitudinal.predict as predict
 from cmpc.mpc.factory import make_controller
+from cmpc.mpc.longitudinal import kernels
+from cmpc.mpc.longitudinal.model import LongOperatingPoint
 from cmpc.mpc.longitudinal.qp import V, SpeedOffset, _offset_speed
 from cmpc.scenarios.scenario import reference_turn
 from cmpc.sim.loop import simulate
 from cmpc.solvers import BackendSettings, available_backends, make_backend
 
 needs_riccati = pytest.mark.skipif("riccati" not in available_backends(), reason="the C tree solver is not built")
+needs_kernels = pytest.mark.skipif(not kernels.available(),
+                                   reason="cmpc.mpc.longitudinal._longstep is not built (or CMPC_PURE_NUMPY is set)")
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +46,118 @@ def closed_loop():
         return out
 
     ctrl.qp.tree = keep
-    simulate(dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, t_max=8.0, plan_every=0)), ctrl)
+    models, shifts = [], []
+    stage_models, shift_plan = predict.stage_models, predict.shift_plan
+
+    def keep_models(op, params, **kwargs):
+        models.append((op, params, kwargs))
+        return stage_models(op, params, **kwargs)
+
+    def keep_shift(*args):
+        shifts.append(tuple(np.array(a) for a in args))
+        return shift_plan(*args)
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(predict, "stage_models", keep_models)
+    mp.setattr(predict, "shift_plan", keep_shift)
+    try:
+        simulate(dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, t_max=8.0, plan_every=0)), ctrl)
+    finally:
+        mp.undo()
+    ctrl.models, ctrl.shifts = models, shifts
     return ctrl, trees
+
+
+def _assert_close(a, b, what):
+    """Equal within 1e-12, relative to the size of the number (absolute below 1)."""
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape, what
+    err = np.abs(a - b) / np.maximum(1.0, np.abs(b))
+    assert np.all(err <= 1e-12), (what, float(np.max(err)))
+
+
+def _compare_models(op, params, kwargs):
+    got = kernels.stage_models(op, params, **kwargs)
+    want = kernels.stage_models_numpy(op, params, **kwargs)
+    for model_c, model_np in zip(got[:2], want[:2]):
+        for f in model_np.__dataclass_fields__:
+            _assert_close(getattr(model_c, f), getattr(model_np, f), f)
+    if want[2] is None:
+        assert got[2] is None
+    else:
+        _assert_close(got[2], want[2], "band_slope")
+
+
+@needs_kernels
+def test_stage_kernel_equals_numpy_on_closed_loop_stages(closed_loop):
+    ctrl, _ = closed_loop
+    assert len(ctrl.models) > 300
+    for op, params, kwargs in ctrl.models[::7]:
+        assert kwargs["fxs_limits"] is not None  # the coupling is on by default
+        _compare_models(op, params, kwargs)
+        _compare_models(op, params, dict(kwargs, fxs_limits=None))
+
+
+@needs_kernels
+def test_stage_kernel_equals_numpy_far_outside_the_loop(closed_loop):
+    """Standstill and reversing, the kinematic floor, slips past saturation, zero force, forces
+    at and near the limit on both sides, zero friction."""
+    ctrl, _ = closed_loop
+    op, params, kwargs = ctrl.models[-1]
+    rng = np.random.default_rng(3)
+    n = op.x.shape[0]
+    x = op.x.copy()
+    x[:, 0] = rng.normal(0.0, 3.0, n)  # lateral speeds far past saturation at low ux
+    x[:, 1] = rng.normal(0.0, 1.5, n)
+    x[:, 3] = rng.normal(0.0, 30.0, n)  # 1 - kappa e below the floor somewhere
+    x[:, 4] = rng.choice([-1.0, 0.0, 0.2, 0.5, 3.0, 12.0], n)
+    lo, hi = kwargs["fxs_limits"]
+    mg = params.mass * 9.81
+    fx = rng.choice([0.0, 1e-5, -1e-5, 1.0, -1.0], n) * mg
+    fx[::4] = lo[::4] * mg  # at the braking limit
+    fx[1::4] = (hi[1::4] - 5e-4) * mg  # within 1e-3 g of the drive limit
+    mu = op.mu.copy()
+    mu[::9] = 0.0
+    kappa = rng.normal(0.0, 0.1, n)
+    far = LongOperatingPoint(x, rng.normal(0.0, 0.3, n), fx, kappa, rng.normal(0.0, 0.05, n), mu)
+    _compare_models(far, params, kwargs)
+    _compare_models(far, params, dict(kwargs, fxs_limits=None))
+
+
+@needs_kernels
+def test_shift_kernel_equals_numpy(closed_loop):
+    ctrl, _ = closed_loop
+    assert len(ctrl.shifts) > 300
+    for args in ctrl.shifts[::11]:
+        for got, want in zip(kernels.shift_plan(*args), kernels.shift_plan_numpy(*args)):
+            _assert_close(got, want, "shift")
+    tau, t, x, ux, s, delta, fx, state = ctrl.shifts[-1]
+    for moved in (tau + 20.0, tau - 1.0, np.where(np.arange(tau.size) == 7, t[7], tau)):  # past the end, before, on a node
+        for got, want in zip(kernels.shift_plan(moved, t, x, ux, s, delta, fx, state),
+                             kernels.shift_plan_numpy(moved, t, x, ux, s, delta, fx, state)):
+            _assert_close(got, want, "shift")
+    stopped = ux.copy()
+    stopped[-1] = -0.5  # held past the end at no speed, not backwards
+    got = kernels.shift_plan(tau + 20.0, t, x, stopped, s, delta, fx, state)
+    want = kernels.shift_plan_numpy(tau + 20.0, t, x, stopped, s, delta, fx, state)
+    _assert_close(got[2], want[2], "progress past the end")
+
+
+@needs_kernels
+def test_kernels_reject_bad_arguments(closed_loop):
+    ctrl, _ = closed_loop
+    op, params, kwargs = ctrl.models[-1]
+    short = dataclasses.replace(op, mu=op.mu[:-1])
+    with pytest.raises(ValueError, match="mu"):
+        kernels.stage_models(short, params, **kwargs)
+    bad = dataclasses.replace(op, x=np.where(np.arange(op.x.size).reshape(op.x.shape) == 5, np.nan, op.x))
+    with pytest.raises(ValueError, match="NaN or inf"):
+        kernels.stage_models(bad, params, **kwargs)
+    tau, t, x, ux, s, delta, fx, state = ctrl.shifts[-1]
+    with pytest.raises(ValueError, match="delta"):
+        kernels.shift_plan(tau, t, x, ux, s, delta[:-1], fx, state)
+    with pytest.raises(TypeError, match="float64"):
+        kernels._ext.shift(tau.astype(np.float32), t, x, ux, s, delta, fx, state, *kernels.shift_plan(tau, t, x, ux, s, delta, fx, state))
 
 
 def _untranslated(tree):

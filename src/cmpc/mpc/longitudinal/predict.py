@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from cmpc.config.controller import ControllerConfig
-from cmpc.mpc.longitudinal.model import LongOperatingPoint, discretize_zoh, linearize_long
+from cmpc.mpc.longitudinal.kernels import shift_plan, stage_models
+from cmpc.mpc.longitudinal.model import LongOperatingPoint
 from cmpc.mpc.longitudinal.model import LongDiscreteModel, LongLinearModel
 from cmpc.mpc.longitudinal.obstacle_rows import (
     CarLimits,
@@ -130,17 +131,7 @@ class LongPredictor:
             Measured plant state.
         """
         tau = (t - plan.t0) + self.node_times
-        x = np.column_stack([np.interp(tau, plan.t, plan.x[:, i]) for i in range(4)])
-        x[0] = (state[4], state[5], state[2], state[1])
-        ux = np.interp(tau, plan.t, plan.ux)
-        ux[0] = state[3]
-        s = np.interp(tau, plan.t, plan.s)
-        beyond = tau > plan.t[-1]
-        if np.any(beyond):
-            s[beyond] = plan.s[-1] + (tau[beyond] - plan.t[-1]) * max(float(plan.ux[-1]), 0.0)
-        s = s + (float(state[0]) - s[0])
-        delta = np.interp(tau[:-1], plan.t[:-1], plan.delta)
-        fx = np.interp(tau[:-1], plan.t[:-1], plan.fx)
+        x, ux, s, delta, fx = shift_plan(tau, plan.t, plan.x, plan.ux, plan.s, plan.delta, plan.fx, state)
         return replace(plan, t0=t, t=self.node_times, x=x, ux=ux, s=s, delta=delta, fx=fx)
 
     # ------------------------------------------------------------------ model
@@ -233,41 +224,21 @@ class LongPredictor:
             x=x_op.reshape(m * n, 6), delta=D.reshape(m * n), fx=F.reshape(m * n),
             kappa=kappa.reshape(m * n), kappa_slope=kslope.reshape(m * n), mu=np.repeat(mus, n),
         )
-        lin = linearize_long(op, p, brake_front_fraction=sp.brake_front_fraction, band_fraction=cfg.band_fraction)
-        band_slope = fxs_bar = None
+        fxs_limits = band_slope = fxs_bar = None
         if sp.friction_coupling:
-            # The bands are concave in the force (sqrt((mu Fz)^2 - Fx^2), largest at Fx = 0): their
-            # chord from the operating force to the trajectory's force limit on the same side
-            # (braking or drive) is below them over that range, so the row never promises lateral
-            # capacity that more of the same force would not leave; at Fx = 0, the tangent.
-            mg = p.mass * GRAVITY
+            # The chord's far end: each trajectory's force limit on either side (the band of each
+            # axle's share within its circle, and the force limits), kernels.stage_models_numpy.
             fzf, fzr = p.b / p.wheelbase, p.a / p.wheelbase
             bf = sp.brake_front_fraction
             share = min(fzf / bf if bf > 0 else np.inf, fzr / (1.0 - bf) if bf < 1 else np.inf)
-            lo = np.repeat(np.maximum(-sp.brake_accel_max / GRAVITY, -cfg.band_fraction * mus * share), n)
-            hi = np.repeat(np.minimum(sp.drive_accel_max / GRAVITY, cfg.band_fraction * mus * fzf), n)
-            fxs_op = op.fx / mg
-            limit = np.where(fxs_op < 0.0, lo, hi)
-            # At zero force, or within 1e-3 g of the limit: a difference of 1e-3 g toward zero.
-            target = np.where(np.abs(fxs_op) < 1e-3, fxs_op + 1e-4,
-                              np.where(np.abs(limit - fxs_op) < 1e-3, fxs_op - np.sign(fxs_op) * 1e-3, limit))
-            moved = linearize_long(replace(op, fx=target * mg), p,
-                                   brake_front_fraction=bf, band_fraction=cfg.band_fraction)
-            step = target - fxs_op
-            band_slope = np.stack(((moved.alpha_f_band - lin.alpha_f_band) / step,
-                                   (moved.alpha_r_peak - lin.alpha_r_peak) / step), axis=-1).reshape(m, n, 2)
+            fxs_limits = (np.repeat(np.maximum(-sp.brake_accel_max / GRAVITY, -cfg.band_fraction * mus * share), n),
+                          np.repeat(np.minimum(sp.drive_accel_max / GRAVITY, cfg.band_fraction * mus * fzf), n))
             fxs_bar = F / (p.mass * GRAVITY)
-            # The lateral forces' chord in the force too: the yaw and lateral rows of f(x, u).
-            u_op = np.stack((op.delta, fxs_op), axis=-1)
-            f_lin = lin.c + np.einsum("nij,nj->ni", lin.A, op.x) + np.einsum("nij,nj->ni", lin.B, u_op)
-            f_mov = moved.c + np.einsum("nij,nj->ni", moved.A, op.x) + np.einsum("nij,nj->ni", moved.B, u_op)
-            lat = (f_mov[:, :2] - f_lin[:, :2]) / step[:, None]
-            B = lin.B.copy()
-            B[:, :2, 1] += lat
-            c = lin.c.copy()
-            c[:, :2] -= lat * fxs_op[:, None]
-            lin = replace(lin, B=B, c=c)
-        disc = discretize_zoh(lin, np.tile(self._dt, m))
+        lin, disc, slope = stage_models(op, p, brake_front_fraction=sp.brake_front_fraction,
+                                        band_fraction=cfg.band_fraction, dt=np.tile(self._dt, m),
+                                        fxs_limits=fxs_limits)
+        if slope is not None:
+            band_slope = slope.reshape(m, n, 2)
         lin = LongLinearModel(*(getattr(lin, f).reshape((m, n) + getattr(lin, f).shape[1:])
                                 for f in LongLinearModel.__dataclass_fields__))
         disc = LongDiscreteModel(*(getattr(disc, f).reshape((m, n) + getattr(disc, f).shape[1:])

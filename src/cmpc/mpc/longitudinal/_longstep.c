@@ -1,0 +1,513 @@
+/*
+ * C kernels of the longitudinal MPC's control step (cmpc/mpc/longitudinal/kernels.py):
+ *
+ * - stages: the linearization of every stage (model.py, linearize_long), the friction circle's
+ *   coupling of the bands and the lateral forces in the stage's own force (predict.py,
+ *   LongPredictor.stages: a second linearization at the chord's far end), and the zero-order-hold
+ *   discretization (model.py, discretize_zoh: the exponential of the augmented 9 x 9 matrix);
+ * - shift: a plan re-sampled at the shifted node times (predict.py, LongPredictor.shift).
+ *
+ * In numpy each is a few hundred array operations on arrays of about 100 entries, and their
+ * per-call overhead is most of the time; here the same arithmetic runs in one pass per stage.
+ * The expressions follow the numpy code term for term and in the same order (sums of several
+ * products in the order of numpy's einsum: for six terms two lanes, (t0 + t2 + t4) + (t1 + t3 +
+ * t5); for the three of the front slip's, in order), so the two agree to the last few ulps; transcendental
+ * functions of libm and numpy's may differ in the last ulp. tests/test_long_step_kernels.py holds
+ * them to the numpy code within 1e-12 on closed-loop stage data. The exponential is the
+ * algorithm of cmpc/mpc/expm.py and _expm.c (degree-18 Taylor polynomial, Paterson-Stockmeyer,
+ * scaling and squaring); its products skip the blocks that are structurally zero in the
+ * augmented matrix (rows 6-8, columns 0-5), which leaves every sum's terms and order as in the
+ * full product (a product 0 * x added to a sum changes nothing), so it equals _expm.c's to the bit.
+ *
+ * The functions take numpy arrays (C-contiguous float64 buffers) and check their sizes.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <math.h>
+#include <string.h>
+
+#include <Python.h>
+
+/* np.maximum and np.minimum: NaN if either argument is NaN */
+static inline double npmax(double a, double b) { return (a >= b || a != a) ? a : b; }
+static inline double npmin(double a, double b) { return (a <= b || a != a) ? a : b; }
+static inline double npsign(double a) { return a > 0.0 ? 1.0 : (a < 0.0 ? -1.0 : (a == 0.0 ? 0.0 : a)); }
+
+/* Parameters of the stage kernel, in this order (kernels.py packs them). */
+enum {
+    P_A, P_B, P_MASS, P_IZ, P_CF, P_CR, P_FZF, P_FZR,
+    P_BAND_K,    /* 1 - (1 - band_fraction)^(1/3) */
+    P_KIN_MIN,   /* KINEMATIC_MIN_DENOM */
+    P_SLIP_MIN,  /* SLIP_MIN_SPEED */
+    P_MIN_CAP,   /* the tire's smallest lateral capacity treated as nonzero */
+    P_BRAKE_FRONT,
+    P_DRAG, P_ROLLING, P_ROLL_SPEED,
+    P_GRAVITY,
+    P_COUNT
+};
+#define FLAG_COUPLING 1
+
+/* The single-friction tire's tangent at the slip clipped to its useful band (physics/tire.py,
+ * _tangent): band, clipped slip, force and slope. */
+static inline void tangent(double alpha, double mu, double fz, double c, double fx, double band_k, double min_cap,
+                           double *band_out, double *alpha_c_out, double *force_out, double *slope_out)
+{
+    double peak = mu * fz;
+    double cap = sqrt(npmax(peak * peak - fx * fx, 0.0));
+    double t_sl = 3.0 * cap / c;
+    double band = atan(t_sl * band_k);
+    double alpha_c = npmin(npmax(alpha, -band), band);
+    double alpha_sl = atan(t_sl);
+    double safe = npmax(cap, min_cap);
+    double t = tan(npmin(npmax(alpha_c, -1.5), 1.5));
+    const double k2 = 1.0, k3 = 1.0 - 2.0 / 3.0;
+    double c2 = c * c, c3 = pow(c, 3.0);
+    double linear = -c * t + c2 / (3.0 * safe) * k2 * fabs(t) * t - c3 / (9.0 * (safe * safe)) * k3 * (t * t * t);
+    double dfdt = -c + 2.0 * c2 / (3.0 * safe) * k2 * fabs(t) - c3 / (3.0 * (safe * safe)) * k3 * (t * t);
+    int inside = fabs(alpha_c) < alpha_sl;
+    int has_cap = cap > min_cap;
+    double force = inside ? linear : -cap * npsign(alpha_c);
+    double slope = inside ? dfdt * (1.0 + t * t) : 0.0;
+    *band_out = band;
+    *alpha_c_out = alpha_c;
+    *force_out = has_cap ? force : 0.0;
+    *slope_out = has_cap ? slope : 0.0;
+}
+
+/* numpy's einsum order of a sum of six products (two lanes). */
+static inline double dot6(const double *a, const double *x)
+{
+    double even = a[0] * x[0] + a[2] * x[2] + a[4] * x[4];
+    double odd = a[1] * x[1] + a[3] * x[3] + a[5] * x[5];
+    return even + odd;
+}
+
+/* One stage's continuous model (linearize_long): A (36), B (12), c (6), alpha_f0, ja_f (3),
+ * front band, rear peak slip. */
+typedef struct {
+    double A[36], B[12], c[6], f[6];
+    double alpha_f0, ja[3], band, r_peak;
+} Stage;
+
+static void lin_stage(const double *x, double delta, double fx, double kappa, double ks, double mu, const double *p,
+                      Stage *S)
+{
+    const double a = p[P_A], b = p[P_B], m = p[P_MASS], iz = p[P_IZ];
+    const double uy = x[0], r = x[1], dpsi = x[2], e = x[3], ux = x[4];
+    double *A = S->A, *B = S->B, *f = S->f;
+    memset(A, 0, sizeof S->A);
+    memset(B, 0, sizeof S->B);
+
+    int floor_ = ux < p[P_SLIP_MIN];
+    double ux_slip = npmax(ux, p[P_SLIP_MIN]);
+    double zf = uy + a * r, zr = uy - b * r;
+    double alpha_f = atan(zf / ux_slip) - delta;
+    double alpha_r = atan(zr / ux_slip);
+    double inv_f = 1.0 / (ux_slip * ux_slip + zf * zf), inv_r = 1.0 / (ux_slip * ux_slip + zr * zr);
+    double jf = ux_slip * inv_f, jr = ux_slip * inv_r;
+    double jf_ux = floor_ ? 0.0 : -zf * inv_f;
+    double jr_ux = floor_ ? 0.0 : -zr * inv_r;
+
+    double bf = p[P_BRAKE_FRONT];
+    double brake = npmin(fx, 0.0);
+    double fxf = npmax(fx, 0.0) + bf * brake, fxr = (1.0 - bf) * brake;
+    double band_f, ac_f, fy0_f, cf, band_r, ac_r, fy0_r, cr;
+    tangent(alpha_f, mu, p[P_FZF], p[P_CF], fxf, p[P_BAND_K], p[P_MIN_CAP], &band_f, &ac_f, &fy0_f, &cf);
+    tangent(alpha_r, mu, p[P_FZR], p[P_CR], fxr, p[P_BAND_K], p[P_MIN_CAP], &band_r, &ac_r, &fy0_r, &cr);
+    double fyf = fy0_f + cf * (alpha_f - ac_f), fyr = fy0_r + cr * (alpha_r - ac_r);
+    const double daf[3] = {jf, a * jf, jf_ux}, dar[3] = {jr, -b * jr, jr_ux};
+    const int cols[3] = {0, 1, 4};
+
+    /* uy' = (Fyf + Fyr)/m - r ux */
+    for (int q = 0; q < 3; q++) A[cols[q]] = (cf * daf[q] + cr * dar[q]) / m;
+    A[1] -= ux;
+    A[4] -= r;
+    B[0] = -cf / m;
+    f[0] = (fyf + fyr) / m - r * ux;
+    /* r' = (a Fyf - b Fyr)/Iz */
+    for (int q = 0; q < 3; q++) A[6 + cols[q]] = (a * cf * daf[q] - b * cr * dar[q]) / iz;
+    B[2] = -a * cf / iz;
+    f[1] = (a * fyf - b * fyr) / iz;
+    /* kinematics */
+    double cos_p = cos(dpsi), sin_p = sin(dpsi);
+    double raw = 1.0 - kappa * e;
+    int clipped = raw < p[P_KIN_MIN];
+    double den = npmax(raw, p[P_KIN_MIN]);
+    double num = ux * cos_p - uy * sin_p;
+    double sdot = num / den;
+    double ds[6];
+    ds[0] = -sin_p / den;
+    ds[1] = 0.0;
+    ds[2] = -(ux * sin_p + uy * cos_p) / den;
+    ds[3] = clipped ? 0.0 : sdot * kappa / den;
+    ds[4] = cos_p / den;
+    ds[5] = clipped ? 0.0 : sdot * e * ks / den;
+    for (int q = 0; q < 6; q++) {
+        A[30 + q] = ds[q];
+        A[12 + q] = -kappa * ds[q];
+    }
+    f[5] = sdot;
+    A[13] += 1.0;
+    A[17] -= ks * sdot;
+    f[2] = r - kappa * sdot;
+    A[18] = cos_p;
+    A[20] = ux * cos_p - uy * sin_p;
+    A[22] = sin_p;
+    f[3] = ux * sin_p + uy * cos_p;
+    /* ux' = (fx - resistance)/m + r uy */
+    double th = tanh(ux / p[P_ROLL_SPEED]);
+    double resist = p[P_DRAG] * ux * fabs(ux) + p[P_ROLLING] * th;
+    double dresist = 2.0 * p[P_DRAG] * fabs(ux) + p[P_ROLLING] * (1.0 - th * th) / p[P_ROLL_SPEED];
+    A[24] = r;
+    A[25] = uy;
+    A[28] = -dresist / m;
+    B[9] = p[P_GRAVITY];
+    f[4] = (fx - resist) / m + r * uy;
+
+    double u[2] = {delta, fx / (m * p[P_GRAVITY])};
+    for (int i = 0; i < 6; i++) S->c[i] = f[i] - dot6(A + 6 * i, x) - (B[2 * i] * u[0] + B[2 * i + 1] * u[1]);
+    /* numpy's einsum over x[:, cols] (a fancy-indexed copy, F-ordered): in order */
+    S->alpha_f0 = alpha_f + delta - ((daf[0] * x[0] + daf[1] * x[1]) + daf[2] * x[4]);
+    for (int q = 0; q < 3; q++) S->ja[q] = daf[q];
+    S->band = band_f;
+    double pr = mu * p[P_FZR];
+    double cap_r = sqrt(npmax(pr * pr - fxr * fxr, 0.0));
+    S->r_peak = atan(3.0 * cap_r / p[P_CR]);
+}
+
+/* ---------------------------------------------------------------- the exponential (9 x 9) */
+#define THETA18 1.090863719290036 /* see _THETA18 in cmpc/mpc/expm.py */
+#define NA 9                      /* the augmented matrix: 6 states, 2 inputs, the affine term */
+#define NS 6
+
+/* c = a b for 9 x 9 matrices that are zero in rows 6..8, columns 0..5; the full product's sums
+ * in the full product's order, less the terms that are structurally zero. */
+static inline void matmul_aug9(const double *a, const double *b, double *restrict c)
+{
+    for (int i = 0; i < NS; i++) {
+        double *ci = c + NA * i;
+        for (int j = 0; j < NA; j++) ci[j] = 0.0;
+        for (int k = 0; k < NS; k++) {
+            double aik = a[NA * i + k];
+            const double *bk = b + NA * k;
+            for (int j = 0; j < NA; j++) ci[j] += aik * bk[j];
+        }
+        for (int k = NS; k < NA; k++) {
+            double aik = a[NA * i + k];
+            const double *bk = b + NA * k;
+            for (int j = NS; j < NA; j++) ci[j] += aik * bk[j];
+        }
+    }
+    for (int i = NS; i < NA; i++) {
+        double *ci = c + NA * i;
+        for (int j = 0; j < NA; j++) ci[j] = 0.0;
+        for (int k = NS; k < NA; k++) {
+            double aik = a[NA * i + k];
+            const double *bk = b + NA * k;
+            for (int j = NS; j < NA; j++) ci[j] += aik * bk[j];
+        }
+    }
+}
+
+/* expm of one augmented matrix (_expm.c, expm_one_any); 1 if it holds NaN or inf, 2 if its
+ * norm overflows. */
+static int expm_aug9(const double *M, double *E)
+{
+    const int m = NA, mm = NA * NA;
+    double P1[NA * NA], P2[NA * NA], P3[NA * NA], A4[NA * NA], T[NA * NA];
+    double norm = 0.0, guard = 0.0;
+    for (int j = 0; j < m; j++) {
+        double s = 0.0;
+        for (int i = 0; i < m; i++) s += fabs(M[i * m + j]);
+        guard += s;
+        norm = s > norm ? s : norm;
+    }
+    if (!isfinite(guard)) {
+        for (int q = 0; q < mm; q++)
+            if (!isfinite(M[q])) return 1;
+        return 2;
+    }
+    int s = norm > THETA18 ? (int)ceil(log2(norm / THETA18)) : 0;
+    double scale = ldexp(1.0, -s);
+    for (int q = 0; q < mm; q++) P1[q] = M[q] * scale;
+    matmul_aug9(P1, P1, P2);
+    matmul_aug9(P2, P1, P3);
+    matmul_aug9(P2, P2, A4);
+    double c[19], fact = 1.0;
+    for (int k = 0; k <= 18; k++) {
+        fact *= k > 0 ? k : 1;
+        c[k] = 1.0 / fact;
+    }
+    double *R = E;
+    for (int q = 0; q < mm; q++) R[q] = c[18] * P2[q] + c[17] * P1[q];
+    for (int i = 0; i < m; i++) R[i * m + i] += c[16];
+    for (int j = 3; j >= 0; j--) {
+        matmul_aug9(A4, R, T);
+        const double c0 = c[4 * j], c1 = c[4 * j + 1], c2 = c[4 * j + 2], c3 = c[4 * j + 3];
+        for (int q = 0; q < mm; q++) R[q] = T[q] + c1 * P1[q] + c2 * P2[q] + c3 * P3[q];
+        for (int i = 0; i < m; i++) R[i * m + i] += c0;
+    }
+    for (int k = 0; k < s; k++) {
+        matmul_aug9(R, R, T);
+        memcpy(R, T, sizeof(double) * mm);
+    }
+    return 0;
+}
+
+/*
+ * Every stage of the longitudinal MPC: n stages (all trajectories back to back), operating
+ * points x (n, 6), delta, fx, kappa, kslope, mu (n); the coupling's force limits fxs_lo, fxs_hi
+ * (n, in units of m g: the trajectory's limit on each side); dt (n). Output, one buffer of
+ * 116 n doubles: A (n, 6, 6), B (n, 6, 2), c (n, 6), alpha_f0 (n), ja_f (n, 3), band (n),
+ * r_peak (n), band_slope (n, 2), Phi (n, 6, 6), G (n, 6, 2), cd (n, 6). Without the coupling
+ * flag band_slope is 0 and B, c are the plain linearization's. Returns 0, or the exponential's
+ * code (1: NaN or inf in a stage, 2: its norm overflows).
+ */
+#define OUT_PER_STAGE 116
+static int stages(long n, const double *x, const double *delta, const double *fx, const double *kappa,
+                  const double *kslope, const double *mu, const double *fxs_lo, const double *fxs_hi,
+                  const double *dt, const double *p, int flags, double *out)
+{
+    double *A = out, *B = out + 36 * n, *c = out + 48 * n, *af0 = out + 54 * n, *ja = out + 55 * n;
+    double *band = out + 58 * n, *rpk = out + 59 * n, *slope = out + 60 * n, *Phi = out + 62 * n;
+    double *G = out + 98 * n, *cd = out + 110 * n;
+    const double mg = p[P_MASS] * p[P_GRAVITY];
+    Stage S, Sm;
+    double M[NA * NA], E[NA * NA];
+    for (long i = 0; i < n; i++) {
+        const double *xi = x + 6 * i;
+        lin_stage(xi, delta[i], fx[i], kappa[i], kslope[i], mu[i], p, &S);
+        double sl0 = 0.0, sl1 = 0.0;
+        if (flags & FLAG_COUPLING) {
+            double fxs_op = fx[i] / mg;
+            double limit = fxs_op < 0.0 ? fxs_lo[i] : fxs_hi[i];
+            double target = fabs(fxs_op) < 1e-3 ? fxs_op + 1e-4
+                            : (fabs(limit - fxs_op) < 1e-3 ? fxs_op - npsign(fxs_op) * 1e-3 : limit);
+            lin_stage(xi, delta[i], target * mg, kappa[i], kslope[i], mu[i], p, &Sm);
+            double step = target - fxs_op;
+            sl0 = (Sm.band - S.band) / step;
+            sl1 = (Sm.r_peak - S.r_peak) / step;
+            const double u_op[2] = {delta[i], fxs_op};
+            for (int q = 0; q < 2; q++) {
+                double f_lin = S.c[q] + dot6(S.A + 6 * q, xi) + (S.B[2 * q] * u_op[0] + S.B[2 * q + 1] * u_op[1]);
+                double f_mov = Sm.c[q] + dot6(Sm.A + 6 * q, xi) + (Sm.B[2 * q] * u_op[0] + Sm.B[2 * q + 1] * u_op[1]);
+                double lat = (f_mov - f_lin) / step;
+                S.B[2 * q + 1] += lat;
+                S.c[q] -= lat * fxs_op;
+            }
+        }
+        memcpy(A + 36 * i, S.A, sizeof S.A);
+        memcpy(B + 12 * i, S.B, sizeof S.B);
+        memcpy(c + 6 * i, S.c, sizeof S.c);
+        af0[i] = S.alpha_f0;
+        memcpy(ja + 3 * i, S.ja, sizeof S.ja);
+        band[i] = S.band;
+        rpk[i] = S.r_peak;
+        slope[2 * i] = sl0;
+        slope[2 * i + 1] = sl1;
+        /* zero-order hold: expm([[A dt, B dt, c dt], [0, 0, 0]]) */
+        const double h = dt[i];
+        memset(M, 0, sizeof M);
+        for (int r = 0; r < NS; r++) {
+            for (int q = 0; q < NS; q++) M[NA * r + q] = S.A[6 * r + q] * h;
+            M[NA * r + 6] = S.B[2 * r] * h;
+            M[NA * r + 7] = S.B[2 * r + 1] * h;
+            M[NA * r + 8] = S.c[r] * h;
+        }
+        int code = expm_aug9(M, E);
+        if (code) return code;
+        for (int r = 0; r < NS; r++) {
+            for (int q = 0; q < NS; q++) Phi[36 * i + 6 * r + q] = E[NA * r + q];
+            G[12 * i + 2 * r] = E[NA * r + 6];
+            G[12 * i + 2 * r + 1] = E[NA * r + 7];
+            cd[6 * i + r] = E[NA * r + 8];
+        }
+    }
+    return 0;
+}
+
+/* ---------------------------------------------------------------- the shift */
+/*
+ * np.interp of ncol columns fp (nxp rows, row stride `stride`) at xv (nx); out (nx, ncol), row
+ * stride ncol. xp increasing; numpy's formula (slope from the left node, the right node's
+ * formula where that gives NaN, the node's value where x equals it).
+ */
+static void interp_columns(long nx, const double *xv, long nxp, const double *xp, const double *fp, long stride,
+                           int ncol, double *out, long out_stride)
+{
+    long j = 0;
+    for (long i = 0; i < nx; i++) {
+        const double xi = xv[i];
+        double *oi = out + out_stride * i;
+        if (xi != xi) {
+            for (int q = 0; q < ncol; q++) oi[q] = xi;
+            continue;
+        }
+        if (xi < xp[0]) {
+            for (int q = 0; q < ncol; q++) oi[q] = fp[q];
+            continue;
+        }
+        if (xi > xp[nxp - 1]) {
+            for (int q = 0; q < ncol; q++) oi[q] = fp[(nxp - 1) * stride + q];
+            continue;
+        }
+        if (j >= nxp || xp[j] > xi) j = 0;
+        while (j + 1 < nxp && xp[j + 1] <= xi) j++;
+        if (j == nxp - 1 || xp[j] == xi) {
+            for (int q = 0; q < ncol; q++) oi[q] = fp[j * stride + q];
+            continue;
+        }
+        const double *f0 = fp + j * stride, *f1 = fp + (j + 1) * stride;
+        const double dx = xp[j + 1] - xp[j];
+        for (int q = 0; q < ncol; q++) {
+            const double slope = (f1[q] - f0[q]) / dx;
+            double v = slope * (xi - xp[j]) + f0[q];
+            if (v != v) {
+                v = slope * (xi - xp[j + 1]) + f1[q];
+                if (v != v && f0[q] == f1[q]) v = f0[q];
+            }
+            oi[q] = v;
+        }
+    }
+}
+
+/*
+ * LongPredictor.shift: a plan (node times t (nt), x (nt, 4), ux, s (nt), delta, fx (nt - 1))
+ * re-sampled at tau (n), node 0 the measured plant state [s, e, dpsi, ux, uy, r]; the progress
+ * continues at the last planned speed past the plan's end and is moved to start at the measured
+ * one. Out: x (n, 4), ux, s (n), delta, fx (n - 1).
+ */
+static void shift(long n, const double *tau, long nt, const double *t, const double *x, const double *ux,
+                  const double *s, const double *delta, const double *fx, const double *state, double *x_out,
+                  double *ux_out, double *s_out, double *delta_out, double *fx_out)
+{
+    interp_columns(n, tau, nt, t, x, 4, 4, x_out, 4);
+    x_out[0] = state[4];
+    x_out[1] = state[5];
+    x_out[2] = state[2];
+    x_out[3] = state[1];
+    interp_columns(n, tau, nt, t, ux, 1, 1, ux_out, 1);
+    ux_out[0] = state[3];
+    interp_columns(n, tau, nt, t, s, 1, 1, s_out, 1);
+    const double t_end = t[nt - 1], s_end = s[nt - 1];
+    const double v_end = ux[nt - 1] < 0.0 ? 0.0 : ux[nt - 1]; /* Python's max(v, 0.0): NaN stays */
+    for (long i = 0; i < n; i++)
+        if (tau[i] > t_end) s_out[i] = s_end + (tau[i] - t_end) * v_end;
+    const double move = state[0] - s_out[0];
+    for (long i = 0; i < n; i++) s_out[i] = s_out[i] + move;
+    interp_columns(n - 1, tau, nt - 1, t, delta, 1, 1, delta_out, 1);
+    interp_columns(n - 1, tau, nt - 1, t, fx, 1, 1, fx_out, 1);
+}
+
+/* ---------------------------------------------------------------- Python */
+#define MAX_ARGS 16
+typedef struct {
+    Py_buffer view[MAX_ARGS];
+    int count;
+} Buffers;
+
+static void release(Buffers *b)
+{
+    for (int i = 0; i < b->count; i++) PyBuffer_Release(&b->view[i]);
+    b->count = 0;
+}
+
+/* Acquire args[0..] by fmt ("d": read, "D": written; C-contiguous float64); -1 with an exception. */
+static int acquire(Buffers *b, PyObject *const *args, Py_ssize_t nargs, const char *fmt, const char *fname)
+{
+    Py_ssize_t want = (Py_ssize_t)strlen(fmt);
+    b->count = 0;
+    if (nargs < want || want > MAX_ARGS) {
+        PyErr_Format(PyExc_TypeError, "%s: expected %zd arrays, got %zd arguments", fname, want, nargs);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < want; i++) {
+        int write = fmt[i] == 'D';
+        int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (write ? PyBUF_WRITABLE : 0);
+        if (PyObject_GetBuffer(args[i], &b->view[i], flags) < 0) {
+            release(b);
+            return -1;
+        }
+        b->count++;
+        const char *f = b->view[i].format ? b->view[i].format : "B";
+        if (*f == '<' || *f == '=' || *f == '@') f++;
+        if (!(b->view[i].itemsize == 8 && f[0] == 'd' && f[1] == 0)) {
+            PyErr_Format(PyExc_TypeError, "%s: argument %zd must be a contiguous float64 array, got format '%s'",
+                         fname, i, f);
+            release(b);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+static Py_ssize_t items(const Buffers *b, int i) { return b->view[i].len / b->view[i].itemsize; }
+static double *dbl(const Buffers *b, int i) { return (double *)b->view[i].buf; }
+
+static PyObject *size_error(Buffers *b, const char *fname, const char *what, Py_ssize_t got, Py_ssize_t want)
+{
+    release(b);
+    PyErr_Format(PyExc_ValueError, "%s: %s has %zd entries, expected %zd", fname, what, got, want);
+    return NULL;
+}
+
+/* stages(x, delta, fx, kappa, kslope, mu, fxs_lo, fxs_hi, dt, prm, out, flags) -> code */
+static PyObject *py_stages(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buffers b;
+    if (nargs != 12) {
+        PyErr_SetString(PyExc_TypeError, "stages(x, delta, fx, kappa, kslope, mu, fxs_lo, fxs_hi, dt, prm, out, flags)");
+        return NULL;
+    }
+    int flags = (int)PyLong_AsLong(args[11]);
+    if (flags == -1 && PyErr_Occurred()) return NULL;
+    if (acquire(&b, args, nargs, "ddddddddddD", "stages") < 0) return NULL;
+    Py_ssize_t n = items(&b, 1);
+    static const char *names[] = {"x", "delta", "fx", "kappa", "kslope", "mu", "fxs_lo", "fxs_hi", "dt", "prm", "out"};
+    const Py_ssize_t want[] = {6 * n, n, n, n, n, n, n, n, n, P_COUNT, OUT_PER_STAGE * n};
+    for (int i = 0; i < 11; i++)
+        if (items(&b, i) != want[i]) return size_error(&b, "stages", names[i], items(&b, i), want[i]);
+    int code = stages(n, dbl(&b, 0), dbl(&b, 1), dbl(&b, 2), dbl(&b, 3), dbl(&b, 4), dbl(&b, 5), dbl(&b, 6),
+                      dbl(&b, 7), dbl(&b, 8), dbl(&b, 9), flags, dbl(&b, 10));
+    release(&b);
+    return PyLong_FromLong(code);
+}
+
+/* shift(tau, t, x, ux, s, delta, fx, state, x_out, ux_out, s_out, delta_out, fx_out) */
+static PyObject *py_shift(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buffers b;
+    if (nargs != 13) {
+        PyErr_SetString(PyExc_TypeError, "shift(tau, t, x, ux, s, delta, fx, state, x_out, ux_out, s_out, delta_out, fx_out)");
+        return NULL;
+    }
+    if (acquire(&b, args, nargs, "ddddddddDDDDD", "shift") < 0) return NULL;
+    Py_ssize_t n = items(&b, 0), nt = items(&b, 1);
+    if (n < 2 || nt < 2) {
+        release(&b);
+        PyErr_SetString(PyExc_ValueError, "shift: tau and t need at least two nodes");
+        return NULL;
+    }
+    static const char *names[] = {"tau", "t", "x", "ux", "s", "delta", "fx", "state", "x_out", "ux_out", "s_out",
+                                  "delta_out", "fx_out"};
+    const Py_ssize_t want[] = {n, nt, 4 * nt, nt, nt, nt - 1, nt - 1, 6, 4 * n, n, n, n - 1, n - 1};
+    for (int i = 0; i < 13; i++)
+        if (items(&b, i) != want[i]) return size_error(&b, "shift", names[i], items(&b, i), want[i]);
+    shift(n, dbl(&b, 0), nt, dbl(&b, 1), dbl(&b, 2), dbl(&b, 3), dbl(&b, 4), dbl(&b, 5), dbl(&b, 6), dbl(&b, 7),
+          dbl(&b, 8), dbl(&b, 9), dbl(&b, 10), dbl(&b, 11), dbl(&b, 12));
+    release(&b);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef longstep_methods[] = {
+    {"stages", (PyCFunction)(void (*)(void))py_stages, METH_FASTCALL,
+     "stages(x, delta, fx, kappa, kslope, mu, fxs_lo, fxs_hi, dt, prm, out, flags) -> code: linearize, couple, "
+     "discretize every stage."},
+    {"shift", (PyCFunction)(void (*)(void))py_shift, METH_FASTCALL,
+     "shift(tau, t, x, ux, s, delta, fx, state, x_out, ux_out, s_out, delta_out, fx_out): a plan re-sampled."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef longstep_module = {PyModuleDef_HEAD_INIT, "_longstep", NULL, -1, longstep_methods,
+                                              NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__longstep(void) { return PyModule_Create(&longstep_module); }
