@@ -1,7 +1,7 @@
 """Tests of the longitudinal step's speed work (docs/design.md, "The longitudinal step in C").
 
 - The C kernels (``cmpc.mpc.longitudinal._longstep``) against the numpy code they replace
-  (``kernels.stage_models_numpy``, ``kernels.shift_plan_numpy``), within 1e-12, on the stage data
+  (``kernels.stage_models_numpy``, ``kernels.shift_plan_numpy``, ``LongitudinalQP._assemble_numpy``), within 1e-12, on the stage data
   and plans of a real closed loop and on operating points far outside it (standstill floor,
   kinematic floor, slips past saturation, zero force, forces at the limit), with and without
   the friction circle's coupling; bad arguments are errors, not reads out of bounds.
@@ -21,7 +21,7 @@ import cmpc.mpc.longitudinal.predict as predict
 from cmpc.mpc.factory import make_controller
 from cmpc.mpc.longitudinal import kernels
 from cmpc.mpc.longitudinal.model import LongOperatingPoint
-from cmpc.mpc.longitudinal.qp import V, SpeedOffset, _offset_speed
+from cmpc.mpc.longitudinal.qp import V, LongitudinalQP, SpeedOffset, _offset_speed
 from cmpc.scenarios.scenario import reference_turn
 from cmpc.sim.loop import simulate
 from cmpc.solvers import BackendSettings, available_backends, make_backend
@@ -46,6 +46,13 @@ def closed_loop():
         return out
 
     ctrl.qp.tree = keep
+    ctrl.tree_calls = calls = []
+
+    def keep_call(*args, **kwargs):
+        calls.append((args, kwargs))
+        return keep(*args, **kwargs)
+
+    ctrl.qp.tree = keep_call
     models, shifts = [], []
     stage_models, shift_plan = predict.stage_models, predict.shift_plan
 
@@ -216,3 +223,56 @@ def test_the_speed_offset_saves_interior_point_iterations(closed_loop):
             counts[translated].append(res.iterations)
     # Measured on this loop: 19.0 against 20.6 on average (every QP), 19 against 20 at the median.
     assert np.mean(counts[True]) <= np.mean(counts[False]) - 1.0, counts
+
+
+def _trees_both_ways(qp, args, kwargs, monkeypatch):
+    import cmpc.mpc.longitudinal.qp as qp_module
+
+    with_c = LongitudinalQP.tree(qp, *args, **kwargs)
+    monkeypatch.setattr(qp_module, "_ASSEMBLE", None)
+    with_numpy = LongitudinalQP.tree(qp, *args, **kwargs)
+    monkeypatch.undo()
+    return with_c, with_numpy
+
+
+@needs_kernels
+def test_assembly_kernel_equals_numpy_on_closed_loop_qps(closed_loop, monkeypatch):
+    import cmpc.mpc.longitudinal.qp as qp_module
+
+    assert qp_module._ASSEMBLE is not None  # the layout check passed
+    ctrl, _ = closed_loop
+    for args, kwargs in ctrl.tree_calls[::25]:
+        got, want = _trees_both_ways(ctrl.qp, args, kwargs, monkeypatch)
+        for f in ("A", "B", "c", "H", "h", "C", "lo", "hi", "x0"):
+            a, b = getattr(got, f), getattr(want, f)
+            np.testing.assert_array_equal(np.isinf(a), np.isinf(b), f)
+            fin = np.isfinite(b)
+            _assert_close(a[fin], b[fin], f)
+
+
+@needs_kernels
+def test_assembly_kernel_equals_numpy_with_obstacles_standstill_and_without_coupling(closed_loop, monkeypatch):
+    """Region and lead rows, nodes at standstill, no band slopes, a contingency at rest."""
+    ctrl, _ = closed_loop
+    args, kwargs = ctrl.tree_calls[-1]
+    x0, delta_prev, fx_prev, stages = args[:4]
+    M, N = stages.ux_bar.shape
+    rng = np.random.default_rng(4)
+    ux_bar = stages.ux_bar.copy()
+    ux_bar[1, N // 2:] = rng.choice([0.0, 0.3, 0.5, 1.0], N - N // 2)
+    variants = [
+        dataclasses.replace(stages, ux_bar=ux_bar, lead=np.full((M, N), 80.0),
+                            region_e=rng.normal(size=(M, N, 4)), region_s=rng.normal(size=(M, N, 4)),
+                            region_b=np.where(rng.random((M, N, 4)) < 0.5, np.inf, 40.0)),
+        dataclasses.replace(stages, band_slope=None, fxs_bar=None),
+    ]
+    for st in variants:
+        for speed in (float(x0[4]), 0.0):  # with and without the speed offset
+            x = np.array(x0, dtype=float)
+            x[4] = speed
+            got, want = _trees_both_ways(ctrl.qp, (x, delta_prev, fx_prev, st) + tuple(args[4:]), kwargs, monkeypatch)
+            for f in ("A", "B", "c", "H", "h", "C", "lo", "hi", "x0"):
+                a, b = getattr(got, f), getattr(want, f)
+                np.testing.assert_array_equal(np.isinf(a), np.isinf(b), f)
+                fin = np.isfinite(b)
+                _assert_close(a[fin], b[fin], f)

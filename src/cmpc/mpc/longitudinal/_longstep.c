@@ -5,7 +5,9 @@
  *   coupling of the bands and the lateral forces in the stage's own force (predict.py,
  *   LongPredictor.stages: a second linearization at the chord's far end), and the zero-order-hold
  *   discretization (model.py, discretize_zoh: the exponential of the augmented 9 x 9 matrix);
- * - shift: a plan re-sampled at the shifted node times (predict.py, LongPredictor.shift).
+ * - shift: a plan re-sampled at the shifted node times (predict.py, LongPredictor.shift);
+ * - assemble: the tree QP's dynamics and rows of one step (qp.py, LongitudinalQP.tree), with the
+ *   speed offset (qp.py, _offset_speed).
  *
  * In numpy each is a few hundred array operations on arrays of about 100 entries, and their
  * per-call overhead is most of the time; here the same arithmetic runs in one pass per stage.
@@ -398,8 +400,124 @@ static void shift(long n, const double *tau, long nt, const double *t, const dou
     interp_columns(n - 1, tau, nt - 1, t, fx, 1, 1, fx_out, 1);
 }
 
+
+/* ---------------------------------------------------------------- the QP's numbers */
+/* The tree QP's variables and rows (qp.py, LONG_VARIABLES and LONG_ROWS; kernels.py checks the
+ * order at import). */
+enum { V_UY, V_R, V_DPSI, V_E, V_UX, V_S, V_DPREV, V_FPREV, V_DELTA, V_FXS, V_STAB, V_ENV, V_TIRE, V_OBS, NW };
+enum {
+    R_YAW_HI, R_YAW_LO, R_REAR_HI, R_REAR_LO, R_FRONT_HI, R_FRONT_LO, R_EDGE_HI, R_EDGE_LO, R_UX_MIN, R_LEAD,
+    R_REGION0, R_STEER_RATE = R_REGION0 + 4, R_STEER_LIMIT, R_FX_LIMIT, R_FX_RATE, R_FRICTION_HI, R_FRICTION_LO,
+    R_STAB_POS, R_ENV_POS, R_TIRE_POS, R_OBS_POS, NC
+};
+#define NX 8
+#define NU 6
+#define NREG 4
+/* Scalars of the assembly, in this order (kernels.py packs them). */
+enum { Q_G, Q_B, Q_SLIP_MIN, Q_STANDSTILL, Q_SLOPE, Q_BAND_FRACTION, Q_DRIVE_SHARE, Q_BRAKE_SHARE, Q_OFFSET, Q_COUNT };
+
+/*
+ * LongitudinalQP.tree's step-dependent numbers of M branches of N stages. In: the constant parts
+ * Bt (M, N, 8, 6), Ct (M, N+1, 24, 14), lot, hit (M, N+1, 24) (the root's rows of the branches
+ * already cleared); the stages' Phi (M, N, 6, 6), G (M, N, 6, 2), cd (M, N, 6); ux_bar, r_peak,
+ * alpha_f0, band, fxs_bar, e_lo, e_hi, lead (M, N); ja (M, N, 3); slope (M, N, 2); region_e,
+ * region_s, region_b (M, N, 4); mu (M); near (N) the speed under which ux >= 0 is a row; q
+ * (Q_COUNT). Out: A (M, N, 8, 8), B, c (M, N, 8), C, lo, hi, all written. The root's input
+ * bounds, the costs and the root state are numpy's (qp.py).
+ */
+static void assemble(long M, long N, const double *Bt, const double *Ct, const double *lot, const double *hit,
+                     const double *Phi, const double *G, const double *cd, const double *ux_bar, const double *r_peak,
+                     const double *a0, const double *band, const double *fxs_bar, const double *e_lo,
+                     const double *e_hi, const double *lead, const double *ja, const double *slope,
+                     const double *reg_e, const double *reg_s, const double *reg_b, const double *mu,
+                     const double *near, const double *q, double *A, double *B, double *c, double *C, double *lo,
+                     double *hi)
+{
+    const long nn = N + 1;
+    memcpy(B, Bt, sizeof(double) * M * N * NX * NU);
+    memcpy(C, Ct, sizeof(double) * M * nn * NC * NW);
+    memcpy(lo, lot, sizeof(double) * M * nn * NC);
+    memcpy(hi, hit, sizeof(double) * M * nn * NC);
+    memset(A, 0, sizeof(double) * M * N * NX * NX);
+    memset(c, 0, sizeof(double) * M * N * NX);
+    const double off = q[Q_OFFSET], b = q[Q_B];
+    const int has_slope = q[Q_SLOPE] != 0.0, standstill = q[Q_STANDSTILL] != 0.0;
+    for (long j = 0; j < M; j++) {
+        const double band_mu = q[Q_BAND_FRACTION] * mu[j];
+        for (long i = 0; i < N; i++) {
+            const long st = j * N + i, node = j * nn + i + 1; /* stage i bounds node i + 1 */
+            double *Ai = A + st * NX * NX, *Bi = B + st * NX * NU, *ci = c + st * NX;
+            for (int r = 0; r < 6; r++) {
+                for (int k = 0; k < 6; k++) Ai[NX * r + k] = Phi[36 * st + 6 * r + k];
+                Bi[NU * r] = G[12 * st + 2 * r];
+                Bi[NU * r + 1] = G[12 * st + 2 * r + 1];
+                ci[r] = cd[6 * st + r];
+            }
+            double *Cn = C + node * NC * NW, *hin = hi + node * NC;
+            const double ub_raw = ux_bar[st], ub = npmax(ub_raw, q[Q_SLIP_MIN]);
+            const double r_max = mu[j] * q[Q_G] / ub, inv = 1.0 / ub;
+            hin[R_YAW_HI] = r_max;
+            hin[R_YAW_LO] = r_max;
+            for (int side = 0; side < 2; side++) {
+                const double sign = side ? -1.0 : 1.0;
+                double *row = Cn + (R_REAR_HI + side) * NW;
+                row[V_UY] = sign * inv;
+                row[V_R] = -sign * b * inv;
+                double h = r_peak[st];
+                if (has_slope) {
+                    row[V_FPREV] = -slope[2 * st + 1];
+                    h -= slope[2 * st + 1] * fxs_bar[st];
+                }
+                hin[R_REAR_HI + side] = h;
+                row = Cn + (R_FRONT_HI + side) * NW;
+                row[V_UY] = sign * ja[3 * st];
+                row[V_R] = sign * ja[3 * st + 1];
+                row[V_UX] = sign * ja[3 * st + 2];
+                row[V_DPREV] = -sign;
+                h = band[st] - sign * a0[st];
+                if (has_slope) {
+                    row[V_FPREV] = -slope[2 * st];
+                    h -= slope[2 * st] * fxs_bar[st];
+                }
+                hin[R_FRONT_HI + side] = h;
+            }
+            hin[R_UX_MIN] = ub_raw <= near[i] ? 0.0 : INFINITY;
+            hin[R_EDGE_HI] = e_hi[st];
+            hin[R_EDGE_LO] = -e_lo[st];
+            hin[R_LEAD] = lead[st];
+            for (int g = 0; g < NREG; g++) {
+                Cn[(R_REGION0 + g) * NW + V_E] = reg_e[NREG * st + g];
+                Cn[(R_REGION0 + g) * NW + V_S] = reg_s[NREG * st + g];
+                hin[R_REGION0 + g] = reg_b[NREG * st + g];
+            }
+            if (standstill && ub_raw < q[Q_SLIP_MIN])
+                for (int r = R_YAW_HI; r <= R_FRONT_LO; r++) hin[r] = INFINITY;
+            if (i + 1 < N) {
+                hin[R_FRICTION_HI] = band_mu * q[Q_DRIVE_SHARE];
+                hin[R_FRICTION_LO] = band_mu * q[Q_BRAKE_SHARE];
+            }
+        }
+    }
+    if (off == 0.0) return;
+    /* the speed offset (qp.py, _offset_speed): c += off A e_ux, c_ux -= off; both sides of a row
+     * with a speed coefficient move by off C e_ux */
+    for (long st = 0; st < M * N; st++) {
+        double *Ai = A + st * NX * NX, *ci = c + st * NX;
+        for (int r = 0; r < NX; r++) ci[r] = ci[r] + off * Ai[NX * r + V_UX];
+        ci[V_UX] -= off;
+    }
+    for (long row = 0; row < M * nn * NC; row++) {
+        const double k = C[row * NW + V_UX];
+        if (k != 0.0) {
+            const double shift = off * k;
+            lo[row] -= shift;
+            hi[row] -= shift;
+        }
+    }
+}
+
 /* ---------------------------------------------------------------- Python */
-#define MAX_ARGS 16
+#define MAX_ARGS 32
 typedef struct {
     Py_buffer view[MAX_ARGS];
     int count;
@@ -498,12 +616,55 @@ static PyObject *py_shift(PyObject *self, PyObject *const *args, Py_ssize_t narg
     Py_RETURN_NONE;
 }
 
+
+/* assemble(Bt, Ct, lot, hit, Phi, G, cd, ux_bar, r_peak, alpha_f0, band, fxs_bar, e_lo, e_hi, lead, ja, slope,
+ *          region_e, region_s, region_b, mu, near, q, A, B, c, C, lo, hi) */
+static PyObject *py_assemble(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buffers b;
+    if (nargs != 29) {
+        PyErr_SetString(PyExc_TypeError, "assemble(Bt, Ct, lot, hit, Phi, G, cd, ux_bar, r_peak, alpha_f0, band, "
+                                         "fxs_bar, e_lo, e_hi, lead, ja, slope, region_e, region_s, region_b, mu, "
+                                         "near, q, A, B, c, C, lo, hi)");
+        return NULL;
+    }
+    if (acquire(&b, args, nargs, "dddddddddddddddddddddddDDDDDD", "assemble") < 0) return NULL;
+    Py_ssize_t M = items(&b, 20), N = items(&b, 21);
+    static const char *names[] = {"Bt", "Ct", "lot", "hit", "Phi", "G", "cd", "ux_bar", "r_peak", "alpha_f0", "band",
+                                  "fxs_bar", "e_lo", "e_hi", "lead", "ja", "slope", "region_e", "region_s",
+                                  "region_b", "mu", "near", "q", "A", "B", "c", "C", "lo", "hi"};
+    const Py_ssize_t mn = M * N, mnn = M * (N + 1);
+    const Py_ssize_t want[] = {mn * NX * NU, mnn * NC * NW, mnn * NC, mnn * NC, mn * 36, mn * 12, mn * 6, mn, mn, mn,
+                               mn, mn, mn, mn, mn, mn * 3, mn * 2, mn * NREG, mn * NREG, mn * NREG, M, N, Q_COUNT,
+                               mn * NX * NX, mn * NX * NU, mn * NX, mnn * NC * NW, mnn * NC, mnn * NC};
+    for (int i = 0; i < 29; i++)
+        if (items(&b, i) != want[i]) return size_error(&b, "assemble", names[i], items(&b, i), want[i]);
+    double *d[29];
+    for (int i = 0; i < 29; i++) d[i] = dbl(&b, i);
+    assemble(M, N, d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7], d[8], d[9], d[10], d[11], d[12], d[13], d[14], d[15],
+             d[16], d[17], d[18], d[19], d[20], d[21], d[22], d[23], d[24], d[25], d[26], d[27], d[28]);
+    release(&b);
+    Py_RETURN_NONE;
+}
+
+/* The layout the assembly assumes: (NX, NU, NC, NREG) and the indices it writes (kernels.py checks them). */
+static PyObject *py_layout(PyObject *self, PyObject *noargs)
+{
+    return Py_BuildValue("(iiii)(iiiiiiii)(iiiiiiiiiiii)", NX, NU, NC, NREG, V_UY, V_R, V_E, V_UX, V_S, V_DPREV,
+                         V_FPREV, NW, R_YAW_HI, R_REAR_HI, R_FRONT_HI, R_EDGE_HI, R_EDGE_LO, R_UX_MIN, R_LEAD,
+                         R_REGION0, R_FRICTION_HI, R_FRICTION_LO, R_OBS_POS, NC);
+}
+
 static PyMethodDef longstep_methods[] = {
     {"stages", (PyCFunction)(void (*)(void))py_stages, METH_FASTCALL,
      "stages(x, delta, fx, kappa, kslope, mu, fxs_lo, fxs_hi, dt, prm, out, flags) -> code: linearize, couple, "
      "discretize every stage."},
     {"shift", (PyCFunction)(void (*)(void))py_shift, METH_FASTCALL,
      "shift(tau, t, x, ux, s, delta, fx, state, x_out, ux_out, s_out, delta_out, fx_out): a plan re-sampled."},
+    {"assemble", (PyCFunction)(void (*)(void))py_assemble, METH_FASTCALL,
+     "assemble(Bt, Ct, lot, hit, Phi, G, cd, ux_bar, r_peak, alpha_f0, band, fxs_bar, e_lo, e_hi, lead, ja, slope, "
+     "region_e, region_s, region_b, mu, near, q, A, B, c, C, lo, hi): the tree QP's step-dependent numbers."},
+    {"layout", (PyCFunction)py_layout, METH_NOARGS, "layout() -> the sizes and indices the assembly assumes."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -37,7 +37,7 @@ from cmpc.mpc.longitudinal.model import (
 from cmpc.physics.tire import _MIN_CAPACITY
 from cmpc.physics.vehicle import GRAVITY, KINEMATIC_MIN_DENOM, SLIP_MIN_SPEED, VehicleParams, normal_loads
 
-__all__ = ["available", "stage_models", "stage_models_numpy", "shift_plan", "shift_plan_numpy"]
+__all__ = ["available", "assembler", "stage_models", "stage_models_numpy", "shift_plan", "shift_plan_numpy"]
 
 
 def _module():
@@ -57,6 +57,39 @@ _OUT_PER_STAGE = 116  # doubles per stage of the C kernel's output (_longstep.c,
 def available() -> bool:
     """True when the C kernels run (False: the numpy code)."""
     return _ext is not None
+
+
+def assembler(variables: tuple[str, ...], rows: tuple[str, ...], n_region_rows: int):
+    """The C assembly of the tree QP's dynamics and rows (``_longstep.c``, assemble), or None.
+
+    None where the extension is not built, and where the QP's layout is not the one the kernel
+    was written for (its variables, rows and sizes are compared here, so that a new row in
+    :mod:`cmpc.mpc.longitudinal.qp` falls back to numpy rather than writing the wrong entries).
+
+    Parameters
+    ----------
+    variables, rows : tuple of str
+        ``LONG_VARIABLES`` and ``LONG_ROWS`` of :mod:`cmpc.mpc.longitudinal.qp`.
+    n_region_rows : int
+        ``N_REGION_ROWS``.
+    """
+    if _ext is None:
+        return None
+    sizes, var_idx, row_idx = _ext.layout()
+    v = {name: i for i, name in enumerate(variables)}
+    r = {name: i for i, name in enumerate(rows)}
+    want_sizes = (8, 6, len(rows), n_region_rows)
+    want_vars = (v.get("uy"), v.get("r"), v.get("e"), v.get("ux"), v.get("s"), v.get("delta_prev"),
+                 v.get("fxs_prev"), len(variables))
+    want_rows = (r.get("yaw_hi"), r.get("rear_hi"), r.get("front_hi"), r.get("edge_hi"), r.get("edge_lo"),
+                 r.get("ux_min"), r.get("lead"), r.get("region0"), r.get("friction_hi"), r.get("friction_lo"),
+                 r.get("s_obs_pos"), len(rows))
+    order = ("yaw_hi", "yaw_lo", "rear_hi", "rear_lo", "front_hi", "front_lo")  # written as pairs
+    pairs = all(r.get(a) is not None and r.get(a) + 1 == r.get(b) for a, b in zip(order[::2], order[1::2]))
+    regions = all(r.get(f"region{i}") == r.get("region0", -99) + i for i in range(n_region_rows))
+    if (sizes, var_idx, row_idx) != (want_sizes, want_vars, want_rows) or not (pairs and regions):
+        return None
+    return _ext.assemble
 
 
 def _params_vector(params: VehicleParams, brake_front_fraction: float, band_fraction: float) -> np.ndarray:

@@ -38,6 +38,7 @@ import numpy as np
 
 from cmpc.config.controller import Horizon, Weights
 from cmpc.config.longitudinal import LongitudinalConfig
+from cmpc.mpc.longitudinal.kernels import assembler
 from cmpc.mpc.longitudinal.model import LongDiscreteModel, LongLinearModel
 from cmpc.physics.vehicle import GRAVITY, SLIP_MIN_SPEED, VehicleParams
 from cmpc.solvers.forms import QPData, TreeQP, TreeStructure
@@ -59,6 +60,7 @@ LONG_ROWS = (
 )
 R = {name: i for i, name in enumerate(LONG_ROWS)}
 NC = len(LONG_ROWS)
+_ASSEMBLE = assembler(LONG_VARIABLES, LONG_ROWS, N_REGION_ROWS)  # the C kernel, or None: numpy
 _ROOT_MIN_WIDTH = 1e-9  # [rad] or [-]: narrowest interval for a root input (interior point)
 
 
@@ -243,6 +245,18 @@ class LongitudinalQP:
             lo[:, st, R[f"{s}_pos"]] = 0.0
         self._C, self._lo, self._hi = C, lo, hi
         self.structure = self._structure()
+        # Every step's constant part: the root's rows live in branch 0 only (the structure keeps
+        # them in every branch: the flat form's pattern does not change).
+        Cs = C.copy()
+        Cs[1:, 0, R["steer_rate"]] = 0.0
+        Cs[:, 0, R["steer_limit"]] = 0.0
+        Cs[0, 0, R["steer_limit"], V["delta"]] = 1.0
+        Cs[1:, 0, R["fx_limit"]] = 0.0
+        Cs[1:, 0, R["fx_rate"]] = 0.0
+        Cs[0, 0, R["steer_rate"]] = 0.0
+        self._C_step = Cs
+        # ux >= 0 is a row only below this speed of the previous plan (per stage, see _rows_numpy).
+        self._near = self.speed.brake_accel_max * self.horizon.dt + SLIP_MIN_SPEED
 
     def _structure(self) -> TreeStructure:
         N, M = self.N, self.M
@@ -298,13 +312,6 @@ class LongitudinalQP:
         disc, lin = stages.disc, stages.lin
         if disc.Phi.shape[:2] != (M, N):
             raise ValueError(f"expected stage data of shape ({M}, {N}, ...), got {disc.Phi.shape[:2]}")
-        A = np.zeros((M, N, NX, NX))
-        A[:, :, :6, :6] = disc.Phi
-        B = self._B.copy()
-        B[:, :, :6, 0:2] = disc.G
-        c = np.zeros((M, N, NX))
-        c[:, :, :6] = disc.cd
-
         H = self._H.copy()
         h = self._h.copy()
         q_ux = self.speed.q_ux * self._scale[0]
@@ -324,7 +331,46 @@ class LongitudinalQP:
             H[1:, nodes, V["fxs"], V["fxs"]] += self._prox2_fx[:, None]
             h[1:, nodes, V["fxs"]] -= self._prox2_fx[:, None] * ref[1:, nodes]
 
-        C, lo, hi = self._C.copy(), self._lo.copy(), self._hi.copy()
+        x0 = np.asarray(x0, dtype=float)
+        offset = float(x0[V["ux"]])
+        if _ASSEMBLE is not None:
+            A, B, c, C, lo, hi = self._assemble_c(stages, offset)
+        else:
+            A, B, c, C, lo, hi = self._assemble_numpy(stages)
+
+        # The root: the shared input's bounds (branch 0), from the applied steer and force.
+        d_lo, d_hi = _widen(*prm.steer_window(float(delta_prev), self.control_period))
+        lo[0, 0, R["steer_limit"]], hi[0, 0, R["steer_limit"]] = d_lo, d_hi
+        fxs_prev = float(fx_prev) / (prm.mass * GRAVITY)
+        f_lo, f_hi = _widen(self._fxs_lo, self._fxs_hi)
+        lo[0, 0, R["fx_limit"]], hi[0, 0, R["fx_limit"]] = f_lo, f_hi
+        jerk = self.speed.jerk_max / GRAVITY * self.control_period
+        lo[0, 0, R["fx_rate"]], hi[0, 0, R["fx_rate"]] = -jerk, jerk
+
+        xi0 = np.concatenate((x0, [float(delta_prev), fxs_prev]))
+        if _ASSEMBLE is not None:  # the kernel moved c, lo and hi
+            if offset != 0.0:
+                h += offset * H[..., V["ux"]]
+                xi0[V["ux"]] -= offset
+        else:
+            _offset_speed(A, c, H, h, C, lo, hi, xi0, offset)
+        tree = TreeQP(A=A, B=B, c=c, H=H, h=h, C=C, lo=lo, hi=hi, x0=xi0, structure=self.structure,
+                      context=SpeedOffset(offset))
+        self._last = tree
+        return tree
+
+    def _assemble_numpy(self, stages: LongStages):
+        """Dynamics and rows of one step in numpy: ``A, B, c, C, lo, hi`` (the root's bounds unset)."""
+        N, M = self.N, self.M
+        prm = self.params
+        disc, lin = stages.disc, stages.lin
+        A = np.zeros((M, N, NX, NX))
+        A[:, :, :6, :6] = disc.Phi
+        B = self._B.copy()
+        B[:, :, :6, 0:2] = disc.G
+        c = np.zeros((M, N, NX))
+        c[:, :, :6] = disc.cd
+        C, lo, hi = self._C_step.copy(), self._lo.copy(), self._hi.copy()
         st = slice(1, N + 1)
         ux_bar = np.maximum(stages.ux_bar, SLIP_MIN_SPEED)
         r_max = stages.mu[:, None] * GRAVITY / ux_bar
@@ -351,7 +397,7 @@ class LongitudinalQP:
         # ux >= 0 only where the previous plan is within one stage's braking of standstill:
         # elsewhere it cannot bind, and a row whose side the solver's start (ux = 0) sits on
         # costs about 12 interior-point iterations (measured: 17 -> 29 at the median).
-        near = stages.ux_bar <= self.speed.brake_accel_max * self.horizon.dt + SLIP_MIN_SPEED
+        near = stages.ux_bar <= self._near
         hi[:, st, R["ux_min"]] = np.where(near, 0.0, np.inf)
         hi[:, st, R["edge_hi"]] = stages.e_hi
         hi[:, st, R["edge_lo"]] = -stages.e_lo
@@ -370,29 +416,28 @@ class LongitudinalQP:
         hi[:, 1:N, R["friction_hi"]] = band_mu * self._drive_share
         hi[:, 1:N, R["friction_lo"]] = band_mu * self._brake_share
 
-        # The root: the shared input's bounds (branch 0), from the applied steer and force.
-        d_lo, d_hi = _widen(*prm.steer_window(float(delta_prev), self.control_period))
-        lo[0, 0, R["steer_limit"]], hi[0, 0, R["steer_limit"]] = d_lo, d_hi
-        fxs_prev = float(fx_prev) / (prm.mass * GRAVITY)
-        f_lo, f_hi = _widen(self._fxs_lo, self._fxs_hi)
-        lo[0, 0, R["fx_limit"]], hi[0, 0, R["fx_limit"]] = f_lo, f_hi
-        jerk = self.speed.jerk_max / GRAVITY * self.control_period
-        lo[0, 0, R["fx_rate"]], hi[0, 0, R["fx_rate"]] = -jerk, jerk
-        C[1:, 0, R["steer_rate"]] = 0.0  # the root's rows live in branch 0 only
-        C[:, 0, R["steer_limit"]] = 0.0
-        C[0, 0, R["steer_limit"], V["delta"]] = 1.0
-        C[1:, 0, R["fx_limit"]] = 0.0
-        C[1:, 0, R["fx_rate"]] = 0.0
-        C[0, 0, R["steer_rate"]] = 0.0
+        return A, B, c, C, lo, hi
 
-        x0 = np.asarray(x0, dtype=float)
-        xi0 = np.concatenate((x0, [float(delta_prev), fxs_prev]))
-        offset = float(x0[V["ux"]])
-        _offset_speed(A, c, H, h, C, lo, hi, xi0, offset)
-        tree = TreeQP(A=A, B=B, c=c, H=H, h=h, C=C, lo=lo, hi=hi, x0=xi0, structure=self.structure,
-                      context=SpeedOffset(offset))
-        self._last = tree
-        return tree
+    def _assemble_c(self, stages: LongStages, offset: float):
+        """:meth:`_assemble_numpy` in one C call (``_longstep.c``, assemble), the speed offset's
+        moves of ``c``, ``lo`` and ``hi`` included."""
+        N, M = self.N, self.M
+        disc, lin = stages.disc, stages.lin
+        f64 = np.ascontiguousarray
+        slope = stages.band_slope
+        q = np.array([GRAVITY, self.params.b, SLIP_MIN_SPEED, float(self.speed.standstill_rows_off),
+                      float(slope is not None), self.band_fraction, self._drive_share, self._brake_share, offset])
+        zeros = np.zeros((M, N))
+        out = (np.empty((M, N, NX, NX)), np.empty((M, N, NX, NU)), np.empty((M, N, NX)), np.empty(self._C.shape),
+               np.empty(self._lo.shape), np.empty(self._hi.shape))
+        _ASSEMBLE(self._B, self._C_step, self._lo, self._hi, f64(disc.Phi, float), f64(disc.G, float),
+                  f64(disc.cd, float), f64(stages.ux_bar, float), f64(lin.alpha_r_peak, float),
+                  f64(lin.alpha_f0, float), f64(lin.alpha_f_band, float),
+                  zeros if stages.fxs_bar is None else f64(stages.fxs_bar, float), f64(stages.e_lo, float),
+                  f64(stages.e_hi, float), f64(stages.lead, float), f64(lin.ja_f, float),
+                  np.zeros((M, N, 2)) if slope is None else f64(slope, float), f64(stages.region_e, float),
+                  f64(stages.region_s, float), f64(stages.region_b, float), f64(stages.mu, float), self._near, q, *out)
+        return out
 
     def update(self, x0, delta_prev, fx_prev, stages: LongStages, prox_ref=None, prox_ref_fx=None) -> QPData:
         """The QP of one control step, flat form deferred with its tree (as :meth:`tree`).
