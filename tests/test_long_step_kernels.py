@@ -276,3 +276,23 @@ def test_assembly_kernel_equals_numpy_with_obstacles_standstill_and_without_coup
                 np.testing.assert_array_equal(np.isinf(a), np.isinf(b), f)
                 fin = np.isfinite(b)
                 _assert_close(a[fin], b[fin], f)
+
+
+@needs_riccati
+def test_bench_profiles_the_longitudinal_step_next_to_the_steering_one():
+    """``cmpc bench --profile``: both controllers of the interleaved comparison record their phases
+    and CPU time on the same states (a short run)."""
+    from cmpc.bench.run import _closed_loop, _interleaved
+    from cmpc.mpc.profile import PHASES
+
+    sc = reference_turn(ice=True)
+    result, _, _ = _closed_loop(sc, "cmpc", "riccati", 0.4, 10**9)
+    inter = _interleaved(sc, "riccati", result, profile=True)
+    for name in ("steering", "longitudinal"):
+        r = inter[name]
+        assert r["steps"] == result.t_ctrl.size
+        assert set(r["profile"]) == set(PHASES) | {"other", "step", "step_cpu"}
+        assert r["profile"]["solve"] > 0 and r["profile"]["linearize"] > 0 and r["profile"]["assemble"] > 0
+        assert 0 < r["step_cpu_ms"]["p50"] <= r["step_ms"]["max"] * 1.5
+    assert inter["longitudinal"]["profile"]["discretize"] == 0.0  # one C call with the linearization
+    assert "profile" not in _interleaved(sc, "riccati", result)["longitudinal"]

@@ -20,7 +20,9 @@ What it measures:
 * The same closed-loop runs with the alternative backends (PIQP's sparse solver by default), so
   the report compares the default solver with them in one process.
 * With ``profile``: the DMPC and CMPC steps split into phases (shift, linearize, discretize,
-  assemble, solve, unpack; :mod:`cmpc.mpc.profile`), the median of each.
+  assemble, solve, unpack; :mod:`cmpc.mpc.profile`), the median of each; and the same for the
+  steering-only and the longitudinal CMPC of the interleaved comparison (``cmpc_interleaved``,
+  ``cmpc_longitudinal``: the longitudinal step's linearize includes its discretization).
 * With ``peers`` (the optional extra ``peers``): HPIPM on the same recorded QPs and do-mpc's
   multi-stage NMPC in closed loop on the iced turn (:mod:`cmpc.bench.peers`).
 """
@@ -132,34 +134,48 @@ def _longitudinal_loop(scenario: Scenario, backend: str, t_max: float | None):
     return simulate(sc, ctrl)
 
 
-def _interleaved(scenario: Scenario, backend: str, result) -> dict:
+def _interleaved(scenario: Scenario, backend: str, result, profile: bool = False) -> dict:
     """Steering-only and longitudinal CMPC stepped in turn on the same measured states.
 
     The states are those of the steering-only closed loop at its control instants; each
     controller keeps its own plans. Stepping them in turn exposes both to the same machine load,
     so the ratio of their times holds on a shared machine where two runs one after the other
-    need not (measured: a 2x swing of the longitudinal run's p50 between two such runs).
+    need not (measured: a 2x swing of the longitudinal run's p50 between two such runs). The
+    thread's CPU time of each step is kept too (``step_cpu_ms``): a step's wall time includes the
+    time it waited for a core, its CPU time does not. With ``profile`` both controllers record
+    their phases (``"profile"``).
     """
     cfg = replace(scenario.controller_config("cmpc"), backend=backend)
     ctrls = {"steering": make_controller(cfg, scenario.road, scenario.speed, scenario.vehicle),
              "longitudinal": make_controller(replace(cfg, longitudinal=True), scenario.road, scenario.speed,
                                              scenario.vehicle)}
+    if profile:
+        for ctrl in ctrls.values():
+            ctrl.enable_profile()
     idx = np.searchsorted(result.t, result.t_ctrl - 1e-9)
     idx = np.minimum(idx, result.t.size - 1)
     times = {k: ([], [], []) for k in ctrls}
+    cpu = {k: [] for k in ctrls}
     applied = {k: 0.0 for k in ctrls}
     force = 0.0
     for i, t in zip(idx, result.t_ctrl):
         for name, ctrl in ctrls.items():
+            c0 = time.thread_time()
             out = ctrl.step(result.state[i], float(t), applied[name], fx_applied=force if name == "longitudinal" else None)
+            cpu[name].append((time.thread_time() - c0) * 1e3)
             applied[name] = out.delta
             if out.fx is not None:
                 force = out.fx
             times[name][0].append(out.step_time * 1e3)
             times[name][1].append(out.solve_time * 1e3)
             times[name][2].append(out.iterations)
-    return {name: {"step_ms": stats(np.asarray(s)), "solve_ms": stats(np.asarray(v)),
-                   "iterations": stats(np.asarray(it)), "steps": len(s)} for name, (s, v, it) in times.items()}
+    out = {name: {"step_ms": stats(np.asarray(s)), "solve_ms": stats(np.asarray(v)),
+                  "iterations": stats(np.asarray(it)), "steps": len(s), "step_cpu_ms": stats(np.asarray(cpu[name]))}
+           for name, (s, v, it) in times.items()}
+    if profile:
+        for name, ctrl in ctrls.items():
+            out[name]["profile"] = ctrl.profile.p50_ms()
+    return out
 
 
 def _run_stats(result) -> dict:
@@ -249,8 +265,14 @@ def _run_bench(config: BenchConfig, say) -> dict:
     say("closed loop cmpc, longitudinal")
     report["runs"]["cmpc_longitudinal"] = _run_stats(_longitudinal_loop(scenario, config.backend, config.t_max))
     say("cmpc steering-only and longitudinal, interleaved on the cmpc run's states")
-    inter = _interleaved(scenario, config.backend, ctrls["cmpc"][1])
+    inter = _interleaved(scenario, config.backend, ctrls["cmpc"][1], config.profile)
     report["longitudinal_interleaved"] = inter
+    if config.profile:  # the two controllers' phases on the same states, stepped in turn
+        report["profile"]["cmpc_interleaved"] = inter["steering"]["profile"]
+        report["profile"]["cmpc_longitudinal"] = inter["longitudinal"]["profile"]
+    report["ratio_longitudinal_cmpc_step_cpu_p50"] = (
+        inter["longitudinal"]["step_cpu_ms"]["p50"] / inter["steering"]["step_cpu_ms"]["p50"]
+    )
     d, c = report["runs"]["dmpc"], report["runs"]["cmpc"]
     for what in ("step", "solve"):
         for q in ("p50", "p95"):
@@ -386,7 +408,9 @@ def format_table(report: dict) -> str:
                          f"solve p50 {v['p50']:.2f} p95 {v['p95']:.2f} ms")
         lines.append(f"CMPC longitudinal/steering-only (interleaved) step p50: "
                      f"{report['ratio_longitudinal_cmpc_step_p50']:.2f}, p95: {report['ratio_longitudinal_cmpc_step_p95']:.2f}; "
-                     f"solve p50: {report['ratio_longitudinal_cmpc_solve_p50']:.2f}")
+                     f"solve p50: {report['ratio_longitudinal_cmpc_solve_p50']:.2f}"
+                     + (f"; step CPU time p50: {report['ratio_longitudinal_cmpc_step_cpu_p50']:.2f}"
+                        if "ratio_longitudinal_cmpc_step_cpu_p50" in report else ""))
     if "speedup_vs_cvxpy_cmpc_p50" in report:
         lines.append(f"speed-up vs CVXPY+Clarabel (CMPC step p50): {report['speedup_vs_cvxpy_cmpc_p50']:.1f}x")
     h = report["scaling"]["horizon"]

@@ -130,6 +130,7 @@ class LongitudinalController(CMPCController):
             try:
                 stages = self.predictor.stages(plans, t, state, self._stage0_steer(delta_prev), observation,
                                                have_plans=have_plans or i > 0, fx0=fx_prev)
+                t_stages = time.perf_counter()
                 prox = np.stack([p.delta for p in plans])
                 prox_fx = np.stack([p.fx for p in plans])
                 qp = self.qp.update(long_state(state), delta_prev, fx_prev, stages, prox, prox_fx)
@@ -146,9 +147,9 @@ class LongitudinalController(CMPCController):
             if not res.status.ok:
                 break
             plans = self._plans_of(res, plans, t)
-            if self.profile is not None:  # linearize and discretize are one phase here
-                self.profile.add("linearize", t1 - t0)
-                self.profile.add("assemble", t2 - t1)
+            if self.profile is not None:  # linearize and discretize are one phase (one C call) here
+                self.profile.add("linearize", t_stages - t0)
+                self.profile.add("assemble", t2 - t_stages)
                 self.profile.add("solve", t3 - t2)
                 self.profile.add("unpack", time.perf_counter() - t3)
         return res, plans, timings, total
@@ -194,6 +195,7 @@ class LongitudinalController(CMPCController):
             With ``fx`` set [N]; the plans carry ``ux`` and ``fx``.
         """
         t_start = time.perf_counter()
+        cpu_start = time.thread_time() if self.profile is not None else 0.0
         state = np.asarray(state, dtype=float)
         if state.shape != (6,):
             raise ValueError(f"state must have shape (6,), got {state.shape}")
@@ -231,7 +233,7 @@ class LongitudinalController(CMPCController):
         self._fx_prev = fx
         step_time = time.perf_counter() - t_start
         if self.profile is not None:
-            self.profile.end_step(step_time)
+            self.profile.end_step(step_time, time.thread_time() - cpu_start)
         return ControlOutput(
             delta=command, status=res.status if res is not None else SolveStatus.FAILED, plans=self._plans or (),
             fallback=fallback, iterations=iters, solve_time=timings["solve"], step_time=step_time,
