@@ -296,3 +296,39 @@ def test_bench_profiles_the_longitudinal_step_next_to_the_steering_one():
         assert 0 < r["step_cpu_ms"]["p50"] <= r["step_ms"]["max"] * 1.5
     assert inter["longitudinal"]["profile"]["discretize"] == 0.0  # one C call with the linearization
     assert "profile" not in _interleaved(sc, "riccati", result)["longitudinal"]
+
+
+def test_unused_slacks_are_held_at_zero_and_the_qp_is_the_same(closed_loop, monkeypatch):
+    """A slack none of whose rows is present at a node (no obstacle, no lead) has no row of its
+    own there and a unit cost: the same optimum as with its row s >= 0 and its price."""
+    if "clarabel" not in available_backends():
+        pytest.skip("Clarabel is not installed")
+    import cmpc.mpc.longitudinal.qp as qp_module
+    from cmpc.mpc.longitudinal.qp import R
+
+    ctrl, _ = closed_loop
+    settings = BackendSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=500)
+    for args, kwargs in ctrl.tree_calls[::80]:
+        held = LongitudinalQP.tree(ctrl.qp, *args, **kwargs)
+        obstacle_rows = [R["ux_min"], R["lead"]] + [R[f"region{i}"] for i in range(4)]
+        none = np.all(np.isinf(held.hi[:, 1:, obstacle_rows]), axis=-1)  # no obstacle, no lead, not near a stop
+        assert none.sum() > 50
+        np.testing.assert_array_equal(np.isinf(held.lo[:, 1:, R["s_obs_pos"]]), none)
+        assert np.all(held.lo[:, 1:, R["s_env_pos"]] == 0.0)  # the edges are always rows
+        monkeypatch.setattr(qp_module, "_ASSEMBLE", None)
+        monkeypatch.setattr(qp_module, "_hold_unused_slacks", lambda *a: None)
+        plain = LongitudinalQP.tree(ctrl.qp, *args, **kwargs)
+        monkeypatch.undo()
+        assert np.all(plain.lo[:, 1:, R["s_obs_pos"]] == 0.0)
+        results = []
+        for qp in (held, plain):
+            be = make_backend("clarabel", settings=settings)
+            be.setup(qp.flat())
+            res = be.solve()
+            assert res.status.ok, res.message
+            results.append((res, ctrl.qp.unpack(res.z, qp)))
+        (a, sa), (b, sb) = results
+        assert abs(a.objective - b.objective) <= 1e-7 * max(1.0, abs(b.objective))
+        assert np.max(np.abs(sa["slack_obs"])) < 1e-9 and np.max(np.abs(sb["slack_obs"])) < 1e-6
+        assert abs(sa["delta"][0, 0] - sb["delta"][0, 0]) < 1e-5
+        np.testing.assert_allclose(sa["x"][0], sb["x"][0], atol=1e-3)

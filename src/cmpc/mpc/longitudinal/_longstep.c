@@ -422,16 +422,18 @@ enum { Q_G, Q_B, Q_SLIP_MIN, Q_STANDSTILL, Q_SLOPE, Q_BAND_FRACTION, Q_DRIVE_SHA
  * already cleared); the stages' Phi (M, N, 6, 6), G (M, N, 6, 2), cd (M, N, 6); ux_bar, r_peak,
  * alpha_f0, band, fxs_bar, e_lo, e_hi, lead (M, N); ja (M, N, 3); slope (M, N, 2); region_e,
  * region_s, region_b (M, N, 4); mu (M); near (N) the speed under which ux >= 0 is a row; q
- * (Q_COUNT). Out: A (M, N, 8, 8), B, c (M, N, 8), C, lo, hi, all written. The root's input
- * bounds, the costs and the root state are numpy's (qp.py).
+ * (Q_COUNT); slack_rows (24, 4) 1 where a row uses a slack. Out: A (M, N, 8, 8), B, c (M, N, 8), C,
+ * lo, hi, all written; in and out: H (M, N+1, 14, 14), h (M, N+1, 14), where a slack none of
+ * whose rows is present at a node is held at 0. The root's input bounds, the rest of the costs
+ * and the root state are numpy's (qp.py).
  */
 static void assemble(long M, long N, const double *Bt, const double *Ct, const double *lot, const double *hit,
                      const double *Phi, const double *G, const double *cd, const double *ux_bar, const double *r_peak,
                      const double *a0, const double *band, const double *fxs_bar, const double *e_lo,
                      const double *e_hi, const double *lead, const double *ja, const double *slope,
                      const double *reg_e, const double *reg_s, const double *reg_b, const double *mu,
-                     const double *near, const double *q, double *A, double *B, double *c, double *C, double *lo,
-                     double *hi)
+                     const double *near, const double *q, const double *slack_rows, double *A, double *B, double *c,
+                     double *C, double *lo, double *hi, double *H, double *h)
 {
     const long nn = N + 1;
     memcpy(B, Bt, sizeof(double) * M * N * NX * NU);
@@ -495,6 +497,19 @@ static void assemble(long M, long N, const double *Bt, const double *Ct, const d
             if (i + 1 < N) {
                 hin[R_FRICTION_HI] = band_mu * q[Q_DRIVE_SHARE];
                 hin[R_FRICTION_LO] = band_mu * q[Q_BRAKE_SHARE];
+            }
+            /* a slack none of whose rows is present is held at 0 (qp.py, _hold_unused_slacks) */
+            const double *lon = lo + node * NC;
+            for (int k = 0; k < 4; k++) {
+                int used = 0;
+                for (int r = 0; r < NC && !used; r++)
+                    used = slack_rows[4 * r + k] != 0.0 && (isfinite(lon[r]) || isfinite(hin[r]));
+                if (!used) {
+                    const int v = V_STAB + k;
+                    lo[node * NC + R_STAB_POS + k] = -INFINITY;
+                    H[(node * NW + v) * NW + v] = 1.0;
+                    h[node * NW + v] = 0.0;
+                }
             }
         }
     }
@@ -618,31 +633,33 @@ static PyObject *py_shift(PyObject *self, PyObject *const *args, Py_ssize_t narg
 
 
 /* assemble(Bt, Ct, lot, hit, Phi, G, cd, ux_bar, r_peak, alpha_f0, band, fxs_bar, e_lo, e_hi, lead, ja, slope,
- *          region_e, region_s, region_b, mu, near, q, A, B, c, C, lo, hi) */
+ *          region_e, region_s, region_b, mu, near, q, slack_rows, A, B, c, C, lo, hi, H, h) */
 static PyObject *py_assemble(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     Buffers b;
-    if (nargs != 29) {
+    if (nargs != 32) {
         PyErr_SetString(PyExc_TypeError, "assemble(Bt, Ct, lot, hit, Phi, G, cd, ux_bar, r_peak, alpha_f0, band, "
                                          "fxs_bar, e_lo, e_hi, lead, ja, slope, region_e, region_s, region_b, mu, "
-                                         "near, q, A, B, c, C, lo, hi)");
+                                         "near, q, slack_rows, A, B, c, C, lo, hi, H, h)");
         return NULL;
     }
-    if (acquire(&b, args, nargs, "dddddddddddddddddddddddDDDDDD", "assemble") < 0) return NULL;
+    if (acquire(&b, args, nargs, "ddddddddddddddddddddddddDDDDDDDD", "assemble") < 0) return NULL;
     Py_ssize_t M = items(&b, 20), N = items(&b, 21);
     static const char *names[] = {"Bt", "Ct", "lot", "hit", "Phi", "G", "cd", "ux_bar", "r_peak", "alpha_f0", "band",
                                   "fxs_bar", "e_lo", "e_hi", "lead", "ja", "slope", "region_e", "region_s",
-                                  "region_b", "mu", "near", "q", "A", "B", "c", "C", "lo", "hi"};
+                                  "region_b", "mu", "near", "q", "slack_rows", "A", "B", "c", "C", "lo", "hi", "H", "h"};
     const Py_ssize_t mn = M * N, mnn = M * (N + 1);
     const Py_ssize_t want[] = {mn * NX * NU, mnn * NC * NW, mnn * NC, mnn * NC, mn * 36, mn * 12, mn * 6, mn, mn, mn,
                                mn, mn, mn, mn, mn, mn * 3, mn * 2, mn * NREG, mn * NREG, mn * NREG, M, N, Q_COUNT,
-                               mn * NX * NX, mn * NX * NU, mn * NX, mnn * NC * NW, mnn * NC, mnn * NC};
-    for (int i = 0; i < 29; i++)
+                               NC * 4, mn * NX * NX, mn * NX * NU, mn * NX, mnn * NC * NW, mnn * NC, mnn * NC,
+                               mnn * NW * NW, mnn * NW};
+    for (int i = 0; i < 32; i++)
         if (items(&b, i) != want[i]) return size_error(&b, "assemble", names[i], items(&b, i), want[i]);
-    double *d[29];
-    for (int i = 0; i < 29; i++) d[i] = dbl(&b, i);
+    double *d[32];
+    for (int i = 0; i < 32; i++) d[i] = dbl(&b, i);
     assemble(M, N, d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7], d[8], d[9], d[10], d[11], d[12], d[13], d[14], d[15],
-             d[16], d[17], d[18], d[19], d[20], d[21], d[22], d[23], d[24], d[25], d[26], d[27], d[28]);
+             d[16], d[17], d[18], d[19], d[20], d[21], d[22], d[23], d[24], d[25], d[26], d[27], d[28], d[29], d[30],
+             d[31]);
     release(&b);
     Py_RETURN_NONE;
 }
@@ -650,9 +667,9 @@ static PyObject *py_assemble(PyObject *self, PyObject *const *args, Py_ssize_t n
 /* The layout the assembly assumes: (NX, NU, NC, NREG) and the indices it writes (kernels.py checks them). */
 static PyObject *py_layout(PyObject *self, PyObject *noargs)
 {
-    return Py_BuildValue("(iiii)(iiiiiiii)(iiiiiiiiiiii)", NX, NU, NC, NREG, V_UY, V_R, V_E, V_UX, V_S, V_DPREV,
+    return Py_BuildValue("(iiii)(iiiiiiii)(iiiiiiiiiiii)(ii)", NX, NU, NC, NREG, V_UY, V_R, V_E, V_UX, V_S, V_DPREV,
                          V_FPREV, NW, R_YAW_HI, R_REAR_HI, R_FRONT_HI, R_EDGE_HI, R_EDGE_LO, R_UX_MIN, R_LEAD,
-                         R_REGION0, R_FRICTION_HI, R_FRICTION_LO, R_OBS_POS, NC);
+                         R_REGION0, R_FRICTION_HI, R_FRICTION_LO, R_OBS_POS, NC, V_STAB, R_STAB_POS);
 }
 
 static PyMethodDef longstep_methods[] = {
@@ -663,7 +680,8 @@ static PyMethodDef longstep_methods[] = {
      "shift(tau, t, x, ux, s, delta, fx, state, x_out, ux_out, s_out, delta_out, fx_out): a plan re-sampled."},
     {"assemble", (PyCFunction)(void (*)(void))py_assemble, METH_FASTCALL,
      "assemble(Bt, Ct, lot, hit, Phi, G, cd, ux_bar, r_peak, alpha_f0, band, fxs_bar, e_lo, e_hi, lead, ja, slope, "
-     "region_e, region_s, region_b, mu, near, q, A, B, c, C, lo, hi): the tree QP's step-dependent numbers."},
+     "region_e, region_s, region_b, mu, near, q, slack_rows, A, B, c, C, lo, hi, H, h): the tree QP's "
+     "step-dependent numbers."},
     {"layout", (PyCFunction)py_layout, METH_NOARGS, "layout() -> the sizes and indices the assembly assumes."},
     {NULL, NULL, 0, NULL},
 };

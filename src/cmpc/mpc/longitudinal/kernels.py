@@ -75,7 +75,7 @@ def assembler(variables: tuple[str, ...], rows: tuple[str, ...], n_region_rows: 
     """
     if _ext is None:
         return None
-    sizes, var_idx, row_idx = _ext.layout()
+    sizes, var_idx, row_idx, (slack0, slack_pos0) = _ext.layout()
     v = {name: i for i, name in enumerate(variables)}
     r = {name: i for i, name in enumerate(rows)}
     want_sizes = (8, 6, len(rows), n_region_rows)
@@ -87,7 +87,9 @@ def assembler(variables: tuple[str, ...], rows: tuple[str, ...], n_region_rows: 
     order = ("yaw_hi", "yaw_lo", "rear_hi", "rear_lo", "front_hi", "front_lo")  # written as pairs
     pairs = all(r.get(a) is not None and r.get(a) + 1 == r.get(b) for a, b in zip(order[::2], order[1::2]))
     regions = all(r.get(f"region{i}") == r.get("region0", -99) + i for i in range(n_region_rows))
-    if (sizes, var_idx, row_idx) != (want_sizes, want_vars, want_rows) or not (pairs and regions):
+    slacks = ("s_stab", "s_env", "s_tire", "s_obs")  # written by index from the first (held at 0)
+    held = all(v.get(name) == slack0 + k and r.get(f"{name}_pos") == slack_pos0 + k for k, name in enumerate(slacks))
+    if (sizes, var_idx, row_idx) != (want_sizes, want_vars, want_rows) or not (pairs and regions and held):
         return None
     return _ext.assemble
 

@@ -257,6 +257,11 @@ class LongitudinalQP:
         self._C_step = Cs
         # ux >= 0 is a row only below this speed of the previous plan (per stage, see _rows_numpy).
         self._near = self.speed.brake_accel_max * self.horizon.dt + SLIP_MIN_SPEED
+        # Which rows each slack relaxes (_hold_unused_slacks), and each slack's own row s >= 0.
+        uses = (Cs[0, 1] != 0.0)[:, [V[name] for name in SLACKS]].T.astype(float)  # (slacks, rows)
+        for name in SLACKS:
+            uses[SLACKS.index(name), R[f"{name}_pos"]] = 0.0
+        self._slack_rows = uses.T.copy()  # (rows, slacks)
 
     def _structure(self) -> TreeStructure:
         N, M = self.N, self.M
@@ -269,6 +274,8 @@ class LongitudinalQP:
         B = self._B != 0
         B[:, :, :6, 0:2] = True
         H = self._H != 0
+        slack_vars = [V[name] for name in SLACKS]
+        H[:, 1:, slack_vars, slack_vars] = True  # a slack no row uses is held at 0 (_hold_unused_slacks)
         if self._n_prox:
             H[1:, 1 : self._n_prox + 1, V["delta"], V["delta"]] = True
         if self._n_prox_fx:
@@ -334,7 +341,7 @@ class LongitudinalQP:
         x0 = np.asarray(x0, dtype=float)
         offset = float(x0[V["ux"]])
         if _ASSEMBLE is not None:
-            A, B, c, C, lo, hi = self._assemble_c(stages, offset)
+            A, B, c, C, lo, hi = self._assemble_c(stages, offset, H, h)
         else:
             A, B, c, C, lo, hi = self._assemble_numpy(stages)
 
@@ -347,6 +354,8 @@ class LongitudinalQP:
         jerk = self.speed.jerk_max / GRAVITY * self.control_period
         lo[0, 0, R["fx_rate"]], hi[0, 0, R["fx_rate"]] = -jerk, jerk
 
+        if _ASSEMBLE is None:  # the kernel held them
+            _hold_unused_slacks(H, h, lo, hi, self._slack_rows)
         xi0 = np.concatenate((x0, [float(delta_prev), fxs_prev]))
         if _ASSEMBLE is not None:  # the kernel moved c, lo and hi
             if offset != 0.0:
@@ -418,9 +427,9 @@ class LongitudinalQP:
 
         return A, B, c, C, lo, hi
 
-    def _assemble_c(self, stages: LongStages, offset: float):
+    def _assemble_c(self, stages: LongStages, offset: float, H: np.ndarray, h: np.ndarray):
         """:meth:`_assemble_numpy` in one C call (``_longstep.c``, assemble), the speed offset's
-        moves of ``c``, ``lo`` and ``hi`` included."""
+        moves of ``c``, ``lo`` and ``hi`` and :func:`_hold_unused_slacks` (in ``H``, ``h``) included."""
         N, M = self.N, self.M
         disc, lin = stages.disc, stages.lin
         f64 = np.ascontiguousarray
@@ -436,7 +445,8 @@ class LongitudinalQP:
                   zeros if stages.fxs_bar is None else f64(stages.fxs_bar, float), f64(stages.e_lo, float),
                   f64(stages.e_hi, float), f64(stages.lead, float), f64(lin.ja_f, float),
                   np.zeros((M, N, 2)) if slope is None else f64(slope, float), f64(stages.region_e, float),
-                  f64(stages.region_s, float), f64(stages.region_b, float), f64(stages.mu, float), self._near, q, *out)
+                  f64(stages.region_s, float), f64(stages.region_b, float), f64(stages.mu, float), self._near, q,
+                  self._slack_rows, *out, H, h)
         return out
 
     def update(self, x0, delta_prev, fx_prev, stages: LongStages, prox_ref=None, prox_ref_fx=None) -> QPData:
@@ -512,6 +522,34 @@ def _offset_speed(A, c, H, h, C, lo, hi, xi0, offset: float) -> None:
     lo -= shift
     hi -= shift
     xi0[u] -= offset
+
+
+_SLACK_VARS = [V[name] for name in SLACKS]
+_SLACK_POS = [R[f"{name}_pos"] for name in SLACKS]
+
+
+def _hold_unused_slacks(H, h, lo, hi, slack_rows) -> None:
+    """At a node where every row a slack relaxes is absent (both sides infinite: no obstacle, no
+    lead, a standstill node's slip rows), hold the slack at 0 with a unit cost instead of its row
+    ``s >= 0`` and its price: the same solution, one row side fewer (in place; nodes 1..N).
+
+    Parameters
+    ----------
+    H, h, lo, hi : ndarray
+        The tree's costs and row bounds.
+    slack_rows : ndarray, shape (NC, len(SLACKS))
+        1 where a row uses a slack (its own row ``s >= 0`` excluded).
+    """
+    present = (np.isfinite(lo[:, 1:]) | np.isfinite(hi[:, 1:])).astype(float)
+    unused = (present @ slack_rows) == 0.0  # (M, N, slacks)
+    if not unused.any():
+        return
+    nodes = (slice(None), slice(1, None))
+    pos = lo[nodes + (_SLACK_POS,)]
+    lo[nodes + (_SLACK_POS,)] = np.where(unused, -np.inf, pos)
+    diag = H[nodes + (_SLACK_VARS, _SLACK_VARS)]
+    H[nodes + (_SLACK_VARS, _SLACK_VARS)] = np.where(unused, 1.0, diag)
+    h[nodes + (_SLACK_VARS,)] = np.where(unused, 0.0, h[nodes + (_SLACK_VARS,)])
 
 
 def _widen(lo: float, hi: float) -> tuple[float, float]:
