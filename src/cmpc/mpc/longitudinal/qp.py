@@ -21,6 +21,13 @@ Rows of a node (:data:`LONG_ROWS`), soft ones one per side, each priced linearly
 - hard: steer limit and slew, force limits ``[-m brake_accel_max, m drive_accel_max]`` and slew
   ``m jerk_max dt``; at the root these bound the shared input from the applied steer and force.
 
+The QP's speed variable is measured from the measured speed (:class:`SpeedOffset`, the tree's
+``context``; :meth:`LongitudinalQP.unpack` adds it back), and a slack none of whose rows is present
+at a node is held at 0 without its row ``s >= 0`` (:func:`_hold_unused_slacks`): the same QP, in
+fewer interior-point iterations (docs/design.md, "The longitudinal step in C"). The dynamics and
+rows of every step are written by one C call where ``cmpc.mpc.longitudinal._longstep`` is built
+(:func:`cmpc.mpc.longitudinal.kernels.assembler`), by numpy otherwise.
+
 Costs: the nominal tracks ``Q`` on ``x^k`` and ``q_ux (ux - ux_des(s_bar))^2`` at nodes 1..N, the
 steer slew ``r_slew``; a contingency has ``Q`` on ``x^N`` only, no speed cost, the price
 ``-q_progress s^N`` of the progress it gives up, its slew ``r_slew_contingency`` and the proximal term on its first steers (and, with
@@ -255,7 +262,7 @@ class LongitudinalQP:
         Cs[1:, 0, R["fx_rate"]] = 0.0
         Cs[0, 0, R["steer_rate"]] = 0.0
         self._C_step = Cs
-        # ux >= 0 is a row only below this speed of the previous plan (per stage, see _rows_numpy).
+        # ux >= 0 is a row only below this speed of the previous plan (per stage, see _assemble_numpy).
         self._near = self.speed.brake_accel_max * self.horizon.dt + SLIP_MIN_SPEED
         # Which rows each slack relaxes (_hold_unused_slacks), and each slack's own row s >= 0.
         uses = (Cs[0, 1] != 0.0)[:, [V[name] for name in SLACKS]].T.astype(float)  # (slacks, rows)
@@ -404,8 +411,9 @@ class LongitudinalQP:
                 C[:, st, R[name], V["fxs_prev"]] = -stages.band_slope[..., 0]
                 hi[:, st, R[name]] -= stages.band_slope[..., 0] * stages.fxs_bar
         # ux >= 0 only where the previous plan is within one stage's braking of standstill:
-        # elsewhere it cannot bind, and a row whose side the solver's start (ux = 0) sits on
-        # costs about 12 interior-point iterations (measured: 17 -> 29 at the median).
+        # elsewhere it cannot bind, and a row whose side the solver's start (ux = 0) sat on cost
+        # about 12 interior-point iterations (measured: 17 -> 29 at the median, before the speed
+        # offset moved the start to the measured speed).
         near = stages.ux_bar <= self._near
         hi[:, st, R["ux_min"]] = np.where(near, 0.0, np.inf)
         hi[:, st, R["edge_hi"]] = stages.e_hi
