@@ -84,15 +84,22 @@ def _assert_close(a, b, what):
 
 
 def _compare_models(op, params, kwargs):
-    got = kernels.stage_models(op, params, **kwargs)
-    want = kernels.stage_models_numpy(op, params, **kwargs)
-    for model_c, model_np in zip(got[:2], want[:2]):
-        for f in model_np.__dataclass_fields__:
-            _assert_close(getattr(model_c, f), getattr(model_np, f), f)
-    if want[2] is None:
-        assert got[2] is None
-    else:
-        _assert_close(got[2], want[2], "band_slope")
+    """The C kernel against numpy, both as the predictor calls them (stages split per trajectory)."""
+    plain = {k: v for k, v in kwargs.items() if k != "batch"}
+    want = kernels.stage_models_numpy(op, params, **plain)
+    for got in (kernels.stage_models(op, params, **kwargs), kernels.stage_models(op, params, **plain)):
+        for model_c, model_np in zip(got[:2], want[:2]):
+            for f in model_np.__dataclass_fields__:
+                _assert_close(np.reshape(getattr(model_c, f), getattr(model_np, f).shape), getattr(model_np, f), f)
+        if want[2] is None:
+            assert got[2] is None
+        else:
+            _assert_close(np.reshape(got[2], want[2].shape), want[2], "band_slope")
+    if kwargs.get("batch") is not None:  # the split: trajectory-major, as the predictor reshapes
+        m, n = kwargs["batch"]
+        got = kernels.stage_models(op, params, **kwargs)
+        assert got[0].A.shape == (m, n, 6, 6) and got[1].G.shape == (m, n, 6, 2)
+        np.testing.assert_array_equal(got[0].alpha_f0[1], kernels.stage_models(op, params, **plain)[0].alpha_f0[n:2 * n])
 
 
 @needs_kernels
@@ -129,6 +136,18 @@ def test_stage_kernel_equals_numpy_far_outside_the_loop(closed_loop):
     far = LongOperatingPoint(x, rng.normal(0.0, 0.3, n), fx, kappa, rng.normal(0.0, 0.05, n), mu)
     _compare_models(far, params, kwargs)
     _compare_models(far, params, dict(kwargs, fxs_limits=None))
+
+
+def test_the_numpy_path_splits_the_stages_as_the_kernel_does(closed_loop, monkeypatch):
+    ctrl, _ = closed_loop
+    op, params, kwargs = ctrl.models[-1]
+    assert kwargs["batch"] == (2, ctrl.config.horizon.n)
+    monkeypatch.setattr(kernels, "_ext", None)
+    lin, disc, slope = kernels.stage_models(op, params, **kwargs)
+    plain = kernels.stage_models_numpy(op, params, **{k: v for k, v in kwargs.items() if k != "batch"})
+    np.testing.assert_array_equal(lin.A, plain[0].A.reshape(lin.A.shape))
+    np.testing.assert_array_equal(disc.cd, plain[1].cd.reshape(2, -1, 6))
+    np.testing.assert_array_equal(slope, plain[2].reshape(2, -1, 2))
 
 
 @needs_kernels

@@ -52,6 +52,9 @@ def _module():
 
 _ext = _module()
 _OUT_PER_STAGE = 116  # doubles per stage of the C kernel's output (_longstep.c, stages)
+# Where each array starts in that output, per stage: A, B, c, alpha_f0, ja_f, band, r_peak,
+# band_slope, Phi, G, cd.
+_OUT_OFFSETS = tuple(int(k) for k in np.cumsum([0, 36, 12, 6, 1, 3, 1, 1, 2, 36, 12, 6]))
 
 
 def available() -> bool:
@@ -162,13 +165,17 @@ def stage_models_numpy(op: LongOperatingPoint, params: VehicleParams, *, brake_f
 
 
 def stage_models(op: LongOperatingPoint, params: VehicleParams, *, brake_front_fraction: float,
-                 band_fraction: float, dt: np.ndarray, fxs_limits: tuple[np.ndarray, np.ndarray] | None):
+                 band_fraction: float, dt: np.ndarray, fxs_limits: tuple[np.ndarray, np.ndarray] | None,
+                 batch: tuple[int, int] | None = None):
     """:func:`stage_models_numpy` in one C call where the extension is built.
 
     Parameters
     ----------
     op, params, brake_front_fraction, band_fraction, dt, fxs_limits
         As in :func:`stage_models_numpy`.
+    batch : (int, int), optional
+        ``(M, N)`` with ``M N = n``: every array is returned with its stage axis split in two
+        (trajectories, stages), ``(M, N, ...)``.
 
     Returns
     -------
@@ -181,8 +188,14 @@ def stage_models(op: LongOperatingPoint, params: VehicleParams, *, brake_front_f
         If a stage's augmented matrix holds NaN or inf, or its norm overflows.
     """
     if _ext is None:
-        return stage_models_numpy(op, params, brake_front_fraction=brake_front_fraction,
-                                  band_fraction=band_fraction, dt=dt, fxs_limits=fxs_limits)
+        lin, disc, slope = stage_models_numpy(op, params, brake_front_fraction=brake_front_fraction,
+                                              band_fraction=band_fraction, dt=dt, fxs_limits=fxs_limits)
+        if batch is None:
+            return lin, disc, slope
+        split = lambda a: a.reshape(tuple(batch) + a.shape[1:])  # noqa: E731
+        return (LongLinearModel(*(split(getattr(lin, f)) for f in LongLinearModel.__dataclass_fields__)),
+                LongDiscreteModel(*(split(getattr(disc, f)) for f in LongDiscreteModel.__dataclass_fields__)),
+                None if slope is None else split(slope))
     n = op.x.shape[0]
     f64 = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
     lo, hi = (np.zeros(n), np.zeros(n)) if fxs_limits is None else (f64(fxs_limits[0]), f64(fxs_limits[1]))
@@ -192,8 +205,9 @@ def stage_models(op: LongOperatingPoint, params: VehicleParams, *, brake_front_f
                        0 if fxs_limits is None else 1)
     if code:
         raise ValueError(_NONFINITE if code == 1 else _OVERFLOW)
-    at = np.cumsum([0, 36, 12, 6, 1, 3, 1, 1, 2, 36, 12, 6]) * n
-    part = lambda i, shape: out[at[i]:at[i + 1]].reshape((n,) + shape)  # noqa: E731
+    at = [k * n for k in _OUT_OFFSETS]
+    lead = (n,) if batch is None else tuple(batch)
+    part = lambda i, shape: out[at[i]:at[i + 1]].reshape(lead + shape)  # noqa: E731
     lin = LongLinearModel(A=part(0, (6, 6)), B=part(1, (6, 2)), c=part(2, (6,)), alpha_f0=part(3, ()),
                           ja_f=part(4, (3,)), alpha_f_band=part(5, ()), alpha_r_peak=part(6, ()))
     disc = LongDiscreteModel(Phi=part(8, (6, 6)), G=part(9, (6, 2)), cd=part(10, (6,)))

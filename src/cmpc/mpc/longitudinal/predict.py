@@ -18,7 +18,6 @@ import numpy as np
 from cmpc.config.controller import ControllerConfig
 from cmpc.mpc.longitudinal.kernels import shift_plan, stage_models
 from cmpc.mpc.longitudinal.model import LongOperatingPoint
-from cmpc.mpc.longitudinal.model import LongDiscreteModel, LongLinearModel
 from cmpc.mpc.longitudinal.obstacle_rows import (
     CarLimits,
     Mode,
@@ -84,6 +83,7 @@ class LongPredictor:
         self.modes: list[list[Mode]] = []
         self.happened: set[int] = set()
         self.profile = None  # a cmpc.mpc.profile.StepProfile receives phase times (None: off)
+        self._constants = None  # (friction set, (stage lengths, force limits)) of _stage_constants
 
     # ------------------------------------------------------------------ guesses
     def initial_guess(self, state: np.ndarray, delta_now: float, fx_now: float):
@@ -181,6 +181,29 @@ class LongPredictor:
                 tasks.append(RegionTask(r, t, clearance))
         return tasks
 
+    def _stage_constants(self, mus: np.ndarray):
+        """Every stage's length and, with the coupling, its force limits (kept for the last
+        friction set: an estimated friction changes them every step)."""
+        key = (tuple(mus.tolist()), id(self.config))
+        got = self._constants[1] if self._constants is not None and self._constants[0] == key else None
+        if got is None:
+            cfg, sp, p = self.config, self.config.speed_planning, self.params
+            n = cfg.horizon.n
+            fxs_limits = None
+            if sp.friction_coupling:
+                # The chord's far end: each trajectory's force limit on either side (the band of
+                # each axle's share within its circle, and the force limits),
+                # kernels.stage_models_numpy.
+                fzf, fzr = p.b / p.wheelbase, p.a / p.wheelbase
+                bf = sp.brake_front_fraction
+                share = min(fzf / bf if bf > 0 else np.inf, fzr / (1.0 - bf) if bf < 1 else np.inf)
+                fxs_limits = (
+                    np.repeat(np.maximum(-sp.brake_accel_max / GRAVITY, -cfg.band_fraction * mus * share), n),
+                    np.repeat(np.minimum(sp.drive_accel_max / GRAVITY, cfg.band_fraction * mus * fzf), n))
+            got = (np.tile(self._dt, mus.size), fxs_limits)
+            self._constants = (key, got)
+        return got
+
     def stages(self, plans, t: float, state: np.ndarray, delta0: float | None = None,
                observation: Observation | None = None, have_plans: bool = True,
                fx0: float | None = None) -> LongStages:
@@ -224,25 +247,11 @@ class LongPredictor:
             x=x_op.reshape(m * n, 6), delta=D.reshape(m * n), fx=F.reshape(m * n),
             kappa=kappa.reshape(m * n), kappa_slope=kslope.reshape(m * n), mu=np.repeat(mus, n),
         )
-        fxs_limits = band_slope = fxs_bar = None
-        if sp.friction_coupling:
-            # The chord's far end: each trajectory's force limit on either side (the band of each
-            # axle's share within its circle, and the force limits), kernels.stage_models_numpy.
-            fzf, fzr = p.b / p.wheelbase, p.a / p.wheelbase
-            bf = sp.brake_front_fraction
-            share = min(fzf / bf if bf > 0 else np.inf, fzr / (1.0 - bf) if bf < 1 else np.inf)
-            fxs_limits = (np.repeat(np.maximum(-sp.brake_accel_max / GRAVITY, -cfg.band_fraction * mus * share), n),
-                          np.repeat(np.minimum(sp.drive_accel_max / GRAVITY, cfg.band_fraction * mus * fzf), n))
-            fxs_bar = F / (p.mass * GRAVITY)
-        lin, disc, slope = stage_models(op, p, brake_front_fraction=sp.brake_front_fraction,
-                                        band_fraction=cfg.band_fraction, dt=np.tile(self._dt, m),
-                                        fxs_limits=fxs_limits)
-        if slope is not None:
-            band_slope = slope.reshape(m, n, 2)
-        lin = LongLinearModel(*(getattr(lin, f).reshape((m, n) + getattr(lin, f).shape[1:])
-                                for f in LongLinearModel.__dataclass_fields__))
-        disc = LongDiscreteModel(*(getattr(disc, f).reshape((m, n) + getattr(disc, f).shape[1:])
-                                   for f in LongDiscreteModel.__dataclass_fields__))
+        dt, fxs_limits = self._stage_constants(mus)
+        fxs_bar = F / (p.mass * GRAVITY) if fxs_limits is not None else None
+        lin, disc, band_slope = stage_models(op, p, brake_front_fraction=sp.brake_front_fraction,
+                                             band_fraction=cfg.band_fraction, dt=dt, fxs_limits=fxs_limits,
+                                             batch=(m, n))
         # Edges: the tightest over each node's window [s_(k-1), s_(k+1)] of the plan.
         s_next = np.concatenate((S[:, 2:], 2.0 * S[:, -1:] - S[:, -2:-1]), axis=1)
         half = 0.5 * p.width
