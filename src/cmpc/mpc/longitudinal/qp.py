@@ -21,6 +21,13 @@ Rows of a node (:data:`LONG_ROWS`), soft ones one per side, each priced linearly
 - hard: steer limit and slew, force limits ``[-m brake_accel_max, m drive_accel_max]`` and slew
   ``m jerk_max dt``; at the root these bound the shared input from the applied steer and force.
 
+The QP's speed variable is measured from the measured speed (:class:`SpeedOffset`, the tree's
+``context``; :meth:`LongitudinalQP.unpack` adds it back), and a slack none of whose rows is present
+at a node is held at 0 without its row ``s >= 0`` (:func:`_hold_unused_slacks`): the same QP, in
+fewer interior-point iterations (docs/design.md, "The longitudinal step in C"). The dynamics and
+rows of every step are written by one C call where ``cmpc.mpc.longitudinal._longstep`` is built
+(:func:`cmpc.mpc.longitudinal.kernels.assembler`), by numpy otherwise.
+
 Costs: the nominal tracks ``Q`` on ``x^k`` and ``q_ux (ux - ux_des(s_bar))^2`` at nodes 1..N, the
 steer slew ``r_slew``; a contingency has ``Q`` on ``x^N`` only, no speed cost, the price
 ``-q_progress s^N`` of the progress it gives up, its slew ``r_slew_contingency`` and the proximal term on its first steers (and, with
@@ -38,11 +45,12 @@ import numpy as np
 
 from cmpc.config.controller import Horizon, Weights
 from cmpc.config.longitudinal import LongitudinalConfig
+from cmpc.mpc.longitudinal.kernels import assembler
 from cmpc.mpc.longitudinal.model import LongDiscreteModel, LongLinearModel
 from cmpc.physics.vehicle import GRAVITY, SLIP_MIN_SPEED, VehicleParams
 from cmpc.solvers.forms import QPData, TreeQP, TreeStructure
 
-__all__ = ["LONG_VARIABLES", "LONG_ROWS", "N_REGION_ROWS", "LongStages", "LongitudinalQP"]
+__all__ = ["LONG_VARIABLES", "LONG_ROWS", "N_REGION_ROWS", "LongStages", "LongitudinalQP", "SpeedOffset"]
 
 LONG_VARIABLES = ("uy", "r", "dpsi", "e", "ux", "s", "delta_prev", "fxs_prev",
                   "delta", "fxs", "s_stab", "s_env", "s_tire", "s_obs")
@@ -59,6 +67,7 @@ LONG_ROWS = (
 )
 R = {name: i for i, name in enumerate(LONG_ROWS)}
 NC = len(LONG_ROWS)
+_ASSEMBLE = assembler(LONG_VARIABLES, LONG_ROWS, N_REGION_ROWS)  # the C kernel, or None: numpy
 _ROOT_MIN_WIDTH = 1e-9  # [rad] or [-]: narrowest interval for a root input (interior point)
 
 
@@ -243,6 +252,23 @@ class LongitudinalQP:
             lo[:, st, R[f"{s}_pos"]] = 0.0
         self._C, self._lo, self._hi = C, lo, hi
         self.structure = self._structure()
+        # Every step's constant part: the root's rows live in branch 0 only (the structure keeps
+        # them in every branch: the flat form's pattern does not change).
+        Cs = C.copy()
+        Cs[1:, 0, R["steer_rate"]] = 0.0
+        Cs[:, 0, R["steer_limit"]] = 0.0
+        Cs[0, 0, R["steer_limit"], V["delta"]] = 1.0
+        Cs[1:, 0, R["fx_limit"]] = 0.0
+        Cs[1:, 0, R["fx_rate"]] = 0.0
+        Cs[0, 0, R["steer_rate"]] = 0.0
+        self._C_step = Cs
+        # ux >= 0 is a row only below this speed of the previous plan (per stage, see _assemble_numpy).
+        self._near = self.speed.brake_accel_max * self.horizon.dt + SLIP_MIN_SPEED
+        # Which rows each slack relaxes (_hold_unused_slacks), and each slack's own row s >= 0.
+        uses = (Cs[0, 1] != 0.0)[:, [V[name] for name in SLACKS]].T.astype(float)  # (slacks, rows)
+        for name in SLACKS:
+            uses[SLACKS.index(name), R[f"{name}_pos"]] = 0.0
+        self._slack_rows = uses.T.copy()  # (rows, slacks)
 
     def _structure(self) -> TreeStructure:
         N, M = self.N, self.M
@@ -255,6 +281,8 @@ class LongitudinalQP:
         B = self._B != 0
         B[:, :, :6, 0:2] = True
         H = self._H != 0
+        slack_vars = [V[name] for name in SLACKS]
+        H[:, 1:, slack_vars, slack_vars] = True  # a slack no row uses is held at 0 (_hold_unused_slacks)
         if self._n_prox:
             H[1:, 1 : self._n_prox + 1, V["delta"], V["delta"]] = True
         if self._n_prox_fx:
@@ -298,13 +326,6 @@ class LongitudinalQP:
         disc, lin = stages.disc, stages.lin
         if disc.Phi.shape[:2] != (M, N):
             raise ValueError(f"expected stage data of shape ({M}, {N}, ...), got {disc.Phi.shape[:2]}")
-        A = np.zeros((M, N, NX, NX))
-        A[:, :, :6, :6] = disc.Phi
-        B = self._B.copy()
-        B[:, :, :6, 0:2] = disc.G
-        c = np.zeros((M, N, NX))
-        c[:, :, :6] = disc.cd
-
         H = self._H.copy()
         h = self._h.copy()
         q_ux = self.speed.q_ux * self._scale[0]
@@ -324,7 +345,48 @@ class LongitudinalQP:
             H[1:, nodes, V["fxs"], V["fxs"]] += self._prox2_fx[:, None]
             h[1:, nodes, V["fxs"]] -= self._prox2_fx[:, None] * ref[1:, nodes]
 
-        C, lo, hi = self._C.copy(), self._lo.copy(), self._hi.copy()
+        x0 = np.asarray(x0, dtype=float)
+        offset = float(x0[V["ux"]])
+        if _ASSEMBLE is not None:
+            A, B, c, C, lo, hi = self._assemble_c(stages, offset, H, h)
+        else:
+            A, B, c, C, lo, hi = self._assemble_numpy(stages)
+
+        # The root: the shared input's bounds (branch 0), from the applied steer and force.
+        d_lo, d_hi = _widen(*prm.steer_window(float(delta_prev), self.control_period))
+        lo[0, 0, R["steer_limit"]], hi[0, 0, R["steer_limit"]] = d_lo, d_hi
+        fxs_prev = float(fx_prev) / (prm.mass * GRAVITY)
+        f_lo, f_hi = _widen(self._fxs_lo, self._fxs_hi)
+        lo[0, 0, R["fx_limit"]], hi[0, 0, R["fx_limit"]] = f_lo, f_hi
+        jerk = self.speed.jerk_max / GRAVITY * self.control_period
+        lo[0, 0, R["fx_rate"]], hi[0, 0, R["fx_rate"]] = -jerk, jerk
+
+        if _ASSEMBLE is None:  # the kernel held them
+            _hold_unused_slacks(H, h, lo, hi, self._slack_rows)
+        xi0 = np.concatenate((x0, [float(delta_prev), fxs_prev]))
+        if _ASSEMBLE is not None:  # the kernel moved c, lo and hi
+            if offset != 0.0:
+                h += offset * H[..., V["ux"]]
+                xi0[V["ux"]] -= offset
+        else:
+            _offset_speed(A, c, H, h, C, lo, hi, xi0, offset)
+        tree = TreeQP(A=A, B=B, c=c, H=H, h=h, C=C, lo=lo, hi=hi, x0=xi0, structure=self.structure,
+                      context=SpeedOffset(offset))
+        self._last = tree
+        return tree
+
+    def _assemble_numpy(self, stages: LongStages):
+        """Dynamics and rows of one step in numpy: ``A, B, c, C, lo, hi`` (the root's bounds unset)."""
+        N, M = self.N, self.M
+        prm = self.params
+        disc, lin = stages.disc, stages.lin
+        A = np.zeros((M, N, NX, NX))
+        A[:, :, :6, :6] = disc.Phi
+        B = self._B.copy()
+        B[:, :, :6, 0:2] = disc.G
+        c = np.zeros((M, N, NX))
+        c[:, :, :6] = disc.cd
+        C, lo, hi = self._C_step.copy(), self._lo.copy(), self._hi.copy()
         st = slice(1, N + 1)
         ux_bar = np.maximum(stages.ux_bar, SLIP_MIN_SPEED)
         r_max = stages.mu[:, None] * GRAVITY / ux_bar
@@ -349,9 +411,10 @@ class LongitudinalQP:
                 C[:, st, R[name], V["fxs_prev"]] = -stages.band_slope[..., 0]
                 hi[:, st, R[name]] -= stages.band_slope[..., 0] * stages.fxs_bar
         # ux >= 0 only where the previous plan is within one stage's braking of standstill:
-        # elsewhere it cannot bind, and a row whose side the solver's start (ux = 0) sits on
-        # costs about 12 interior-point iterations (measured: 17 -> 29 at the median).
-        near = stages.ux_bar <= self.speed.brake_accel_max * self.horizon.dt + SLIP_MIN_SPEED
+        # elsewhere it cannot bind, and a row whose side the solver's start (ux = 0) sat on cost
+        # about 12 interior-point iterations (measured: 17 -> 29 at the median, before the speed
+        # offset moved the start to the measured speed).
+        near = stages.ux_bar <= self._near
         hi[:, st, R["ux_min"]] = np.where(near, 0.0, np.inf)
         hi[:, st, R["edge_hi"]] = stages.e_hi
         hi[:, st, R["edge_lo"]] = -stages.e_lo
@@ -370,26 +433,29 @@ class LongitudinalQP:
         hi[:, 1:N, R["friction_hi"]] = band_mu * self._drive_share
         hi[:, 1:N, R["friction_lo"]] = band_mu * self._brake_share
 
-        # The root: the shared input's bounds (branch 0), from the applied steer and force.
-        d_lo, d_hi = _widen(*prm.steer_window(float(delta_prev), self.control_period))
-        lo[0, 0, R["steer_limit"]], hi[0, 0, R["steer_limit"]] = d_lo, d_hi
-        fxs_prev = float(fx_prev) / (prm.mass * GRAVITY)
-        f_lo, f_hi = _widen(self._fxs_lo, self._fxs_hi)
-        lo[0, 0, R["fx_limit"]], hi[0, 0, R["fx_limit"]] = f_lo, f_hi
-        jerk = self.speed.jerk_max / GRAVITY * self.control_period
-        lo[0, 0, R["fx_rate"]], hi[0, 0, R["fx_rate"]] = -jerk, jerk
-        C[1:, 0, R["steer_rate"]] = 0.0  # the root's rows live in branch 0 only
-        C[:, 0, R["steer_limit"]] = 0.0
-        C[0, 0, R["steer_limit"], V["delta"]] = 1.0
-        C[1:, 0, R["fx_limit"]] = 0.0
-        C[1:, 0, R["fx_rate"]] = 0.0
-        C[0, 0, R["steer_rate"]] = 0.0
+        return A, B, c, C, lo, hi
 
-        x0 = np.asarray(x0, dtype=float)
-        xi0 = np.concatenate((x0, [float(delta_prev), fxs_prev]))
-        tree = TreeQP(A=A, B=B, c=c, H=H, h=h, C=C, lo=lo, hi=hi, x0=xi0, structure=self.structure)
-        self._last = tree
-        return tree
+    def _assemble_c(self, stages: LongStages, offset: float, H: np.ndarray, h: np.ndarray):
+        """:meth:`_assemble_numpy` in one C call (``_longstep.c``, assemble), the speed offset's
+        moves of ``c``, ``lo`` and ``hi`` and :func:`_hold_unused_slacks` (in ``H``, ``h``) included."""
+        N, M = self.N, self.M
+        disc, lin = stages.disc, stages.lin
+        f64 = np.ascontiguousarray
+        slope = stages.band_slope
+        q = np.array([GRAVITY, self.params.b, SLIP_MIN_SPEED, float(self.speed.standstill_rows_off),
+                      float(slope is not None), self.band_fraction, self._drive_share, self._brake_share, offset])
+        zeros = np.zeros((M, N))
+        out = (np.empty((M, N, NX, NX)), np.empty((M, N, NX, NU)), np.empty((M, N, NX)), np.empty(self._C.shape),
+               np.empty(self._lo.shape), np.empty(self._hi.shape))
+        _ASSEMBLE(self._B, self._C_step, self._lo, self._hi, f64(disc.Phi, float), f64(disc.G, float),
+                  f64(disc.cd, float), f64(stages.ux_bar, float), f64(lin.alpha_r_peak, float),
+                  f64(lin.alpha_f0, float), f64(lin.alpha_f_band, float),
+                  zeros if stages.fxs_bar is None else f64(stages.fxs_bar, float), f64(stages.e_lo, float),
+                  f64(stages.e_hi, float), f64(stages.lead, float), f64(lin.ja_f, float),
+                  np.zeros((M, N, 2)) if slope is None else f64(slope, float), f64(stages.region_e, float),
+                  f64(stages.region_s, float), f64(stages.region_b, float), f64(stages.mu, float), self._near, q,
+                  self._slack_rows, *out, H, h)
+        return out
 
     def update(self, x0, delta_prev, fx_prev, stages: LongStages, prox_ref=None, prox_ref_fx=None) -> QPData:
         """The QP of one control step, flat form deferred with its tree (as :meth:`tree`).
@@ -421,14 +487,77 @@ class LongitudinalQP:
             raise ValueError("not a QP of this assembler (build one with update or tree first)")
         w = tree.to_tree(z)
         N = self.N
+        x = w[:, :, :6].copy()
+        if isinstance(tree.context, SpeedOffset):
+            x[..., V["ux"]] += tree.context.ux
         out = {
-            "x": w[:, :, :6].copy(),
+            "x": x,
             "delta": w[:, :N, V["delta"]].copy(),
             "fx": w[:, :N, V["fxs"]] * (self.params.mass * GRAVITY),
         }
         for s in SLACKS:
             out["slack_" + s[2:]] = w[:, 1:, V[s]].copy()
         return out
+
+
+@dataclass(frozen=True)
+class SpeedOffset:
+    """The speed the QP's speed variable is measured from: ``ux = SpeedOffset.ux + ux_qp`` [m/s].
+
+    :meth:`LongitudinalQP.tree` states the QP in ``ux - ux0``, ``ux0`` the measured speed (the
+    tree's ``context``); :meth:`LongitudinalQP.unpack` adds it back. The same QP, translated:
+    the interior point starts at zero, which is the car at its own speed rather than at rest
+    (docs/design.md, "The longitudinal step in C").
+    """
+
+    ux: float
+
+
+def _offset_speed(A, c, H, h, C, lo, hi, xi0, offset: float) -> None:
+    """Translate the speed variable by ``offset`` in place: ``ux = offset + ux'`` at every node.
+
+    ``x_(k+1) = A x_k + ... + c`` becomes ``c' = c + offset (A e_ux - e_ux)``; the cost gains the
+    linear term ``offset H e_ux`` (and a constant, dropped); a row ``lo <= C w <= hi`` shifts
+    both sides by ``offset C e_ux``; the root's speed is ``x0 - offset``.
+    """
+    if offset == 0.0:
+        return
+    u = V["ux"]
+    c += offset * A[..., u]
+    c[..., u] -= offset
+    h += offset * H[..., u]
+    shift = offset * C[..., u]
+    lo -= shift
+    hi -= shift
+    xi0[u] -= offset
+
+
+_SLACK_VARS = [V[name] for name in SLACKS]
+_SLACK_POS = [R[f"{name}_pos"] for name in SLACKS]
+
+
+def _hold_unused_slacks(H, h, lo, hi, slack_rows) -> None:
+    """At a node where every row a slack relaxes is absent (both sides infinite: no obstacle, no
+    lead, a standstill node's slip rows), hold the slack at 0 with a unit cost instead of its row
+    ``s >= 0`` and its price: the same solution, one row side fewer (in place; nodes 1..N).
+
+    Parameters
+    ----------
+    H, h, lo, hi : ndarray
+        The tree's costs and row bounds.
+    slack_rows : ndarray, shape (NC, len(SLACKS))
+        1 where a row uses a slack (its own row ``s >= 0`` excluded).
+    """
+    present = (np.isfinite(lo[:, 1:]) | np.isfinite(hi[:, 1:])).astype(float)
+    unused = (present @ slack_rows) == 0.0  # (M, N, slacks)
+    if not unused.any():
+        return
+    nodes = (slice(None), slice(1, None))
+    pos = lo[nodes + (_SLACK_POS,)]
+    lo[nodes + (_SLACK_POS,)] = np.where(unused, -np.inf, pos)
+    diag = H[nodes + (_SLACK_VARS, _SLACK_VARS)]
+    H[nodes + (_SLACK_VARS, _SLACK_VARS)] = np.where(unused, 1.0, diag)
+    h[nodes + (_SLACK_VARS,)] = np.where(unused, 0.0, h[nodes + (_SLACK_VARS,)])
 
 
 def _widen(lo: float, hi: float) -> tuple[float, float]:
