@@ -399,3 +399,34 @@ def test_regression_a_stop_that_overshoots_stays_a_stop():
     stop_at = 60.0 - 0.5 - 2.0
     goes = stop_at + 0.3 + 5.0 * T11
     assert _mode(half, goes, s=stop_at + 0.3, ux=0.0) is Mode.STOP
+
+
+@needs_riccati
+def test_the_shared_steers_proximal_term_pulls_delta0_toward_each_contingencys_reference():
+    """``Weights.r_prox_shared`` in the longitudinal QP as in the steering one: ``r (delta^0 -
+    delta_lin_j^0)^2`` on every contingency j (docs/design.md, "Steering smoothness"); the
+    nominal carries none, and with r = 0 the QP is the one without it."""
+    rng = np.random.default_rng(11)
+    stages = random_stages(rng, 2, lead=False, region=False)
+    x0 = np.array([0.0, 0.0, 0.0, 0.5, 8.0, 0.0])
+    r = 1e5
+    ref = np.zeros((2, HORIZON.n))
+    off = make_qp(2, Weights(r_prox_shared=0.0)).tree(x0, 0.0, 0.0, stages, ref)
+    solved = {}
+    for target in (-0.004, 0.004):
+        ref = np.zeros((2, HORIZON.n))
+        ref[0, 0] = -target  # the nominal's reference: no term, so no pull
+        ref[1, 0] = target
+        qp = make_qp(2, Weights(r_prox_shared=r))
+        tree = qp.tree(x0, 0.0, 0.0, stages, ref)
+        dH = tree.H - off.H
+        assert dH[1, 0, V["delta"], V["delta"]] == pytest.approx(2 * r)
+        assert np.count_nonzero(dH) == 1
+        assert (tree.h - off.h)[1, 0, V["delta"]] == pytest.approx(-2 * r * target)
+        be = make_backend("riccati")
+        be.setup(tree.flat())
+        res = be.solve()
+        assert res.status.ok
+        solved[target] = qp_delta0 = qp.unpack(res.z, tree)["delta"][0, 0]
+        assert abs(qp_delta0) <= P.delta_rate_max * PERIOD * (1 + 1e-6)
+    assert solved[0.004] > solved[-0.004] + 1e-3  # delta^0 follows the contingency's reference

@@ -202,6 +202,9 @@ class LongitudinalQP:
         n_prox = min(w.prox_stages, N - 1) if (M > 1 and w.r_prox_contingency > 0) else 0
         self._n_prox = n_prox
         self._prox2 = 2.0 * w.r_prox_contingency * self._scale[1:]
+        # The same term on the shared delta^0, toward each contingency's own linearization steer
+        # (Weights.r_prox_shared; docs/design.md, "Steering smoothness").
+        self._prox_shared2 = 2.0 * w.r_prox_shared * self._scale[1:] if M > 1 else np.zeros(0)
         self._n_prox_fx = min(w.prox_stages, N - 1) if (M > 1 and sp.r_prox_force > 0) else 0
         self._prox2_fx = 2.0 * sp.r_prox_force * self._scale[1:]
         self._H, self._h = H, h
@@ -285,6 +288,8 @@ class LongitudinalQP:
         H[:, 1:, slack_vars, slack_vars] = True  # a slack no row uses is held at 0 (_hold_unused_slacks)
         if self._n_prox:
             H[1:, 1 : self._n_prox + 1, V["delta"], V["delta"]] = True
+        if np.any(self._prox_shared2 > 0):
+            H[1:, 0, V["delta"], V["delta"]] = True
         if self._n_prox_fx:
             H[1:, 1 : self._n_prox_fx + 1, V["fxs"], V["fxs"]] = True
         C = self._C != 0
@@ -337,6 +342,12 @@ class LongitudinalQP:
             nodes = slice(1, self._n_prox + 1)
             H[1:, nodes, V["delta"], V["delta"]] += self._prox2[:, None]
             h[1:, nodes, V["delta"]] -= self._prox2[:, None] * ref[1:, nodes]
+        if prox_ref is not None and np.any(self._prox_shared2 > 0):
+            ref = np.asarray(prox_ref, dtype=float)
+            if ref.shape != (M, N) or not np.all(np.isfinite(ref)):
+                raise ValueError(f"prox_ref must be finite with shape ({M}, {N}), got {ref.shape}")
+            H[1:, 0, V["delta"], V["delta"]] += self._prox_shared2
+            h[1:, 0, V["delta"]] -= self._prox_shared2 * ref[1:, 0]
         if prox_ref_fx is not None and self._n_prox_fx:
             ref = np.asarray(prox_ref_fx, dtype=float) / (prm.mass * GRAVITY)
             if ref.shape != (M, N) or not np.all(np.isfinite(ref)):
