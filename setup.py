@@ -6,10 +6,12 @@ setup(
     ext_modules=[
         # The tree-structured Riccati interior-point QP solver (plain C, called through ctypes).
         # Optional: where it does not compile, cmpc installs without it and uses PIQP.
+        # -fno-math-errno: sqrt as one instruction (the solver never reads errno; the same bits,
+        # 1-2 % of a solve).
         Extension(
             "cmpc.solvers._treeqp",
             sources=["src/cmpc/solvers/_treeqp.c"],
-            extra_compile_args=["-O3"],
+            extra_compile_args=["-O3", "-fno-math-errno"],
             optional=True,
         ),
         # The batched matrix exponential and the discretization (cmpc/mpc/expm.py and ltv.py have numpy's).

@@ -276,6 +276,36 @@ def test_backend_matches_reference_on_contingency_qps(stage_builder, n_traj, ref
         assert res.iterations > 0 and res.solve_time > 0
 
 
+@pytest.mark.parametrize("n_traj", [1, 2, 3])
+def test_c_objective_is_the_flat_objective(stage_builder, n_traj):
+    """The backend's objective (the C sum over the tree) is the flat QP's ``1/2 z'Pz + q'z`` at
+    its solution, to round-off; also at a point whose non-variable entries, root state and later
+    branches' root inputs hold junk, which the flat objective does not see."""
+    from cmpc.solvers.riccati_backend import _library
+
+    qp = make_qp(n_traj)
+    be = make_backend("riccati")
+    stages = curved_stages(stage_builder, HORIZON, n_traj)
+    tree = qp.tree(np.array([0.1, 0.05, -0.05, 1.5]), 0.04, stages)
+    be.update(tree)
+    res = be.solve()
+    assert res.status.ok
+    assert res.objective == pytest.approx(tree.objective(res.z), rel=1e-12, abs=1e-12)
+    st = tree.structure
+    M, N, nx, nu, _ = st.shape
+    rng = np.random.default_rng(3)
+    w = tree.to_tree(res.z)
+    junk = w + rng.normal(size=w.shape) * ~st.variables  # entries that are not variables
+    junk[1:, 0, nx:] += 5.0  # the other branches' root inputs (branch 0's is the variable)
+    var = st.variables.astype(float)
+    got = _library().objective(M, N, nx, nu, tree.H, tree.h, junk, var, tree.x0)
+    assert got == pytest.approx(tree.objective(res.z), rel=1e-12, abs=1e-12)
+    with pytest.raises(ValueError, match="w has"):
+        _library().objective(M, N, nx, nu, tree.H, tree.h, junk[:, :-1].copy(), var, tree.x0)
+    with pytest.raises(TypeError, match="var must be a contiguous float64"):
+        _library().objective(M, N, nx, nu, tree.H, tree.h, junk, st.variables, tree.x0)
+
+
 def test_backend_is_mirror_symmetric(stage_builder):
     """The mirror-image QP (left turn <-> right turn) gives the mirror-image command."""
     qp = make_qp(2)

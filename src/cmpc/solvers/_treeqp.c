@@ -45,9 +45,13 @@ enum {
 /* 1 if the n numbers are all finite. */
 static int all_finite(const double *a, long n)
 {
-    double acc = 0.0;
-    for (long i = 0; i < n; i++) acc += a[i] * 0.0; /* 0 unless a[i] is NaN or inf */
-    return acc == 0.0;
+    /* 0 unless some a[i] is NaN or inf; four sums, so the adds do not wait on each other */
+    double acc[4] = {0.0, 0.0, 0.0, 0.0};
+    long i = 0;
+    for (; i + 4 <= n; i += 4)
+        for (int l = 0; l < 4; l++) acc[l] += a[i + l] * 0.0;
+    for (; i < n; i++) acc[0] += a[i] * 0.0;
+    return acc[0] + acc[1] + acc[2] + acc[3] == 0.0;
 }
 
 /* Every kernel is inlined into one solver body per set of dimensions, so that for the
@@ -343,7 +347,8 @@ KERNEL double residuals(const Dims *d, Work *W, const v2 *w, const v2 *pi, const
                 const unsigned char *cx = W->cidx + r * nw;
                 int nz = W->cnz[r];
                 v2 v = splat(0.0);
-                for (int q = 0; q < nz; q++) v += cv[q] * wk[cx[q]];
+                if (nz == 1) v += cv[0] * wk[cx[0]]; /* most rows are bounds on one variable */
+                else for (int q = 0; q < nz; q++) v += cv[q] * wk[cx[q]];
                 v2 a = W->ml[r] * (v - W->lof[r] - tl[r]);
                 v2 b = W->mh[r] * (W->hif[r] - v - tu[r]);
                 W->rpl[r] = a;
@@ -352,7 +357,8 @@ KERNEL double residuals(const Dims *d, Work *W, const v2 *w, const v2 *pi, const
                 guard += a + b;
                 cj += tl[r] * ll[r] + tu[r] * lu[r];
                 v2 lam = ll[r] - lu[r];
-                for (int q = 0; q < nz; q++) rd[cx[q]] -= cv[q] * lam;
+                if (nz == 1) rd[cx[0]] -= cv[0] * lam;
+                else for (int q = 0; q < nz; q++) rd[cx[q]] -= cv[q] * lam;
             }
             if (k > 0)
                 for (int a = 0; a < nw; a++) {
@@ -398,6 +404,10 @@ KERNEL int factor(const Dims *d, Work *W, const v2 *tl, const v2 *tu, const v2 *
                 const v2 *cv = W->cval + r * nw;
                 const unsigned char *cx = W->cidx + r * nw;
                 int nz = W->cnz[r];
+                if (nz == 1) {
+                    Hh[cx[0] * nw + cx[0]] += (s * cv[0]) * cv[0];
+                    continue;
+                }
                 for (int qa = 0; qa < nz; qa++) {
                     v2 sa = s * cv[qa];
                     v2 *row = Hh + cx[qa] * nw;
@@ -510,7 +520,8 @@ KERNEL double solve_dir(const Dims *d, Work *W, const v2 *ll, const v2 *lu, cons
                 const v2 *cv = W->cval + r * nw;
                 const unsigned char *cx = W->cidx + r * nw;
                 int nz = W->cnz[r];
-                for (int q = 0; q < nz; q++) g[cx[q]] += cv[q] * s;
+                if (nz == 1) g[cx[0]] += cv[0] * s;
+                else for (int q = 0; q < nz; q++) g[cx[q]] += cv[q] * s;
             }
         }
     /* backward sweep (vector part) */
@@ -617,7 +628,8 @@ KERNEL double solve_dir(const Dims *d, Work *W, const v2 *ll, const v2 *lu, cons
                 const unsigned char *cx = W->cidx + r * nw;
                 int nz = W->cnz[r];
                 v2 cv = splat(0.0);
-                for (int q = 0; q < nz; q++) cv += cval[q] * dwk[cx[q]];
+                if (nz == 1) cv += cval[0] * dwk[cx[0]];
+                else for (int q = 0; q < nz; q++) cv += cval[q] * dwk[cx[q]];
                 v2 a = W->ml[r] * (cv + W->rpl[r]);
                 v2 b = W->mh[r] * (W->rpu[r] - cv);
                 v2 la = -(rcl[r] + ll[r] * a) * W->itl[r];
@@ -1016,11 +1028,87 @@ done:
     return result;
 }
 
+/* objective(M, N, nx, nu, H, h, w, var, x0) -> the flat QP's objective at the tree point w: the
+ * sum over branches and nodes of 1/2 w'Hw + h'w, where an entry that is not a variable (var 0)
+ * counts as 0, every branch's root state is x0 and its root input branch 0's, and the terms of
+ * the root's fixed state alone (its cost in x0 only, which the flat QP leaves out) are not
+ * counted. H (M, N+1, nw, nw), h and w and var (M, N+1, nw), x0 (nx), C-contiguous float64. TreeQP.objective(to_flat(w)) in numpy, without
+ * its dozen array operations (some 60 us a contingency QP). */
+static PyObject *py_objective(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    static const char *names[5] = {"H", "h", "w", "var", "x0"};
+    if (nargs != 9) {
+        PyErr_SetString(PyExc_TypeError, "objective(M, N, nx, nu, H, h, w, var, x0)");
+        return NULL;
+    }
+    long dim[4];
+    for (int i = 0; i < 4; i++) {
+        dim[i] = PyLong_AsLong(args[i]);
+        if (dim[i] == -1 && PyErr_Occurred()) return NULL;
+    }
+    long M = dim[0], N = dim[1], nx = dim[2], nu = dim[3];
+    if (M < 1 || N < 1 || nx < 1 || nu < 1 || nx + nu > 255 || M > 100000 || N > 100000) {
+        PyErr_SetString(PyExc_ValueError, "treeqp objective: bad dimensions");
+        return NULL;
+    }
+    long nw = nx + nu, nn = N + 1;
+    const Py_ssize_t want[5] = {M * nn * nw * nw, M * nn * nw, M * nn * nw, M * nn * nw, nx};
+    Py_buffer view[5];
+    int got = 0;
+    PyObject *result = NULL;
+    for (; got < 5; got++) {
+        if (PyObject_GetBuffer(args[4 + got], &view[got], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) goto done;
+        const char *f = view[got].format ? view[got].format : "B";
+        if (*f == '<' || *f == '=' || *f == '@') f++;
+        if (view[got].itemsize != 8 || f[0] != 'd' || f[1] != 0) {
+            PyErr_Format(PyExc_TypeError, "treeqp objective: %s must be a contiguous float64 array, got format '%s'",
+                         names[got], f);
+            got++;
+            goto done;
+        }
+        if (view[got].len / 8 != want[got]) {
+            PyErr_Format(PyExc_ValueError, "treeqp objective: %s has %zd entries, expected %zd", names[got],
+                         view[got].len / 8, want[got]);
+            got++;
+            goto done;
+        }
+    }
+    {
+        const double *H = view[0].buf, *h = view[1].buf, *w = view[2].buf, *var = view[3].buf, *x0 = view[4].buf;
+        double wk[255];
+        double total = 0.0;
+        for (long j = 0; j < M; j++)
+            for (long k = 0; k < nn; k++) {
+                long nd = j * nn + k;
+                const double *Hk = H + nd * nw * nw, *hk = h + nd * nw;
+                for (long a = 0; a < nw; a++) {
+                    long src = k == 0 && a >= nx ? a : nd * nw + a; /* the root input: branch 0's */
+                    wk[a] = k == 0 && a < nx ? x0[a] : (var[nd * nw + a] != 0.0 ? w[src] : 0.0);
+                }
+                long fixed = k == 0 ? nx : 0; /* the root's state entries are fixed */
+                double cost = 0.0;
+                for (long a = 0; a < nw; a++) {
+                    double s = 0.0;
+                    for (long b = 0; b < nw; b++)
+                        if (a >= fixed || b >= fixed) s += Hk[a * nw + b] * wk[b];
+                    cost += wk[a] * (0.5 * s + (a >= fixed ? hk[a] : 0.0));
+                }
+                total += cost;
+            }
+        result = PyFloat_FromDouble(total);
+    }
+done:
+    for (int i = 0; i < got; i++) PyBuffer_Release(&view[i]);
+    return result;
+}
+
 static PyMethodDef treeqp_methods[] = {
     {"work_size", (PyCFunction)(void (*)(void))py_work_size, METH_FASTCALL,
      "work_size(M, N, nx, nu, nc) -> doubles of workspace (-1: bad dimensions)."},
     {"solve", (PyCFunction)(void (*)(void))py_solve, METH_FASTCALL,
      "solve(M, N, nx, nu, nc, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work) -> status."},
+    {"objective", (PyCFunction)(void (*)(void))py_objective, METH_FASTCALL,
+     "objective(M, N, nx, nu, H, h, w, var, x0) -> the flat QP's objective at the tree point w."},
     {NULL, NULL, 0, NULL},
 };
 

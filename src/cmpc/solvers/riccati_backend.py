@@ -209,6 +209,7 @@ class RiccatiBackend:
         self._bad = ""
         self._workspace: dict = {}
         self._h_max: tuple = (None, 0.0)  # (h, max |h|) of the last QP
+        self._var: tuple = (None, None)  # (structure, its variables as float64) for the objective
         self.fallbacks = 0  # QPs the fallback solved
         _library()  # fail at construction, not at the first solve, if the extension is missing
 
@@ -292,11 +293,25 @@ class RiccatiBackend:
             )
             return self._solve_fallback(failed)
         z = qp.to_flat(sol.w)
+        objective = self._objective(qp, sol.w)
         note = ""
         if sol.status == _ACCEPTED:
             note = (f"solved to {_ACCEPTABLE:g}x the tolerances: primal {sol.res_p:.1e}, dual {sol.res_d:.1e}, "
                     f"mu {sol.mu:.1e}")
-        return SolveResult(status, z, qp.objective(z), sol.iterations, elapsed, message=note)
+        return SolveResult(status, z, objective, sol.iterations, elapsed, message=note)
+
+    def _objective(self, qp: TreeQP, w: np.ndarray) -> float:
+        """``qp.objective(qp.to_flat(w))``, in C where the extension has it (the same sum to
+        round-off, without numpy's dozen array operations: some 60 us a contingency QP)."""
+        lib = _library()
+        if not hasattr(lib, "objective"):  # an extension built before it had one
+            return qp.objective(qp.to_flat(w))
+        st = qp.structure
+        if self._var[0] is not st:
+            self._var = (st, np.ascontiguousarray(st.variables, dtype=float))
+        M, N, nx, nu, _ = st.shape
+        H, h, x0 = (np.ascontiguousarray(a, dtype=float) for a in (qp.H, qp.h, qp.x0))  # no copy if they are
+        return lib.objective(M, N, nx, nu, H, h, w, self._var[1], x0)
 
     def _solve_fallback(self, failed: SolveResult) -> SolveResult:
         if self.fallback is None or self._flat is None:
