@@ -59,8 +59,8 @@ def run7(runs):
 
 
 def test_cmpc_stays_within_0_3_m_of_the_road_and_does_not_crawl(run7):
-    """Measured: on the road (0.00 m), slowest 3.16 m/s, 23.6 s, no fall-back (3.87 m/s and 22.3 s
-    before the speed offset and the held slacks of docs/design.md, "The longitudinal step in C";
+    """Measured: on the road (0.00 m), slowest 3.09 m/s, 24.1 s, no fall-back (3.16 m/s and 23.6 s
+    before the shared steer's proximal term, 3.87 m/s and 22.3 s before the speed offset and the held slacks of docs/design.md, "The longitudinal step in C";
     before the contingency saw the friction circle: 0.00 m, 1.27 m/s, not finished in t_max)."""
     sc, run = run7
     m = run.metrics
@@ -71,7 +71,8 @@ def test_cmpc_stays_within_0_3_m_of_the_road_and_does_not_crawl(run7):
 
 
 def test_cmpc_reaches_the_ice_no_faster_than_the_widest_line_holds(run7):
-    """Measured: 5.22 m/s at the ice (the widest line holds 5.31). It was 5.35 m/s (a strict xfail)
+    """Measured: 5.04 m/s at the ice (the widest line holds 5.31; 5.22 before the shared steer's
+    proximal term). It was 5.35 m/s (a strict xfail)
     before the speed offset and the held slacks, which move the plans within the solver's
     tolerances where the QP is flat (docs/design.md, "The longitudinal step in C"): a margin of
     0.09 m/s, not a property of the formulation."""
@@ -94,14 +95,15 @@ def audi(runs):
 
 
 def test_the_audi_tts_stays_on_the_road(audi):
-    """Measured: on the road (0.00 m), 23.9 s, at the ice 4.46 m/s (26.9 s and 4.35 m/s before
+    """Measured: on the road (0.00 m), 22.1 s, at the ice 4.79 m/s (23.9 s and 4.46 m/s before the
+    shared steer's proximal term, 26.9 s and 4.35 m/s before
     the speed offset and the held slacks)."""
     assert audi["completed"]
     assert audi["max_edge_excess_m"] <= 0.3
 
 
 def test_the_audi_tts_does_not_crawl(audi):
-    """Measured: slowest 3.45 m/s (3.02 is 0.75 of the centerline's ice limit); 2.11 m/s, a strict
+    """Measured: slowest 4.10 m/s (3.45 before the shared steer's proximal term; 3.02 is 0.75 of the centerline's ice limit); 2.11 m/s, a strict
     xfail, before the speed offset and the held slacks."""
     assert audi["min_speed_mps"] >= 0.75 * CENTERLINE_LIMIT
 
