@@ -12,101 +12,15 @@
 
 #include <Python.h>
 
-#define THETA18 1.090863719290036 /* see _THETA18 in cmpc/expm.py */
-#define MAXM 16                   /* largest matrix done on the stack; larger ones are refused */
+#include "_expm_core.h"
 
-/* c = a b for m x m row-major matrices (c distinct from a and b). */
-static inline __attribute__((always_inline)) void matmul(int m, const double *a, const double *b, double *restrict c)
-{
-    for (int i = 0; i < m; i++) {
-        double *ci = c + i * m;
-        for (int j = 0; j < m; j++) ci[j] = 0.0;
-        for (int k = 0; k < m; k++) {
-            double aik = a[i * m + k];
-            const double *bk = b + k * m;
-            for (int j = 0; j < m; j++) ci[j] += aik * bk[j];
-        }
-    }
-}
+#define MAXM CMPC_EXPM_MAXM
 
-/* c = a b for 7 x 7 matrices that are zero in rows 4..6, columns 0..3 (block upper triangular:
- * the discretization's augmented matrices and every product of them). The same sums as matmul,
- * term by term in the same order, less the terms that are structurally zero: adding a product
- * 0 * x (x finite) to a running sum that started at +0 leaves it unchanged, so the result is
- * matmul's to the bit, for a quarter of the multiplications. */
-static inline __attribute__((always_inline)) void matmul_aug7(const double *a, const double *b, double *restrict c)
-{
-    for (int i = 0; i < 4; i++) {
-        double *ci = c + 7 * i;
-        for (int j = 0; j < 7; j++) ci[j] = 0.0;
-        for (int k = 0; k < 4; k++) {
-            double aik = a[7 * i + k];
-            const double *bk = b + 7 * k;
-            for (int j = 0; j < 7; j++) ci[j] += aik * bk[j];
-        }
-        for (int k = 4; k < 7; k++) {
-            double aik = a[7 * i + k];
-            const double *bk = b + 7 * k;
-            for (int j = 4; j < 7; j++) ci[j] += aik * bk[j];
-        }
-    }
-    for (int i = 4; i < 7; i++) {
-        double *ci = c + 7 * i;
-        for (int j = 0; j < 7; j++) ci[j] = 0.0;
-        for (int k = 4; k < 7; k++) {
-            double aik = a[7 * i + k];
-            const double *bk = b + 7 * k;
-            for (int j = 4; j < 7; j++) ci[j] += aik * bk[j];
-        }
-    }
-}
-
-/* expm of one m x m matrix; aug (a constant where inlined): M has matmul_aug7's structure. */
+/* expm of one m x m matrix; aug (a constant where inlined): M is a 7 x 7 augmented matrix whose
+ * rows 4..6 are zero in columns 0..3 (cmpc_matmul_block's structure with ns = 4). */
 static inline __attribute__((always_inline)) int expm_one_any(int m, const double *M, double *E, int aug)
 {
-#define MATMUL(a, b, c) (aug ? matmul_aug7(a, b, c) : matmul(m, a, b, c))
-    double P1[MAXM * MAXM], P2[MAXM * MAXM], P3[MAXM * MAXM], A4[MAXM * MAXM], T[MAXM * MAXM];
-    int mm = m * m;
-    /* 1-norm (largest absolute column sum); NaN or inf anywhere makes it non-finite */
-    double norm = 0.0, guard = 0.0;
-    for (int j = 0; j < m; j++) {
-        double s = 0.0;
-        for (int i = 0; i < m; i++) s += fabs(M[i * m + j]);
-        guard += s;
-        norm = s > norm ? s : norm;
-    }
-    if (!isfinite(guard)) {
-        for (int q = 0; q < mm; q++)
-            if (!isfinite(M[q])) return 1;
-        return 2;
-    }
-    int s = norm > THETA18 ? (int)ceil(log2(norm / THETA18)) : 0;
-    double scale = ldexp(1.0, -s); /* a power of two: exact */
-    for (int q = 0; q < mm; q++) P1[q] = M[q] * scale;
-    MATMUL(P1, P1, P2);
-    MATMUL(P2, P1, P3);
-    MATMUL(P2, P2, A4);
-    /* T = B0 + A^4 (B1 + A^4 (B2 + A^4 (B3 + A^4 B4))), B_j = sum_i A^i / (4j + i)!, B4 = A^2 / 18! */
-    double c[19], fact = 1.0;
-    for (int k = 0; k <= 18; k++) {
-        fact *= k > 0 ? k : 1; /* k! is exact in a double for k <= 18 */
-        c[k] = 1.0 / fact;    /* so each coefficient is correctly rounded */
-    }
-    double *R = E;
-    for (int q = 0; q < mm; q++) R[q] = c[18] * P2[q] + c[17] * P1[q];
-    for (int i = 0; i < m; i++) R[i * m + i] += c[16];
-    for (int j = 3; j >= 0; j--) {
-        MATMUL(A4, R, T);
-        const double c0 = c[4 * j], c1 = c[4 * j + 1], c2 = c[4 * j + 2], c3 = c[4 * j + 3];
-        for (int q = 0; q < mm; q++) R[q] = T[q] + c1 * P1[q] + c2 * P2[q] + c3 * P3[q];
-        for (int i = 0; i < m; i++) R[i * m + i] += c0;
-    }
-    for (int k = 0; k < s; k++) {
-        MATMUL(R, R, T);
-        memcpy(R, T, sizeof(double) * mm);
-    }
-    return 0;
-#undef MATMUL
+    return aug ? cmpc_expm18(7, 4, M, E) : cmpc_expm18(m, 0, M, E);
 }
 
 static inline __attribute__((always_inline)) int expm_one(int m, const double *M, double *E)

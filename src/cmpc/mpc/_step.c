@@ -23,6 +23,8 @@
 
 #include <Python.h>
 
+#include "_interp.h"
+
 /* np.maximum and np.minimum: NaN if either argument is NaN */
 static inline double npmax(double a, double b) { return (a >= b || a != a) ? a : b; }
 static inline double npmin(double a, double b) { return (a <= b || a != a) ? a : b; }
@@ -156,52 +158,6 @@ static void linearize(long n, const double *x, const double *delta, const double
 }
 
 /*
- * np.interp(x, xp, fp) for ncol columns of fp at once (fp (nxp, ncol), row-major, or a column
- * of a wider array: stride = its row length), out (nx, ncol) with row stride ncol. xp increasing,
- * nxp >= 1; the same formula as numpy's (slope from the left node, the right node's
- * formula where that gives NaN, the node's value where x equals it).
- */
-static void interp_columns(long nx, const double *xv, long nxp, const double *xp, const double *fp, long stride,
-                           int ncol, double *out)
-{
-    long j = 0;
-    for (long i = 0; i < nx; i++) {
-        const double xi = xv[i];
-        double *oi = out + (long)ncol * i;
-        if (xi != xi) { /* NaN in, NaN out */
-            for (int q = 0; q < ncol; q++) oi[q] = xi;
-            continue;
-        }
-        if (xi < xp[0]) { /* left of the first node */
-            for (int q = 0; q < ncol; q++) oi[q] = fp[q];
-            continue;
-        }
-        if (xi > xp[nxp - 1]) {
-            for (int q = 0; q < ncol; q++) oi[q] = fp[(nxp - 1) * stride + q];
-            continue;
-        }
-        /* largest j with xp[j] <= xi (xv is usually increasing: search from the last j) */
-        if (j >= nxp || xp[j] > xi) j = 0;
-        while (j + 1 < nxp && xp[j + 1] <= xi) j++;
-        if (j == nxp - 1 || xp[j] == xi) {
-            for (int q = 0; q < ncol; q++) oi[q] = fp[j * stride + q];
-            continue;
-        }
-        const double *f0 = fp + j * stride, *f1 = fp + (j + 1) * stride;
-        const double dx = xp[j + 1] - xp[j];
-        for (int q = 0; q < ncol; q++) {
-            const double slope = (f1[q] - f0[q]) / dx;
-            double v = slope * (xi - xp[j]) + f0[q];
-            if (v != v) {
-                v = slope * (xi - xp[j + 1]) + f1[q];
-                if (v != v && f0[q] == f1[q]) v = f0[q];
-            }
-            oi[q] = v;
-        }
-    }
-}
-
-/*
  * A plan re-sampled at times tau (Predictor.shift): x (nt, 4) and s (nt) at tau (n_tau), delta
  * (nt - 1, the node times t[:-1]) at tau[:-1]. Out: x_out (n_tau, 4), delta_out (n_tau - 1),
  * s_out (n_tau).
@@ -209,9 +165,9 @@ static void interp_columns(long nx, const double *xv, long nxp, const double *xp
 static void interp_plan(long n_tau, const double *tau, long nt, const double *t, const double *x, const double *delta,
                       const double *s, double *x_out, double *delta_out, double *s_out)
 {
-    interp_columns(n_tau, tau, nt, t, x, 4, 4, x_out);
-    interp_columns(n_tau - 1, tau, nt - 1, t, delta, 1, 1, delta_out);
-    interp_columns(n_tau, tau, nt, t, s, 1, 1, s_out);
+    interp_columns(n_tau, tau, nt, t, x, 4, 4, x_out, 4);
+    interp_columns(n_tau - 1, tau, nt - 1, t, delta, 1, 1, delta_out, 1);
+    interp_columns(n_tau, tau, nt, t, s, 1, 1, s_out, 1);
 }
 
 /*

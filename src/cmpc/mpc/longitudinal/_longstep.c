@@ -29,6 +29,9 @@
 
 #include <Python.h>
 
+#include "../_expm_core.h"
+#include "../_interp.h"
+
 /* np.maximum and np.minimum: NaN if either argument is NaN */
 static inline double npmax(double a, double b) { return (a >= b || a != a) ? a : b; }
 static inline double npmin(double a, double b) { return (a <= b || a != a) ? a : b; }
@@ -177,83 +180,11 @@ static void lin_stage(const double *x, double delta, double fx, double kappa, do
 }
 
 /* ---------------------------------------------------------------- the exponential (9 x 9) */
-#define THETA18 1.090863719290036 /* see _THETA18 in cmpc/mpc/expm.py */
-#define NA 9                      /* the augmented matrix: 6 states, 2 inputs, the affine term */
+#define NA 9 /* the augmented matrix: 6 states, 2 inputs, the affine term */
 #define NS 6
 
-/* c = a b for 9 x 9 matrices that are zero in rows 6..8, columns 0..5; the full product's sums
- * in the full product's order, less the terms that are structurally zero. */
-static inline void matmul_aug9(const double *a, const double *b, double *restrict c)
-{
-    for (int i = 0; i < NS; i++) {
-        double *ci = c + NA * i;
-        for (int j = 0; j < NA; j++) ci[j] = 0.0;
-        for (int k = 0; k < NS; k++) {
-            double aik = a[NA * i + k];
-            const double *bk = b + NA * k;
-            for (int j = 0; j < NA; j++) ci[j] += aik * bk[j];
-        }
-        for (int k = NS; k < NA; k++) {
-            double aik = a[NA * i + k];
-            const double *bk = b + NA * k;
-            for (int j = NS; j < NA; j++) ci[j] += aik * bk[j];
-        }
-    }
-    for (int i = NS; i < NA; i++) {
-        double *ci = c + NA * i;
-        for (int j = 0; j < NA; j++) ci[j] = 0.0;
-        for (int k = NS; k < NA; k++) {
-            double aik = a[NA * i + k];
-            const double *bk = b + NA * k;
-            for (int j = NS; j < NA; j++) ci[j] += aik * bk[j];
-        }
-    }
-}
-
-/* expm of one augmented matrix (_expm.c, expm_one_any); 1 if it holds NaN or inf, 2 if its
- * norm overflows. */
-static int expm_aug9(const double *M, double *E)
-{
-    const int m = NA, mm = NA * NA;
-    double P1[NA * NA], P2[NA * NA], P3[NA * NA], A4[NA * NA], T[NA * NA];
-    double norm = 0.0, guard = 0.0;
-    for (int j = 0; j < m; j++) {
-        double s = 0.0;
-        for (int i = 0; i < m; i++) s += fabs(M[i * m + j]);
-        guard += s;
-        norm = s > norm ? s : norm;
-    }
-    if (!isfinite(guard)) {
-        for (int q = 0; q < mm; q++)
-            if (!isfinite(M[q])) return 1;
-        return 2;
-    }
-    int s = norm > THETA18 ? (int)ceil(log2(norm / THETA18)) : 0;
-    double scale = ldexp(1.0, -s);
-    for (int q = 0; q < mm; q++) P1[q] = M[q] * scale;
-    matmul_aug9(P1, P1, P2);
-    matmul_aug9(P2, P1, P3);
-    matmul_aug9(P2, P2, A4);
-    double c[19], fact = 1.0;
-    for (int k = 0; k <= 18; k++) {
-        fact *= k > 0 ? k : 1;
-        c[k] = 1.0 / fact;
-    }
-    double *R = E;
-    for (int q = 0; q < mm; q++) R[q] = c[18] * P2[q] + c[17] * P1[q];
-    for (int i = 0; i < m; i++) R[i * m + i] += c[16];
-    for (int j = 3; j >= 0; j--) {
-        matmul_aug9(A4, R, T);
-        const double c0 = c[4 * j], c1 = c[4 * j + 1], c2 = c[4 * j + 2], c3 = c[4 * j + 3];
-        for (int q = 0; q < mm; q++) R[q] = T[q] + c1 * P1[q] + c2 * P2[q] + c3 * P3[q];
-        for (int i = 0; i < m; i++) R[i * m + i] += c0;
-    }
-    for (int k = 0; k < s; k++) {
-        matmul_aug9(R, R, T);
-        memcpy(R, T, sizeof(double) * mm);
-    }
-    return 0;
-}
+/* expm of one augmented matrix (_expm_core.h); 1 if it holds NaN or inf, 2 if its norm overflows. */
+static int expm_aug9(const double *M, double *E) { return cmpc_expm18(NA, NS, M, E); }
 
 /*
  * Every stage of the longitudinal MPC: n stages (all trajectories back to back), operating
@@ -328,50 +259,6 @@ static int stages(long n, const double *x, const double *delta, const double *fx
 }
 
 /* ---------------------------------------------------------------- the shift */
-/*
- * np.interp of ncol columns fp (nxp rows, row stride `stride`) at xv (nx); out (nx, ncol), row
- * stride ncol. xp increasing; numpy's formula (slope from the left node, the right node's
- * formula where that gives NaN, the node's value where x equals it).
- */
-static void interp_columns(long nx, const double *xv, long nxp, const double *xp, const double *fp, long stride,
-                           int ncol, double *out, long out_stride)
-{
-    long j = 0;
-    for (long i = 0; i < nx; i++) {
-        const double xi = xv[i];
-        double *oi = out + out_stride * i;
-        if (xi != xi) {
-            for (int q = 0; q < ncol; q++) oi[q] = xi;
-            continue;
-        }
-        if (xi < xp[0]) {
-            for (int q = 0; q < ncol; q++) oi[q] = fp[q];
-            continue;
-        }
-        if (xi > xp[nxp - 1]) {
-            for (int q = 0; q < ncol; q++) oi[q] = fp[(nxp - 1) * stride + q];
-            continue;
-        }
-        if (j >= nxp || xp[j] > xi) j = 0;
-        while (j + 1 < nxp && xp[j + 1] <= xi) j++;
-        if (j == nxp - 1 || xp[j] == xi) {
-            for (int q = 0; q < ncol; q++) oi[q] = fp[j * stride + q];
-            continue;
-        }
-        const double *f0 = fp + j * stride, *f1 = fp + (j + 1) * stride;
-        const double dx = xp[j + 1] - xp[j];
-        for (int q = 0; q < ncol; q++) {
-            const double slope = (f1[q] - f0[q]) / dx;
-            double v = slope * (xi - xp[j]) + f0[q];
-            if (v != v) {
-                v = slope * (xi - xp[j + 1]) + f1[q];
-                if (v != v && f0[q] == f1[q]) v = f0[q];
-            }
-            oi[q] = v;
-        }
-    }
-}
-
 /*
  * LongPredictor.shift: a plan (node times t (nt), x (nt, 4), ux, s (nt), delta, fx (nt - 1))
  * re-sampled at tau (n), node 0 the measured plant state [s, e, dpsi, ux, uy, r]; the progress
