@@ -29,6 +29,7 @@
 
 #include <Python.h>
 
+#include "../_buffers.h"
 #include "../_expm_core.h"
 #include "../_interp.h"
 
@@ -419,57 +420,6 @@ static void assemble(long M, long N, const double *Bt, const double *Ct, const d
 }
 
 /* ---------------------------------------------------------------- Python */
-#define MAX_ARGS 32
-typedef struct {
-    Py_buffer view[MAX_ARGS];
-    int count;
-} Buffers;
-
-static void release(Buffers *b)
-{
-    for (int i = 0; i < b->count; i++) PyBuffer_Release(&b->view[i]);
-    b->count = 0;
-}
-
-/* Acquire args[0..] by fmt ("d": read, "D": written; C-contiguous float64); -1 with an exception. */
-static int acquire(Buffers *b, PyObject *const *args, Py_ssize_t nargs, const char *fmt, const char *fname)
-{
-    Py_ssize_t want = (Py_ssize_t)strlen(fmt);
-    b->count = 0;
-    if (nargs < want || want > MAX_ARGS) {
-        PyErr_Format(PyExc_TypeError, "%s: expected %zd arrays, got %zd arguments", fname, want, nargs);
-        return -1;
-    }
-    for (Py_ssize_t i = 0; i < want; i++) {
-        int write = fmt[i] == 'D';
-        int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (write ? PyBUF_WRITABLE : 0);
-        if (PyObject_GetBuffer(args[i], &b->view[i], flags) < 0) {
-            release(b);
-            return -1;
-        }
-        b->count++;
-        const char *f = b->view[i].format ? b->view[i].format : "B";
-        if (*f == '<' || *f == '=' || *f == '@') f++;
-        if (!(b->view[i].itemsize == 8 && f[0] == 'd' && f[1] == 0)) {
-            PyErr_Format(PyExc_TypeError, "%s: argument %zd must be a contiguous float64 array, got format '%s'",
-                         fname, i, f);
-            release(b);
-            return -1;
-        }
-    }
-    return 0;
-}
-
-static Py_ssize_t items(const Buffers *b, int i) { return b->view[i].len / b->view[i].itemsize; }
-static double *dbl(const Buffers *b, int i) { return (double *)b->view[i].buf; }
-
-static PyObject *size_error(Buffers *b, const char *fname, const char *what, Py_ssize_t got, Py_ssize_t want)
-{
-    release(b);
-    PyErr_Format(PyExc_ValueError, "%s: %s has %zd entries, expected %zd", fname, what, got, want);
-    return NULL;
-}
-
 /* stages(x, delta, fx, kappa, kslope, mu, fxs_lo, fxs_hi, dt, prm, out, flags) -> code */
 static PyObject *py_stages(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
