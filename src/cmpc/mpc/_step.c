@@ -23,10 +23,10 @@
 
 #include <Python.h>
 
-/* np.maximum and np.minimum: NaN if either argument is NaN */
-static inline double npmax(double a, double b) { return (a >= b || a != a) ? a : b; }
-static inline double npmin(double a, double b) { return (a <= b || a != a) ? a : b; }
-static inline double npsign(double a) { return a > 0.0 ? 1.0 : (a < 0.0 ? -1.0 : (a == 0.0 ? 0.0 : a)); }
+#include "_buffers.h"
+#include "_fiala.h"
+#include "_interp.h"
+
 
 /* Parameters of cmpc_linearize, in this order (ltv.py packs them). */
 enum {
@@ -39,33 +39,6 @@ enum {
 };
 #define FLAG_FRICTION_CIRCLE 1
 #define FLAG_SMALL_ANGLE 2
-
-/* The single-friction tire's tangent at the slip clipped to its useful band (physics/tire.py,
- * _tangent): band, clipped slip, force and slope. */
-static inline void tangent(double alpha, double mu, double fz, double c, double fx, double band_k, double min_cap,
-                           double *band_out, double *alpha_c_out, double *force_out, double *slope_out)
-{
-    double peak = mu * fz;
-    double cap = sqrt(npmax(peak * peak - fx * fx, 0.0));
-    double t_sl = 3.0 * cap / c;
-    double band = atan(t_sl * band_k);
-    double alpha_c = npmin(npmax(alpha, -band), band);
-    double alpha_sl = atan(t_sl);
-    double safe = npmax(cap, min_cap);
-    double t = tan(npmin(npmax(alpha_c, -1.5), 1.5));
-    const double k2 = 1.0, k3 = 1.0 - 2.0 / 3.0;
-    double c2 = c * c, c3 = pow(c, 3.0);
-    double linear = -c * t + c2 / (3.0 * safe) * k2 * fabs(t) * t - c3 / (9.0 * (safe * safe)) * k3 * (t * t * t);
-    double dfdt = -c + 2.0 * c2 / (3.0 * safe) * k2 * fabs(t) - c3 / (3.0 * (safe * safe)) * k3 * (t * t);
-    int inside = fabs(alpha_c) < alpha_sl;
-    int has_cap = cap > min_cap;
-    double force = inside ? linear : -cap * npsign(alpha_c);
-    double slope = inside ? dfdt * (1.0 + t * t) : 0.0;
-    *band_out = band;
-    *alpha_c_out = alpha_c;
-    *force_out = has_cap ? force : 0.0;
-    *slope_out = has_cap ? slope : 0.0;
-}
 
 /*
  * The continuous affine model of n stages about their operating points (ltv.linearize).
@@ -156,52 +129,6 @@ static void linearize(long n, const double *x, const double *delta, const double
 }
 
 /*
- * np.interp(x, xp, fp) for ncol columns of fp at once (fp (nxp, ncol), row-major, or a column
- * of a wider array: stride = its row length), out (nx, ncol) with row stride ncol. xp increasing,
- * nxp >= 1; the same formula as numpy's (slope from the left node, the right node's
- * formula where that gives NaN, the node's value where x equals it).
- */
-static void interp_columns(long nx, const double *xv, long nxp, const double *xp, const double *fp, long stride,
-                           int ncol, double *out)
-{
-    long j = 0;
-    for (long i = 0; i < nx; i++) {
-        const double xi = xv[i];
-        double *oi = out + (long)ncol * i;
-        if (xi != xi) { /* NaN in, NaN out */
-            for (int q = 0; q < ncol; q++) oi[q] = xi;
-            continue;
-        }
-        if (xi < xp[0]) { /* left of the first node */
-            for (int q = 0; q < ncol; q++) oi[q] = fp[q];
-            continue;
-        }
-        if (xi > xp[nxp - 1]) {
-            for (int q = 0; q < ncol; q++) oi[q] = fp[(nxp - 1) * stride + q];
-            continue;
-        }
-        /* largest j with xp[j] <= xi (xv is usually increasing: search from the last j) */
-        if (j >= nxp || xp[j] > xi) j = 0;
-        while (j + 1 < nxp && xp[j + 1] <= xi) j++;
-        if (j == nxp - 1 || xp[j] == xi) {
-            for (int q = 0; q < ncol; q++) oi[q] = fp[j * stride + q];
-            continue;
-        }
-        const double *f0 = fp + j * stride, *f1 = fp + (j + 1) * stride;
-        const double dx = xp[j + 1] - xp[j];
-        for (int q = 0; q < ncol; q++) {
-            const double slope = (f1[q] - f0[q]) / dx;
-            double v = slope * (xi - xp[j]) + f0[q];
-            if (v != v) {
-                v = slope * (xi - xp[j + 1]) + f1[q];
-                if (v != v && f0[q] == f1[q]) v = f0[q];
-            }
-            oi[q] = v;
-        }
-    }
-}
-
-/*
  * A plan re-sampled at times tau (Predictor.shift): x (nt, 4) and s (nt) at tau (n_tau), delta
  * (nt - 1, the node times t[:-1]) at tau[:-1]. Out: x_out (n_tau, 4), delta_out (n_tau - 1),
  * s_out (n_tau).
@@ -209,9 +136,9 @@ static void interp_columns(long nx, const double *xv, long nxp, const double *xp
 static void interp_plan(long n_tau, const double *tau, long nt, const double *t, const double *x, const double *delta,
                       const double *s, double *x_out, double *delta_out, double *s_out)
 {
-    interp_columns(n_tau, tau, nt, t, x, 4, 4, x_out);
-    interp_columns(n_tau - 1, tau, nt - 1, t, delta, 1, 1, delta_out);
-    interp_columns(n_tau, tau, nt, t, s, 1, 1, s_out);
+    interp_columns(n_tau, tau, nt, t, x, 4, 4, x_out, 4);
+    interp_columns(n_tau - 1, tau, nt - 1, t, delta, 1, 1, delta_out, 1);
+    interp_columns(n_tau, tau, nt, t, s, 1, 1, s_out, 1);
 }
 
 /*
@@ -263,62 +190,6 @@ static void assemble_dynamics(long M, long N, long nx, long nu, long d, const do
 
 int cmpc_discretize(long n, long N, const double *A, const double *B, const double *c, const double *dt,
                     const unsigned char *foh, double *out); /* _expm.c */
-
-#define MAX_ARGS 12
-
-/* The buffers of a call: each argument a C-contiguous buffer of doubles (bytes for "B" in the
- * format string), writable where the format letter is upper case ("d": read, "D": written). */
-typedef struct {
-    Py_buffer view[MAX_ARGS];
-    int count;
-} Buffers;
-
-static void release(Buffers *b)
-{
-    for (int i = 0; i < b->count; i++) PyBuffer_Release(&b->view[i]);
-    b->count = 0;
-}
-
-/* Acquire args[0..] by fmt ("d" / "D": float64, "b": uint8 or bool); -1 with an exception set. */
-static int acquire(Buffers *b, PyObject *const *args, Py_ssize_t nargs, const char *fmt, const char *fname)
-{
-    Py_ssize_t want = (Py_ssize_t)strlen(fmt);
-    b->count = 0;
-    if (nargs < want) {
-        PyErr_Format(PyExc_TypeError, "%s: expected %zd arrays, got %zd arguments", fname, want, nargs);
-        return -1;
-    }
-    for (Py_ssize_t i = 0; i < want; i++) {
-        int write = fmt[i] == 'D';
-        int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (write ? PyBUF_WRITABLE : 0);
-        if (PyObject_GetBuffer(args[i], &b->view[i], flags) < 0) {
-            release(b);
-            return -1;
-        }
-        b->count++;
-        const char *f = b->view[i].format ? b->view[i].format : "B";
-        if (*f == '<' || *f == '=' || *f == '@') f++;
-        int ok = (fmt[i] == 'b') ? (b->view[i].itemsize == 1 && (f[0] == '?' || f[0] == 'B') && f[1] == 0)
-                                 : (b->view[i].itemsize == 8 && f[0] == 'd' && f[1] == 0);
-        if (!ok) {
-            PyErr_Format(PyExc_TypeError, "%s: argument %zd must be a contiguous %s array, got format '%s'", fname,
-                         i, fmt[i] == 'b' ? "bool or uint8" : "float64", f);
-            release(b);
-            return -1;
-        }
-    }
-    return 0;
-}
-
-static Py_ssize_t items(const Buffers *b, int i) { return b->view[i].len / b->view[i].itemsize; }
-static double *dbl(const Buffers *b, int i) { return (double *)b->view[i].buf; }
-
-static PyObject *size_error(Buffers *b, const char *fname, const char *what, Py_ssize_t got, Py_ssize_t want)
-{
-    release(b);
-    PyErr_Format(PyExc_ValueError, "%s: %s has %zd entries, expected %zd", fname, what, got, want);
-    return NULL;
-}
 
 /* linearize(x, delta, ux, kappa, mu, fx, prm, out, flags): see the kernel above. */
 static PyObject *py_linearize(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
