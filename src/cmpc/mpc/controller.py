@@ -164,9 +164,10 @@ class CMPCController:
         *,
         backend_wrapper: Callable[[QPBackend], QPBackend] | None = None,
     ):
-        # The horizon rule (ControllerConfig.preview_multiple) at the profile's top speed.
-        top = float(np.max(speed.ux_des(np.linspace(0.0, road.path.length, 1001))))
-        self.config = config = config.with_preview(max(top, SLIP_MIN_SPEED))
+        if config.preview_multiple > 0:  # the horizon rule at the profile's top speed
+            top = float(np.max(speed.ux_des(np.linspace(0.0, road.path.length, 1001))))
+            config = config.with_preview(max(top, SLIP_MIN_SPEED))
+        self.config = config
         self.backend_wrapper = backend_wrapper
         self.road = road
         self.speed = speed

@@ -198,13 +198,14 @@ class LongitudinalQP:
         h *= self._scale[:, None, None]
         H[:, N, V["delta"], V["delta"]] += 1.0  # not variables at the last node
         H[:, N, V["fxs"], V["fxs"]] += 1.0
-        # Proximal term on the contingencies' steers 1..prox_stages.
-        n_prox = min(w.prox_stages, N - 1) if (M > 1 and w.r_prox_contingency > 0) else 0
+        # Proximal term on the contingencies' steers 1..prox_stages, and (Weights.r_prox_shared) on
+        # the shared delta^0 toward each one's own linearization steer, as in the steering QP
+        # (docs/design.md, "Steering smoothness").
+        has_prox = M > 1 and w.r_prox_contingency > 0
+        n_prox = min(w.prox_stages, N - 1) if has_prox else 0
         self._n_prox = n_prox
         self._prox2 = 2.0 * w.r_prox_contingency * self._scale[1:]
-        # The same term on the shared delta^0, toward each contingency's own linearization steer
-        # (Weights.r_prox_shared; docs/design.md, "Steering smoothness").
-        self._prox_shared2 = 2.0 * w.r_prox_shared * self._scale[1:] if M > 1 else np.zeros(0)
+        self._prox_shared2 = 2.0 * w.r_prox_shared * self._scale[1:] if has_prox else np.zeros(0)
         self._n_prox_fx = min(w.prox_stages, N - 1) if (M > 1 and sp.r_prox_force > 0) else 0
         self._prox2_fx = 2.0 * sp.r_prox_force * self._scale[1:]
         self._H, self._h = H, h
@@ -335,19 +336,18 @@ class LongitudinalQP:
         h = self._h.copy()
         q_ux = self.speed.q_ux * self._scale[0]
         h[0, 1:, V["ux"]] -= 2.0 * q_ux * stages.ux_ref
-        if prox_ref is not None and self._n_prox:
+        shared = bool(np.any(self._prox_shared2 > 0))
+        if prox_ref is not None and (self._n_prox or shared):
             ref = np.asarray(prox_ref, dtype=float)
             if ref.shape != (M, N) or not np.all(np.isfinite(ref)):
                 raise ValueError(f"prox_ref must be finite with shape ({M}, {N}), got {ref.shape}")
-            nodes = slice(1, self._n_prox + 1)
-            H[1:, nodes, V["delta"], V["delta"]] += self._prox2[:, None]
-            h[1:, nodes, V["delta"]] -= self._prox2[:, None] * ref[1:, nodes]
-        if prox_ref is not None and np.any(self._prox_shared2 > 0):
-            ref = np.asarray(prox_ref, dtype=float)
-            if ref.shape != (M, N) or not np.all(np.isfinite(ref)):
-                raise ValueError(f"prox_ref must be finite with shape ({M}, {N}), got {ref.shape}")
-            H[1:, 0, V["delta"], V["delta"]] += self._prox_shared2
-            h[1:, 0, V["delta"]] -= self._prox_shared2 * ref[1:, 0]
+            if self._n_prox:
+                nodes = slice(1, self._n_prox + 1)
+                H[1:, nodes, V["delta"], V["delta"]] += self._prox2[:, None]
+                h[1:, nodes, V["delta"]] -= self._prox2[:, None] * ref[1:, nodes]
+            if shared:
+                H[1:, 0, V["delta"], V["delta"]] += self._prox_shared2
+                h[1:, 0, V["delta"]] -= self._prox_shared2 * ref[1:, 0]
         if prox_ref_fx is not None and self._n_prox_fx:
             ref = np.asarray(prox_ref_fx, dtype=float) / (prm.mass * GRAVITY)
             if ref.shape != (M, N) or not np.all(np.isfinite(ref)):
