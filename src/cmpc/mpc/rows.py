@@ -119,7 +119,7 @@ def coefficient(c, view: StageView):
     view : StageView
         The update's stage data.
     """
-    v = c(view) if callable(c) else c
+    v = value_of(c, view)
     return v if isinstance(v, (float, int)) else np.asarray(v, dtype=float)
 
 
