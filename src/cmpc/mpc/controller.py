@@ -45,12 +45,15 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
 from cmpc.config.controller import ControllerConfig, Stage0Steer
+from cmpc.mpc.output import ControlOutput
 from cmpc.mpc.plan import Plan
+from cmpc.mpc.plan import mean_plan as _mean_plan
+from cmpc.mpc.plan import plan_change as _plan_change
 from cmpc.mpc.prediction import Predictor
 from cmpc.mpc.prediction import mpc_state as _mpc_state
 from cmpc.mpc.profile import StepProfile
@@ -76,52 +79,6 @@ __all__ = [
 JUMP_S = 2.0  # progress [m]
 JUMP_E = 1.0  # lateral error [m]
 JUMP_DPSI = 0.35  # heading error [rad] (20 deg)
-
-
-@dataclass(frozen=True)
-class ControlOutput:
-    """What one controller step returns.
-
-    Attributes
-    ----------
-    delta : float
-        The command [rad].
-    status : SolveStatus
-        Status of the step's last solve (``INVALID_DATA`` on a held step).
-    plans : tuple of Plan
-        The controller's plans after the step, nominal first, then the contingencies (empty
-        before a first solve).
-    fallback : bool
-        True when the command came from the previous plan, not a new solution.
-    iterations : int
-        Backend iterations, summed over the step's solves.
-    solve_time, step_time : float
-        Backend solve time and the whole step's time (shift, predict, assemble, solve) [s].
-    timings : dict of str to float
-        Time per phase: ``"model"`` (prediction), ``"assemble"``, ``"solve"`` [s].
-    invalid_measurement : bool
-        The measured state was not finite: the command was held.
-    reinitialized : bool
-        The measurement jumped away from the plan: the plans started afresh.
-    fx : float or None
-        The longitudinal force command [N] of the longitudinal MPC; None when the MPC steers
-        only (the speed law drives).
-    passes : int
-        QP solves (linearizations) the step ran (0 on a held step).
-    """
-
-    delta: float  # command [rad]
-    status: SolveStatus
-    plans: tuple[Plan, ...]  # nominal first, then the contingencies (empty before a first solve)
-    fallback: bool  # True when the command came from the previous plan, not a new solution
-    iterations: int
-    solve_time: float  # [s] backend solve
-    step_time: float  # [s] whole step: shift, linearize, discretize, assemble, solve
-    timings: dict[str, float]  # [s] per phase
-    invalid_measurement: bool = False  # the measured state was not finite: command held
-    reinitialized: bool = False  # the measurement jumped away from the plan: plans started afresh
-    fx: float | None = None  # [N] longitudinal force command (longitudinal MPC only)
-    passes: int = 1  # QP solves the step ran
 
 
 class CMPCController:
@@ -564,30 +521,6 @@ class CMPCController:
             invalid_measurement=True,
             passes=0,
         )
-
-
-def _mean_plan(a: Plan, b: Plan) -> Plan:
-    """The plan halfway between two plans on the same nodes (states, steer and progress).
-
-    Parameters
-    ----------
-    a, b : Plan
-        Plans shifted to the same time; ``a`` gives everything else.
-    """
-    return replace(a, x=0.5 * (a.x + b.x), delta=0.5 * (a.delta + b.delta), s=0.5 * (a.s + b.s))
-
-
-def _plan_change(new: tuple[Plan, ...], old: tuple[Plan, ...]) -> tuple[float, float]:
-    """The largest steer change [rad] and lateral-position change [m] of any plan, any node.
-
-    Parameters
-    ----------
-    new, old : tuple of Plan
-        Plans on the same nodes: a pass's solution and what it was linearized about.
-    """
-    d_steer = max(float(np.max(np.abs(a.delta - b.delta))) for a, b in zip(new, old))
-    d_e = max(float(np.max(np.abs(a.x[:, 3] - b.x[:, 3]))) for a, b in zip(new, old))
-    return d_steer, d_e
 
 
 def _clip(value: float, lo: float, hi: float) -> float:

@@ -8,11 +8,11 @@ linearizes about, and what the simulator logs. It imports numpy only.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["Plan"]
+__all__ = ["Plan", "mean_plan", "plan_change"]
 
 
 @dataclass(frozen=True)
@@ -83,3 +83,27 @@ class Plan:
             t0, t, solution["x"][j], solution["delta"][j], s,
             solution["slack_stab"][j], solution["slack_env"][j], solution["slack_steer"][j], mu,
         )
+
+
+def mean_plan(a: Plan, b: Plan) -> Plan:
+    """The plan halfway between two plans on the same nodes (states, steer and progress).
+
+    Parameters
+    ----------
+    a, b : Plan
+        Plans shifted to the same time; ``a`` gives everything else.
+    """
+    return replace(a, x=0.5 * (a.x + b.x), delta=0.5 * (a.delta + b.delta), s=0.5 * (a.s + b.s))
+
+
+def plan_change(new: tuple[Plan, ...], old: tuple[Plan, ...]) -> tuple[float, float]:
+    """The largest steer change [rad] and lateral-position change [m] of any plan, any node.
+
+    Parameters
+    ----------
+    new, old : tuple of Plan
+        Plans on the same nodes: a pass's solution and what it was linearized about.
+    """
+    d_steer = max(float(np.max(np.abs(a.delta - b.delta))) for a, b in zip(new, old))
+    d_e = max(float(np.max(np.abs(a.x[:, 3] - b.x[:, 3]))) for a, b in zip(new, old))
+    return d_steer, d_e

@@ -37,7 +37,7 @@ import numpy as np
 
 from cmpc.config.controller import Horizon, Weights
 from cmpc.mpc import ckernels as _ck
-from cmpc.mpc.plan import Plan
+from cmpc.mpc.readback import SolutionReadback
 from cmpc.mpc.rows import MODEL_STATE as _X
 from cmpc.mpc.rows import NU, NW, NX, ROW_KINDS, SLACKS, STAGE_VARIABLES, RowKind
 from cmpc.mpc.rows import VAR as _VAR
@@ -80,7 +80,7 @@ class _Readback:
     Bn_prev: np.ndarray  # (M, N+1, 4), zero at the root
 
 
-class ContingencyQP:
+class ContingencyQP(SolutionReadback):
     """Assembler of the CMPC/DMPC QP for a fixed horizon and set of trajectory roles.
 
     Parameters
@@ -526,70 +526,6 @@ class ContingencyQP:
             limit as both (move toward the limits as fast as allowed).
         """
         return self.params.steer_window(float(delta_prev), self.control_period)
-
-    # ------------------------------------------------------------------ solutions
-    def _tree_of(self, qp: "QPData | TreeQP | None") -> TreeQP:
-        tree = self._last if qp is None else (qp if isinstance(qp, TreeQP) else qp.tree)
-        if tree is None or tree.structure is not self.structure:
-            raise ValueError("not a QP of this assembler (build one with update or tree first)")
-        return tree
-
-    def unpack(self, z: np.ndarray, qp: "QPData | TreeQP | None" = None) -> dict[str, np.ndarray]:
-        """The trajectories of a solution, as arrays over trajectories.
-
-        Parameters
-        ----------
-        z : ndarray, shape (n,)
-            A flat solution vector (what every backend returns).
-        qp : QPData or TreeQP, optional
-            The QP ``z`` solves (default: the last one this assembler built).
-
-        Returns
-        -------
-        dict of str to ndarray
-            ``"x"`` (M, N+1, 4) model states (``x[:, 0]`` the measured state,
-            ``x^k = y_k + Bn_(k-1) delta^k``), ``"delta"`` (M, N) steer node values (``delta[:, 0]``
-            shared), ``"slack_stab"``, ``"slack_env"``, ``"slack_steer"`` (M, N) at nodes 1..N.
-            :meth:`cmpc.mpc.plan.Plan.from_solution` makes one trajectory's Plan of it.
-        """
-        tree = self._tree_of(qp)
-        w = tree.to_tree(z)
-        N = self.N
-        x = w[:, :, 0:4] + tree.context.Bn_prev * w[:, :, _D, None]
-        x[:, 0] = tree.x0[:4]
-        return {
-            "x": x,
-            "delta": w[:, :N, _D].copy(),
-            **{name: w[:, 1:, _VAR[s]].copy() for name, s in zip(("slack_stab", "slack_env", "slack_steer"), SLACKS)},
-        }
-
-    def warm_vector(self, plans: Sequence[Plan], qp: "QPData | TreeQP | None" = None) -> np.ndarray:
-        """The flat vector of a set of plans (for warm starts; inverse of :meth:`unpack`).
-
-        Parameters
-        ----------
-        plans : sequence of Plan, one per trajectory
-            ``plans[0].delta[0]`` is taken as the shared input.
-        qp : QPData or TreeQP, optional
-            The QP to start (default: the last one this assembler built).
-
-        Returns
-        -------
-        ndarray, shape (n,)
-        """
-        tree = self._tree_of(qp)
-        if len(plans) != self.n_traj:
-            raise ValueError(f"expected {self.n_traj} plans, got {len(plans)}")
-        N = self.N
-        w = np.zeros((self.n_traj, N + 1, NW))
-        for j, p in enumerate(plans):
-            w[j, :N, _D] = p.delta
-            w[j, 1:, _DPREV] = p.delta
-            w[j, 1:, 0:4] = p.x[1:] - tree.context.Bn_prev[j, 1:] * w[j, 1:, _D, None]
-            for name, s in zip(("slack_stab", "slack_env", "slack_steer"), SLACKS):
-                w[j, 1:, _VAR[s]] = getattr(p, name)
-        w[:, 0, _D] = plans[0].delta[0]
-        return tree.to_flat(w)
 
 
 def _selector(mask: np.ndarray) -> "slice | np.ndarray":

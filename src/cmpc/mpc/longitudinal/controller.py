@@ -20,7 +20,8 @@ from dataclasses import replace
 import numpy as np
 
 from cmpc.config.controller import ControllerConfig
-from cmpc.mpc.controller import CMPCController, ControlOutput, _clip
+from cmpc.mpc.controller import CMPCController, _clip
+from cmpc.mpc.output import ControlOutput
 from cmpc.mpc.longitudinal.predict import LongPredictor, long_state
 from cmpc.mpc.longitudinal.qp import LongitudinalQP
 from cmpc.mpc.plan import Plan
