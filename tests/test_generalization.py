@@ -7,18 +7,23 @@ import math
 import pytest
 
 from cmpc.campaigns.sweep import SweepSpecError, expand, load_spec, loads_spec
-from cmpc.physics.vehicle import GRAVITY
+from dataclasses import replace
+
+from cmpc.physics.vehicle import GRAVITY, VehicleParams
 from cmpc.scenarios import from_dict
 from cmpc.scenarios.generalization import (
     DIRECTIONS,
     FRICTION_PAIRS,
+    MIN_MARGIN,
     SPEEDS,
     VEHICLES,
     ci_subset,
     generalization_case,
     latin_square_cases,
+    rate_limited_cg_limit,
     suite_cases,
     turn_geometry,
+    vehicle_params,
 )
 
 
@@ -51,12 +56,52 @@ def test_rule_gives_back_the_reference_turn_at_its_own_speed_and_ice():
     assert doc["road"]["left_edge"] == pytest.approx(3.0)
 
 
+def test_a_rate_limited_line_tends_to_the_single_arc_as_the_steer_rate_grows():
+    g = turn_geometry(5.0, 0.10)  # the reference turn: R 16.5, w 2.1, rho 28.74
+    fast = replace(VehicleParams(), delta_rate_max=1e4)
+    assert rate_limited_cg_limit(fast, 5.0, 0.10, g.radius, g.rho) == pytest.approx(2.1, rel=1e-3)
+    # a slower steer needs more width for the same line, a tighter line less
+    widths = [rate_limited_cg_limit(replace(VehicleParams(), delta_rate_max=math.radians(r)), 5.0, 0.10,
+                                    g.radius, g.rho) for r in (60.0, 20.0, 10.0, 5.0)]
+    assert widths == sorted(widths) and widths[0] > 2.1
+    assert rate_limited_cg_limit(VehicleParams(), 5.0, 0.10, g.radius, 0.9 * g.rho) < widths[1]
+
+
+def test_only_cases_whose_rate_limited_line_lacks_the_margin_are_widened():
+    widened = []
+    for case in suite_cases():
+        mu_c = FRICTION_PAIRS[case["pair"]][1]
+        params = vehicle_params(case["vehicle"])
+        scaled = turn_geometry(case["speed"], mu_c)
+        g = turn_geometry(case["speed"], mu_c, params)
+        assert g.radius == scaled.radius  # DMPC's problem is unchanged
+        short = rate_limited_cg_limit(params, case["speed"], mu_c, g.radius, MIN_MARGIN * g.need) > scaled.cg_limit
+        assert g.rate_widened == short
+        if short:
+            widened.append((case["vehicle"], case["speed"], case["pair"]))
+            # widened to the rule's margin for the rate-limited line, beyond the 10 %
+            assert g.cg_limit > scaled.cg_limit
+            assert rate_limited_cg_limit(params, case["speed"], mu_c, g.radius, scaled.rho) \
+                == pytest.approx(g.cg_limit)
+            assert "widened for the steer rate" in generalization_case(**case)["description"]
+        else:
+            assert g.cg_limit == scaled.cg_limit
+    # the R 3.7 m turns at 5 m/s on dry/wet: 20 deg/s of steer cannot ramp to the line in time
+    assert sorted(set(widened)) == sorted((v, 5.0, "dry_wet") for v in VEHICLES)
+
+
+def test_no_rate_limited_line_is_a_clear_error():
+    slow = replace(VehicleParams(), delta_rate_max=math.radians(0.5))
+    with pytest.raises(ValueError, match="no steer-rate-limited line"):
+        turn_geometry(5.0, 0.45, slow)
+
+
 @pytest.mark.parametrize("case", suite_cases(), ids=lambda c: "-".join(str(v) for v in c.values()))
 def test_every_case_is_a_valid_scenario_with_the_patch_over_the_arc(case):
     doc = generalization_case(**case)
     sc = from_dict(doc)
     mu_n, mu_c = FRICTION_PAIRS[case["pair"]]
-    g = turn_geometry(case["speed"], mu_c)
+    g = turn_geometry(case["speed"], mu_c, vehicle_params(case["vehicle"]))
     arc = doc["road"]["segments"][1]
     assert abs(arc["arc_radius"]) == pytest.approx(g.radius)
     assert (arc["arc_radius"] > 0) == (case["direction"] == "left")

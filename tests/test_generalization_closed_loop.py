@@ -65,3 +65,15 @@ def test_cmpc_stays_within_0_3_m_of_the_road(runs, name):
 def test_at_most_2_reversals_per_100_m(runs, name, controller):
     m = runs[(name, controller)]
     assert m["steer_reversals_per_100m"] <= REVERSAL_BOUND, m["steer_reversals_per_100m"]
+
+
+def test_the_widened_hairpin_has_a_line_cmpc_takes_and_dmpc_misses():
+    """The 5 m/s dry/wet turn (R 3.7 m), whose road the steer-rate rule widens: before the rule
+    no line the 20 deg/s steer allows fitted it and CMPC left it by 0.72 m (this vehicle)."""
+    doc = generalization_case("me227_gti", 5.0, "dry_wet", "right")
+    assert "widened for the steer rate" in doc["description"]
+    dmpc, cmpc = (r.metrics for r in run_many([(from_dict(doc), k) for k in ("dmpc", "cmpc")], workers=2))
+    assert dmpc["completed"] and dmpc["max_edge_excess_m"] > EDGE_BOUND_M, dmpc["max_edge_excess_m"]
+    assert cmpc["completed"] and cmpc["solver_failures"] == 0
+    assert cmpc["max_edge_excess_m"] <= EDGE_BOUND_M, cmpc["max_edge_excess_m"]
+    assert cmpc["steer_reversals_per_100m"] <= REVERSAL_BOUND, cmpc["steer_reversals_per_100m"]

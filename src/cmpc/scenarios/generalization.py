@@ -31,6 +31,19 @@ enough (docs/design.md, "Sequential linearization and the horizon rule"). A case
 widest line needs more steer than the vehicle has (kinematically, ``atan(L / rho)``) is rejected:
 it would test the steer limit, not the friction.
 
+The steer *rate* limits the line too: a car turns its curvature up only as fast as its steer
+rate allows, so its line enters and leaves the arc on ramps of curvature (clothoids), and in a
+small turn at a high friction those ramps eat the width the arc had. Given the vehicle,
+:func:`turn_geometry` widens ``w`` where the scaled one is too narrow for a *rate-limited* line
+with the rule's margin (12.8 %): a curvature ramp, arc, ramp line from the outer edge over the inner
+apex to the outer edge, whose peak curvature is ``1 / (1.128 need)`` and whose ramps take the
+time the steer needs to reach ``atan(L kappa) + alpha_f`` at the rate limit (``alpha_f`` the
+front tire's full-slide slip on the patch, ``atan(3 mu_c Fz_f / C_f)``: at the limit the front
+tire slips that much more than the kinematic steer); this is done only where that line's
+margin is below the 10 % the suite requires, so every other case keeps the scaled geometry.
+``R`` is unchanged, so DMPC still cannot hold the centerline. Of the 54 cases only the 5 m/s dry/wet ones (R 3.7 m) are widened: their
+scaled ``w`` of 0.47 m leaves no rate-limited 90 deg line at all for two of the vehicles.
+
 >>> from cmpc.scenarios.generalization import turn_geometry
 >>> g = turn_geometry(10.0, 0.25)
 >>> round(g.need, 1), round(g.radius, 1), round(g.cg_limit, 2), round(g.margin, 3)
@@ -43,6 +56,8 @@ import itertools
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from cmpc.physics.vehicle import GRAVITY, VehicleParams
 
 __all__ = [
@@ -52,6 +67,9 @@ __all__ = [
     "DIRECTIONS",
     "TurnGeometry",
     "turn_geometry",
+    "rate_limited_cg_limit",
+    "vehicle_params",
+    "MIN_MARGIN",
     "generalization_case",
     "suite_cases",
     "ci_subset",
@@ -90,6 +108,7 @@ REFERENCE_RADIUS = 16.5  # [m]
 REFERENCE_CG_LIMIT = 2.1  # [m]
 REFERENCE_SPEED = 5.0  # [m/s]
 REFERENCE_NEED = REFERENCE_SPEED**2 / (0.10 * GRAVITY)  # [m] ice at 5 m/s: 25.48 m
+MIN_MARGIN = 1.1  # a prepared line with at least 10 % margin: the suite's requirement
 _ANGLE_DEG = 90.0
 _APPROACH = 50.0  # [m] straight before (at least) and after the arc, as in the reference turn
 _PATCH_LEAD = 2.0  # [m] the patch starts this far before the arc and reaches this far past the edges
@@ -118,6 +137,9 @@ class TurnGeometry:
         ``w``, the CG's limit either side of the centerline [m].
     rho : float
         The radius of the widest single arc, ``R + 5.83 w`` [m].
+    rate_widened : bool
+        ``w`` was widened beyond the scaled reference's so that a steer-rate-limited line has
+        the rule's margin (only with a vehicle given).
     """
 
     speed: float
@@ -126,6 +148,7 @@ class TurnGeometry:
     radius: float
     cg_limit: float
     rho: float
+    rate_widened: bool = False
 
     @property
     def margin(self) -> float:
@@ -140,13 +163,16 @@ def _positive(name: str, value: object) -> float:
     return float(value)
 
 
-def turn_geometry(speed: float, mu_contingency: float) -> TurnGeometry:
+def turn_geometry(speed: float, mu_contingency: float,
+                  vehicle: VehicleParams | None = None) -> TurnGeometry:
     """The centerline radius and CG limit of the suite's 90 deg turn for ``V`` and ``mu_c``.
 
     The reference turn scaled by ``need / 25.48 m`` with ``need = V^2 / (mu_c g)``:
     ``R = 16.5 m need / 25.48 m`` (DMPC's need exceeds ``R`` by 54 %) and
     ``w = 2.1 m need / 25.48 m``, so that the widest line ``rho = R + 5.83 w = 1.128 need``
-    (a prepared line with 12.8 % margin, at least the 10 % asked for).
+    (a prepared line with 12.8 % margin, at least the 10 % asked for). With a vehicle, where
+    its steer rate leaves a rate-limited line less than the 10 % (:data:`MIN_MARGIN`), ``w`` is
+    widened until that line has the rule's 12.8 % (:func:`rate_limited_cg_limit`).
 
     Parameters
     ----------
@@ -154,11 +180,14 @@ def turn_geometry(speed: float, mu_contingency: float) -> TurnGeometry:
         ``V`` [m/s], > 0.
     mu_contingency : float
         The patch's friction, in (0, 2].
+    vehicle : VehicleParams, optional
+        The car whose steer rate the line must respect (None: a point mass's line only).
 
     Raises
     ------
     ValueError
-        For a speed or friction that is not a positive finite number, or a friction above 2.
+        For a speed or friction that is not a positive finite number, a friction above 2, or a
+        turn in which no rate-limited line fits inside the radius.
     """
     v = _positive("speed", speed)
     mu = _positive("mu_contingency", mu_contingency)
@@ -167,8 +196,94 @@ def turn_geometry(speed: float, mu_contingency: float) -> TurnGeometry:
     need = v * v / (mu * GRAVITY)
     scale = need / REFERENCE_NEED
     radius, w = REFERENCE_RADIUS * scale, REFERENCE_CG_LIMIT * scale
+    factor = _wide_arc_factor(_ANGLE_DEG)
+    widened = False
+    if vehicle is not None and rate_limited_cg_limit(vehicle, v, mu, radius, need * MIN_MARGIN) > w:
+        # the rate-limited line has less than the 10 % margin: widen to the rule's margin
+        w = rate_limited_cg_limit(vehicle, v, mu, radius, radius + factor * w)
+        widened = True
+        if w + 0.5 * vehicle.width >= radius:
+            raise ValueError(f"no steer-rate-limited line fits a turn of radius {radius:.2f} m at {v:g} m/s "
+                             f"on mu {mu:g}: its road would need a CG limit of {w:.2f} m, past the inner "
+                             f"edge's centre")
     return TurnGeometry(speed=v, mu_contingency=mu, need=need, radius=radius, cg_limit=w,
-                        rho=radius + _wide_arc_factor(_ANGLE_DEG) * w)
+                        rho=radius + factor * w, rate_widened=widened)
+
+
+def _ramp_arc_ramp(kappa: float, ramp: float, n: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+    """Points of a left 90 deg line from the origin (heading +x): curvature ramps up linearly
+    over ``ramp`` metres to ``kappa``, holds, and ramps down (no arc where the ramps alone turn
+    90 deg: then the curvature peaks lower, at ``sqrt(kappa / ramp * pi / 2)``)."""
+    theta = math.radians(_ANGLE_DEG)
+    sharpness = kappa / ramp  # [1/m^2]
+    peak = min(kappa, math.sqrt(sharpness * theta))
+    ramp = peak / sharpness
+    arc = (theta - peak * ramp) / peak
+    total = 2.0 * ramp + arc
+    s = np.linspace(0.0, total, n + 1)
+    k = np.minimum(np.minimum(sharpness * s, peak), sharpness * (total - s))
+    ds = np.diff(s)
+    psi = np.concatenate(([0.0], np.cumsum(0.5 * (k[1:] + k[:-1]) * ds)))
+    x = np.concatenate(([0.0], np.cumsum(0.5 * (np.cos(psi[1:]) + np.cos(psi[:-1])) * ds)))
+    y = np.concatenate(([0.0], np.cumsum(0.5 * (np.sin(psi[1:]) + np.sin(psi[:-1])) * ds)))
+    return x, y
+
+
+def rate_limited_cg_limit(vehicle: VehicleParams, speed: float, mu_contingency: float,
+                          radius: float, line_radius: float) -> float:
+    """The smallest CG limit ``w`` in which a steer-rate-limited line of peak radius
+    ``line_radius`` fits the 90 deg turn of centerline radius ``radius`` [m].
+
+    The line (module docstring): curvature ramp, arc of radius ``line_radius``, ramp, from the
+    outer edge of the approach over the inner edge's apex to the outer edge of the exit; each
+    ramp lasts the time the steer needs, at ``delta_rate_max``, to reach
+    ``atan(L / line_radius) + atan(3 mu_c Fz_f / C_f)``. With ``w`` the outer edge is ``w``
+    outside the centerline and the inner edge two lines joined by an arc of radius
+    ``radius - w``; the line fits when no point of it is inside the inner edge (``w`` found by
+    bisection).
+
+    Parameters
+    ----------
+    vehicle : VehicleParams
+        Wheelbase, front load, front cornering stiffness and steer rate limit.
+    speed : float
+        ``V`` [m/s].
+    mu_contingency : float
+        The friction the line is driven at.
+    radius : float
+        The centerline radius ``R`` [m].
+    line_radius : float
+        The peak radius of the line [m] (``margin x need``).
+
+    Raises
+    ------
+    ValueError
+        If no ``w < radius`` fits the line.
+    """
+    wheelbase = vehicle.a + vehicle.b
+    fz_front = vehicle.mass * GRAVITY * vehicle.b / wheelbase
+    steer = math.atan(wheelbase / line_radius) + math.atan(3.0 * mu_contingency * fz_front / vehicle.cf)
+    x, y = _ramp_arc_ramp(1.0 / line_radius, speed * steer / vehicle.delta_rate_max)
+    # Outer edges y = 0 (approach) and x = x[-1] (exit); the inner edge is the line y = 2 w
+    # up to the arc, the arc of radius R - w about the centerline's centre (R + w inside both
+    # outer edges), and the line x = x[-1] - 2 w after it. The line fits when none of its
+    # points is inside the inner edge.
+    def fits(w: float) -> bool:
+        cx, cy = x[-1] - radius - w, radius + w
+        inside = (y > 2.0 * w) & (x < x[-1] - 2.0 * w)
+        corner = (x > cx) & (y < cy) & (np.hypot(x - cx, y - cy) > radius - w)
+        return not np.any(inside & ~corner)
+
+    lo, hi = 0.0, radius
+    if not fits(hi):
+        raise ValueError(f"no steer-rate-limited line of radius {line_radius:.2f} m fits a turn "
+                         f"of radius {radius:.2f} m at {speed:g} m/s")
+    if fits(lo):
+        return 0.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if fits(mid) else (mid, hi)
+    return hi
 
 
 def _pair(pair: str | tuple[float, float] | list[float]) -> tuple[str, float, float]:
@@ -219,16 +334,17 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
     if direction not in DIRECTIONS:
         raise ValueError(f"direction must be one of {', '.join(DIRECTIONS)}, got {direction!r}")
     pair_name, mu_n, mu_c = _pair(pair)
-    geo = turn_geometry(speed, mu_c)
     vehicle_table = dict(VEHICLES[vehicle])
-    defaults = VehicleParams()
-    wheelbase = vehicle_table.get("a", defaults.a) + vehicle_table.get("b", defaults.b)
-    steer_max = math.radians(vehicle_table.get("delta_max_deg", math.degrees(defaults.delta_max)))
-    if math.atan(wheelbase / geo.rho) >= steer_max:
+    params = vehicle_params(vehicle)
+    scaled = turn_geometry(speed, mu_c)
+    wheelbase = params.a + params.b
+    if math.atan(wheelbase / scaled.rho) >= params.delta_max:
         raise ValueError(
-            f"{vehicle} at {geo.speed:g} m/s on mu {mu_c:g}: the widest line (radius {geo.rho:.2f} m) "
-            f"needs {math.degrees(math.atan(wheelbase / geo.rho)):.1f} deg of steer, more than the "
-            f"vehicle's {math.degrees(steer_max):.1f} deg")
+            f"{vehicle} at {scaled.speed:g} m/s on mu {mu_c:g}: the widest line (radius {scaled.rho:.2f} m) "
+            f"needs {math.degrees(math.atan(wheelbase / scaled.rho)):.1f} deg of steer, more than the "
+            f"vehicle's {math.degrees(params.delta_max):.1f} deg")
+    geo = turn_geometry(speed, mu_c, params)
+    defaults = VehicleParams()
     half_body = 0.5 * defaults.width
     edge = geo.cg_limit + half_body
     arc_length = geo.radius * math.radians(_ANGLE_DEG)
@@ -239,7 +355,8 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
         "name": name,
         "description": (f"{vehicle}, {geo.speed:g} m/s, {direction} 90 deg turn of radius "
                         f"{geo.radius:.1f} m on mu {mu_n:g} with a mu {mu_c:g} patch; the patch "
-                        f"needs a line of {geo.need:.1f} m, the widest is {geo.rho:.1f} m"),
+                        f"needs a line of {geo.need:.1f} m, the widest is {geo.rho:.1f} m"
+                        + ("; widened for the steer rate" if geo.rate_widened else "")),
         "road": {
             "segments": [{"straight": approach},
                          {"arc_radius": sign * geo.radius, "angle_deg": _ANGLE_DEG},
@@ -260,6 +377,17 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
     if vehicle_table:
         doc["vehicle"] = vehicle_table
     return doc
+
+
+def vehicle_params(vehicle: str) -> VehicleParams:
+    """The :class:`VehicleParams` of a name of :data:`VEHICLES`."""
+    if vehicle not in VEHICLES:
+        raise ValueError(f"unknown vehicle {vehicle!r}; known: {', '.join(VEHICLES)}")
+    table = VEHICLES[vehicle]
+    kwargs = {k: v for k, v in table.items() if k != "delta_max_deg"}
+    if "delta_max_deg" in table:
+        kwargs["delta_max"] = math.radians(table["delta_max_deg"])
+    return VehicleParams(**kwargs)
 
 
 def suite_cases() -> list[dict]:
