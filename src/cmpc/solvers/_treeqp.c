@@ -88,6 +88,11 @@ KERNEL v2 vworst(v2 worst, v2 dx, v2 ix) { return vmax(worst, -dx * ix); }
 
 typedef struct {
     int M, P, N, nx, nu, nc, nw, nn; /* P = ceil(M / 2) branch pairs, nn = N + 1 nodes */
+    /* What a solver body may assume of the data (checked before it is called, see stage_shape):
+     * na: A reads and writes only the states 0..na-1 (its other rows and columns are zero; na = nx
+     * assumes nothing); nbs: B's nonzero columns are exactly 0..nbs-1 in every stage (0: found per
+     * stage in load); hsp: the residuals' products with H skip its zeros (packed per row in load). */
+    int na, nbs, hsp;
 } Dims;
 
 /* Workspace: slices of one caller-owned double buffer. Every v2 array is (P, ...) with the two
@@ -124,6 +129,9 @@ typedef struct {
     unsigned char *cidx; /* (P, nn, nc, nw) their columns */
     unsigned char *bnz;  /* (P, N) nonzero columns of B */
     unsigned char *bidx; /* (P, N, nu) their indices */
+    v2 *hv;              /* (P, nn, nw * nw) H's nonzeros (in either lane) of each node, row by row (hsp) */
+    unsigned short *hn;  /* (P, nn) their number */
+    unsigned char *hr, *hc; /* (P, nn, nw * nw) their rows and columns */
 } Work;
 
 /* The workspace layout, written once: v2 slices of buf (aligned up to 16 bytes), then the byte
@@ -193,8 +201,11 @@ KERNEL long work_map(const Dims *d, double *buf, Work *w)
     TAKE(w->lt, 2 * rows);
     TAKE(w->sdw, P * nn * nw);
     TAKE(w->sdpi, P * N * nx);
+    TAKE(w->hv, P * nn * nw * nw);
 #undef TAKE
-    long bytes = rows + rows + rows * nw + P * N + P * N * nu; /* act cnz cidx bnz bidx */
+    long hent = P * nn * nw * nw;
+    /* act cnz cidx bnz bidx hr hc, then hn (2-byte aligned) */
+    long bytes = rows + rows + rows * nw + P * N + P * N * nu + 2 * hent + 1 + 2 * P * nn;
     if (buf) {
         unsigned char *b = (unsigned char *)(base + off);
         w->act = b;
@@ -206,13 +217,19 @@ KERNEL long work_map(const Dims *d, double *buf, Work *w)
         w->bnz = b;
         b += P * N;
         w->bidx = b;
+        b += P * N * nu;
+        w->hr = b;
+        b += hent;
+        w->hc = b;
+        b += hent;
+        w->hn = (unsigned short *)(((uintptr_t)b + 1) & ~(uintptr_t)1);
     }
     return 2 * off + (bytes + 7) / 8 + 2; /* + 2: the alignment of buf */
 }
 
 long treeqp_work_size(int M, int N, int nx, int nu, int nc)
 {
-    Dims d = {M, (M + 1) / 2, N, nx, nu, nc, nx + nu, N + 1};
+    Dims d = {M, (M + 1) / 2, N, nx, nu, nc, nx + nu, N + 1, nx, 0, 0};
     if (M < 1 || N < 1 || nx < 1 || nu < 1 || nc < 0) return -1;
     return work_map(&d, NULL, NULL);
 }
@@ -287,13 +304,16 @@ typedef struct {
 } Settings;
 
 #define IDX_NODE(d, p, k) ((long)(p) * (d)->nn + (k))
+/* B's nonzero columns at stage st: nbs known ones (0..nbs-1), or those load found */
+#define B_COUNT(d, W, st) ((d)->nbs ? (d)->nbs : (int)(W)->bnz[st])
+#define B_COL(d, bi, q) ((d)->nbs ? (q) : (int)(bi)[q])
 #define STALL 5 /* iterations without progress before giving up */
 
 /* Residuals at the iterate (w, pi, t, lambda); returns the complementarity sum. */
 KERNEL double residuals(const Dims *d, Work *W, const v2 *w, const v2 *pi, const v2 *tl, const v2 *tu,
                         const v2 *ll, const v2 *lu, double *res_p, double *res_d)
 {
-    int P = d->P, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
+    int P = d->P, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw, na = d->na;
     v2 rp = splat(0.0), rdn = splat(0.0), comp = splat(0.0);
     v2 guard = splat(0.0); /* sum of all residuals: NaN or inf shows here (vmax ignores NaN) */
     for (int a = 0; a < nu; a++) W->rsum[a] = splat(0.0);
@@ -304,33 +324,42 @@ KERNEL double residuals(const Dims *d, Work *W, const v2 *w, const v2 *pi, const
             long nd = IDX_NODE(d, j, k);
             const v2 *Hk = W->H + nd * nw * nw, *hk = W->h + nd * nw, *wk = w + nd * nw;
             v2 *rd = W->rd + nd * nw;
-            for (int a = 0; a < nw; a++) {
-                v2 s = hk[a];
-                for (int b = 0; b < nw; b++) s += Hk[a * nw + b] * wk[b];
-                rd[a] = s;
-            }
+            if (d->hsp) { /* the same sums, in the same order, without their zero products */
+                const v2 *hv = W->hv + nd * nw * nw;
+                const unsigned char *hr = W->hr + nd * nw * nw, *hc = W->hc + nd * nw * nw;
+                int nh = W->hn[nd];
+                for (int a = 0; a < nw; a++) rd[a] = hk[a];
+                for (int q = 0; q < nh; q++) rd[hr[q]] += hv[q] * wk[hc[q]];
+            } else
+                for (int a = 0; a < nw; a++) {
+                    v2 s = hk[a];
+                    for (int b = 0; b < nw; b++) s += Hk[a * nw + b] * wk[b];
+                    rd[a] = s;
+                }
             if (k < N) { /* + [A' pi_k; B' pi_k] and the dynamics residual */
                 long st = (long)j * N + k;
                 const v2 *Ak = W->A + st * nx * nx, *Bk = W->B + st * nx * nu;
                 const v2 *pk = pi + st * nx, *ck = W->c + st * nx, *wn = w + (nd + 1) * nw;
                 const unsigned char *bi = W->bidx + st * nu;
-                int nb = W->bnz[st];
+                int nb = B_COUNT(d, W, st);
                 v2 *rq = W->req + st * nx;
                 for (int a = 0; a < nx; a++) {
                     v2 s = splat(0.0);
-                    for (int b = 0; b < nx; b++) s += Ak[b * nx + a] * pk[b];
+                    if (a < na)
+                        for (int b = 0; b < na; b++) s += Ak[b * nx + a] * pk[b];
                     rd[a] += s;
                 }
                 for (int q = 0; q < nb; q++) {
-                    int a = bi[q];
+                    int a = B_COL(d, bi, q);
                     v2 s = splat(0.0);
                     for (int b = 0; b < nx; b++) s += Bk[b * nu + a] * pk[b];
                     rd[nx + a] += s;
                 }
                 for (int a = 0; a < nx; a++) {
                     v2 s = ck[a] - wn[a];
-                    for (int b = 0; b < nx; b++) s += Ak[a * nx + b] * wk[b];
-                    for (int q = 0; q < nb; q++) s += Bk[a * nu + bi[q]] * wk[nx + bi[q]];
+                    if (a < na)
+                        for (int b = 0; b < na; b++) s += Ak[a * nx + b] * wk[b];
+                    for (int q = 0; q < nb; q++) s += Bk[a * nu + B_COL(d, bi, q)] * wk[nx + B_COL(d, bi, q)];
                     rq[a] = s;
                     rp = vmax(rp, vabs(s));
                     guard += s;
@@ -380,46 +409,64 @@ KERNEL double residuals(const Dims *d, Work *W, const v2 *w, const v2 *pi, const
     return hsum(comp);
 }
 
-/* Inverse slacks, barrier Hessians and the Riccati factorization (matrix part). 0 on success. */
+/* The inverse slacks of node nd's rows and its Hessian with the barrier terms, into Hh. */
+KERNEL void node_hessian(const Dims *d, Work *W, long nd, v2 *Hh, const v2 *tl, const v2 *tu, const v2 *ll,
+                         const v2 *lu, double reg)
+{
+    int nx = d->nx, nc = d->nc, nw = d->nw;
+    if (d->hsp) { /* H from its packed nonzeros (the same numbers) */
+        const v2 *hv = W->hv + nd * nw * nw;
+        const unsigned char *hr = W->hr + nd * nw * nw, *hc = W->hc + nd * nw * nw;
+        int nh = W->hn[nd];
+        memset(Hh, 0, sizeof(v2) * nw * nw);
+        for (int q = 0; q < nh; q++) Hh[hr[q] * nw + hc[q]] = hv[q];
+    } else
+        memcpy(Hh, W->H + nd * nw * nw, sizeof(v2) * nw * nw);
+    for (int i = 0; i < nc; i++) {
+        long r = nd * nc + i;
+        if (!W->act[r]) continue;
+        v2 il = W->ml[r] / (tl[r] + (1.0 - W->ml[r])); /* 0 on an absent side */
+        v2 iu = W->mh[r] / (tu[r] + (1.0 - W->mh[r]));
+        W->itl[r] = il;
+        W->itu[r] = iu;
+        W->ill[r] = W->ml[r] / (ll[r] + (1.0 - W->ml[r]));
+        W->ilu[r] = W->mh[r] / (lu[r] + (1.0 - W->mh[r]));
+        v2 s = ll[r] * il + lu[r] * iu;
+        const v2 *cv = W->cval + r * nw;
+        const unsigned char *cx = W->cidx + r * nw;
+        int nz = W->cnz[r];
+        if (nz == 1) {
+            Hh[cx[0] * nw + cx[0]] += (s * cv[0]) * cv[0];
+            continue;
+        }
+        for (int qa = 0; qa < nz; qa++) {
+            v2 sa = s * cv[qa];
+            v2 *row = Hh + cx[qa] * nw;
+            for (int qb = 0; qb < nz; qb++) row[cx[qb]] += sa * cv[qb];
+        }
+    }
+    for (int a = nx; a < nw; a++) Hh[a * nw + a] += reg;
+}
+
+/* Inverse slacks, barrier Hessians and the Riccati factorization (matrix part). 0 on success.
+ * The shaped body (hsp) forms each node's barrier Hessian just before the recursion uses it, in
+ * one node's buffer: the same numbers, without a pass over all nodes' (nw x nw) Hessians. */
 KERNEL int factor(const Dims *d, Work *W, const v2 *tl, const v2 *tu, const v2 *ll, const v2 *lu, double reg)
 {
-    int P = d->P, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
+    int P = d->P, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nw = d->nw, na = d->na;
     v2 *PA = W->tmp;            /* nx*nx */
     v2 *PB = PA + nx * nx;      /* nx*nu */
     for (int j = 0; j < P; j++) {
-        for (int k = 0; k < nn; k++) {
-            long nd = IDX_NODE(d, j, k);
-            v2 *Hh = W->Hh + nd * nw * nw;
-            memcpy(Hh, W->H + nd * nw * nw, sizeof(v2) * nw * nw);
-            for (int i = 0; i < nc; i++) {
-                long r = nd * nc + i;
-                if (!W->act[r]) continue;
-                v2 il = W->ml[r] / (tl[r] + (1.0 - W->ml[r])); /* 0 on an absent side */
-                v2 iu = W->mh[r] / (tu[r] + (1.0 - W->mh[r]));
-                W->itl[r] = il;
-                W->itu[r] = iu;
-                W->ill[r] = W->ml[r] / (ll[r] + (1.0 - W->ml[r]));
-                W->ilu[r] = W->mh[r] / (lu[r] + (1.0 - W->mh[r]));
-                v2 s = ll[r] * il + lu[r] * iu;
-                const v2 *cv = W->cval + r * nw;
-                const unsigned char *cx = W->cidx + r * nw;
-                int nz = W->cnz[r];
-                if (nz == 1) {
-                    Hh[cx[0] * nw + cx[0]] += (s * cv[0]) * cv[0];
-                    continue;
-                }
-                for (int qa = 0; qa < nz; qa++) {
-                    v2 sa = s * cv[qa];
-                    v2 *row = Hh + cx[qa] * nw;
-                    for (int qb = 0; qb < nz; qb++) row[cx[qb]] += sa * cv[qb];
-                }
+        if (!d->hsp)
+            for (int k = 0; k < nn; k++) {
+                long nd = IDX_NODE(d, j, k);
+                node_hessian(d, W, nd, W->Hh + nd * nw * nw, tl, tu, ll, lu, reg);
             }
-            for (int a = nx; a < nw; a++) Hh[a * nw + a] += reg;
-        }
         /* terminal node: eliminate u_N */
         {
             long nd = IDX_NODE(d, j, N);
-            v2 *Hh = W->Hh + nd * nw * nw;
+            v2 *Hh = d->hsp ? W->Hh : W->Hh + nd * nw * nw;
+            if (d->hsp) node_hessian(d, W, nd, Hh, tl, tu, ll, lu, reg);
             v2 *L = W->L + nd * nu * nu, *Y = W->Y + nd * nu * nx, *Pk = W->Pm + nd * nx * nx;
             for (int a = 0; a < nu; a++)
                 for (int b = 0; b < nu; b++) L[a * nu + b] = Hh[(nx + a) * nw + nx + b];
@@ -438,15 +485,16 @@ KERNEL int factor(const Dims *d, Work *W, const v2 *tl, const v2 *tu, const v2 *
             long nd = IDX_NODE(d, j, k), st = (long)j * N + k;
             const v2 *Ak = W->A + st * nx * nx, *Bk = W->B + st * nx * nu;
             const unsigned char *bi = W->bidx + st * nu;
-            int nb = W->bnz[st];
+            int nb = B_COUNT(d, W, st);
             const v2 *Pn = W->Pm + (nd + 1) * nx * nx;
-            v2 *Hh = W->Hh + nd * nw * nw;
+            v2 *Hh = d->hsp ? W->Hh : W->Hh + nd * nw * nw;
+            if (d->hsp) node_hessian(d, W, nd, Hh, tl, tu, ll, lu, reg);
             v2 *L = W->L + nd * nu * nu, *Y = W->Y + nd * nu * nx, *Pk = W->Pm + nd * nx * nx;
             /* PB = Pn B (nonzero columns of B only) */
             for (int a = 0; a < nx; a++)
                 for (int q = 0; q < nb; q++) {
                     v2 s = splat(0.0);
-                    for (int i = 0; i < nx; i++) s += Pn[a * nx + i] * Bk[i * nu + bi[q]];
+                    for (int i = 0; i < nx; i++) s += Pn[a * nx + i] * Bk[i * nu + B_COL(d, bi, q)];
                     PB[a * nu + q] = s;
                 }
             /* R_bar = R + B' Pn B */
@@ -455,14 +503,15 @@ KERNEL int factor(const Dims *d, Work *W, const v2 *tl, const v2 *tu, const v2 *
             for (int qa = 0; qa < nb; qa++)
                 for (int qb = 0; qb < nb; qb++) {
                     v2 s = splat(0.0);
-                    for (int i = 0; i < nx; i++) s += Bk[i * nu + bi[qa]] * PB[i * nu + qb];
-                    L[bi[qa] * nu + bi[qb]] += s;
+                    for (int i = 0; i < nx; i++) s += Bk[i * nu + B_COL(d, bi, qa)] * PB[i * nu + qb];
+                    L[B_COL(d, bi, qa) * nu + B_COL(d, bi, qb)] += s;
                 }
             if (k == 0) continue; /* the root is factored once, below */
             for (int a = 0; a < nx; a++)
-                for (int b = 0; b < nx; b++) {
+                for (int b = 0; b < nx; b++) { /* the columns from na on are zero, as A's */
                     v2 s = splat(0.0);
-                    for (int i = 0; i < nx; i++) s += Pn[a * nx + i] * Ak[i * nx + b];
+                    if (b < na)
+                        for (int i = 0; i < na; i++) s += Pn[a * nx + i] * Ak[i * nx + b];
                     PA[a * nx + b] = s;
                 }
             if (chol(L, nu)) return 1;
@@ -472,15 +521,17 @@ KERNEL int factor(const Dims *d, Work *W, const v2 *tl, const v2 *tu, const v2 *
             for (int q = 0; q < nb; q++)
                 for (int b = 0; b < nx; b++) {
                     v2 s = splat(0.0);
-                    for (int i = 0; i < nx; i++) s += Bk[i * nu + bi[q]] * PA[i * nx + b];
-                    Y[bi[q] * nx + b] += s;
+                    if (b < na)
+                        for (int i = 0; i < nx; i++) s += Bk[i * nu + B_COL(d, bi, q)] * PA[i * nx + b];
+                    Y[B_COL(d, bi, q) * nx + b] += s;
                 }
             fwd_mat(L, nu, Y, nx);
             /* P = Q + A' Pn A - Y'Y, symmetric */
             for (int a = 0; a < nx; a++)
                 for (int b = a; b < nx; b++) {
                     v2 s = Hh[a * nw + b];
-                    for (int i = 0; i < nx; i++) s += Ak[i * nx + a] * PA[i * nx + b];
+                    if (a < na && b < na)
+                        for (int i = 0; i < na; i++) s += Ak[i * nx + a] * PA[i * nx + b];
                     for (int i = 0; i < nu; i++) s -= Y[i * nx + a] * Y[i * nx + b];
                     Pk[a * nx + b] = s;
                     Pk[b * nx + a] = s;
@@ -501,7 +552,7 @@ KERNEL int factor(const Dims *d, Work *W, const v2 *tl, const v2 *tu, const v2 *
  * that keeps slacks and multipliers non-negative. */
 KERNEL double solve_dir(const Dims *d, Work *W, const v2 *ll, const v2 *lu, const v2 *rcl, const v2 *rcu, v2 *dtl, v2 *dtu, v2 *dll, v2 *dlu)
 {
-    int P = d->P, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
+    int P = d->P, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw, na = d->na;
     v2 *pv = W->tmp;           /* nx */
     v2 *rb = pv + nx;          /* nu */
     /* g = rd + sum_i c_i [(rcl + ll rpl)/tl - (rcu + lu rpu)/tu]; the root input's residual is
@@ -544,7 +595,7 @@ KERNEL double solve_dir(const Dims *d, Work *W, const v2 *ll, const v2 *lu, cons
             long nd = IDX_NODE(d, j, k), st = (long)j * N + k;
             const v2 *Ak = W->A + st * nx * nx, *Bk = W->B + st * nx * nu;
             const unsigned char *bi = W->bidx + st * nu;
-            int nb = W->bnz[st];
+            int nb = B_COUNT(d, W, st);
             const v2 *Pn = W->Pm + (nd + 1) * nx * nx, *pn = W->p + (nd + 1) * nx;
             const v2 *rq = W->req + st * nx;
             const v2 *g = W->g + nd * nw;
@@ -556,8 +607,8 @@ KERNEL double solve_dir(const Dims *d, Work *W, const v2 *ll, const v2 *lu, cons
             for (int a = 0; a < nu; a++) rb[a] = g[nx + a];
             for (int q = 0; q < nb; q++) {
                 v2 s = splat(0.0);
-                for (int i = 0; i < nx; i++) s += Bk[i * nu + bi[q]] * pv[i];
-                rb[bi[q]] += s;
+                for (int i = 0; i < nx; i++) s += Bk[i * nu + B_COL(d, bi, q)] * pv[i];
+                rb[B_COL(d, bi, q)] += s;
             }
             if (k == 0) {
                 for (int a = 0; a < nu; a++) rr[a] += W->wl[j] * rb[a];
@@ -569,7 +620,8 @@ KERNEL double solve_dir(const Dims *d, Work *W, const v2 *ll, const v2 *lu, cons
             fwd(L, nu, y);
             for (int a = 0; a < nx; a++) {
                 v2 s = g[a];
-                for (int i = 0; i < nx; i++) s += Ak[i * nx + a] * pv[i];
+                if (a < na)
+                    for (int i = 0; i < na; i++) s += Ak[i * nx + a] * pv[i];
                 for (int i = 0; i < nu; i++) s -= Y[i * nx + a] * y[i];
                 p[a] = s;
             }
@@ -593,13 +645,14 @@ KERNEL double solve_dir(const Dims *d, Work *W, const v2 *ll, const v2 *lu, cons
                 long st = (long)j * N + k;
                 const v2 *Ak = W->A + st * nx * nx, *Bk = W->B + st * nx * nu;
                 const unsigned char *bi = W->bidx + st * nu;
-                int nb = W->bnz[st];
+                int nb = B_COUNT(d, W, st);
                 const v2 *rq = W->req + st * nx;
                 v2 *dwn = W->dw + (nd + 1) * nw;
                 for (int a = 0; a < nx; a++) {
                     v2 s = rq[a];
-                    for (int b = 0; b < nx; b++) s += Ak[a * nx + b] * dwk[b];
-                    for (int q = 0; q < nb; q++) s += Bk[a * nu + bi[q]] * dwk[nx + bi[q]];
+                    if (a < na)
+                        for (int b = 0; b < na; b++) s += Ak[a * nx + b] * dwk[b];
+                    for (int q = 0; q < nb; q++) s += Bk[a * nu + B_COL(d, bi, q)] * dwk[nx + B_COL(d, bi, q)];
                     dwn[a] = s;
                 }
                 /* du_{k+1} = -L^-T (Y dxi + y) */
@@ -720,6 +773,22 @@ KERNEL long load(const Dims *d, Work *W, const double *A, const double *B, const
         }
         W->bnz[st] = (unsigned char)nb;
     }
+    if (d->hsp)
+        for (long nd = 0; nd < (long)P * nn; nd++) {
+            const v2 *Hk = W->H + nd * nw * nw;
+            int nh = 0;
+            for (int a = 0; a < nw; a++)
+                for (int b = 0; b < nw; b++) {
+                    v2 v = Hk[a * nw + b];
+                    if (v[0] != 0.0 || v[1] != 0.0) {
+                        W->hv[nd * nw * nw + nh] = v;
+                        W->hr[nd * nw * nw + nh] = (unsigned char)a;
+                        W->hc[nd * nw * nw + nh] = (unsigned char)b;
+                        nh++;
+                    }
+                }
+            W->hn[nd] = (unsigned short)nh;
+        }
     return m;
 }
 
@@ -729,12 +798,13 @@ KERNEL long load(const Dims *d, Work *W, const double *A, const double *B, const
  * multipliers of the lower and upper sides. settings: tol_p, tol_d, tol_mu, reg, tau_min,
  * max_iter, t_min, mu0, tau_max, acc, refine_mu. info (out): iterations, res_p, res_d, mu.
  */
-KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, const double *A, const double *B, const double *c,
-                      const double *H, const double *h, const double *C, const double *lo, const double *hi,
-                      const double *x0, double *w_out, double *pi_out, double *tl_out, double *tu_out,
-                      double *ll_out, double *lu_out, const double *settings, double *info, double *work)
+KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, int na, int nbs, int hsp, const double *A,
+                      const double *B, const double *c, const double *H, const double *h, const double *C,
+                      const double *lo, const double *hi, const double *x0, double *w_out, double *pi_out,
+                      double *tl_out, double *tu_out, double *ll_out, double *lu_out, const double *settings,
+                      double *info, double *work)
 {
-    Dims d = {M, (M + 1) / 2, N, nx, nu, nc, nx + nu, N + 1};
+    Dims d = {M, (M + 1) / 2, N, nx, nu, nc, nx + nu, N + 1, na, nbs, hsp};
     Settings S = {settings[0], settings[1], settings[2], settings[3], settings[4], (int)settings[5],
                   settings[6], settings[7], settings[8], settings[9], settings[10]};
     Work W;
@@ -904,17 +974,53 @@ static __attribute__((noinline)) int solve_5_4_13(int M, int N, const double *A,
                                                    double *pi, double *tl, double *tu, double *ll, double *lu,
                                                    const double *settings, double *info, double *work)
 {
-    return solve_impl(M, N, 5, 4, 13, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
+    return solve_impl(M, N, 5, 4, 13, 5, 0, 0, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info,
+                      work);
 }
 
-/* The longitudinal contingency QP's sizes (cmpc.mpc.longitudinal.qp: nx 8, nu 6, nc 24). */
+/* The longitudinal contingency QP's sizes (cmpc.mpc.longitudinal.qp: nx 8, nu 6, nc 24): one body for
+ * the stages as that QP states them (A acts on the first 6 states only: the previous steer and
+ * force are copies of the inputs; only the steer and the force enter B, the 4 slacks do not; H
+ * sparse), checked by stage_shape, and one for any other data of those sizes. */
+#define LONG_NA 6
+#define LONG_NBS 2
+static __attribute__((noinline)) int solve_8_6_24_shaped(int M, int N, const double *A, const double *B,
+                                                          const double *c, const double *H, const double *h,
+                                                          const double *C, const double *lo, const double *hi,
+                                                          const double *x0, double *w, double *pi, double *tl,
+                                                          double *tu, double *ll, double *lu,
+                                                          const double *settings, double *info, double *work)
+{
+    return solve_impl(M, N, 8, 6, 24, LONG_NA, LONG_NBS, 1, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu,
+                      settings, info, work);
+}
+
 static __attribute__((noinline)) int solve_8_6_24(int M, int N, const double *A, const double *B, const double *c,
                                                    const double *H, const double *h, const double *C,
                                                    const double *lo, const double *hi, const double *x0, double *w,
                                                    double *pi, double *tl, double *tu, double *ll, double *lu,
                                                    const double *settings, double *info, double *work)
 {
-    return solve_impl(M, N, 8, 6, 24, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
+    return solve_impl(M, N, 8, 6, 24, 8, 0, 0, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info,
+                      work);
+}
+
+/* 1 if every stage's A is zero outside its leading na x na block and B zero outside its leading
+ * nbs columns, with each of those columns nonzero somewhere in every stage. */
+static int stage_shape(const double *A, const double *B, long stages, int nx, int nu, int na, int nbs)
+{
+    for (long st = 0; st < stages; st++) {
+        const double *a = A + st * nx * nx, *b = B + st * nx * nu;
+        for (int i = 0; i < nx; i++)
+            for (int j = 0; j < nx; j++)
+                if ((i >= na || j >= na) && a[i * nx + j] != 0.0) return 0;
+        for (int q = 0; q < nu; q++) {
+            int nonzero = 0;
+            for (int i = 0; i < nx; i++) nonzero |= b[i * nu + q] != 0.0;
+            if (nonzero != (q < nbs)) return 0;
+        }
+    }
+    return 1;
 }
 
 static __attribute__((noinline)) int solve_any(int M, int N, int nx, int nu, int nc, const double *A,
@@ -924,7 +1030,8 @@ static __attribute__((noinline)) int solve_any(int M, int N, int nx, int nu, int
                                                 double *ll, double *lu, const double *settings, double *info,
                                                 double *work)
 {
-    return solve_impl(M, N, nx, nu, nc, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
+    return solve_impl(M, N, nx, nu, nc, nx, 0, 0, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info,
+                      work);
 }
 
 int treeqp_solve(int M, int N, int nx, int nu, int nc, const double *A, const double *B, const double *c,
@@ -942,6 +1049,8 @@ int treeqp_solve(int M, int N, int nx, int nu, int nc, const double *A, const do
         if (isnan(lo[r]) || isnan(hi[r])) return TREEQP_BAD_DATA;
     if (nx == 5 && nu == 4 && nc == 13)
         return solve_5_4_13(M, N, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
+    if (nx == 8 && nu == 6 && nc == 24 && stage_shape(A, B, (long)M * N, nx, nu, LONG_NA, LONG_NBS))
+        return solve_8_6_24_shaped(M, N, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
     if (nx == 8 && nu == 6 && nc == 24)
         return solve_8_6_24(M, N, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
     return solve_any(M, N, nx, nu, nc, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
