@@ -121,12 +121,13 @@ typedef struct {
     v2 *rroot; /* (nu) */
     v2 *rsum;  /* (nu) the root input's stationarity residual (sum over branches) */
     v2 *tmp;   /* scratch: nx*nx + nx*nu + nx + nu */
-    v2 *cval;  /* (P, nn, nc, nw) nonzeros of each row of C, packed at the row's start */
+    v2 *cval;  /* (P, nn, nc, cs) nonzeros of each row of C, packed at the row's start */
+    int cs;    /* the rows' stride in cval and cidx: nw, or (hsp) the most nonzeros of a row */
     v2 *bw, *bpi, *bt, *bl; /* best acceptable iterate: w, pi, (tl, tu), (ll, lu) */
     v2 *wt, *pit, *tt, *lt, *sdw, *sdpi; /* refinement: trial point, saved direction */
     unsigned char *act;  /* (P, nn, nc) row has at least one finite side in a lane */
     unsigned char *cnz;  /* (P, nn, nc) nonzeros of the row (in either lane) */
-    unsigned char *cidx; /* (P, nn, nc, nw) their columns */
+    unsigned char *cidx; /* (P, nn, nc, cs) their columns */
     unsigned char *bnz;  /* (P, N) nonzero columns of B */
     unsigned char *bidx; /* (P, N, nu) their indices */
     v2 *hv;              /* (P, nn, nw * nw) H's nonzeros (in either lane) of each node, row by row (hsp) */
@@ -307,6 +308,8 @@ typedef struct {
 /* B's nonzero columns at stage st: nbs known ones (0..nbs-1), or those load found */
 #define B_COUNT(d, W, st) ((d)->nbs ? (d)->nbs : (int)(W)->bnz[st])
 #define B_COL(d, bi, q) ((d)->nbs ? (q) : (int)(bi)[q])
+/* where row r's nonzeros start in cval and cidx */
+#define C_ROW(d, W, r) ((r) * ((d)->hsp ? (long)(W)->cs : (long)(d)->nw))
 #define STALL 5 /* iterations without progress before giving up */
 
 /* Residuals at the iterate (w, pi, t, lambda); returns the complementarity sum. */
@@ -372,8 +375,8 @@ KERNEL double residuals(const Dims *d, Work *W, const v2 *w, const v2 *pi, const
             for (int i = 0; i < nc; i++) {
                 long r = nd * nc + i;
                 if (!W->act[r]) continue;
-                const v2 *cv = W->cval + r * nw;
-                const unsigned char *cx = W->cidx + r * nw;
+                const v2 *cv = W->cval + C_ROW(d, W, r);
+                const unsigned char *cx = W->cidx + C_ROW(d, W, r);
                 int nz = W->cnz[r];
                 v2 v = splat(0.0);
                 if (nz == 1) v += cv[0] * wk[cx[0]]; /* most rows are bounds on one variable */
@@ -432,8 +435,8 @@ KERNEL void node_hessian(const Dims *d, Work *W, long nd, v2 *Hh, const v2 *tl, 
         W->ill[r] = W->ml[r] / (ll[r] + (1.0 - W->ml[r]));
         W->ilu[r] = W->mh[r] / (lu[r] + (1.0 - W->mh[r]));
         v2 s = ll[r] * il + lu[r] * iu;
-        const v2 *cv = W->cval + r * nw;
-        const unsigned char *cx = W->cidx + r * nw;
+        const v2 *cv = W->cval + C_ROW(d, W, r);
+        const unsigned char *cx = W->cidx + C_ROW(d, W, r);
         int nz = W->cnz[r];
         if (nz == 1) {
             Hh[cx[0] * nw + cx[0]] += (s * cv[0]) * cv[0];
@@ -568,8 +571,8 @@ KERNEL double solve_dir(const Dims *d, Work *W, const v2 *ll, const v2 *lu, cons
                 long r = nd * nc + i;
                 if (!W->act[r]) continue;
                 v2 s = (rcl[r] + ll[r] * W->rpl[r]) * W->itl[r] - (rcu[r] + lu[r] * W->rpu[r]) * W->itu[r];
-                const v2 *cv = W->cval + r * nw;
-                const unsigned char *cx = W->cidx + r * nw;
+                const v2 *cv = W->cval + C_ROW(d, W, r);
+                const unsigned char *cx = W->cidx + C_ROW(d, W, r);
                 int nz = W->cnz[r];
                 if (nz == 1) g[cx[0]] += cv[0] * s;
                 else for (int q = 0; q < nz; q++) g[cx[q]] += cv[q] * s;
@@ -677,8 +680,8 @@ KERNEL double solve_dir(const Dims *d, Work *W, const v2 *ll, const v2 *lu, cons
             for (int i = 0; i < nc; i++) {
                 long r = nd * nc + i;
                 if (!W->act[r]) continue;
-                const v2 *cval = W->cval + r * nw;
-                const unsigned char *cx = W->cidx + r * nw;
+                const v2 *cval = W->cval + C_ROW(d, W, r);
+                const unsigned char *cx = W->cidx + C_ROW(d, W, r);
                 int nz = W->cnz[r];
                 v2 cv = splat(0.0);
                 if (nz == 1) cv += cval[0] * dwk[cx[0]];
@@ -735,6 +738,20 @@ KERNEL long load(const Dims *d, Work *W, const double *A, const double *B, const
     gather(d, W->H, H, (long)nn * nw * nw);
     gather(d, W->h, h, (long)nn * nw);
     long m = 0;
+    W->cs = nw;
+    if (d->hsp) { /* the rows' stride: the most nonzeros of one (in either lane) */
+        int most = 1;
+        for (int j = 0; j < P; j++) {
+            int j1 = 2 * j + 1 < d->M ? 2 * j + 1 : 2 * j;
+            for (long q = 0; q < (long)nn * nc; q++) {
+                long r0 = 2L * j * nn * nc + q, r1 = (long)j1 * nn * nc + q;
+                int nz = 0;
+                for (int b = 0; b < nw; b++) nz += C[r0 * nw + b] != 0.0 || C[r1 * nw + b] != 0.0;
+                most = nz > most ? nz : most;
+            }
+        }
+        W->cs = most;
+    }
     for (int j = 0; j < P; j++) {
         int j1 = 2 * j + 1 < d->M ? 2 * j + 1 : 2 * j; /* the branch in lane 1 */
         W->wl[j] = (v2){1.0, 2 * j + 1 < d->M ? 1.0 : 0.0};
@@ -753,8 +770,8 @@ KERNEL long load(const Dims *d, Work *W, const double *A, const double *B, const
             for (int b = 0; b < nw; b++) {
                 v2 v = {C[r0 * nw + b], C[r1 * nw + b]};
                 if (v[0] != 0.0 || v[1] != 0.0) {
-                    W->cval[r * nw + nz] = v;
-                    W->cidx[r * nw + nz] = (unsigned char)b;
+                    W->cval[C_ROW(d, W, r) + nz] = v;
+                    W->cidx[C_ROW(d, W, r) + nz] = (unsigned char)b;
                     nz++;
                 }
             }
@@ -822,8 +839,8 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, int na, int nbs, int
     }
     for (long q = 0; q < npi; q++) pi[q] = splat(0.0);
     for (long r = 0; r < nrow; r++) {
-        const v2 *cv = W.cval + r * nw, *wk = w + (r / nc) * nw;
-        const unsigned char *cx = W.cidx + r * nw;
+        const v2 *cv = W.cval + C_ROW(&d, &W, r), *wk = w + (r / nc) * nw;
+        const unsigned char *cx = W.cidx + C_ROW(&d, &W, r);
         v2 v = splat(0.0);
         for (int q = 0; q < W.cnz[r]; q++) v += cv[q] * wk[cx[q]];
         v2 ml = W.ml[r], mh = W.mh[r];
