@@ -729,9 +729,12 @@ KERNEL void scatter(const Dims *d, double *dst, const v2 *src, long size)
 /* The data in the workspace: interleaved arrays, masks and finite parts of the bounds, the
  * packed rows of C and the nonzero columns of B. Returns the number of finite row sides. */
 KERNEL long load(const Dims *d, Work *W, const double *A, const double *B, const double *c, const double *H,
-                 const double *h, const double *C, const double *lo, const double *hi)
+                 const double *h, const double *C, const double *lo, const double *hi, int nc_in,
+                 const unsigned char *keep)
 {
     int P = d->P, N = d->N, nn = d->nn, nx = d->nx, nu = d->nu, nc = d->nc, nw = d->nw;
+    /* row q of pair j's nodes (the solver's numbering) is row IN_ROW(b, q) of branch b's input */
+#define IN_ROW(b, q) (((long)(b) * nn + (q) / nc) * nc_in + (keep ? keep[(q) % nc] : (q) % nc))
     gather(d, W->A, A, (long)N * nx * nx);
     gather(d, W->B, B, (long)N * nx * nu);
     gather(d, W->c, c, (long)N * nx);
@@ -744,7 +747,7 @@ KERNEL long load(const Dims *d, Work *W, const double *A, const double *B, const
         for (int j = 0; j < P; j++) {
             int j1 = 2 * j + 1 < d->M ? 2 * j + 1 : 2 * j;
             for (long q = 0; q < (long)nn * nc; q++) {
-                long r0 = 2L * j * nn * nc + q, r1 = (long)j1 * nn * nc + q;
+                long r0 = IN_ROW(2 * j, q), r1 = IN_ROW(j1, q);
                 int nz = 0;
                 for (int b = 0; b < nw; b++) nz += C[r0 * nw + b] != 0.0 || C[r1 * nw + b] != 0.0;
                 most = nz > most ? nz : most;
@@ -756,7 +759,7 @@ KERNEL long load(const Dims *d, Work *W, const double *A, const double *B, const
         int j1 = 2 * j + 1 < d->M ? 2 * j + 1 : 2 * j; /* the branch in lane 1 */
         W->wl[j] = (v2){1.0, 2 * j + 1 < d->M ? 1.0 : 0.0};
         for (long q = 0; q < (long)nn * nc; q++) {
-            long r = (long)j * nn * nc + q, r0 = 2L * j * nn * nc + q, r1 = (long)j1 * nn * nc + q;
+            long r = (long)j * nn * nc + q, r0 = IN_ROW(2 * j, q), r1 = IN_ROW(j1, q);
             int fl0 = isfinite(lo[r0]) ? 1 : 0, fh0 = isfinite(hi[r0]) ? 1 : 0;
             int fl1 = isfinite(lo[r1]) ? 1 : 0, fh1 = isfinite(hi[r1]) ? 1 : 0;
             W->ml[r] = (v2){fl0, fl1};
@@ -807,6 +810,21 @@ KERNEL long load(const Dims *d, Work *W, const double *A, const double *B, const
             W->hn[nd] = (unsigned short)nh;
         }
     return m;
+#undef IN_ROW
+}
+
+/* dst (M, nn, nc_in) <- src (P, nn, nc): the rows kept (keep[i] is row i's index in dst), 0 in the
+ * others. */
+KERNEL void scatter_rows(const Dims *d, double *dst, const v2 *src, int nc_in, const unsigned char *keep)
+{
+    int nc = d->nc;
+    memset(dst, 0, sizeof(double) * (size_t)d->M * d->nn * nc_in);
+    for (int j = 0; j < d->M; j++)
+        for (int k = 0; k < d->nn; k++) {
+            const v2 *s = src + ((long)(j / 2) * d->nn + k) * nc;
+            double *o = dst + ((long)j * d->nn + k) * nc_in;
+            for (int i = 0; i < nc; i++) o[keep[i]] = s[i][j % 2];
+        }
 }
 
 /*
@@ -821,6 +839,19 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, int na, int nbs, int
                       double *tl_out, double *tu_out, double *ll_out, double *lu_out, const double *settings,
                       double *info, double *work)
 {
+    /* The shaped body (hsp) leaves out the rows that are absent in every branch and node (no
+     * finite side anywhere: they change nothing); its dispatch guarantees nc <= 64. */
+    unsigned char keep[64];
+    int nc_in = nc;
+    if (hsp) {
+        int kept = 0;
+        for (int i = 0; i < nc; i++) {
+            int any = 0;
+            for (long q = i; q < (long)M * (N + 1) * nc && !any; q += nc) any = isfinite(lo[q]) || isfinite(hi[q]);
+            if (any) keep[kept++] = (unsigned char)i;
+        }
+        nc = kept;
+    }
     Dims d = {M, (M + 1) / 2, N, nx, nu, nc, nx + nu, N + 1, na, nbs, hsp};
     Settings S = {settings[0], settings[1], settings[2], settings[3], settings[4], (int)settings[5],
                   settings[6], settings[7], settings[8], settings[9], settings[10]};
@@ -828,7 +859,7 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, int na, int nbs, int
     work_map(&d, work, &W);
     int P = d.P, nn = d.nn, nw = d.nw;
     long nrow = (long)P * nn * nc, nwt = (long)P * nn * nw, npi = (long)P * N * nx;
-    long m = load(&d, &W, A, B, c, H, h, C, lo, hi); /* number of finite row sides */
+    long m = load(&d, &W, A, B, c, H, h, C, lo, hi, nc_in, hsp ? keep : NULL); /* number of finite row sides */
     v2 *w = W.w, *pi = W.pi, *tl = W.tl, *tu = W.tu, *ll = W.ll, *lu = W.lu;
     /* start: xi_0 = x0, one root input, every slack at least t_min, multipliers mu0 / slack */
     gather(&d, w, w_out, (long)nn * nw);
@@ -975,10 +1006,17 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, int na, int nbs, int
     }
     scatter(&d, w_out, w, (long)nn * nw);
     scatter(&d, pi_out, pi, (long)N * nx);
-    scatter(&d, tl_out, tl, (long)nn * nc);
-    scatter(&d, tu_out, tu, (long)nn * nc);
-    scatter(&d, ll_out, ll, (long)nn * nc);
-    scatter(&d, lu_out, lu, (long)nn * nc);
+    if (hsp) {
+        scatter_rows(&d, tl_out, tl, nc_in, keep);
+        scatter_rows(&d, tu_out, tu, nc_in, keep);
+        scatter_rows(&d, ll_out, ll, nc_in, keep);
+        scatter_rows(&d, lu_out, lu, nc_in, keep);
+    } else {
+        scatter(&d, tl_out, tl, (long)nn * nc);
+        scatter(&d, tu_out, tu, (long)nn * nc);
+        scatter(&d, ll_out, ll, (long)nn * nc);
+        scatter(&d, lu_out, lu, (long)nn * nc);
+    }
     info[0] = it; info[1] = res_p; info[2] = res_d; info[3] = mu;
     return status;
 }
