@@ -1,0 +1,125 @@
+"""The tree solver's body for the longitudinal QP's stage (``_treeqp.c``, ``solve_8_6_24_shaped``).
+
+At the longitudinal sizes (nx 8, nu 6, nc 24), where A acts on the first 6 states only and only
+the first 2 inputs enter B (``stage_shape``), the solver skips A's and B's zeros, keeps H's
+nonzeros only, forms one node's barrier Hessian at a time and leaves out the rows absent
+everywhere (docs/design.md, "The longitudinal step in C"). It must give the generic body's numbers
+to the bit (the generic body runs for the same QP with one more row, absent: a size no special
+body has), and the optimum of an independent solver; data of those sizes without that shape goes
+to the longitudinal sizes' full body.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from qp_checks import assert_optimal
+from test_treeqp import _flatten
+
+from cmpc.solvers import REFERENCE_BACKEND, available_backends, make_backend
+
+pytestmark = pytest.mark.skipif(
+    "riccati" not in available_backends(), reason="the C extension cmpc.solvers._treeqp is not built"
+)
+
+NX, NU, NC, NA, NBS = 8, 6, 24, 6, 2
+
+
+def _long_shaped_tree(rng, M, N, *, absent_rows=(10, 11, 12, 13), shaped=True, coupled=False):
+    """A random strictly convex tree QP of the longitudinal sizes, feasible by construction, with
+    the longitudinal stage's zeros (unless ``shaped`` is False; ``coupled``: but for one entry of A,
+    state 7 in state 2 in the last stage of the last branch) and some rows absent everywhere."""
+    nw = NX + NU
+    A = rng.normal(scale=0.5, size=(M, N, NX, NX))
+    B = rng.normal(size=(M, N, NX, NU))
+    if shaped:
+        A[..., NA:, :] = 0.0
+        A[..., :, NA:] = 0.0
+        B[..., NBS:] = 0.0
+        B[..., NA:, :NBS] = np.eye(NX - NA, NBS)  # the previous inputs carried as states
+        if coupled:
+            A[-1, -1, 2, 7] = 0.4
+    c = rng.normal(scale=0.1, size=(M, N, NX))
+    c[..., NA:] = 0.0
+    X = rng.normal(size=(M, N + 1, nw, nw))
+    X[rng.uniform(size=X.shape) < 0.7] = 0.0  # a sparse H: the body keeps its nonzeros only
+    H = 0.1 * np.einsum("mkab,mkcb->mkac", X, X) + 0.01 * np.eye(nw)
+    h = rng.normal(size=(M, N + 1, nw))
+    C = rng.normal(size=(M, N + 1, NC, nw))
+    C[rng.uniform(size=C.shape) < 0.6] = 0.0  # rows of 1-14 entries
+    C[:, 0] = 0.0
+    C[0, 0, :, NX:] = rng.normal(size=(NC, NU))  # root rows on the shared input only
+    x0 = rng.normal(scale=0.1, size=NX)
+    w = np.zeros((M, N + 1, nw))
+    w[:, 0, :NX] = x0
+    w[:, :, NX:] = rng.normal(scale=0.3, size=(M, N + 1, NU))
+    w[:, 0, NX:] = w[0, 0, NX:]
+    for k in range(N):
+        w[:, k + 1, :NX] = (np.einsum("mij,mj->mi", A[:, k], w[:, k, :NX])
+                            + np.einsum("mij,mj->mi", B[:, k], w[:, k, NX:]) + c[:, k])
+    rows = np.einsum("mkij,mkj->mki", C, w)
+    lo = rows - rng.uniform(0.05, 1.0, size=rows.shape)
+    hi = rows + rng.uniform(0.05, 1.0, size=rows.shape)
+    lo[rng.uniform(size=lo.shape) < 0.3] = -np.inf
+    hi[rng.uniform(size=hi.shape) < 0.3] = np.inf
+    none = np.all(C == 0.0, axis=3)  # no row where C is zero
+    lo[none], hi[none] = -np.inf, np.inf
+    lo[:, :, list(absent_rows)], hi[:, :, list(absent_rows)] = -np.inf, np.inf
+    return A, B, c, H, h, C, lo, hi, x0
+
+
+def _one_more_absent_row(arrays):
+    """The same QP with a 25th row, absent everywhere: the generic body solves it."""
+    A, B, c, H, h, C, lo, hi, x0 = arrays
+    pad = [(0, 0), (0, 0), (0, 1)]
+    return (A, B, c, H, h, np.pad(C, pad + [(0, 0)]), np.pad(lo, pad, constant_values=-np.inf),
+            np.pad(hi, pad, constant_values=np.inf), x0)
+
+
+@pytest.mark.parametrize("M, N", [(1, 5), (2, 6), (3, 4)])
+def test_the_longitudinal_body_gives_the_generic_bodys_bits_and_the_optimum(M, N, ref_settings):
+    from cmpc.solvers.riccati_backend import solve_tree_arrays
+
+    rng = np.random.default_rng(10 * M + N)
+    ref = make_backend(REFERENCE_BACKEND, settings=ref_settings)
+    for trial in range(3):
+        arrays = _long_shaped_tree(rng, M, N, absent_rows=(10, 11, 12, 13)[: trial + 1])
+        long_ = solve_tree_arrays(*arrays, tol=(1e-10, 1e-10, 1e-12))
+        generic = solve_tree_arrays(*_one_more_absent_row(arrays), tol=(1e-10, 1e-10, 1e-12))
+        assert long_.status in (0, 4) and long_.status == generic.status
+        assert long_.iterations == generic.iterations
+        assert (long_.res_p, long_.res_d, long_.mu) == (generic.res_p, generic.res_d, generic.mu)
+        np.testing.assert_array_equal(long_.w, generic.w)
+        np.testing.assert_array_equal(long_.pi, generic.pi)
+        for a, b in ((long_.tl, generic.tl), (long_.tu, generic.tu), (long_.ll, generic.ll), (long_.lu, generic.lu)):
+            np.testing.assert_array_equal(a, b[..., :NC])
+            assert not np.any(b[..., NC])  # the absent row: no slack, no multiplier
+        for row in (10, 11, 12, 13)[: trial + 1]:  # the rows left out: 0 in the outputs
+            assert not np.any(long_.tl[..., row]) and not np.any(long_.ll[..., row])
+        flat = _flatten(*arrays)
+        ref.setup(flat)
+        r = ref.solve()
+        assert_optimal(flat, r)
+        np.testing.assert_allclose(long_.w[0, 0, NX:], r.z[:NU], atol=1e-6)
+        z = np.concatenate([long_.w[0, 0, NX:], long_.w[:, 1:].reshape(-1)])
+        assert flat.objective(z) == pytest.approx(r.objective, rel=1e-7, abs=1e-8)
+
+
+def test_data_of_the_longitudinal_sizes_without_its_shape_is_solved_too(ref_settings):
+    """A coupling the shaped body would drop (A acting on state 6, a slack column of B) sends the
+    QP to the full body of those sizes: still the optimum."""
+    from cmpc.solvers.riccati_backend import solve_tree_arrays
+
+    rng = np.random.default_rng(7)
+    ref = make_backend(REFERENCE_BACKEND, settings=ref_settings)
+    for shaped, coupled in ((False, False), (True, True)):
+        arrays = _long_shaped_tree(rng, 2, 5, shaped=shaped, coupled=coupled)
+        sol = solve_tree_arrays(*arrays, tol=(1e-10, 1e-10, 1e-12))
+        assert sol.status in (0, 4)
+        flat = _flatten(*arrays)
+        ref.setup(flat)
+        r = ref.solve()
+        assert_optimal(flat, r)
+        np.testing.assert_allclose(sol.w[0, 0, NX:], r.z[:NU], atol=1e-6)
+        z = np.concatenate([sol.w[0, 0, NX:], sol.w[:, 1:].reshape(-1)])
+        assert flat.objective(z) == pytest.approx(r.objective, rel=1e-7, abs=1e-8)
