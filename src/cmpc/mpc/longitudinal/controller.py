@@ -250,8 +250,8 @@ def _mean_plan(a: Plan, b: Plan) -> Plan:
     a, b : Plan
         Plans shifted to the same time.
     """
-    return replace(a, x=0.5 * (a.x + b.x), delta=0.5 * (a.delta + b.delta), s=0.5 * (a.s + b.s),
-                   ux=0.5 * (a.ux + b.ux), fx=0.5 * (a.fx + b.fx))
+    return Plan(a.t0, a.t, 0.5 * (a.x + b.x), 0.5 * (a.delta + b.delta), 0.5 * (a.s + b.s), a.slack_stab,
+                a.slack_env, a.slack_steer, a.mu, ux=0.5 * (a.ux + b.ux), fx=0.5 * (a.fx + b.fx))
 
 
 def _with_fx(out: ControlOutput, fx: float) -> ControlOutput:

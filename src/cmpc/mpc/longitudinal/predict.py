@@ -10,7 +10,6 @@ zero-order hold, and places the edges, the regions and the lead
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -28,6 +27,7 @@ from cmpc.mpc.longitudinal.obstacle_rows import (
     tight_edges,
 )
 from cmpc.mpc.longitudinal.qp import N_REGION_ROWS, LongStages
+from cmpc.mpc.plan import Plan
 from cmpc.physics.obstacles import Observation, Region, body_extent
 from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile
@@ -132,7 +132,9 @@ class LongPredictor:
         """
         tau = (t - plan.t0) + self.node_times
         x, ux, s, delta, fx = shift_plan(tau, plan.t, plan.x, plan.ux, plan.s, plan.delta, plan.fx, state)
-        return replace(plan, t0=t, t=self.node_times, x=x, ux=ux, s=s, delta=delta, fx=fx)
+        # replace(plan, ...) without dataclasses.replace's field walk (some 10 us, four a step)
+        return Plan(t, self.node_times, x, delta, s, plan.slack_stab, plan.slack_env, plan.slack_steer, plan.mu,
+                    ux=ux, fx=fx)
 
     # ------------------------------------------------------------------ model
     def stage_curvature(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -232,9 +234,11 @@ class LongPredictor:
         """
         cfg, sp, p = self.config, self.config.speed_planning, self.params
         n, m = cfg.horizon.n, len(plans)
-        X = np.stack([plan_states(pl) for pl in plans])  # (M, N+1, 6)
-        D = np.stack([pl.delta for pl in plans]).astype(float)
-        F = np.stack([pl.fx for pl in plans]).astype(float)
+        X = np.empty((m, n + 1, 6))  # (M, N+1, 6): plan_states of each plan
+        D, F = np.empty((m, n)), np.empty((m, n))
+        for j, pl in enumerate(plans):
+            X[j, :, :4], X[j, :, 4], X[j, :, 5] = pl.x, pl.ux, pl.s
+            D[j], F[j] = pl.delta, pl.fx
         if delta0 is not None:
             D[:, 0] = delta0
         if fx0 is not None:
