@@ -55,7 +55,10 @@ static int all_finite(const double *a, long n)
 }
 
 /* Every kernel is inlined into one solver body per set of dimensions, so that for the
- * contingency QP's fixed sizes the compiler sees constant loop bounds and unrolls. */
+ * contingency QP's fixed sizes the compiler sees constant loop bounds and unrolls. The body for
+ * the longitudinal QP's stage also knows its zeros (Dims: na, nbs, hsp; docs/design.md, "The
+ * longitudinal step in C"): it skips them and keeps less memory, with the same sums in the same
+ * order, so it gives the generic body's numbers to the bit. */
 #define KERNEL static inline __attribute__((always_inline))
 /* max/min of numbers known not to be NaN (libm's fmax is a call) */
 #define MAXF(a, b) ((a) > (b) ? (a) : (b))
@@ -91,7 +94,9 @@ typedef struct {
     /* What a solver body may assume of the data (checked before it is called, see stage_shape):
      * na: A reads and writes only the states 0..na-1 (its other rows and columns are zero; na = nx
      * assumes nothing); nbs: B's nonzero columns are exactly 0..nbs-1 in every stage (0: found per
-     * stage in load); hsp: the residuals' products with H skip its zeros (packed per row in load). */
+     * stage in load); hsp: H's nonzeros packed per node (residuals, barrier Hessian), one node's
+     * barrier Hessian at a time, rows at the stride of the longest and only those present
+     * somewhere (solve_impl). */
     int na, nbs, hsp;
 } Dims;
 
