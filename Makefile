@@ -66,13 +66,14 @@ debian-test-tools:
 demo: setup
 	$(BIN)/cmpc reproduce --out $(OUT) --force
 
-# The whole suite, slow closed-loop and browser tests included (what CI runs).
+# The whole suite, slow closed-loop and browser tests included (what CI runs), one pytest-xdist
+# worker per core, each test file on one worker (its module fixtures run once).
 test: setup-test debian-test-tools
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 # Everything but the slow closed-loop tests (for iterating).
 test-fast: setup-test
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "not slow"
 
 # Refresh the locks from PyPI (wheels only, for both architectures). The demo lock is the test
 # lock's subset that the plain install needs, at the same versions.
