@@ -11,6 +11,7 @@ import pytest
 
 from cmpc import scenarios
 from cmpc.campaigns.reproduce import run_many
+from cmpc.physics.obstacles import body_extent
 from cmpc.solvers import available_backends
 
 pytestmark = [
@@ -47,7 +48,9 @@ def runs():
         ("stays-walking", "cmpc"): _variant("pedestrian_stays", *WALKING),
     }
     results = run_many([(sc, kind) for (_, kind), sc in cases.items()], workers=2)
-    return {key: r.metrics for key, r in zip(cases, results)}
+    # the metrics, and where the front bumper ended (body_extent: CG to the front bumper)
+    return {key: dict(r.metrics, front_end_s=float(r.state[-1, 0]) + body_extent(sc.vehicle.a, sc.vehicle.b)[0])
+            for (key, sc), r in zip(cases.items(), results)}
 
 
 @pytest.mark.parametrize("side", ["from-right", "from-left"])
@@ -66,11 +69,19 @@ def test_pedestrian_stays_dmpc_completes_at_its_speed(runs):
     assert m["end_reason"] == "completed" and m["travel_time_s"] == pytest.approx(12.0, abs=0.05)
 
 
-@pytest.mark.xfail(strict=True, reason="measured: CMPC stops before the crossing for good (end_reason "
-                   "'stopped', 0 m/s); no speed lets a car both stop and clear a region a pedestrian "
-                   "running at 3 m/s may enter at any moment (docs/design.md, 'Pass or stop')")
-def test_pedestrian_stays_cmpc_completes(runs):
-    assert runs[("stays", "cmpc")]["end_reason"] == "completed"
+def test_pedestrian_stays_cmpc_waits_before_a_runner_who_may_step_out_at_any_time(runs):
+    """What preparing for this contingency costs when nothing happens: the car stops before the
+    crossing and waits, for as long as the runner may step out. No speed lets a car both stop
+    before the region and clear it before a pedestrian running at 3 m/s reaches its band
+    (docs/design.md, "Pass or stop": 1.23 v - d_stop(v) is at most 3.0 m against the 6.03 m to
+    clear), and DMPC, which ignores the kerb, keeps its 10 m/s."""
+    m = runs[("stays", "cmpc")]
+    assert m["end_reason"] == "stopped" and m["min_speed_mps"] == pytest.approx(0.0, abs=1e-6)
+    assert not m["collided"] and m["travel_time_s"] is None
+    # it stops short of the footprint (s 59.7 m) by at least the 0.3 m clearance the crossing
+    # keeps (measured: 0.38 m, the contingency's 0.5 m less 0.12 m of overshoot at the line)
+    assert m["front_end_s"] <= 59.7 - 0.3, m["front_end_s"]
+    assert m["max_abs_ax_mps2"] <= 8.0 + 0.1  # within the brake limit ([controller.speed_planning])
 
 
 def test_a_walking_pedestrian_who_stays_costs_cmpc_little(runs):
