@@ -1,6 +1,6 @@
 """The proximal term on the shared input and the quadratic parts of the slack prices
 (docs/design.md, "Steering smoothness", "The shared input's proximal term"): both QP forms,
-the CVXPY statement, what each term does to a solution, DMPC left alone, and the file keys.
+the CVXPY statement, what each term does to a solution, DMPC's own term, and the file keys.
 """
 
 from __future__ import annotations
@@ -101,14 +101,49 @@ def test_the_shared_term_pulls_delta0_to_the_contingency_reference(stage_builder
     np.testing.assert_array_equal(without_ref.h, plain.h)
 
 
-def test_the_shared_term_leaves_dmpc_alone(stage_builder):
-    """DMPC has no contingency, so no trajectory carries the term."""
+def test_dmpc_carries_its_own_proximal_term_and_cmpc_nominal_none(stage_builder):
+    """DMPC's nominal, the only trajectory, carries the proximal term (``r_prox_dmpc`` on its
+    first inputs, ``r_prox_shared`` on delta^0), toward its own reference; CMPC's nominal does
+    not (``r_prox_nominal`` 0), whatever ``r_prox_dmpc`` is."""
     st = [stage_builder(HORIZON, PARAMS, mu=0.25, kappa=1 / 16.5)]
     ref = np.full((1, HORIZON.n), 0.1)
-    a = _qp(Weights(r_prox_shared=1e5), (Role.NOMINAL,)).tree(X0, DPREV, st, ref)
-    b = _qp(Weights(r_prox_shared=0.0), (Role.NOMINAL,)).tree(X0, DPREV, st, ref)
+    D = 5  # the steer's column of a stage (cmpc.mpc.rows.VAR["delta"])
+    on = _qp(Weights(r_prox_dmpc=3e4, r_prox_shared=1e5), (Role.NOMINAL,)).tree(X0, DPREV, st, ref)
+    off = _qp(Weights(r_prox_dmpc=0.0), (Role.NOMINAL,)).tree(X0, DPREV, st, ref)
+    assert on.H[0, 0, D, D] - off.H[0, 0, D, D] == pytest.approx(2 * 1e5)
+    assert on.h[0, 0, D] - off.h[0, 0, D] == pytest.approx(-2 * 1e5 * 0.1)
+    n = Weights().prox_stages
+    np.testing.assert_allclose(on.H[0, 1:n + 1, D, D] - off.H[0, 1:n + 1, D, D], 2 * 3e4)
+    np.testing.assert_allclose(on.h[0, 1:n + 1, D] - off.h[0, 1:n + 1, D], -2 * 3e4 * 0.1)
+    np.testing.assert_array_equal(on.H[0, n + 1:], off.H[0, n + 1:])
+    # A heavy term holds DMPC's delta^0 at its reference inside the slew window.
+    step = PARAMS.delta_rate_max * PERIOD
+    ref[0, 0] = DPREV + 0.6 * step
+    pinned = _qp(Weights(r_prox_dmpc=1.0, r_prox_shared=1e9), (Role.NOMINAL,))
+    assert _solve("piqp", pinned.update(X0, DPREV, st, ref)).z[0] == pytest.approx(ref[0, 0], abs=1e-6)
+    stages, ref2 = _turn(stage_builder), _ref(9)
+    a = _qp(Weights(r_prox_dmpc=3e4)).tree(X0, DPREV, stages, ref2)
+    b = _qp(Weights(r_prox_dmpc=0.0)).tree(X0, DPREV, stages, ref2)
     np.testing.assert_array_equal(a.H, b.H)
     np.testing.assert_array_equal(a.h, b.h)
+
+
+@pytest.mark.parametrize("weights", [Weights(), Weights(r_prox_dmpc=0.0), Weights(r_prox_dmpc=1e5, prox_stages=3)])
+def test_cvxpy_statement_agrees_for_dmpc(stage_builder, weights):
+    """The CVXPY statement writes DMPC's proximal term too and reaches the same input."""
+    pytest.importorskip("cvxpy")
+    from cmpc.bench.cvxpy_baseline import CvxpyContingencyQP
+
+    qp = _qp(weights, (Role.NOMINAL,))
+    cq = CvxpyContingencyQP(HORIZON, qp.roles, weights, PARAMS, PERIOD)
+    stages = _turn(stage_builder)[:1]
+    ref = _ref(10)[:1]
+    for x0, r in ((X0, None), (X0, ref), (SPINNING, ref)):
+        ours = _solve("piqp", qp.update(x0, DPREV, stages, r))
+        cq.set(x0, DPREV, stages, r)
+        status, theirs, _ = cq.solve()
+        assert status == "optimal"
+        assert theirs == pytest.approx(ours.z[0], abs=1e-6)
 
 
 def test_the_shared_term_scales_with_the_trajectory_weight(stage_builder):
@@ -149,15 +184,16 @@ def test_quadratic_prices_shrink_the_largest_slack_and_leave_a_feasible_plan_alo
 
 
 def test_weights_and_scenario_keys():
-    for name in ("r_prox_shared", "w_stab_quad", "w_env_quad", "w_steer_quad"):
+    for name in ("r_prox_shared", "w_stab_quad", "w_env_quad", "w_steer_quad", "r_prox_dmpc"):
         with pytest.raises(ValueError, match=f"Weights.{name}"):
             Weights(**{name: -1.0})
         with pytest.raises(ValueError, match=f"Weights.{name}"):
             Weights(**{name: math.inf})
     sc = reference_turn(ice=True)
     text = scenarios.dumps(sc)
-    w = dataclasses.replace(sc.controller.weights, r_prox_shared=3e4, w_steer_quad=2e5)
+    w = dataclasses.replace(sc.controller.weights, r_prox_shared=3e4, w_steer_quad=2e5, r_prox_dmpc=5e3)
     changed = dataclasses.replace(sc, controller=dataclasses.replace(sc.controller, weights=w))
     read = scenarios.loads(scenarios.dumps(changed))
-    assert (read.controller.weights.r_prox_shared, read.controller.weights.w_steer_quad) == (3e4, 2e5)
+    got = read.controller.weights
+    assert (got.r_prox_shared, got.w_steer_quad, got.r_prox_dmpc) == (3e4, 2e5, 5e3)
     assert scenarios.loads(text).controller.weights == sc.controller.weights

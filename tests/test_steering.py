@@ -158,8 +158,9 @@ def test_the_term_holds_the_contingency_inputs_at_the_reference(stage_builder):
 
 
 def test_the_term_leaves_dmpc_and_the_nominal_alone(stage_builder):
-    """DMPC has no contingency: the reference changes nothing of its QP."""
-    dq = ContingencyQP(HORIZON, (Role.NOMINAL,), Weights(), PARAMS, PERIOD)
+    """With ``r_prox_dmpc = 0`` (the paper's DMPC) the reference changes nothing of DMPC's QP
+    (its term by default: tests/test_shared_prox.py)."""
+    dq = ContingencyQP(HORIZON, (Role.NOMINAL,), Weights(r_prox_dmpc=0.0), PARAMS, PERIOD)
     st = [stage_builder(HORIZON, PARAMS, mu=0.25, kappa=1 / 16.5)]
     with_ref = dq.tree(X0, DPREV, st, np.full((1, HORIZON.n), 0.1))
     without = dq.tree(X0, DPREV, st)
@@ -209,7 +210,7 @@ def test_cvxpy_statement_refuses_options_it_does_not_write():
     pytest.importorskip("cvxpy")
     from cmpc.bench.cvxpy_baseline import CvxpyContingencyQP
 
-    for kwargs in ({"slack_priority": 10.0}, {"r_move_change": 1.0}, {"r_prox_nominal": 5.0}):
+    for kwargs in ({"slack_priority": 10.0}, {"r_move_change": 1.0}):
         name = next(iter(kwargs))
         with pytest.raises(ValueError, match=f"Weights.{name} must be 0 here"):
             CvxpyContingencyQP(HORIZON, (Role.NOMINAL, Role.CONTINGENCY), Weights(**kwargs), PARAMS, PERIOD)

@@ -14,7 +14,7 @@ import cvxpy as cp
 import numpy as np
 
 from cmpc.config.controller import Horizon, Weights
-from cmpc.mpc.qp import Role, StageData
+from cmpc.mpc.qp import Role, StageData, proximal_weights
 from cmpc.physics.vehicle import GRAVITY, VehicleParams
 
 __all__ = ["CvxpyContingencyQP"]
@@ -31,7 +31,7 @@ class CvxpyContingencyQP:
         params: VehicleParams,
         control_period: float,
     ):
-        unsupported = [n for n in ("slack_priority", "r_move_change", "r_prox_nominal") if getattr(weights, n) != 0]
+        unsupported = [n for n in ("slack_priority", "r_move_change") if getattr(weights, n) != 0]
         if unsupported:
             raise ValueError(f"the CVXPY statement writes the default cost only; Weights.{unsupported[0]} "
                              f"must be 0 here, got {getattr(weights, unsupported[0])}")
@@ -56,6 +56,7 @@ class CvxpyContingencyQP:
         delta0 = cp.Variable(name="delta0")
         self.delta0 = delta0
         qd = w.q_diag
+        r_prox = proximal_weights(w, self.roles)  # per trajectory (0: no proximal term)
         for j, role in enumerate(self.roles):
             P = {
                 "Phi": [None] + [cp.Parameter((4, 4), name=f"Phi{j}_{k}") for k in range(1, N)],
@@ -111,17 +112,17 @@ class CvxpyContingencyQP:
             # Proximal term r (delta^k - ref^k)^2, k = 1..n_prox, as (s delta^k - s ref^k)^2 with
             # s = sqrt(r) or 0 (no reference): a parameter times a variable keeps the problem DPP.
             n_prox = min(w.prox_stages, N - 1)
-            if role is Role.CONTINGENCY and w.r_prox_contingency > 0 and n_prox > 0:
+            if r_prox[j] > 0 and n_prox > 0:
                 P["prox_s"] = cp.Parameter(nonneg=True, name=f"prox_s{j}")
                 P["prox_sref"] = cp.Parameter(n_prox, name=f"prox_sref{j}")
                 cost += cp.sum_squares(P["prox_s"] * D[:n_prox] - P["prox_sref"])
-            if role is Role.CONTINGENCY and w.r_prox_contingency > 0 and w.r_prox_shared > 0:
+            if r_prox[j] > 0 and w.r_prox_shared > 0:
                 # The same term on the shared delta^0, r_shared (delta^0 - ref_j^0)^2.
                 P["prox_s0"] = cp.Parameter(nonneg=True, name=f"prox_s0{j}")
                 P["prox_sref0"] = cp.Parameter(name=f"prox_sref0{j}")
                 cost += cp.square(P["prox_s0"] * delta0 - P["prox_sref0"])
             self.per.append(P)
-        self.r_prox, self.r_prox_shared = w.r_prox_contingency, w.r_prox_shared
+        self.r_prox, self.r_prox_shared = r_prox, w.r_prox_shared
         cons += [delta0 >= self.d_lo, delta0 <= self.d_hi]
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
@@ -151,7 +152,7 @@ class CvxpyContingencyQP:
             if "prox_s" in P:
                 on = prox_ref is not None
                 n_prox = P["prox_sref"].shape[0]
-                P["prox_s"].value = float(np.sqrt(self.r_prox)) if on else 0.0
+                P["prox_s"].value = float(np.sqrt(self.r_prox[j])) if on else 0.0
                 ref = np.asarray(prox_ref, dtype=float)[j, 1 : 1 + n_prox] if on else np.zeros(n_prox)
                 P["prox_sref"].value = P["prox_s"].value * ref
             if "prox_s0" in P:

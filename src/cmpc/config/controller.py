@@ -159,7 +159,7 @@ class Weights:
     # "Steering smoothness".
     r_prox_contingency: float = 10000.0  # [1/rad^2]
     prox_stages: int = 10  # inputs after the shared one that the proximal term covers
-    r_prox_nominal: float = 0.0  # the same proximal term on the nominal's inputs [1/rad^2] (0: none)
+    r_prox_nominal: float = 0.0  # the same proximal term on CMPC's nominal [1/rad^2] (0: none; DMPC: r_prox_dmpc)
     # The proximal term on the shared delta^0, r (delta^0 - delta_lin_j^0)^2 for each trajectory j
     # with a proximal term (0: none) [1/rad^2]; it keeps delta^0 off the vertices of its slew
     # window where linearly priced slacks leave the cost nearly linear in it (docs/design.md,
@@ -181,6 +181,11 @@ class Weights:
     w_stab_quad: float = 0.0  # [1/unit^2]
     w_env_quad: float = 0.0  # [1/m^2]
     w_steer_quad: float = 0.0  # [1/rad^2]
+    # The proximal term on the nominal when it is the only trajectory (DMPC), in place of
+    # r_prox_nominal: r (delta^k - delta_lin^k)^2 on its inputs 1..prox_stages and r_prox_shared
+    # on delta^0, as on a contingency of CMPC (0: none) [1/rad^2]; see docs/design.md,
+    # "Steering smoothness" (DMPC's plans).
+    r_prox_dmpc: float = 30000.0
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:

@@ -13,7 +13,8 @@ Each step is the receding-horizon loop (the paper's Sec. III, eqs. (4a)-(5f); do
    by default (``ControllerConfig.stage0_steer``; docs/design.md, "Steering smoothness").
 3. **Solve.** The contingency QP (:mod:`cmpc.mpc.qp`) takes the new numbers and the backend
    solves it; ``delta^0`` is shared by all trajectories: it is the command. The plans' steer is
-   the reference of the contingencies' proximal term (``Weights.r_prox_contingency``). The first step
+   the reference of the proximal term of the contingencies (``Weights.r_prox_contingency``) and
+   of DMPC's nominal (``Weights.r_prox_dmpc``). The first step
    repeats predict and solve ``init_iterations`` times, about each new solution. With
    ``ControllerConfig.sqp_iterations > 1`` every other step does too, up to that many times,
    until the plans stop changing or the step's time budget is spent (docs/design.md,

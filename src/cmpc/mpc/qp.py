@@ -16,8 +16,9 @@ The QP is a tree (:class:`cmpc.solvers.forms.TreeQP`): one root (the measured st
   ``delta^(k+1)`` into ``x^(k+1)``, and in ``y`` the model is causal. Every cost or row on the
   model state ``x^k`` is one on ``(y_k, delta^k)`` at node k; carrying ``delta^(k-1)`` in the
   state makes the slew terms stage-local;
-- the costs of its :class:`Role` (tracking, slew, slack prices; for a contingency, with a
-  reference given, the proximal term on its first inputs and delta^0, docs/design.md, "Steering smoothness");
+- the costs of its :class:`Role` (tracking, slew, slack prices; for a contingency and for
+  DMPC's nominal, with a reference given, the proximal term on its first inputs and delta^0,
+  :func:`proximal_weights`, docs/design.md, "Steering smoothness");
 - one row per entry of :attr:`ContingencyQP.ROW_KINDS` (:class:`RowKind`), two for a soft
   envelope (its upper and its lower side), then one ``sigma >= 0`` row per slack.
 
@@ -49,6 +50,7 @@ from cmpc.solvers.forms import QPData, TreeQP, TreeStructure
 
 __all__ = [
     "Role",
+    "proximal_weights",
     "StageData",
     "StageBatch",
     "StageView",
@@ -71,6 +73,30 @@ class Role(Enum):
 
     NOMINAL = "nominal"  # tracking cost at every node, slew cost (5a)
     CONTINGENCY = "contingency"  # terminal tracking cost only (5a)
+
+
+def proximal_weights(weights: Weights, roles: Sequence[Role]) -> np.ndarray:
+    """The proximal term's weight r of each trajectory [1/rad^2] (0: no term on it).
+
+    A contingency has ``r_prox_contingency``; the nominal ``r_prox_nominal`` next to
+    contingencies and ``r_prox_dmpc`` when it is the only trajectory (DMPC). Every trajectory
+    with ``r > 0`` also carries ``r_prox_shared`` on ``delta^0`` (docs/design.md, "Steering
+    smoothness").
+
+    Parameters
+    ----------
+    weights : Weights
+        The cost weights.
+    roles : sequence of Role
+        The trajectories, nominal first.
+
+    Returns
+    -------
+    ndarray, shape (len(roles),)
+    """
+    alone = len(roles) == 1
+    nominal = weights.r_prox_dmpc if alone else weights.r_prox_nominal
+    return np.array([nominal if role is Role.NOMINAL else weights.r_prox_contingency for role in roles], dtype=float)
 
 
 @dataclass(frozen=True)
@@ -233,10 +259,9 @@ class ContingencyQP(SolutionReadback):
         self._B, self._H, self._h, self._C, self._lo, self._hi = B, H, h, C, lo, hi
         self._qd2, self._track = qd2, track
         # Proximal term 2 r on the inputs 1..prox_stages of the trajectories whose r > 0 (the
-        # contingencies by default, the nominal with r_prox_nominal); added every step, so the
+        # contingencies by default, DMPC's nominal, CMPC's with r_prox_nominal); added every step, so the
         # branches are a slice where they are consecutive (the usual order).
-        r_of = {Role.NOMINAL: w.r_prox_nominal, Role.CONTINGENCY: w.r_prox_contingency}
-        r_traj = np.array([r_of[role] for role in self.roles])
+        r_traj = proximal_weights(w, self.roles)
         cont = [j for j in range(M) if r_traj[j] > 0]
         n_prox = min(w.prox_stages, N - 1) if cont else 0
         branches = slice(cont[0], M) if cont == list(range(cont[0] if cont else 0, M)) else np.array(cont, dtype=int)
@@ -389,9 +414,9 @@ class ContingencyQP(SolutionReadback):
         stages : sequence of StageData (or a StageBatch), one per trajectory
         prox_ref : ndarray, shape (M, N), optional
             Steer node values the stages were linearized about: the reference of the
-            contingencies' proximal term ``r_prox_contingency sum_(k=1..prox_stages) (delta^k -
-            prox_ref^k)^2``, and ``r_prox_shared`` at k = 0 (:class:`~cmpc.config.controller.Weights`). None: none
-            (the paper's cost).
+            proximal term ``r sum_(k=1..prox_stages) (delta^k - prox_ref^k)^2``, and
+            ``r_prox_shared`` at k = 0, on each trajectory with ``r > 0`` (the contingencies,
+            DMPC's nominal; :func:`proximal_weights`). None: none (the paper's cost).
         last_move : float, optional
             The last move of the command, ``delta^-1 - delta^-2`` [rad]: the reference of the
             move-change cost ``r_move_change (delta^0 - delta^-1 - last_move)^2``. None: no
