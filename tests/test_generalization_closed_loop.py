@@ -28,7 +28,6 @@ CASES = {f"{c['vehicle']}-{c['speed']:g}-{c['pair']}-{c['direction']}": c for c 
 # generalization suite"): where the proof does not hold yet.
 _EDGE_FAILS: dict[str, str] = {}
 _REVERSAL_FAILS = {
-    ("default-5-snow_ice-left", "dmpc"): "3.2 per 100 m",
     ("me227_gti-10-wet_snow-right", "cmpc"): "2.9 per 100 m",
 }
 
