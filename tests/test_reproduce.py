@@ -37,13 +37,11 @@ def test_the_command_does_not_chatter(reproduce_runs):
     alternated at the slew limit.
 
     Measured with the stage-0 operating point, the averaged linearization and the proximal
-    terms (the shared input's included): CMPC 0.0 / 0.0, DMPC 1.6 / 3.2. CMPC is held to the
-    goal of 2 per 100 m; DMPC, which none of these terms changes, to a regression bound of 10
-    (on ice it does not meet the goal: 2.4 with the paper's cost too).
+    terms (the shared input's, and DMPC's own, ``r_prox_dmpc``, included): CMPC 0.0 / 0.0,
+    DMPC 0.0 / 0.0 (1.6 / 3.2 without DMPC's term). Both are held to the goal of 2 per 100 m.
     """
     per_100m = {key: m["steer_reversals_per_100m"] for key, m in reproduce_runs.items()}
-    assert all(v <= 10.0 for v in per_100m.values()), per_100m
-    assert all(v <= 2.0 for key, v in per_100m.items() if key.endswith("/cmpc")), per_100m
+    assert all(v <= 2.0 for v in per_100m.values()), per_100m
     # Smoothness is not bought with a frozen wheel: the command still turns the car.
     assert all(m["steer_tv_deg_per_100m"] >= 20.0 for m in reproduce_runs.values())
 
