@@ -92,7 +92,7 @@ def test_tree_is_the_flat_qp(stage_builder, n_traj, horizon):
     prox_ref = rng.normal(scale=0.05, size=(n_traj, horizon.n))  # the proximal term's reference
     data = qp.update(x0, dprev, stages, prox_ref)
     tree = data.tree
-    assert (n_traj > 1) == (tree.h is not qp.tree(x0, dprev, stages).h)  # the term is a contingency's
+    assert tree.h is not qp.tree(x0, dprev, stages).h  # the term: a contingency's, DMPC's nominal's
     for _ in range(5):
         z = feasible_flat_point(qp, data, rng)
         assert np.abs(data.A @ z - data.b).max() < 1e-10
