@@ -28,7 +28,6 @@ CASES = {f"{c['vehicle']}-{c['speed']:g}-{c['pair']}-{c['direction']}": c for c 
 # generalization suite"): where the proof does not hold yet.
 _EDGE_FAILS: dict[str, str] = {}
 _REVERSAL_FAILS = {
-    ("default-5-snow_ice-left", "dmpc"): "3.2 per 100 m",
     ("me227_gti-10-wet_snow-right", "cmpc"): "2.9 per 100 m",
 }
 
@@ -76,4 +75,5 @@ def test_the_widened_hairpin_has_a_line_cmpc_takes_and_dmpc_misses():
     assert dmpc["completed"] and dmpc["max_edge_excess_m"] > EDGE_BOUND_M, dmpc["max_edge_excess_m"]
     assert cmpc["completed"] and cmpc["solver_failures"] == 0
     assert cmpc["max_edge_excess_m"] <= EDGE_BOUND_M, cmpc["max_edge_excess_m"]
-    assert cmpc["steer_reversals_per_100m"] <= REVERSAL_BOUND, cmpc["steer_reversals_per_100m"]
+    for m in (dmpc, cmpc):
+        assert m["steer_reversals_per_100m"] <= REVERSAL_BOUND, m["steer_reversals_per_100m"]
