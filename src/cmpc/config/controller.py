@@ -19,8 +19,11 @@ from cmpc.solvers.settings import BackendSettings
 
 __all__ = [
     "Hold", "Horizon", "Weights", "Linearization", "Stage0Steer", "Contingency", "ControllerConfig",
-    "LongitudinalConfig", "PopOut", "LeadBraking",
+    "LongitudinalConfig", "PopOut", "LeadBraking", "SLACK_PRIORITY_SCOPES",
 ]
+
+SLACK_PRIORITY_SCOPES = ("all", "contingencies")
+"""Values of :attr:`Weights.slack_priority_scope`: which trajectories take the relative slacks."""
 
 # The horizon rule's multiple is at most this (ten times the smallest radius the friction holds:
 # far beyond any measured use; it bounds the stages a file can ask for).
@@ -172,6 +175,9 @@ class Weights:
     # there, rank 1 steering envelope, 2 stability envelope, 3 road edge); w_stab, w_env and
     # w_steer are then unused, and the reported slacks (max_slack_stab, ...) are fractions.
     slack_priority: float = 0.0
+    # Which trajectories take the relative slacks of slack_priority: "all", or "contingencies"
+    # (the nominal, and so DMPC, keeps the paper's absolute prices w_stab, w_env, w_steer).
+    slack_priority_scope: str = "all"
     # Cost r ((delta^0 - delta^-1) - (delta^-1 - delta^-2))^2 on the change of the shared move
     # from the last one (0: none); see docs/design.md, "Steering smoothness".
     r_move_change: float = 0.0  # [1/rad^2]
@@ -183,7 +189,12 @@ class Weights:
     w_steer_quad: float = 0.0  # [1/rad^2]
 
     def __post_init__(self) -> None:
+        if self.slack_priority_scope not in SLACK_PRIORITY_SCOPES:
+            valid = ", ".join(repr(v) for v in SLACK_PRIORITY_SCOPES)
+            raise ValueError(f"Weights.slack_priority_scope must be one of {valid}, got {self.slack_priority_scope!r}")
         for name in self.__dataclass_fields__:
+            if name == "slack_priority_scope":
+                continue
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"Weights.{name} must be a finite number >= 0, got {v!r}")
@@ -200,6 +211,16 @@ class Weights:
     def relative_slacks(self) -> bool:
         """True when the slacks are fractions of their bounds, priced by :attr:`slack_priority`."""
         return self.slack_priority > 0
+
+    def relative_for(self, contingency: bool) -> bool:
+        """True when a nominal (``contingency`` False) or a contingency trajectory takes relative slacks.
+
+        Parameters
+        ----------
+        contingency : bool
+            The trajectory is a contingency.
+        """
+        return self.relative_slacks and (contingency or self.slack_priority_scope == "all")
 
     def slack_price_factors(self) -> tuple[float, float, float]:
         """Relative prices of ``(s_stab, s_env, s_steer)`` per ``q_e L^2``: ``(F^2, F^3, F)``."""
