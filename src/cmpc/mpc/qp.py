@@ -61,6 +61,11 @@ __all__ = [
 
 _D, _DPREV = _VAR["delta"], _VAR["delta_prev"]  # stage columns of the steer and the previous steer
 
+# The largest of the paper's slack prices (w_steer, 5000 per rad): with relative slacks a step's
+# cost is divided by its largest slack price over this, so that no price exceeds the range the
+# solvers' starts were set for (ContingencyQP.cost_scale).
+PRICE_SCALE = 5000.0
+
 # [rad] Narrowest interval for delta^0: a previous command outside the steer limits pins
 # delta^0 to the limit (lo = hi), which an interior-point method cannot hold exactly.
 _ROOT_MIN_WIDTH = 1e-9
@@ -105,6 +110,9 @@ class ContingencyQP(SolutionReadback):
         The constraint rows of every node (a subclass may extend it: one entry per kind).
     end_input : ndarray of int, shape (N,)
         Index of the steer at the end of each stage (k+1 on FOH stages, k on ZOH stages).
+    cost_scale : float
+        What the last update divided the whole cost by (1 unless relative slacks priced above
+        :data:`PRICE_SCALE`): the QP's objective is the cost (5a) over it, its minimizer the same.
     """
 
     ROW_KINDS: tuple[RowKind, ...] = ROW_KINDS
@@ -144,6 +152,8 @@ class ContingencyQP(SolutionReadback):
         self.weights = weights
         self.params = params
         self.control_period = control_period
+        # The trajectories whose slacks are fractions of their bounds (Weights.slack_priority_scope).
+        self._relative = np.array([weights.relative_for(r is Role.CONTINGENCY) for r in roles], dtype=bool)
         self.N = horizon.n
         self._foh = horizon.foh_mask  # (N,) True on FOH stages (never the last)
         self.end_input = np.where(self._foh, np.arange(self.N) + 1, np.arange(self.N))
@@ -159,6 +169,7 @@ class ContingencyQP(SolutionReadback):
         self._slack_rows = {s: r + i for i, s in enumerate(SLACKS)}
         self.NC = r + len(SLACKS)
         self._last: TreeQP | None = None
+        self.cost_scale = 1.0  # what the last update divided the cost by (relative slacks only)
         self._template()
 
     @property
@@ -342,7 +353,7 @@ class ContingencyQP(SolutionReadback):
             hi[:, 1 : n + 1, rows[r]] = -l_val
         ref = -1.0
         if self.weights.relative_slacks and kind.slack_ref is not None:
-            ref = -kind.slack_ref(view)[:, :n]
+            ref = -self._slack_units(kind, view)[:, :n]
         for row in rows:
             C[:, 1 : n + 1, row, _VAR[kind.slack]] = ref
 
@@ -352,11 +363,19 @@ class ContingencyQP(SolutionReadback):
                       else (_VAR[t], 2, _coef(a, view)) for t, a in kind.terms.items())
         scale, l_val, h_val = (None if c is None else _coef(c, view) for c in (kind.scale, kind.lo, kind.hi))
         relative = kind.slack is not None and self.weights.relative_slacks and kind.slack_ref is not None
-        ref = _coef(kind.slack_ref, view) if relative else None
+        ref = self._slack_units(kind, view) if relative else None
         _ck.write_rows(
             C, lo, hi, view.bn_prev, self._foh_u8, _D, _DPREV, n, rows[0], rows[1] if len(rows) > 1 else -1, terms,
             scale, l_val, h_val, -1 if kind.slack is None else _VAR[kind.slack], ref,
         )
+
+    def _slack_units(self, kind: RowKind, view: StageView) -> np.ndarray:
+        """The unit of a kind's slack on each trajectory, (M, N): its bound where the trajectory
+        takes relative slacks, 1 where it keeps the absolute ones (``Weights.slack_priority_scope``)."""
+        ref = np.array(_coef(kind.slack_ref, view), dtype=float)
+        if ref.ndim == 2 and not self._relative.all():
+            ref[~self._relative] = 1.0
+        return ref
 
     def _relative_prices(self, h: np.ndarray, view: StageView) -> np.ndarray:
         """``h`` with each node's slack prices ``q_e L^2 F^rank`` (relative slacks).
@@ -369,9 +388,21 @@ class ContingencyQP(SolutionReadback):
         unit = self.weights.q_e * view.corridor**2  # (M, N)
         if self.trajectory_weights is not None:
             unit = unit * np.asarray(self.trajectory_weights)[:, None]
+        rel = self._relative
         for s, factor in zip(SLACKS, self.weights.slack_price_factors()):
-            h[:, 1:, _VAR[s]] = factor * unit
+            h[rel, 1:, _VAR[s]] = factor * unit[rel]
         return h
+
+    def _cost_scale(self, h: np.ndarray) -> float:
+        """What the step's cost is divided by: its largest slack price over :data:`PRICE_SCALE`, at least 1.
+
+        Relative slack prices ``q_e L^2 F^rank`` reach 3.6e5 on a corridor of 18.9 m (F = 10),
+        where the interior point, whose start is set for the paper's prices (50 to 5000),
+        needed twice the iterations and hit its limit; a positive factor on the whole cost
+        leaves the minimizer as it is (docs/design.md, "The contingency's reach").
+        """
+        top = float(np.max(h[:, 1:, [_VAR[s] for s in SLACKS]]))
+        return max(1.0, top / PRICE_SCALE)
 
     # ------------------------------------------------------------------ every step
     def update(
@@ -447,6 +478,12 @@ class ContingencyQP(SolutionReadback):
             H[0, 0, _D, _D] += 2.0 * r_move
             h = h.copy() if h is self._h else h
             h[0, 0, _D] -= 2.0 * r_move * (float(delta_prev) + float(last_move))
+        self.cost_scale = 1.0
+        if self.weights.relative_slacks:
+            self.cost_scale = scale = self._cost_scale(h)
+            if scale > 1.0:  # the same minimizer, with slack prices in the range the solvers start from
+                H *= 1.0 / scale
+                h = h * (1.0 / scale)
         for kind in self._dynamic:
             self._write(kind, C, lo, hi, view, Bn)
         root = self._rows[self.ROOT_INPUT_ROW][0]
