@@ -753,6 +753,63 @@ def test_relative_slacks_are_fractions_of_the_bound_they_relax():
                     assert tree.C[j, k, row, col[slack]] == pytest.approx(-ref, rel=1e-12), (name, k)
 
 
+def test_relative_slacks_on_the_contingencies_only_leave_the_nominal_the_paper_prices():
+    """``slack_priority_scope = "contingencies"``: the nominal's rows and prices are the absolute
+    ones (so DMPC is the paper's QP), each contingency's slack is a fraction of its bound."""
+    rng = np.random.default_rng(11)
+    horizon = SMALL
+    w = Weights(slack_priority=10.0, slack_priority_scope="contingencies")
+    qp = make_qp(2, horizon, w)
+    stages = [_random_stage(rng, horizon) for _ in range(2)]
+    x0 = rng.normal(size=4)
+    tree = qp.update(x0, 0.0, stages).tree
+    absolute = make_qp(2, horizon, Weights()).update(x0, 0.0, stages).tree
+    relative = make_qp(2, horizon, Weights(slack_priority=10.0)).update(x0, 0.0, stages).tree
+    for a in ("C", "h", "H", "lo", "hi"):
+        np.testing.assert_array_equal(getattr(tree, a)[0], getattr(absolute, a)[0], err_msg=a)
+        np.testing.assert_array_equal(getattr(tree, a)[1], getattr(relative, a)[1], err_msg=a)
+    col = STAGE_VARIABLES.index("s_env")
+    assert tree.h[0, 1, col] == Weights().w_env
+    assert tree.h[1, 1, col] == pytest.approx(1000.0 * (0.5 * (stages[1].e_hi[0] - stages[1].e_lo[0])) ** 2)
+    dmpc = make_qp(1, horizon, w).update(x0, 0.0, stages[:1]).tree
+    paper = make_qp(1, horizon, Weights()).update(x0, 0.0, stages[:1]).tree
+    for a in ("C", "h", "H", "lo", "hi"):
+        np.testing.assert_array_equal(getattr(dmpc, a), getattr(paper, a), err_msg=a)
+
+
+def test_weights_reject_an_unknown_slack_priority_scope():
+    with pytest.raises(ValueError, match="slack_priority_scope must be one of 'all', 'contingencies'"):
+        Weights(slack_priority_scope="nominal")
+
+
+def test_cost_scale_divides_the_cost_and_keeps_the_minimizer(solve, monkeypatch):
+    """Relative prices on a 20 m corridor reach 4e5; the step's cost is divided by its largest
+    price over PRICE_SCALE: the Hessian and linear cost shrink by that factor, the optimum stays."""
+    import cmpc.mpc.qp as qp_module
+
+    rng = np.random.default_rng(13)
+    stages = [_random_stage(rng, HORIZON) for _ in range(2)]
+    for st in stages:
+        st.e_lo[:] = -20.0
+        st.e_hi[:] = 20.0
+    x0 = rng.normal(scale=0.1, size=4)
+    qp = make_qp(2, HORIZON, Weights(slack_priority=10.0))
+    data = qp.update(x0, 0.01, stages)
+    scale = qp.cost_scale
+    assert scale == pytest.approx(1000.0 * 400.0 / qp_module.PRICE_SCALE)
+    H, h = data.tree.H.copy(), data.tree.h.copy()
+    z = solve(data)
+    monkeypatch.setattr(qp_module, "PRICE_SCALE", np.inf)
+    data = qp.update(x0, 0.01, stages)
+    assert qp.cost_scale == 1.0
+    np.testing.assert_allclose(H * scale, data.tree.H, rtol=1e-13, atol=1e-12)
+    np.testing.assert_allclose(h * scale, data.tree.h, rtol=1e-13, atol=1e-9)
+    z_unscaled = solve(data)
+    np.testing.assert_allclose(z, z_unscaled, atol=1e-6)
+    assert make_qp(2, HORIZON).update(x0, 0.01, stages) is not None  # absolute prices: never scaled
+    assert make_qp(2, HORIZON).cost_scale == 1.0
+
+
 def test_move_change_cost_pulls_the_shared_input_toward_the_last_move(solve):
     """A large r_move_change makes delta^0 continue the last move (within its slew window)."""
     rng = np.random.default_rng(3)
