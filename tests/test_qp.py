@@ -29,9 +29,10 @@ HORIZON = Horizon.two_rate()  # the paper's 10 x 20 ms ZOH + 40 x 300 ms FOH
 SMALL = Horizon.two_rate(n_short=3, n_long=4)
 PARAMS = VehicleParams()
 PERIOD = 0.02  # [s]
+PAPER = Weights(slack_priority=0.0)  # the paper's absolute slack prices on every trajectory
 
 
-def make_qp(n_traj: int, horizon: Horizon = HORIZON, weights: Weights = Weights()) -> ContingencyQP:
+def make_qp(n_traj: int, horizon: Horizon = HORIZON, weights: Weights = PAPER) -> ContingencyQP:
     roles = (Role.NOMINAL,) + (Role.CONTINGENCY,) * (n_traj - 1)
     return ContingencyQP(horizon, roles, weights, PARAMS, PERIOD)
 
@@ -364,7 +365,7 @@ def test_bounds_of_inputs_and_slacks():
 @pytest.mark.parametrize("proximal", [False, True], ids=["paper", "proximal"])
 @pytest.mark.parametrize(
     "weights",
-    [Weights(), Weights(q_uy=0.3, q_r=0.7, q_e=2.0, r_slew=0.05, r_slew_contingency=0.02, prox_stages=4,
+    [PAPER, Weights(slack_priority=0.0, q_uy=0.3, q_r=0.7, q_e=2.0, r_slew=0.05, r_slew_contingency=0.02, prox_stages=4,
                         r_prox_shared=3e3, w_stab_quad=7.0, w_env_quad=11.0, w_steer_quad=13.0)],
     ids=["default", "options"],
 )
@@ -444,7 +445,7 @@ def test_environment_bounds_are_the_stage_edges(stage_builder):
     ],
 )
 def test_contingency_qp_rejects_bad_setup(kwargs, match):
-    args = dict(horizon=HORIZON, roles=(Role.NOMINAL,), weights=Weights(), params=PARAMS, control_period=PERIOD)
+    args = dict(horizon=HORIZON, roles=(Role.NOMINAL,), weights=PAPER, params=PARAMS, control_period=PERIOD)
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         ContingencyQP(**args)
@@ -692,8 +693,8 @@ def test_slack_takes_the_violation_the_dynamics_cannot_avoid(stage_builder, solv
 
 
 @pytest.mark.parametrize("weights", [
-    Weights(slack_priority=10.0, r_move_change=3.0, r_prox_nominal=500.0, prox_stages=5),
-    Weights(slack_priority=4.0, q_e=2.0, r_move_change=0.5),
+    Weights(slack_priority=10.0, slack_priority_scope="all", r_move_change=3.0, r_prox_nominal=500.0, prox_stages=5),
+    Weights(slack_priority=4.0, slack_priority_scope="all", q_e=2.0, r_move_change=0.5),
 ], ids=["all-options", "priority-4"])
 def test_objective_with_relative_slacks_move_change_and_nominal_proximal(weights):
     """The cost (5a) with the smoothness and slack options written out: relative slacks
@@ -737,7 +738,7 @@ def test_relative_slacks_are_fractions_of_the_bound_they_relax():
     coefficient is the bound's size (r_max, alpha_r_peak, the front band, the corridor)."""
     rng = np.random.default_rng(9)
     horizon = SMALL
-    qp = make_qp(2, horizon, Weights(slack_priority=10.0))
+    qp = make_qp(2, horizon, Weights(slack_priority=10.0, slack_priority_scope="all"))
     stages = [_random_stage(rng, horizon) for _ in range(2)]
     tree = qp.update(rng.normal(size=4), 0.0, stages).tree
     col = {s: STAGE_VARIABLES.index(s) for s in ("s_stab", "s_env", "s_steer")}
@@ -763,16 +764,16 @@ def test_relative_slacks_on_the_contingencies_only_leave_the_nominal_the_paper_p
     stages = [_random_stage(rng, horizon) for _ in range(2)]
     x0 = rng.normal(size=4)
     tree = qp.update(x0, 0.0, stages).tree
-    absolute = make_qp(2, horizon, Weights()).update(x0, 0.0, stages).tree
-    relative = make_qp(2, horizon, Weights(slack_priority=10.0)).update(x0, 0.0, stages).tree
+    absolute = make_qp(2, horizon, PAPER).update(x0, 0.0, stages).tree
+    relative = make_qp(2, horizon, Weights(slack_priority=10.0, slack_priority_scope="all")).update(x0, 0.0, stages).tree
     for a in ("C", "h", "H", "lo", "hi"):
         np.testing.assert_array_equal(getattr(tree, a)[0], getattr(absolute, a)[0], err_msg=a)
         np.testing.assert_array_equal(getattr(tree, a)[1], getattr(relative, a)[1], err_msg=a)
     col = STAGE_VARIABLES.index("s_env")
-    assert tree.h[0, 1, col] == Weights().w_env
+    assert tree.h[0, 1, col] == PAPER.w_env
     assert tree.h[1, 1, col] == pytest.approx(1000.0 * (0.5 * (stages[1].e_hi[0] - stages[1].e_lo[0])) ** 2)
     dmpc = make_qp(1, horizon, w).update(x0, 0.0, stages[:1]).tree
-    paper = make_qp(1, horizon, Weights()).update(x0, 0.0, stages[:1]).tree
+    paper = make_qp(1, horizon, PAPER).update(x0, 0.0, stages[:1]).tree
     for a in ("C", "h", "H", "lo", "hi"):
         np.testing.assert_array_equal(getattr(dmpc, a), getattr(paper, a), err_msg=a)
 
@@ -793,7 +794,7 @@ def test_cost_scale_divides_the_cost_and_keeps_the_minimizer(solve, monkeypatch)
         st.e_lo[:] = -20.0
         st.e_hi[:] = 20.0
     x0 = rng.normal(scale=0.1, size=4)
-    qp = make_qp(2, HORIZON, Weights(slack_priority=10.0))
+    qp = make_qp(2, HORIZON, Weights(slack_priority=10.0, slack_priority_scope="all"))
     data = qp.update(x0, 0.01, stages)
     scale = qp.cost_scale
     assert scale == pytest.approx(1000.0 * 400.0 / qp_module.PRICE_SCALE)
@@ -818,7 +819,7 @@ def test_move_change_cost_pulls_the_shared_input_toward_the_last_move(solve):
     free = solve(make_qp(2, HORIZON).update(x0, 0.0, stages))[0]
     step = PARAMS.delta_rate_max * 0.02
     target = 0.25 * step if free < 0 else -0.25 * step  # a move away from the free optimum
-    gaps = [abs(solve(make_qp(2, HORIZON, Weights(r_move_change=r)).update(x0, 0.0, stages, None, target))[0]
+    gaps = [abs(solve(make_qp(2, HORIZON, Weights(slack_priority=0.0, r_move_change=r)).update(x0, 0.0, stages, None, target))[0]
                 - target) for r in (1e2, 1e4, 1e6, 1e8)]
     assert abs(free - target) > 0.1 * step
     assert all(b < a for a, b in zip([abs(free - target)] + gaps, gaps)), gaps  # closer as r grows

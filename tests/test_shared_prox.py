@@ -135,13 +135,14 @@ def test_quadratic_prices_shrink_the_largest_slack_and_leave_a_feasible_plan_alo
         return res, qp.unpack(res.z)
 
     turn = _turn(stage_builder)
-    (_, lin), (_, quad) = solve(Weights(), SPINNING, turn), solve(Weights(w_stab_quad=1e4), SPINNING, turn)
+    paper = Weights(slack_priority=0.0)  # the quadratic parts are of the absolute prices
+    (_, lin), (_, quad) = solve(paper, SPINNING, turn), solve(Weights(slack_priority=0.0, w_stab_quad=1e4), SPINNING, turn)
     assert lin["slack_stab"].max() > 1e-2  # active
     assert quad["slack_stab"].max() < 0.9 * lin["slack_stab"].max()
     assert (quad["slack_stab"] ** 2).sum() < (lin["slack_stab"] ** 2).sum()
     straight = [stage_builder(HORIZON, PARAMS, mu=0.9), stage_builder(HORIZON, PARAMS, mu=0.45)]
-    heavy = Weights(w_stab_quad=1e4, w_env_quad=1e4, w_steer_quad=1e6)
-    (r_lin, calm_lin), (r_quad, calm_quad) = solve(Weights(), X0, straight), solve(heavy, X0, straight)
+    heavy = Weights(slack_priority=0.0, w_stab_quad=1e4, w_env_quad=1e4, w_steer_quad=1e6)
+    (r_lin, calm_lin), (r_quad, calm_quad) = solve(paper, X0, straight), solve(heavy, X0, straight)
     for sol in (calm_lin, calm_quad):
         assert max(sol[s].max() for s in ("slack_stab", "slack_env", "slack_steer")) < 1e-7
     assert r_quad.objective == pytest.approx(r_lin.objective, rel=1e-7, abs=1e-8)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from cmpc import scenarios
-from cmpc.config.controller import Contingency, ControllerConfig
+from cmpc.config.controller import DEFAULT_PREVIEW_MULTIPLE, Contingency, ControllerConfig
 from cmpc.mpc import controller as controller_module
 from cmpc.mpc.controller import CMPCController
 from cmpc.physics.vehicle import GRAVITY
@@ -179,7 +179,15 @@ def test_preview_rule_appends_long_stages_until_the_horizon_covers_k_needs():
         assert v * h.length >= 2.0 * need > v * (h.length - paper.dts[-1])  # the fewest stages that do
         assert h.dts[:paper.n] == paper.dts and set(h.dts[paper.n:]) == {paper.dts[-1]}
         assert h.holds[paper.n:] == (paper.holds[-1],) * (h.n - paper.n)
-    assert ControllerConfig(contingencies=(Contingency(0.1),)).with_preview(15.0).horizon == paper  # off
+    off = ControllerConfig(contingencies=(Contingency(0.1),), preview_multiple=0.0)
+    assert off.with_preview(15.0).horizon == paper
+    default = ControllerConfig(contingencies=(Contingency(0.1),))  # the rule with k = 2
+    assert default.preview_multiple is None and default.horizon_rule_multiple == DEFAULT_PREVIEW_MULTIPLE == 2.0
+    assert default.with_preview(5.0) is default  # the reference turn keeps the paper's horizon
+    assert default.with_preview(15.0).horizon == cfg.with_preview(15.0).horizon
+    longitudinal = ControllerConfig(contingencies=(Contingency(0.1),), longitudinal=True)
+    assert longitudinal.horizon_rule_multiple == 0.0 and longitudinal.with_preview(15.0) is longitudinal
+    assert dataclasses.replace(default, longitudinal=True).horizon_rule_multiple == 0.0
     with pytest.raises(ValueError, match="preview_multiple"):
         ControllerConfig(preview_multiple=-1.0)
     with pytest.raises(ValueError, match="speed"):

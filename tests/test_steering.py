@@ -147,7 +147,8 @@ def test_the_term_holds_the_contingency_inputs_at_the_reference(stage_builder):
     x0 = np.zeros(4)
     ref = np.zeros((2, HORIZON.n))
     ref[1, 1:4] = 0.004 + 0.003 * np.arange(3)  # reachable within the slew limit
-    free, pinned = _qp(Weights(r_prox_contingency=0.0)), _qp(Weights(r_prox_contingency=1e6, prox_stages=3))
+    free = _qp(Weights(slack_priority=0.0, r_prox_contingency=0.0))  # the paper's prices: slacks as in the setup
+    pinned = _qp(Weights(slack_priority=0.0, r_prox_contingency=1e6, prox_stages=3))
     d_free = free.unpack(_solve("piqp", free.update(x0, 0.0, stages, ref)).z)["delta"][1]
     d_pin = pinned.unpack(_solve("piqp", pinned.update(x0, 0.0, stages, ref)).z)["delta"][1]
     np.testing.assert_allclose(d_pin[1:4], ref[1, 1:4], atol=1e-4)
@@ -209,7 +210,7 @@ def test_cvxpy_statement_refuses_options_it_does_not_write():
     pytest.importorskip("cvxpy")
     from cmpc.bench.cvxpy_baseline import CvxpyContingencyQP
 
-    for kwargs in ({"slack_priority": 10.0}, {"r_move_change": 1.0}, {"r_prox_nominal": 5.0}):
+    for kwargs in ({"r_move_change": 1.0}, {"r_prox_nominal": 5.0}):
         name = next(iter(kwargs))
         with pytest.raises(ValueError, match=f"Weights.{name} must be 0 here"):
             CvxpyContingencyQP(HORIZON, (Role.NOMINAL, Role.CONTINGENCY), Weights(**kwargs), PARAMS, PERIOD)

@@ -31,7 +31,7 @@ class CvxpyContingencyQP:
         params: VehicleParams,
         control_period: float,
     ):
-        unsupported = [n for n in ("slack_priority", "r_move_change", "r_prox_nominal") if getattr(weights, n) != 0]
+        unsupported = [n for n in ("r_move_change", "r_prox_nominal") if getattr(weights, n) != 0]
         if unsupported:
             raise ValueError(f"the CVXPY statement writes the default cost only; Weights.{unsupported[0]} "
                              f"must be 0 here, got {getattr(weights, unsupported[0])}")
@@ -88,12 +88,20 @@ class CvxpyContingencyQP:
                 cons.append(X[k] == rhs)
             uy, r, e = X[:, 0], X[:, 1], X[:, 3]
             dend = delta[end_input]
+            relative = w.relative_for(role is Role.CONTINGENCY)
+            if relative:  # slacks as fractions of their bounds (docs/design.md, "Relative slacks")
+                P["corridor"] = cp.Parameter(N, nonneg=True, name=f"corridor{j}")
+                P["unit"] = cp.Parameter(N, nonneg=True, name=f"unit{j}")
+                s_r, s_a = cp.multiply(P["rmax"], ss), cp.multiply(P["ar_peak"], ss)
+                s_f, s_e = cp.multiply(P["band"], sf), cp.multiply(P["corridor"], se)
+            else:
+                s_r, s_a, s_f, s_e = ss, ss, sf, se
             cons += [
-                cp.abs(r) <= P["rmax"] + ss,
-                cp.abs(cp.multiply(P["inv_ux"], uy - params.b * r)) <= P["ar_peak"] + ss,
-                cp.abs(P["af0"] + cp.multiply(P["ja0"], uy) + cp.multiply(P["ja1"], r) - dend) <= P["band"] + sf,
-                e <= P["e_hi"] + se,
-                e >= P["e_lo"] - se,
+                cp.abs(r) <= P["rmax"] + s_r,
+                cp.abs(cp.multiply(P["inv_ux"], uy - params.b * r)) <= P["ar_peak"] + s_a,
+                cp.abs(P["af0"] + cp.multiply(P["ja0"], uy) + cp.multiply(P["ja1"], r) - dend) <= P["band"] + s_f,
+                e <= P["e_hi"] + s_e,
+                e >= P["e_lo"] - s_e,
                 cp.abs(D) <= params.delta_max,
                 cp.abs(delta[1:] - delta[:-1]) <= v * dt[: N - 1],
             ]
@@ -104,7 +112,11 @@ class CvxpyContingencyQP:
             r_slew = w.r_slew if role is Role.NOMINAL else w.r_slew_contingency
             if r_slew > 0:
                 cost += r_slew * (cp.sum_squares(delta[1:] - delta[:-1]) + cp.square(delta0 - self.d_prev))
-            cost += w.w_stab * cp.sum(ss) + w.w_env * cp.sum(se) + w.w_steer * cp.sum(sf)
+            if relative:  # q_e L^2 F^rank per node
+                f_stab, f_env, f_steer = w.slack_price_factors()
+                cost += P["unit"] @ (f_stab * ss + f_env * se + f_steer * sf)
+            else:
+                cost += w.w_stab * cp.sum(ss) + w.w_env * cp.sum(se) + w.w_steer * cp.sum(sf)
             for quad, slack in ((w.w_stab_quad, ss), (w.w_env_quad, se), (w.w_steer_quad, sf)):
                 if quad > 0:  # the slack prices' quadratic parts
                     cost += quad * cp.sum_squares(slack)
@@ -121,7 +133,7 @@ class CvxpyContingencyQP:
                 P["prox_sref0"] = cp.Parameter(name=f"prox_sref0{j}")
                 cost += cp.square(P["prox_s0"] * delta0 - P["prox_sref0"])
             self.per.append(P)
-        self.r_prox, self.r_prox_shared = w.r_prox_contingency, w.r_prox_shared
+        self.r_prox, self.r_prox_shared, self.q_e = w.r_prox_contingency, w.r_prox_shared, w.q_e
         cons += [delta0 >= self.d_lo, delta0 <= self.d_hi]
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
@@ -172,6 +184,11 @@ class CvxpyContingencyQP:
             P["band"].value = st.lin.alpha_f_band
             P["e_lo"].value = st.e_lo
             P["e_hi"].value = st.e_hi
+            if "corridor" in P:  # as cmpc.mpc.stages.StageView.corridor
+                half = 0.5 * (np.asarray(st.e_hi, dtype=float) - np.asarray(st.e_lo, dtype=float))
+                corridor = np.where(np.isfinite(half), np.maximum(half, 0.1), 1.0)
+                P["corridor"].value = corridor
+                P["unit"].value = self.q_e * corridor**2
 
     def solve(self, solver: str = "CLARABEL", **kwargs) -> tuple[str, float | None, float]:
         """Solve; returns ``(status, delta0, wall time [s])``."""

@@ -20,10 +20,17 @@ from cmpc.solvers.settings import BackendSettings
 __all__ = [
     "Hold", "Horizon", "Weights", "Linearization", "Stage0Steer", "Contingency", "ControllerConfig",
     "LongitudinalConfig", "PopOut", "LeadBraking", "SLACK_PRIORITY_SCOPES",
+    "DEFAULT_PREVIEW_MULTIPLE",
 ]
 
 SLACK_PRIORITY_SCOPES = ("all", "contingencies")
 """Values of :attr:`Weights.slack_priority_scope`: which trajectories take the relative slacks."""
+
+# The horizon rule's default multiple (ControllerConfig.preview_multiple None, the steering MPC):
+# the horizon covers twice the smallest radius the lowest modelled friction holds at the top
+# speed. The paper's 12.2 s covers 2.4 such radii on its iced turn, so the rule leaves the
+# reference turns as they are (docs/design.md, "The contingency's reach").
+DEFAULT_PREVIEW_MULTIPLE = 2.0
 
 # The horizon rule's multiple is at most this (ten times the smallest radius the friction holds:
 # far beyond any measured use; it bounds the stages a file can ask for).
@@ -146,7 +153,13 @@ class Horizon:
 
 @dataclass(frozen=True)
 class Weights:
-    """Cost weights of (5a)-(5b); defaults are the paper's."""
+    """Cost weights of (5a)-(5b).
+
+    The defaults are the paper's, with cmpc's additions: the steering-envelope slack, the
+    proximal terms (docs/design.md, "Steering smoothness") and the contingencies' relative
+    slacks (``slack_priority``; "The contingency's reach"). ``Weights(slack_priority=0)`` prices
+    every slack as the paper does.
+    """
 
     q_dpsi: float = 1.0  # heading error [1/rad^2]
     q_e: float = 1.0  # lateral error [1/m^2]
@@ -168,16 +181,19 @@ class Weights:
     # window where linearly priced slacks leave the cost nearly linear in it (docs/design.md,
     # "Steering smoothness").
     r_prox_shared: float = 100000.0
-    # Relative slacks priced by priority (docs/design.md, "Relative slacks priced by priority"):
-    # 0 keeps the absolute
-    # slacks priced w_stab, w_env, w_steer; F > 1 measures every slack as a fraction of the
-    # bound it relaxes and prices it q_e L^2 F^rank at each node (L the CG corridor's half-width
-    # there, rank 1 steering envelope, 2 stability envelope, 3 road edge); w_stab, w_env and
-    # w_steer are then unused, and the reported slacks (max_slack_stab, ...) are fractions.
-    slack_priority: float = 0.0
-    # Which trajectories take the relative slacks of slack_priority: "all", or "contingencies"
-    # (the nominal, and so DMPC, keeps the paper's absolute prices w_stab, w_env, w_steer).
-    slack_priority_scope: str = "all"
+    # Relative slacks priced by priority (docs/design.md, "Relative slacks priced by priority"
+    # and "The contingency's reach"): 0 keeps the absolute slacks priced w_stab, w_env, w_steer;
+    # F > 1 measures a slack as a fraction of the bound it relaxes and prices it q_e L^2 F^rank
+    # at each node (L the CG corridor's half-width there, rank 1 steering envelope, 2 stability
+    # envelope, 3 road edge) on the trajectories slack_priority_scope names; there w_stab, w_env
+    # and w_steer are unused, and the reported slacks (max_slack_stab, ...) are fractions. The
+    # default, F = 10 on the contingencies, keeps a contingency's constraints above the
+    # nominal's tracking whatever the turn's size. The longitudinal MPC keeps absolute prices.
+    slack_priority: float = 10.0
+    # Which trajectories take the relative slacks of slack_priority: "contingencies" (the
+    # default: the nominal, and so DMPC, keeps the paper's absolute prices w_stab, w_env,
+    # w_steer) or "all".
+    slack_priority_scope: str = "contingencies"
     # Cost r ((delta^0 - delta^-1) - (delta^-1 - delta^-2))^2 on the change of the shared move
     # from the last one (0: none); see docs/design.md, "Steering smoothness".
     r_move_change: float = 0.0  # [1/rad^2]
@@ -346,10 +362,12 @@ class ControllerConfig:
     sqp_tolerance_deg: float = 0.01  # [deg] largest steer change of any plan between two passes
     sqp_tolerance_m: float = 0.01  # [m] largest lateral-position change of any plan
     sqp_budget: float = 0.010  # [s] no pass starts that would end after this much of the step
-    # Horizon rule (docs/design.md, "Sequential linearization"): with preview_multiple k > 0 the
-    # controller appends stages like the horizon's last until it covers k V^2 / (mu g), V the top
-    # speed of the profile and mu the lowest friction of any trajectory. 0: the horizon as given.
-    preview_multiple: float = 0.0
+    # Horizon rule (docs/design.md, "Sequential linearization" and "The contingency's reach"):
+    # with preview_multiple k > 0 the controller appends stages like the horizon's last until it
+    # covers k V^2 / (mu g), V the top speed of the profile and mu the lowest friction of any
+    # trajectory. 0: the horizon as given. None (the default) is DEFAULT_PREVIEW_MULTIPLE for
+    # the steering MPC and 0 with longitudinal = true (the longitudinal MPC keeps its horizon).
+    preview_multiple: float | None = None
     longitudinal: bool = False  # plan the speed too: state + (ux, s), input + fx
     speed_planning: LongitudinalConfig = field(default_factory=LongitudinalConfig)
 
@@ -374,8 +392,9 @@ class ControllerConfig:
         for name, unit, lower in (("sqp_tolerance_deg", "deg", {"ge": 0}), ("sqp_tolerance_m", "m", {"ge": 0}),
                                   ("sqp_budget", "s", {"gt": 0})):
             object.__setattr__(self, name, check_real(own, name, getattr(self, name), unit=unit, **lower))
-        object.__setattr__(self, "preview_multiple", check_real(own, "preview_multiple", self.preview_multiple,
-                                                                ge=0, le=_MAX_PREVIEW_MULTIPLE))
+        if self.preview_multiple is not None:
+            object.__setattr__(self, "preview_multiple", check_real(own, "preview_multiple", self.preview_multiple,
+                                                                    ge=0, le=_MAX_PREVIEW_MULTIPLE))
         if not isinstance(self.friction_estimation, bool):
             raise ValueError(f"ControllerConfig.friction_estimation must be true or false, got {self.friction_estimation!r}")
         if not isinstance(self.estimator, EstimatorConfig):
@@ -395,7 +414,7 @@ class ControllerConfig:
                 f"ControllerConfig.sqp_iterations = {self.sqp_iterations} is for the steering MPC; the "
                 f"longitudinal MPC solves once a step: set sqp_iterations = 1 or longitudinal = false"
             )
-        if self.longitudinal and self.preview_multiple > 0:
+        if self.longitudinal and self.preview_multiple is not None and self.preview_multiple > 0:
             raise ValueError(
                 f"ControllerConfig.preview_multiple = {self.preview_multiple:g} is for the steering MPC; the "
                 f"longitudinal MPC keeps its horizon: set preview_multiple = 0 or longitudinal = false"
@@ -432,8 +451,8 @@ class ControllerConfig:
     def with_preview(self, speed: float) -> "ControllerConfig":
         """This configuration with the horizon the rule of ``preview_multiple`` asks at ``speed``.
 
-        The rule: the horizon's distance ``V T`` covers ``k V^2 / (mu g)`` (``k =
-        preview_multiple``; ``V^2 / (mu g)`` is the smallest radius the lowest friction ``mu`` of
+        The rule: the horizon's distance ``V T`` covers ``k V^2 / (mu g)`` (``k =``
+        :attr:`horizon_rule_multiple`; ``V^2 / (mu g)`` is the smallest radius the lowest friction ``mu`` of
         any trajectory holds at ``V``), so ``T >= k V / (mu g)``. Stages with the length and hold
         of the horizon's last are appended (never removed) until it does; ``k = 0`` or a horizon
         long enough returns ``self``.
@@ -449,15 +468,24 @@ class ControllerConfig:
             If ``speed`` is not a finite number > 0.
         """
         v = check_real("ControllerConfig.with_preview", "speed", speed, gt=0, unit="m/s")
-        if self.preview_multiple == 0.0:
+        k = self.horizon_rule_multiple
+        if k == 0.0:
             return self
         mu = min((self.nominal_mu,) + tuple(c.mu for c in self.contingencies))
         h = self.horizon
-        missing = self.preview_multiple * v / (mu * GRAVITY) - h.length
+        missing = k * v / (mu * GRAVITY) - h.length
         extra = max(0, math.ceil(missing / h.dts[-1] - 1e-9))
         if extra == 0:
             return self
         return replace(self, horizon=Horizon(h.dts + (h.dts[-1],) * extra, h.holds + (h.holds[-1],) * extra))
+
+    @property
+    def horizon_rule_multiple(self) -> float:
+        """The horizon rule's ``k`` in force: ``preview_multiple``, or where it is None the default,
+        :data:`DEFAULT_PREVIEW_MULTIPLE` for the steering MPC and 0 for the longitudinal one."""
+        if self.preview_multiple is not None:
+            return float(self.preview_multiple)
+        return 0.0 if self.longitudinal else DEFAULT_PREVIEW_MULTIPLE
 
     @property
     def trajectory_weights(self) -> tuple[float, ...] | None:

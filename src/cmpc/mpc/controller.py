@@ -121,7 +121,7 @@ class CMPCController:
         *,
         backend_wrapper: Callable[[QPBackend], QPBackend] | None = None,
     ):
-        if config.preview_multiple > 0:  # the horizon rule at the profile's top speed
+        if config.horizon_rule_multiple > 0:  # the horizon rule at the profile's top speed
             top = float(np.max(speed.ux_des(np.linspace(0.0, road.path.length, 1001))))
             config = config.with_preview(max(top, SLIP_MIN_SPEED))
         self.config = config
