@@ -23,7 +23,11 @@ pytestmark = pytest.mark.slow
 
 def test_audi_10_mps_snow_ice_stays_on_the_road_with_the_longer_horizon_and_the_weight():
     sc = from_dict(generalization_case("audi_tts", 10.0, "snow_ice", "right"))
-    cfg = dataclasses.replace(sc.controller_config("cmpc"), preview_multiple=2.0, contingency_probability=(0.9,))
+    base = sc.controller_config("cmpc")
+    # The combination as measured: the paper's absolute slack prices (the contingencies' relative
+    # slacks, now the default, are docs/design.md's "The contingency's reach").
+    cfg = dataclasses.replace(base, preview_multiple=2.0, contingency_probability=(0.9,),
+                              weights=dataclasses.replace(base.weights, slack_priority=0.0))
     ctrl = build_controller(cfg, sc)
     assert ctrl.config.horizon.n > sc.controller.horizon.n  # 12.2 s covers 1.2 of the need here
     m = simulate(sc, ctrl).metrics
