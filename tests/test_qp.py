@@ -778,6 +778,28 @@ def test_relative_slacks_on_the_contingencies_only_leave_the_nominal_the_paper_p
         np.testing.assert_array_equal(getattr(dmpc, a), getattr(paper, a), err_msg=a)
 
 
+def test_the_slack_floor_keeps_the_relative_prices_at_least_the_absolute_ones():
+    """``slack_floor = 1``: each relative price per fraction is ``max(q_e L^2 F^rank, w b)``, ``b`` the
+    bound the slack relaxes (the larger of the two for the stability slack)."""
+    rng = np.random.default_rng(17)
+    stages = [_random_stage(rng, SMALL) for _ in range(2)]
+    w = Weights(slack_priority=10.0, slack_priority_scope="all", slack_floor=1.0)
+    tree = make_qp(2, SMALL, w).update(rng.normal(size=4), 0.0, stages).tree
+    bare = make_qp(2, SMALL, Weights(slack_priority=10.0, slack_priority_scope="all")).update(
+        rng.normal(size=4), 0.0, stages).tree
+    col = {s: STAGE_VARIABLES.index(s) for s in ("s_stab", "s_env", "s_steer")}
+    raised = 0
+    for j, st in enumerate(stages):
+        refs = {"s_stab": (w.w_stab, np.maximum(st.mu * GRAVITY / st.ux, st.lin.alpha_r_peak)),
+                "s_env": (w.w_env, np.maximum(0.5 * (st.e_hi - st.e_lo), 0.1)),
+                "s_steer": (w.w_steer, st.lin.alpha_f_band)}
+        for s, (price, b) in refs.items():
+            expected = np.maximum(bare.h[j, 1:, col[s]], price * b)
+            np.testing.assert_allclose(tree.h[j, 1:, col[s]], expected, rtol=1e-13)
+            raised += int(np.sum(price * b > bare.h[j, 1:, col[s]]))
+    assert raised > 0  # the floor binds somewhere in this draw
+
+
 def test_weights_reject_an_unknown_slack_priority_scope():
     with pytest.raises(ValueError, match="slack_priority_scope must be one of 'all', 'contingencies'"):
         Weights(slack_priority_scope="nominal")

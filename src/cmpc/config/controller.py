@@ -194,6 +194,10 @@ class Weights:
     # default: the nominal, and so DMPC, keeps the paper's absolute prices w_stab, w_env,
     # w_steer) or "all".
     slack_priority_scope: str = "contingencies"
+    # With relative slacks, no price below slack_floor times the absolute one, w b per fraction of
+    # the bound b (w_stab, w_env, w_steer): the relative prices raise the paper's where the turn's
+    # scale has made them cheap against the tracking, and never lower them (0: no floor).
+    slack_floor: float = 0.0
     # Cost r ((delta^0 - delta^-1) - (delta^-1 - delta^-2))^2 on the change of the shared move
     # from the last one (0: none); see docs/design.md, "Steering smoothness".
     r_move_change: float = 0.0  # [1/rad^2]

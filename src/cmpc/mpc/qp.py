@@ -389,8 +389,19 @@ class ContingencyQP(SolutionReadback):
         if self.trajectory_weights is not None:
             unit = unit * np.asarray(self.trajectory_weights)[:, None]
         rel = self._relative
-        for s, factor in zip(SLACKS, self.weights.slack_price_factors()):
-            h[rel, 1:, _VAR[s]] = factor * unit[rel]
+        w = self.weights
+        floor = None
+        if w.slack_floor > 0:  # the absolute prices per fraction of the bound, w b
+            ref = {"s_stab": np.maximum(view.r_max, view.lin.alpha_r_peak), "s_env": view.corridor,
+                   "s_steer": view.lin.alpha_f_band}
+            price = {"s_stab": w.w_stab, "s_env": w.w_env, "s_steer": w.w_steer}
+            scale = 1.0 if self.trajectory_weights is None else np.asarray(self.trajectory_weights)[:, None]
+            floor = {s: w.slack_floor * price[s] * ref[s] * scale for s in SLACKS}
+        for s, factor in zip(SLACKS, w.slack_price_factors()):
+            p = factor * unit
+            if floor is not None:
+                p = np.maximum(p, floor[s])
+            h[rel, 1:, _VAR[s]] = p[rel]
         return h
 
     def _cost_scale(self, h: np.ndarray) -> float:
