@@ -693,8 +693,9 @@ def test_slack_takes_the_violation_the_dynamics_cannot_avoid(stage_builder, solv
 
 
 @pytest.mark.parametrize("weights", [
-    Weights(slack_priority=10.0, slack_priority_scope="all", r_move_change=3.0, r_prox_nominal=500.0, prox_stages=5),
-    Weights(slack_priority=4.0, slack_priority_scope="all", q_e=2.0, r_move_change=0.5),
+    Weights(slack_priority=10.0, slack_priority_scope="all", slack_floor=0.0, r_move_change=3.0, r_prox_nominal=500.0,
+            prox_stages=5),
+    Weights(slack_priority=4.0, slack_priority_scope="all", slack_floor=0.0, q_e=2.0, r_move_change=0.5),
 ], ids=["all-options", "priority-4"])
 def test_objective_with_relative_slacks_move_change_and_nominal_proximal(weights):
     """The cost (5a) with the smoothness and slack options written out: relative slacks
@@ -785,7 +786,7 @@ def test_the_slack_floor_keeps_the_relative_prices_at_least_the_absolute_ones():
     stages = [_random_stage(rng, SMALL) for _ in range(2)]
     w = Weights(slack_priority=10.0, slack_priority_scope="all", slack_floor=1.0)
     tree = make_qp(2, SMALL, w).update(rng.normal(size=4), 0.0, stages).tree
-    bare = make_qp(2, SMALL, Weights(slack_priority=10.0, slack_priority_scope="all")).update(
+    bare = make_qp(2, SMALL, Weights(slack_priority=10.0, slack_priority_scope="all", slack_floor=0.0)).update(
         rng.normal(size=4), 0.0, stages).tree
     col = {s: STAGE_VARIABLES.index(s) for s in ("s_stab", "s_env", "s_steer")}
     raised = 0

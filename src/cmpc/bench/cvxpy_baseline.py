@@ -91,7 +91,8 @@ class CvxpyContingencyQP:
             relative = w.relative_for(role is Role.CONTINGENCY)
             if relative:  # slacks as fractions of their bounds (docs/design.md, "Relative slacks")
                 P["corridor"] = cp.Parameter(N, nonneg=True, name=f"corridor{j}")
-                P["unit"] = cp.Parameter(N, nonneg=True, name=f"unit{j}")
+                for name in ("price_stab", "price_env", "price_steer"):  # per fraction of the bound
+                    P[name] = cp.Parameter(N, nonneg=True, name=f"{name}{j}")
                 s_r, s_a = cp.multiply(P["rmax"], ss), cp.multiply(P["ar_peak"], ss)
                 s_f, s_e = cp.multiply(P["band"], sf), cp.multiply(P["corridor"], se)
             else:
@@ -112,9 +113,8 @@ class CvxpyContingencyQP:
             r_slew = w.r_slew if role is Role.NOMINAL else w.r_slew_contingency
             if r_slew > 0:
                 cost += r_slew * (cp.sum_squares(delta[1:] - delta[:-1]) + cp.square(delta0 - self.d_prev))
-            if relative:  # q_e L^2 F^rank per node
-                f_stab, f_env, f_steer = w.slack_price_factors()
-                cost += P["unit"] @ (f_stab * ss + f_env * se + f_steer * sf)
+            if relative:  # max(q_e L^2 F^rank, slack_floor w b) per node
+                cost += P["price_stab"] @ ss + P["price_env"] @ se + P["price_steer"] @ sf
             else:
                 cost += w.w_stab * cp.sum(ss) + w.w_env * cp.sum(se) + w.w_steer * cp.sum(sf)
             for quad, slack in ((w.w_stab_quad, ss), (w.w_env_quad, se), (w.w_steer_quad, sf)):
@@ -133,7 +133,7 @@ class CvxpyContingencyQP:
                 P["prox_sref0"] = cp.Parameter(name=f"prox_sref0{j}")
                 cost += cp.square(P["prox_s0"] * delta0 - P["prox_sref0"])
             self.per.append(P)
-        self.r_prox, self.r_prox_shared, self.q_e = w.r_prox_contingency, w.r_prox_shared, w.q_e
+        self.r_prox, self.r_prox_shared, self.weights = w.r_prox_contingency, w.r_prox_shared, w
         cons += [delta0 >= self.d_lo, delta0 <= self.d_hi]
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
@@ -188,7 +188,14 @@ class CvxpyContingencyQP:
                 half = 0.5 * (np.asarray(st.e_hi, dtype=float) - np.asarray(st.e_lo, dtype=float))
                 corridor = np.where(np.isfinite(half), np.maximum(half, 0.1), 1.0)
                 P["corridor"].value = corridor
-                P["unit"].value = self.q_e * corridor**2
+                unit = self.weights.q_e * corridor**2
+                f_stab, f_env, f_steer = self.weights.slack_price_factors()
+                floor = self.weights.slack_floor
+                w = self.weights
+                b_stab = np.maximum(P["rmax"].value, P["ar_peak"].value)
+                P["price_stab"].value = np.maximum(f_stab * unit, floor * w.w_stab * b_stab)
+                P["price_env"].value = np.maximum(f_env * unit, floor * w.w_env * corridor)
+                P["price_steer"].value = np.maximum(f_steer * unit, floor * w.w_steer * P["band"].value)
 
     def solve(self, solver: str = "CLARABEL", **kwargs) -> tuple[str, float | None, float]:
         """Solve; returns ``(status, delta0, wall time [s])``."""

@@ -197,7 +197,7 @@ class Weights:
     # With relative slacks, no price below slack_floor times the absolute one, w b per fraction of
     # the bound b (w_stab, w_env, w_steer): the relative prices raise the paper's where the turn's
     # scale has made them cheap against the tracking, and never lower them (0: no floor).
-    slack_floor: float = 0.0
+    slack_floor: float = 1.0
     # Cost r ((delta^0 - delta^-1) - (delta^-1 - delta^-2))^2 on the change of the shared move
     # from the last one (0: none); see docs/design.md, "Steering smoothness".
     r_move_change: float = 0.0  # [1/rad^2]
