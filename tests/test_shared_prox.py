@@ -53,6 +53,7 @@ def _ref(seed: int) -> np.ndarray:
     Weights(r_prox_shared=1e5),
     Weights(r_prox_shared=3e4, prox_stages=0),
     Weights(w_stab_quad=1e3, w_env_quad=1e3, w_steer_quad=1e6),
+    Weights(slack_priority=10.0, slack_priority_scope="contingencies", slack_floor=1.0),
 ])
 @pytest.mark.parametrize("x0", [X0, SPINNING])
 def test_tree_and_flat_forms_reach_the_same_optimum(stage_builder, weights, x0):
@@ -65,7 +66,12 @@ def test_tree_and_flat_forms_reach_the_same_optimum(stage_builder, weights, x0):
     np.testing.assert_allclose(tree.z, flat.z, atol=1e-4)
 
 
-@pytest.mark.parametrize("weights", [Weights(r_prox_shared=1e5), Weights(w_stab_quad=1e3, w_steer_quad=1e6)])
+REACH = Weights(slack_priority=10.0, slack_priority_scope="contingencies", slack_floor=1.0)  # docs/design.md
+
+
+@pytest.mark.parametrize("weights", [Weights(r_prox_shared=1e5), Weights(w_stab_quad=1e3, w_steer_quad=1e6), REACH,
+                                     Weights(slack_priority=10.0, slack_priority_scope="all")],
+                         ids=["shared", "quadratic", "reach", "relative-all"])
 def test_cvxpy_statement_agrees(stage_builder, weights):
     """The independent CVXPY statement writes both terms and reaches the same shared input."""
     pytest.importorskip("cvxpy")
