@@ -29,9 +29,10 @@ HORIZON = Horizon.two_rate()  # the paper's 10 x 20 ms ZOH + 40 x 300 ms FOH
 SMALL = Horizon.two_rate(n_short=3, n_long=4)
 PARAMS = VehicleParams()
 PERIOD = 0.02  # [s]
+PAPER = Weights(slack_priority=0.0)  # the paper's absolute slack prices on every trajectory
 
 
-def make_qp(n_traj: int, horizon: Horizon = HORIZON, weights: Weights = Weights()) -> ContingencyQP:
+def make_qp(n_traj: int, horizon: Horizon = HORIZON, weights: Weights = PAPER) -> ContingencyQP:
     roles = (Role.NOMINAL,) + (Role.CONTINGENCY,) * (n_traj - 1)
     return ContingencyQP(horizon, roles, weights, PARAMS, PERIOD)
 
@@ -364,7 +365,7 @@ def test_bounds_of_inputs_and_slacks():
 @pytest.mark.parametrize("proximal", [False, True], ids=["paper", "proximal"])
 @pytest.mark.parametrize(
     "weights",
-    [Weights(), Weights(q_uy=0.3, q_r=0.7, q_e=2.0, r_slew=0.05, r_slew_contingency=0.02, prox_stages=4,
+    [PAPER, Weights(slack_priority=0.0, q_uy=0.3, q_r=0.7, q_e=2.0, r_slew=0.05, r_slew_contingency=0.02, prox_stages=4,
                         r_prox_shared=3e3, w_stab_quad=7.0, w_env_quad=11.0, w_steer_quad=13.0)],
     ids=["default", "options"],
 )
@@ -444,7 +445,7 @@ def test_environment_bounds_are_the_stage_edges(stage_builder):
     ],
 )
 def test_contingency_qp_rejects_bad_setup(kwargs, match):
-    args = dict(horizon=HORIZON, roles=(Role.NOMINAL,), weights=Weights(), params=PARAMS, control_period=PERIOD)
+    args = dict(horizon=HORIZON, roles=(Role.NOMINAL,), weights=PAPER, params=PARAMS, control_period=PERIOD)
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         ContingencyQP(**args)
@@ -692,8 +693,9 @@ def test_slack_takes_the_violation_the_dynamics_cannot_avoid(stage_builder, solv
 
 
 @pytest.mark.parametrize("weights", [
-    Weights(slack_priority=10.0, r_move_change=3.0, r_prox_nominal=500.0, prox_stages=5),
-    Weights(slack_priority=4.0, q_e=2.0, r_move_change=0.5),
+    Weights(slack_priority=10.0, slack_priority_scope="all", slack_floor=0.0, r_move_change=3.0, r_prox_nominal=500.0,
+            prox_stages=5),
+    Weights(slack_priority=4.0, slack_priority_scope="all", slack_floor=0.0, q_e=2.0, r_move_change=0.5),
 ], ids=["all-options", "priority-4"])
 def test_objective_with_relative_slacks_move_change_and_nominal_proximal(weights):
     """The cost (5a) with the smoothness and slack options written out: relative slacks
@@ -737,7 +739,7 @@ def test_relative_slacks_are_fractions_of_the_bound_they_relax():
     coefficient is the bound's size (r_max, alpha_r_peak, the front band, the corridor)."""
     rng = np.random.default_rng(9)
     horizon = SMALL
-    qp = make_qp(2, horizon, Weights(slack_priority=10.0))
+    qp = make_qp(2, horizon, Weights(slack_priority=10.0, slack_priority_scope="all"))
     stages = [_random_stage(rng, horizon) for _ in range(2)]
     tree = qp.update(rng.normal(size=4), 0.0, stages).tree
     col = {s: STAGE_VARIABLES.index(s) for s in ("s_stab", "s_env", "s_steer")}
@@ -753,6 +755,85 @@ def test_relative_slacks_are_fractions_of_the_bound_they_relax():
                     assert tree.C[j, k, row, col[slack]] == pytest.approx(-ref, rel=1e-12), (name, k)
 
 
+def test_relative_slacks_on_the_contingencies_only_leave_the_nominal_the_paper_prices():
+    """``slack_priority_scope = "contingencies"``: the nominal's rows and prices are the absolute
+    ones (so DMPC is the paper's QP), each contingency's slack is a fraction of its bound."""
+    rng = np.random.default_rng(11)
+    horizon = SMALL
+    w = Weights(slack_priority=10.0, slack_priority_scope="contingencies")
+    qp = make_qp(2, horizon, w)
+    stages = [_random_stage(rng, horizon) for _ in range(2)]
+    x0 = rng.normal(size=4)
+    tree = qp.update(x0, 0.0, stages).tree
+    absolute = make_qp(2, horizon, PAPER).update(x0, 0.0, stages).tree
+    relative = make_qp(2, horizon, Weights(slack_priority=10.0, slack_priority_scope="all")).update(x0, 0.0, stages).tree
+    for a in ("C", "h", "H", "lo", "hi"):
+        np.testing.assert_array_equal(getattr(tree, a)[0], getattr(absolute, a)[0], err_msg=a)
+        np.testing.assert_array_equal(getattr(tree, a)[1], getattr(relative, a)[1], err_msg=a)
+    col = STAGE_VARIABLES.index("s_env")
+    assert tree.h[0, 1, col] == PAPER.w_env
+    assert tree.h[1, 1, col] == pytest.approx(1000.0 * (0.5 * (stages[1].e_hi[0] - stages[1].e_lo[0])) ** 2)
+    dmpc = make_qp(1, horizon, w).update(x0, 0.0, stages[:1]).tree
+    paper = make_qp(1, horizon, PAPER).update(x0, 0.0, stages[:1]).tree
+    for a in ("C", "h", "H", "lo", "hi"):
+        np.testing.assert_array_equal(getattr(dmpc, a), getattr(paper, a), err_msg=a)
+
+
+def test_the_slack_floor_keeps_the_relative_prices_at_least_the_absolute_ones():
+    """``slack_floor = 1``: each relative price per fraction is ``max(q_e L^2 F^rank, w b)``, ``b`` the
+    bound the slack relaxes (the larger of the two for the stability slack)."""
+    rng = np.random.default_rng(17)
+    stages = [_random_stage(rng, SMALL) for _ in range(2)]
+    w = Weights(slack_priority=10.0, slack_priority_scope="all", slack_floor=1.0)
+    tree = make_qp(2, SMALL, w).update(rng.normal(size=4), 0.0, stages).tree
+    bare = make_qp(2, SMALL, Weights(slack_priority=10.0, slack_priority_scope="all", slack_floor=0.0)).update(
+        rng.normal(size=4), 0.0, stages).tree
+    col = {s: STAGE_VARIABLES.index(s) for s in ("s_stab", "s_env", "s_steer")}
+    raised = 0
+    for j, st in enumerate(stages):
+        refs = {"s_stab": (w.w_stab, np.maximum(st.mu * GRAVITY / st.ux, st.lin.alpha_r_peak)),
+                "s_env": (w.w_env, np.maximum(0.5 * (st.e_hi - st.e_lo), 0.1)),
+                "s_steer": (w.w_steer, st.lin.alpha_f_band)}
+        for s, (price, b) in refs.items():
+            expected = np.maximum(bare.h[j, 1:, col[s]], price * b)
+            np.testing.assert_allclose(tree.h[j, 1:, col[s]], expected, rtol=1e-13)
+            raised += int(np.sum(price * b > bare.h[j, 1:, col[s]]))
+    assert raised > 0  # the floor binds somewhere in this draw
+
+
+def test_weights_reject_an_unknown_slack_priority_scope():
+    with pytest.raises(ValueError, match="slack_priority_scope must be one of 'all', 'contingencies'"):
+        Weights(slack_priority_scope="nominal")
+
+
+def test_cost_scale_divides_the_cost_and_keeps_the_minimizer(solve, monkeypatch):
+    """Relative prices on a 20 m corridor reach 4e5; the step's cost is divided by its largest
+    price over PRICE_SCALE: the Hessian and linear cost shrink by that factor, the optimum stays."""
+    import cmpc.mpc.qp as qp_module
+
+    rng = np.random.default_rng(13)
+    stages = [_random_stage(rng, HORIZON) for _ in range(2)]
+    for st in stages:
+        st.e_lo[:] = -20.0
+        st.e_hi[:] = 20.0
+    x0 = rng.normal(scale=0.1, size=4)
+    qp = make_qp(2, HORIZON, Weights(slack_priority=10.0, slack_priority_scope="all"))
+    data = qp.update(x0, 0.01, stages)
+    scale = qp.cost_scale
+    assert scale == pytest.approx(1000.0 * 400.0 / qp_module.PRICE_SCALE)
+    H, h = data.tree.H.copy(), data.tree.h.copy()
+    z = solve(data)
+    monkeypatch.setattr(qp_module, "PRICE_SCALE", np.inf)
+    data = qp.update(x0, 0.01, stages)
+    assert qp.cost_scale == 1.0
+    np.testing.assert_allclose(H * scale, data.tree.H, rtol=1e-13, atol=1e-12)
+    np.testing.assert_allclose(h * scale, data.tree.h, rtol=1e-13, atol=1e-9)
+    z_unscaled = solve(data)
+    np.testing.assert_allclose(z, z_unscaled, atol=1e-6)
+    assert make_qp(2, HORIZON).update(x0, 0.01, stages) is not None  # absolute prices: never scaled
+    assert make_qp(2, HORIZON).cost_scale == 1.0
+
+
 def test_move_change_cost_pulls_the_shared_input_toward_the_last_move(solve):
     """A large r_move_change makes delta^0 continue the last move (within its slew window)."""
     rng = np.random.default_rng(3)
@@ -761,7 +842,7 @@ def test_move_change_cost_pulls_the_shared_input_toward_the_last_move(solve):
     free = solve(make_qp(2, HORIZON).update(x0, 0.0, stages))[0]
     step = PARAMS.delta_rate_max * 0.02
     target = 0.25 * step if free < 0 else -0.25 * step  # a move away from the free optimum
-    gaps = [abs(solve(make_qp(2, HORIZON, Weights(r_move_change=r)).update(x0, 0.0, stages, None, target))[0]
+    gaps = [abs(solve(make_qp(2, HORIZON, Weights(slack_priority=0.0, r_move_change=r)).update(x0, 0.0, stages, None, target))[0]
                 - target) for r in (1e2, 1e4, 1e6, 1e8)]
     assert abs(free - target) > 0.1 * step
     assert all(b < a for a, b in zip([abs(free - target)] + gaps, gaps)), gaps  # closer as r grows

@@ -53,6 +53,7 @@ def _ref(seed: int) -> np.ndarray:
     Weights(r_prox_shared=1e5),
     Weights(r_prox_shared=3e4, prox_stages=0),
     Weights(w_stab_quad=1e3, w_env_quad=1e3, w_steer_quad=1e6),
+    Weights(slack_priority=10.0, slack_priority_scope="contingencies", slack_floor=1.0),
 ])
 @pytest.mark.parametrize("x0", [X0, SPINNING])
 def test_tree_and_flat_forms_reach_the_same_optimum(stage_builder, weights, x0):
@@ -65,7 +66,12 @@ def test_tree_and_flat_forms_reach_the_same_optimum(stage_builder, weights, x0):
     np.testing.assert_allclose(tree.z, flat.z, atol=1e-4)
 
 
-@pytest.mark.parametrize("weights", [Weights(r_prox_shared=1e5), Weights(w_stab_quad=1e3, w_steer_quad=1e6)])
+REACH = Weights(slack_priority=10.0, slack_priority_scope="contingencies", slack_floor=1.0)  # docs/design.md
+
+
+@pytest.mark.parametrize("weights", [Weights(r_prox_shared=1e5), Weights(w_stab_quad=1e3, w_steer_quad=1e6), REACH,
+                                     Weights(slack_priority=10.0, slack_priority_scope="all")],
+                         ids=["shared", "quadratic", "reach", "relative-all"])
 def test_cvxpy_statement_agrees(stage_builder, weights):
     """The independent CVXPY statement writes both terms and reaches the same shared input."""
     pytest.importorskip("cvxpy")
@@ -170,13 +176,14 @@ def test_quadratic_prices_shrink_the_largest_slack_and_leave_a_feasible_plan_alo
         return res, qp.unpack(res.z)
 
     turn = _turn(stage_builder)
-    (_, lin), (_, quad) = solve(Weights(), SPINNING, turn), solve(Weights(w_stab_quad=1e4), SPINNING, turn)
+    paper = Weights(slack_priority=0.0)  # the quadratic parts are of the absolute prices
+    (_, lin), (_, quad) = solve(paper, SPINNING, turn), solve(Weights(slack_priority=0.0, w_stab_quad=1e4), SPINNING, turn)
     assert lin["slack_stab"].max() > 1e-2  # active
     assert quad["slack_stab"].max() < 0.9 * lin["slack_stab"].max()
     assert (quad["slack_stab"] ** 2).sum() < (lin["slack_stab"] ** 2).sum()
     straight = [stage_builder(HORIZON, PARAMS, mu=0.9), stage_builder(HORIZON, PARAMS, mu=0.45)]
-    heavy = Weights(w_stab_quad=1e4, w_env_quad=1e4, w_steer_quad=1e6)
-    (r_lin, calm_lin), (r_quad, calm_quad) = solve(Weights(), X0, straight), solve(heavy, X0, straight)
+    heavy = Weights(slack_priority=0.0, w_stab_quad=1e4, w_env_quad=1e4, w_steer_quad=1e6)
+    (r_lin, calm_lin), (r_quad, calm_quad) = solve(paper, X0, straight), solve(heavy, X0, straight)
     for sol in (calm_lin, calm_quad):
         assert max(sol[s].max() for s in ("slack_stab", "slack_env", "slack_steer")) < 1e-7
     assert r_quad.objective == pytest.approx(r_lin.objective, rel=1e-7, abs=1e-8)

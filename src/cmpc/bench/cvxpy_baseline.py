@@ -31,7 +31,7 @@ class CvxpyContingencyQP:
         params: VehicleParams,
         control_period: float,
     ):
-        unsupported = [n for n in ("slack_priority", "r_move_change") if getattr(weights, n) != 0]
+        unsupported = [n for n in ("r_move_change",) if getattr(weights, n) != 0]
         if unsupported:
             raise ValueError(f"the CVXPY statement writes the default cost only; Weights.{unsupported[0]} "
                              f"must be 0 here, got {getattr(weights, unsupported[0])}")
@@ -89,12 +89,21 @@ class CvxpyContingencyQP:
                 cons.append(X[k] == rhs)
             uy, r, e = X[:, 0], X[:, 1], X[:, 3]
             dend = delta[end_input]
+            relative = w.relative_for(role is Role.CONTINGENCY)
+            if relative:  # slacks as fractions of their bounds (docs/design.md, "Relative slacks")
+                P["corridor"] = cp.Parameter(N, nonneg=True, name=f"corridor{j}")
+                for name in ("price_stab", "price_env", "price_steer"):  # per fraction of the bound
+                    P[name] = cp.Parameter(N, nonneg=True, name=f"{name}{j}")
+                s_r, s_a = cp.multiply(P["rmax"], ss), cp.multiply(P["ar_peak"], ss)
+                s_f, s_e = cp.multiply(P["band"], sf), cp.multiply(P["corridor"], se)
+            else:
+                s_r, s_a, s_f, s_e = ss, ss, sf, se
             cons += [
-                cp.abs(r) <= P["rmax"] + ss,
-                cp.abs(cp.multiply(P["inv_ux"], uy - params.b * r)) <= P["ar_peak"] + ss,
-                cp.abs(P["af0"] + cp.multiply(P["ja0"], uy) + cp.multiply(P["ja1"], r) - dend) <= P["band"] + sf,
-                e <= P["e_hi"] + se,
-                e >= P["e_lo"] - se,
+                cp.abs(r) <= P["rmax"] + s_r,
+                cp.abs(cp.multiply(P["inv_ux"], uy - params.b * r)) <= P["ar_peak"] + s_a,
+                cp.abs(P["af0"] + cp.multiply(P["ja0"], uy) + cp.multiply(P["ja1"], r) - dend) <= P["band"] + s_f,
+                e <= P["e_hi"] + s_e,
+                e >= P["e_lo"] - s_e,
                 cp.abs(D) <= params.delta_max,
                 cp.abs(delta[1:] - delta[:-1]) <= v * dt[: N - 1],
             ]
@@ -105,7 +114,10 @@ class CvxpyContingencyQP:
             r_slew = w.r_slew if role is Role.NOMINAL else w.r_slew_contingency
             if r_slew > 0:
                 cost += r_slew * (cp.sum_squares(delta[1:] - delta[:-1]) + cp.square(delta0 - self.d_prev))
-            cost += w.w_stab * cp.sum(ss) + w.w_env * cp.sum(se) + w.w_steer * cp.sum(sf)
+            if relative:  # max(q_e L^2 F^rank, slack_floor w b) per node
+                cost += P["price_stab"] @ ss + P["price_env"] @ se + P["price_steer"] @ sf
+            else:
+                cost += w.w_stab * cp.sum(ss) + w.w_env * cp.sum(se) + w.w_steer * cp.sum(sf)
             for quad, slack in ((w.w_stab_quad, ss), (w.w_env_quad, se), (w.w_steer_quad, sf)):
                 if quad > 0:  # the slack prices' quadratic parts
                     cost += quad * cp.sum_squares(slack)
@@ -122,7 +134,7 @@ class CvxpyContingencyQP:
                 P["prox_sref0"] = cp.Parameter(name=f"prox_sref0{j}")
                 cost += cp.square(P["prox_s0"] * delta0 - P["prox_sref0"])
             self.per.append(P)
-        self.r_prox, self.r_prox_shared = r_prox, w.r_prox_shared
+        self.r_prox, self.r_prox_shared, self.weights = r_prox, w.r_prox_shared, w
         cons += [delta0 >= self.d_lo, delta0 <= self.d_hi]
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
@@ -173,6 +185,18 @@ class CvxpyContingencyQP:
             P["band"].value = st.lin.alpha_f_band
             P["e_lo"].value = st.e_lo
             P["e_hi"].value = st.e_hi
+            if "corridor" in P:  # as cmpc.mpc.stages.StageView.corridor
+                half = 0.5 * (np.asarray(st.e_hi, dtype=float) - np.asarray(st.e_lo, dtype=float))
+                corridor = np.where(np.isfinite(half), np.maximum(half, 0.1), 1.0)
+                P["corridor"].value = corridor
+                unit = self.weights.q_e * corridor**2
+                f_stab, f_env, f_steer = self.weights.slack_price_factors()
+                floor = self.weights.slack_floor
+                w = self.weights
+                b_stab = np.maximum(P["rmax"].value, P["ar_peak"].value)
+                P["price_stab"].value = np.maximum(f_stab * unit, floor * w.w_stab * b_stab)
+                P["price_env"].value = np.maximum(f_env * unit, floor * w.w_env * corridor)
+                P["price_steer"].value = np.maximum(f_steer * unit, floor * w.w_steer * P["band"].value)
 
     def solve(self, solver: str = "CLARABEL", **kwargs) -> tuple[str, float | None, float]:
         """Solve; returns ``(status, delta0, wall time [s])``."""
