@@ -32,13 +32,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from enum import Enum
 
 import numpy as np
 
 from cmpc.config.controller import Horizon, Weights
 from cmpc.mpc import ckernels as _ck
 from cmpc.mpc.readback import SolutionReadback
+from cmpc.mpc.roles import Role, proximal_weights
 from cmpc.mpc.rows import MODEL_STATE as _X
 from cmpc.mpc.rows import NU, NW, NX, ROW_KINDS, SLACKS, STAGE_VARIABLES, RowKind
 from cmpc.mpc.rows import VAR as _VAR
@@ -71,37 +71,6 @@ PRICE_SCALE = 5000.0
 # [rad] Narrowest interval for delta^0: a previous command outside the steer limits pins
 # delta^0 to the limit (lo = hi), which an interior-point method cannot hold exactly.
 _ROOT_MIN_WIDTH = 1e-9
-
-
-class Role(Enum):
-    """What a trajectory is for, which decides its cost."""
-
-    NOMINAL = "nominal"  # tracking cost at every node, slew cost (5a)
-    CONTINGENCY = "contingency"  # terminal tracking cost only (5a)
-
-
-def proximal_weights(weights: Weights, roles: Sequence[Role]) -> np.ndarray:
-    """The proximal term's weight r of each trajectory [1/rad^2] (0: no term on it).
-
-    A contingency has ``r_prox_contingency``; the nominal ``r_prox_nominal`` next to
-    contingencies and ``r_prox_dmpc`` when it is the only trajectory (DMPC). Every trajectory
-    with ``r > 0`` also carries ``r_prox_shared`` on ``delta^0`` (docs/design.md, "Steering
-    smoothness").
-
-    Parameters
-    ----------
-    weights : Weights
-        The cost weights.
-    roles : sequence of Role
-        The trajectories, nominal first.
-
-    Returns
-    -------
-    ndarray, shape (len(roles),)
-    """
-    alone = len(roles) == 1
-    nominal = weights.r_prox_dmpc if alone else weights.r_prox_nominal
-    return np.array([nominal if role is Role.NOMINAL else weights.r_prox_contingency for role in roles], dtype=float)
 
 
 @dataclass(frozen=True)
