@@ -386,8 +386,11 @@ class ContingencyQP(SolutionReadback):
         w = self.weights
         floor = None
         if w.slack_floor > 0:  # the absolute prices per fraction of the bound, w b
-            ref = {"s_stab": np.maximum(view.r_max, view.lin.alpha_r_peak), "s_env": view.corridor,
-                   "s_steer": view.lin.alpha_f_band}
+            ref: dict[str, np.ndarray] = {}  # each slack's bound: the largest of the rows it relaxes
+            for kind in self.ROW_KINDS:
+                if kind.slack is not None and kind.slack_ref is not None:
+                    b = _coef(kind.slack_ref, view)
+                    ref[kind.slack] = np.maximum(ref[kind.slack], b) if kind.slack in ref else b
             price = {"s_stab": w.w_stab, "s_env": w.w_env, "s_steer": w.w_steer}
             scale = 1.0 if self.trajectory_weights is None else np.asarray(self.trajectory_weights)[:, None]
             floor = {s: w.slack_floor * price[s] * ref[s] * scale for s in SLACKS}

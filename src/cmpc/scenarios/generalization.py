@@ -58,7 +58,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cmpc.physics.vehicle import GRAVITY, VehicleParams
+from cmpc.physics.tire import saturation_slip
+from cmpc.physics.vehicle import GRAVITY, VehicleParams, normal_loads
 
 __all__ = [
     "VEHICLES",
@@ -260,9 +261,9 @@ def rate_limited_cg_limit(vehicle: VehicleParams, speed: float, mu_contingency: 
     ValueError
         If no ``w < radius`` fits the line.
     """
-    wheelbase = vehicle.a + vehicle.b
-    fz_front = vehicle.mass * GRAVITY * vehicle.b / wheelbase
-    steer = math.atan(wheelbase / line_radius) + math.atan(3.0 * mu_contingency * fz_front / vehicle.cf)
+    fz_front = float(normal_loads(vehicle)[0])
+    slide = float(saturation_slip(mu_contingency, fz_front, vehicle.cf))  # the front's full-slide slip
+    steer = math.atan(vehicle.wheelbase / line_radius) + slide
     x, y = _ramp_arc_ramp(1.0 / line_radius, speed * steer / vehicle.delta_rate_max)
     # Outer edges y = 0 (approach) and x = x[-1] (exit); the inner edge is the line y = 2 w
     # up to the arc, the arc of radius R - w about the centerline's centre (R + w inside both
@@ -337,15 +338,14 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
     vehicle_table = dict(VEHICLES[vehicle])
     params = vehicle_params(vehicle)
     scaled = turn_geometry(speed, mu_c)
-    wheelbase = params.a + params.b
+    wheelbase = params.wheelbase
     if math.atan(wheelbase / scaled.rho) >= params.delta_max:
         raise ValueError(
             f"{vehicle} at {scaled.speed:g} m/s on mu {mu_c:g}: the widest line (radius {scaled.rho:.2f} m) "
             f"needs {math.degrees(math.atan(wheelbase / scaled.rho)):.1f} deg of steer, more than the "
             f"vehicle's {math.degrees(params.delta_max):.1f} deg")
     geo = turn_geometry(speed, mu_c, params)
-    defaults = VehicleParams()
-    half_body = 0.5 * defaults.width
+    half_body = 0.5 * params.width
     edge = geo.cg_limit + half_body
     arc_length = geo.radius * math.radians(_ANGLE_DEG)
     approach = _APPROACH * max(1.0, geo.need / REFERENCE_NEED)
