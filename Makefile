@@ -67,13 +67,14 @@ demo: setup
 	$(BIN)/cmpc reproduce --out $(OUT) --force
 
 # The whole suite, slow closed-loop and browser tests included (what CI runs), one pytest-xdist
-# worker per core, each test file on one worker (its module fixtures run once).
+# worker per core. A module whose tests share a module fixture runs on one worker (the fixture
+# runs once), the other tests one at a time; slow modules are queued first (tests/conftest.py).
 test: setup-test debian-test-tools
-	$(BIN)/python -m pytest -q -n auto --dist loadfile
+	$(BIN)/python -m pytest -q -n auto --dist loadgroup --no-loadscope-reorder
 
 # Everything but the slow closed-loop tests (for iterating).
 test-fast: setup-test
-	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "not slow"
+	$(BIN)/python -m pytest -q -n auto --dist loadgroup --no-loadscope-reorder -m "not slow"
 
 # Refresh the locks from PyPI (wheels only, for both architectures). The demo lock is the test
 # lock's subset that the plain install needs, at the same versions.

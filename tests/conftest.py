@@ -244,3 +244,38 @@ def rel_obj_error(obj: float, ref: float) -> float:
 def obj_error():
     return rel_obj_error
 
+
+
+# ----------------------------------------------------------------------------- scheduling
+# `make test` runs `pytest -n auto --dist loadgroup --no-loadscope-reorder`: a test is a work unit
+# of its own unless it shares a module- or class-scoped fixture (or its module sets
+# ONE_WORKER = True), whose module then goes to one worker whole (the fixture is computed once). The work units are queued slow modules first, so
+# that the minutes-long closed loops start at once and the quick tests fill the gaps around
+# them; by default xdist queues the units with the most tests first, which left one worker
+# alone with the long loops at the end.
+_SHARED_SCOPES = {"module", "class", "package"}
+
+
+def _shares_a_fixture(item: pytest.Item) -> bool:
+    if getattr(getattr(item, "module", None), "ONE_WORKER", False):  # the module's tests share state
+        return True
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    return any(d.scope in _SHARED_SCOPES for defs in info.name2fixturedefs.values() for d in defs)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    modules: dict[str, list[pytest.Item]] = {}
+    for item in items:
+        modules.setdefault(item.nodeid.split("::", 1)[0], []).append(item)
+    grouping = config.pluginmanager.hasplugin("xdist")  # the mark is xdist's
+    for path, group in modules.items():
+        if grouping and any(_shares_a_fixture(item) for item in group):
+            for item in group:
+                item.add_marker(pytest.mark.xdist_group(path))
+    slow = {path for path, group in modules.items() if any(item.get_closest_marker("slow") for item in group)}
+    # Stable: each module stays contiguous and in its order, slow modules first.
+    items[:] = [item for path, group in modules.items() if path in slow for item in group] + [
+        item for path, group in modules.items() if path not in slow for item in group
+    ]

@@ -29,6 +29,9 @@ from cmpc.physics.vehicle import PlantOptions, VehicleParams
 SOURCE = "fuzz.toml"
 MIN_BAD_KINDS = 30
 
+# The last test counts what the property tests before it rejected: one process runs them all
+# (tests/conftest.py).
+ONE_WORKER = True
 KINDS_TRIED: Counter = Counter()  # mutation kind -> examples
 KINDS_REJECTED: Counter = Counter()  # mutation kind -> examples rejected (single-mutation runs)
 OUTCOMES: Counter = Counter()  # "accepted" / "rejected"
