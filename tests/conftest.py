@@ -254,6 +254,9 @@ def obj_error():
 # them; by default xdist queues the units with the most tests first, which left one worker
 # alone with the long loops at the end.
 _SHARED_SCOPES = {"module", "class", "package"}
+# The modules of the longest single tests (the 5 km soak, the CommonRoad reference experiments,
+# the iced turn's robustness corners): queued before the other slow ones.
+_LONGEST = ("tests/test_soak.py", "tests/test_commonroad.py", "tests/test_reproduce.py")
 
 
 def _shares_a_fixture(item: pytest.Item) -> bool:
@@ -275,7 +278,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             for item in group:
                 item.add_marker(pytest.mark.xdist_group(path))
     slow = {path for path, group in modules.items() if any(item.get_closest_marker("slow") for item in group)}
-    # Stable: each module stays contiguous and in its order, slow modules first.
-    items[:] = [item for path, group in modules.items() if path in slow for item in group] + [
-        item for path, group in modules.items() if path not in slow for item in group
-    ]
+
+    def rank(path: str) -> int:  # the longest first (measured: 2-4 min each), the other slow ones, the rest
+        return 0 if path in _LONGEST else 1 if path in slow else 2
+
+    # Stable: each module stays contiguous and in its order.
+    items[:] = [item for path in sorted(modules, key=rank) for item in modules[path]]
