@@ -125,11 +125,14 @@ def test_solver_failures_fall_back_count_reset_and_recover(flaky):
         prev_cmd, last = out.delta, out
         return out
 
-    # 20 steps: the proximal term on the shared input holds the first command at the first
-    # plan's (about 0) until the plans turn, about 0.25 s in (docs/design.md, "Steering smoothness").
-    for _ in range(20):
+    # Until the command turns: the proximal term on the shared input and the contingency's slew
+    # cost hold it near the first plan's (about 0) for the first 0.3-0.5 s (docs/design.md,
+    # "Steering smoothness").
+    for _ in range(40):
         out = step(False)
         assert out.status is SolveStatus.SOLVED and not out.fallback and out.plans
+        if abs(prev_cmd) > 1e-3:
+            break
     assert ctrl.failures == 0
     assert abs(prev_cmd) > 1e-3
 

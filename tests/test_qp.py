@@ -29,7 +29,7 @@ HORIZON = Horizon.two_rate()  # the paper's 10 x 20 ms ZOH + 40 x 300 ms FOH
 SMALL = Horizon.two_rate(n_short=3, n_long=4)
 PARAMS = VehicleParams()
 PERIOD = 0.02  # [s]
-PAPER = Weights(slack_priority=0.0)  # the paper's absolute slack prices on every trajectory
+PAPER = Weights(slack_priority=0.0, r_slew_contingency=0.0)  # the paper's QP: absolute slack prices, no contingency slew cost
 
 
 def make_qp(n_traj: int, horizon: Horizon = HORIZON, weights: Weights = PAPER) -> ContingencyQP:

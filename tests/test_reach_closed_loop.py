@@ -4,15 +4,12 @@ contingency's reach").
 The default vehicle at 15 m/s on snow with an iced arc (R 148.5 m, CG limit 18.9 m): the paper's
 12.2 s horizon covers 0.8 of the turn's scale ``V^2 / (mu g)`` and its absolute slack prices let
 the contingency buy envelope violations rather than the wide line; the paper's formulation left
-the road by 9.21 m. With the horizon rule at k = 2 and relative slacks on the contingencies
-(floored at the paper's prices; opt-in, not the default) CMPC was measured on the road (0.00 m,
-1.09 reversals per 100 m); DMPC, which models snow, leaves it. The bounds are the
-generalization proof's.
+the road by 9.21 m. With the defaults (the horizon rule at k = 2, relative slacks on the
+contingencies) CMPC was measured on the road (0.00 m, 1.09 reversals per 100 m); DMPC, which
+models snow, leaves it. The bounds are the generalization proof's.
 """
 
 from __future__ import annotations
-
-import dataclasses
 
 import pytest
 
@@ -28,14 +25,10 @@ def scenario():
     return from_dict(generalization_case("default", 15.0, "snow_ice", "left"))
 
 
-def _reach(cfg):
-    """The measured configuration: the horizon rule at k = 2, the contingencies' floored relative slacks."""
-    w = dataclasses.replace(cfg.weights, slack_priority=10.0, slack_priority_scope="contingencies", slack_floor=1.0)
-    return dataclasses.replace(cfg, preview_multiple=2.0, weights=w)
-
-
-def test_cmpc_holds_the_15_mps_iced_turn_with_the_rule_and_relative_contingency_slacks(scenario):
-    ctrl = build_controller(_reach(scenario.controller_config("cmpc")), scenario)
+def test_cmpc_holds_the_15_mps_iced_turn_with_the_defaults(scenario):
+    cfg = scenario.controller_config("cmpc")
+    assert cfg.horizon_rule_multiple == 2.0 and cfg.weights.slack_priority == 10.0
+    ctrl = build_controller(cfg, scenario)
     assert ctrl.config.horizon.n == 112  # 30.2 s: twice the patch's need of 229 m at 15 m/s
     m = simulate(scenario, ctrl).metrics
     assert m["completed"] and m["solver_failures"] == 0
@@ -45,6 +38,6 @@ def test_cmpc_holds_the_15_mps_iced_turn_with_the_rule_and_relative_contingency_
 
 
 def test_dmpc_leaves_the_15_mps_iced_turn(scenario):
-    m = simulate(scenario, build_controller(_reach(scenario.controller_config("dmpc")), scenario)).metrics
+    m = simulate(scenario, "dmpc").metrics
     assert m["completed"]
     assert m["max_edge_excess_m"] > 0.3, m["max_edge_excess_m"]

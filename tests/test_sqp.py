@@ -181,14 +181,13 @@ def test_preview_rule_appends_long_stages_until_the_horizon_covers_k_needs():
         assert h.holds[paper.n:] == (paper.holds[-1],) * (h.n - paper.n)
     off = ControllerConfig(contingencies=(Contingency(0.1),), preview_multiple=0.0)
     assert off.with_preview(15.0).horizon == paper
-    assert ControllerConfig().horizon_rule_multiple == 0.0  # the default: the paper's horizon
-    rule = ControllerConfig(contingencies=(Contingency(0.1),), preview_multiple=None)  # k = 2 (steering)
-    assert rule.horizon_rule_multiple == DEFAULT_PREVIEW_MULTIPLE == 2.0
-    assert rule.with_preview(5.0) is rule  # the reference turn keeps the paper's horizon
-    assert rule.with_preview(15.0).horizon == cfg.with_preview(15.0).horizon
-    longitudinal = ControllerConfig(contingencies=(Contingency(0.1),), longitudinal=True, preview_multiple=None)
+    default = ControllerConfig(contingencies=(Contingency(0.1),))  # the rule with k = 2
+    assert default.preview_multiple is None and default.horizon_rule_multiple == DEFAULT_PREVIEW_MULTIPLE == 2.0
+    assert default.with_preview(5.0) is default  # the reference turn keeps the paper's horizon
+    assert default.with_preview(15.0).horizon == cfg.with_preview(15.0).horizon
+    longitudinal = ControllerConfig(contingencies=(Contingency(0.1),), longitudinal=True)
     assert longitudinal.horizon_rule_multiple == 0.0 and longitudinal.with_preview(15.0) is longitudinal
-    assert dataclasses.replace(rule, longitudinal=True).horizon_rule_multiple == 0.0
+    assert dataclasses.replace(default, longitudinal=True).horizon_rule_multiple == 0.0
     with pytest.raises(ValueError, match="preview_multiple"):
         ControllerConfig(preview_multiple=-1.0)
     with pytest.raises(ValueError, match="speed"):

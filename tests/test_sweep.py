@@ -349,13 +349,15 @@ def test_flatten_metrics():
 
 
 # Two horizons: the second (1 stage) passes the file checks but the QP needs two stages, so
-# every one of its trials raises inside the simulation: error rows, not a crashed sweep.
+# every one of its trials raises inside the simulation: error rows, not a crashed sweep. The
+# horizon rule is off (preview_multiple = 0): it would append stages to the short horizons.
 POOL_SPEC = """
 base = "ice_turn"
 controllers = ["dmpc", "cmpc"]
 seed = 11
 [set]
 "simulation.t_max" = 1.0
+"controller.preview_multiple" = 0.0
 [grid]
 "controller.horizon" = [{n_short = 3, n_long = 10}, {n_short = 1, n_long = 0}]
 "speed.ux" = [4.75, 5.25]
@@ -375,6 +377,7 @@ def test_local_pool_and_dask_cluster_give_the_same_table(tmp_path):
     spec = load_spec(write(tmp_path, POOL_SPEC))
     doc = copy.deepcopy(spec.base)
     doc["controller"]["horizon"] = {"n_short": 1, "n_long": 0}
+    doc["controller"]["preview_multiple"] = 0.0
     from_dict(doc)  # premise: the file checks accept a 1-stage horizon ...
     assert run_trial(doc, "dmpc")["status"] == "error"  # ... and the simulation raises
 

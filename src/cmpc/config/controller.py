@@ -26,7 +26,7 @@ __all__ = [
 SLACK_PRIORITY_SCOPES = ("all", "contingencies")
 """Values of :attr:`Weights.slack_priority_scope`: which trajectories take the relative slacks."""
 
-# The horizon rule's multiple where ControllerConfig.preview_multiple is None (the steering MPC):
+# The horizon rule's default multiple (ControllerConfig.preview_multiple None, the steering MPC):
 # the horizon covers twice the smallest radius the lowest modelled friction holds at the top
 # speed. The paper's 12.2 s covers 2.4 such radii on its iced turn, so the rule leaves the
 # reference turns as they are (docs/design.md, "The contingency's reach").
@@ -155,10 +155,10 @@ class Horizon:
 class Weights:
     """Cost weights of (5a)-(5b).
 
-    The defaults are the paper's, with cmpc's additions: the steering-envelope slack and the
-    proximal terms (docs/design.md, "Steering smoothness"). ``slack_priority`` and its scope
-    and floor give relative slacks ("Relative slacks priced by priority", "The contingency's
-    reach").
+    The defaults are the paper's, with cmpc's additions: the steering-envelope slack, the
+    proximal terms (docs/design.md, "Steering smoothness") and the contingencies' relative
+    slacks (``slack_priority``; "The contingency's reach"). ``Weights(slack_priority=0)`` prices
+    every slack as the paper does.
     """
 
     q_dpsi: float = 1.0  # heading error [1/rad^2]
@@ -169,7 +169,11 @@ class Weights:
     w_steer: float = 5000.0  # steering-envelope slack [1/rad] (our addition, see module doc)
     q_uy: float = 0.0  # optional lateral-speed cost
     q_r: float = 0.0  # optional yaw-rate cost
-    r_slew_contingency: float = 0.0  # optional contingency steer change (0: paper)
+    # Contingency steer change [1/rad^2] (0: the paper, whose contingency cost is terminal). With
+    # nothing on its moves, a ripple in a contingency's first inputs passes from plan to plan
+    # (its proximal term keeps the last plan's shape) and the shared command follows it; a price
+    # on the moves makes the ripple decay (docs/design.md, "The contingency's reach").
+    r_slew_contingency: float = 1.0
     # Proximal term r (delta^k - delta_lin^k)^2 on contingency inputs k = 1..prox_stages, delta_lin
     # the linearization point (cmpc's addition, 0: the paper's cost); see docs/design.md,
     # "Steering smoothness".
@@ -186,18 +190,18 @@ class Weights:
     # F > 1 measures a slack as a fraction of the bound it relaxes and prices it q_e L^2 F^rank
     # at each node (L the CG corridor's half-width there, rank 1 steering envelope, 2 stability
     # envelope, 3 road edge) on the trajectories slack_priority_scope names; there w_stab, w_env
-    # and w_steer are unused, and the reported slacks (max_slack_stab, ...) are fractions.
-    # F = 10 on the contingencies with slack_floor = 1 and preview_multiple = 2 holds the 15 m/s
-    # snow/ice turns of the generalization suite (not the default: docs/design.md, "The
-    # contingency's reach"). The longitudinal MPC keeps absolute prices.
-    slack_priority: float = 0.0
-    # Which trajectories take the relative slacks of slack_priority: "all", or "contingencies"
-    # (the nominal, and so DMPC, keeps the paper's absolute prices w_stab, w_env, w_steer).
-    slack_priority_scope: str = "all"
+    # and w_steer are unused, and the reported slacks (max_slack_stab, ...) are fractions. The
+    # default, F = 10 on the contingencies, keeps a contingency's constraints above the
+    # nominal's tracking whatever the turn's size. The longitudinal MPC keeps absolute prices.
+    slack_priority: float = 10.0
+    # Which trajectories take the relative slacks of slack_priority: "contingencies" (the
+    # default: the nominal, and so DMPC, keeps the paper's absolute prices w_stab, w_env,
+    # w_steer) or "all".
+    slack_priority_scope: str = "contingencies"
     # With relative slacks, no price below slack_floor times the absolute one, w b per fraction of
-    # the bound b (w_stab, w_env, w_steer): the relative prices then raise the paper's where the
-    # turn's scale has made them cheap against the tracking, and never lower them (0: no floor).
-    slack_floor: float = 0.0
+    # the bound b (w_stab, w_env, w_steer): the relative prices raise the paper's where the turn's
+    # scale has made them cheap against the tracking, and never lower them (0: no floor).
+    slack_floor: float = 1.0
     # Cost r ((delta^0 - delta^-1) - (delta^-1 - delta^-2))^2 on the change of the shared move
     # from the last one (0: none); see docs/design.md, "Steering smoothness".
     r_move_change: float = 0.0  # [1/rad^2]
@@ -374,9 +378,9 @@ class ControllerConfig:
     # Horizon rule (docs/design.md, "Sequential linearization" and "The contingency's reach"):
     # with preview_multiple k > 0 the controller appends stages like the horizon's last until it
     # covers k V^2 / (mu g), V the top speed of the profile and mu the lowest friction of any
-    # trajectory. 0: the horizon as given. None is DEFAULT_PREVIEW_MULTIPLE for the steering MPC
-    # and 0 with longitudinal = true (the longitudinal MPC keeps its horizon).
-    preview_multiple: float | None = 0.0
+    # trajectory. 0: the horizon as given. None (the default) is DEFAULT_PREVIEW_MULTIPLE for
+    # the steering MPC and 0 with longitudinal = true (the longitudinal MPC keeps its horizon).
+    preview_multiple: float | None = None
     longitudinal: bool = False  # plan the speed too: state + (ux, s), input + fx
     speed_planning: LongitudinalConfig = field(default_factory=LongitudinalConfig)
 
