@@ -125,9 +125,8 @@ def test_solver_failures_fall_back_count_reset_and_recover(flaky):
         prev_cmd, last = out.delta, out
         return out
 
-    # Until the command turns: the proximal term on the shared input and the contingency's slew
-    # cost hold it near the first plan's (about 0) for the first 0.3-0.5 s (docs/design.md,
-    # "Steering smoothness").
+    # Until the command turns: the proximal term on the shared input holds it near the first
+    # plan's (about 0) for the first 0.25-0.5 s (docs/design.md, "Steering smoothness").
     for _ in range(40):
         out = step(False)
         assert out.status is SolveStatus.SOLVED and not out.fallback and out.plans

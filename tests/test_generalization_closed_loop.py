@@ -27,9 +27,7 @@ CASES = {f"{c['vehicle']}-{c['speed']:g}-{c['pair']}-{c['direction']}": c for c 
 # Measured on the controller of this branch (shared 2-core AMD EPYC; docs/design.md, "The
 # generalization suite"): where the proof does not hold yet.
 _EDGE_FAILS: dict[str, str] = {}
-_REVERSAL_FAILS = {
-    ("me227_gti-10-wet_snow-right", "cmpc"): "2.9 per 100 m",
-}
+_REVERSAL_FAILS: dict[tuple[str, str], str] = {}
 
 
 @pytest.fixture(scope="module")

@@ -169,11 +169,11 @@ class Weights:
     w_steer: float = 5000.0  # steering-envelope slack [1/rad] (our addition, see module doc)
     q_uy: float = 0.0  # optional lateral-speed cost
     q_r: float = 0.0  # optional yaw-rate cost
-    # Contingency steer change [1/rad^2] (0: the paper, whose contingency cost is terminal). With
-    # nothing on its moves, a ripple in a contingency's first inputs passes from plan to plan
-    # (its proximal term keeps the last plan's shape) and the shared command follows it; a price
-    # on the moves makes the ripple decay (docs/design.md, "The contingency's reach").
-    r_slew_contingency: float = 1.0
+    # Contingency steer change [1/rad^2] (0: the paper, whose contingency cost is terminal). A
+    # price on the moves damps the ripple a contingency's plan can pass from step to step, but
+    # any price (0.03 to 1 measured) also makes the shared command lag the nominal where the
+    # contingency is indifferent (docs/design.md, "The contingency's reach"), so it is off.
+    r_slew_contingency: float = 0.0
     # Proximal term r (delta^k - delta_lin^k)^2 on contingency inputs k = 1..prox_stages, delta_lin
     # the linearization point (cmpc's addition, 0: the paper's cost); see docs/design.md,
     # "Steering smoothness".
