@@ -48,7 +48,11 @@ def test_one_pass_a_step_by_default():
 
 
 def test_passes_stop_early_once_the_plans_stop_changing():
-    ctrl = _controller(sqp_iterations=30, sqp_budget=10.0)
+    # The paper's slack prices, where the passes were measured to converge. With the default
+    # relative contingency slacks the second step's passes did not settle within 30 here
+    # (docs/design.md, "Sequential linearization and the horizon rule"): SQP stays opt-in.
+    paper = dataclasses.replace(SCENARIO.controller_config("cmpc").weights, slack_priority=0.0)
+    ctrl = _controller(sqp_iterations=30, sqp_budget=10.0, weights=paper)
     changes = []
     original = controller_module._plan_change
 
