@@ -242,14 +242,19 @@ class CMPCController:
         """
         if self._plans is None:
             return None, self._initial_plans(state, t, delta_prev), self.config.init_iterations, False
-        shifted = tuple(self.predictor.shift(pl, t, state) for pl in self._plans)
+        # All plans in one pass (Predictor.shift_arrays); the same numbers as shifting each.
+        pr = self.predictor
+        x, delta, s = pr.shift_arrays(self._plans, t, state)
+        shifted = pr.on_nodes(self._plans, t, x, delta, s)
         if self._far_from_plan(state, t):
             self.reinitializations += 1
             self._plans = None  # nothing from before the jump is averaged in
             return shifted, self._initial_plans(state, t, delta_prev), self.config.init_iterations, True
         if self.config.average_linearization and self._plans_before is not None:
-            before = (self.predictor.shift(pl, t, state) for pl in self._plans_before)
-            return shifted, tuple(_mean_plan(a, b) for a, b in zip(shifted, before)), 1, False
+            # mean_plan of each shifted plan and the one before it, on the batch's arrays (the plans
+            # before are only averaged in: no Plan of them is made)
+            xb, db, sb = pr.shift_arrays(self._plans_before, t, state)
+            return shifted, pr.on_nodes(shifted, t, 0.5 * (x + xb), 0.5 * (delta + db), 0.5 * (s + sb)), 1, False
         return shifted, shifted, 1, False
 
     # ------------------------------------------------------------------ predict and solve

@@ -35,6 +35,7 @@ import numpy as np
 from cmpc.config.controller import ControllerConfig, Linearization
 from cmpc.mpc import ckernels as _ck
 from cmpc.mpc.ltv import OperatingPoint, discretize, linearize
+from cmpc.mpc.plan import Plan
 from cmpc.mpc.qp import StageBatch
 from cmpc.physics.road import Road, RoadEdges
 from cmpc.physics.speed import SpeedProfile
@@ -183,15 +184,75 @@ class Predictor:
         Plan
             A copy of ``plan`` (same type) with ``t0 = t`` and the shifted ``x``, ``delta``, ``s``.
         """
-        tau = (t - plan.t0) + self.node_times
-        x, delta, s = _interp_plan(tau, plan)
-        x[0] = mpc_state(state)
-        t_end = plan.t[-1]
-        if tau[-1] > t_end:  # the node times increase: the nodes past the plan's end are a tail
+        x, delta, s = self.shift_arrays((plan,), t, state)
+        return replace(plan, t0=t, t=self.node_times, x=x[0], delta=delta[0], s=s[0])
+
+    def shift_arrays(
+        self, plans: Sequence[Any], t: float, state: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`shift` of several plans at once, as arrays over the plans.
+
+        The controller shifts every plan of the last step (and, for the averaged
+        linearization, of the step before) each step; plans made at the same time on the same
+        node times (all plans of one solve) share the interpolation times, the tail's nodes and
+        every array operation, so one pass does them all, with the same arithmetic per entry
+        as :meth:`shift` of each.
+
+        Parameters
+        ----------
+        plans : sequence of Plan
+            At least one.
+        t : float
+            The time of this step [s].
+        state : ndarray, shape (6,)
+            Measured plant state ``[s, e, dpsi, ux, uy, r]`` (finite).
+
+        Returns
+        -------
+        x : ndarray, shape (P, N+1, 4)
+        delta : ndarray, shape (P, N)
+        s : ndarray, shape (P, N+1)
+            The shifted states, steer and progress of each plan, in the order given
+            (:meth:`on_nodes` makes plans of them).
+        """
+        n_nodes = self.node_times.size
+        m = len(plans)
+        x, delta, s = np.empty((m, n_nodes, 4)), np.empty((m, n_nodes - 1)), np.empty((m, n_nodes))
+        first = plans[0]
+        if not all(p.t0 == first.t0 and p.t is first.t for p in plans):  # made at different times
+            for j, plan in enumerate(plans):
+                x[j : j + 1], delta[j : j + 1], s[j : j + 1] = self.shift_arrays((plan,), t, state)
+            return x, delta, s
+        tau = (t - first.t0) + self.node_times
+        _interp_plans(tau, plans, x, delta, s)
+        x[:, 0] = mpc_state(state)
+        t_end = first.t[-1]
+        if tau[-1] > t_end:  # the node times increase: the nodes past the plans' end are a tail
             k = int(np.searchsorted(tau, t_end, side="right"))
-            s[k:] = plan.s[-1] + (tau[k:] - t_end) * self.speed.ux_des(plan.s[-1])
-        s = s + (float(state[0]) - s[0])  # anchor at the measured progress
-        return replace(plan, t0=t, t=self.node_times, x=x, delta=delta, s=s)
+            s_end = np.array([p.s[-1] for p in plans], dtype=float)
+            ux_end = self.speed.ux_des(s_end)  # entry by entry, as for each plan alone
+            s[:, k:] = s_end[:, None] + (tau[k:] - t_end) * ux_end[:, None]
+        s += float(state[0]) - s[:, :1]  # anchor at the measured progress
+        return x, delta, s
+
+    def on_nodes(self, plans: Sequence[Any], t: float, x: np.ndarray, delta: np.ndarray, s: np.ndarray) -> tuple:
+        """Copies of ``plans`` made at ``t`` on the horizon's nodes, with row ``j`` of ``x``,
+        ``delta``, ``s`` (as :meth:`shift_arrays` gives them) for plan ``j``; the rest is kept.
+
+        Returns
+        -------
+        tuple of Plan
+            Views of the arrays' rows, one plan of the same type per plan given.
+        """
+        nodes = self.node_times
+        out = []
+        for j, p in enumerate(plans):
+            if type(p) is Plan:  # the usual type: its constructor, without replace's walk over the fields
+                out.append(Plan(t, nodes, x[j], delta[j], s[j], p.slack_stab, p.slack_env, p.slack_steer, p.mu,
+                                p.ux, p.fx))
+            else:
+                out.append(replace(p, t0=t, t=nodes, x=x[j], delta=delta[j], s=s[j]))
+        return tuple(out)
 
     # ------------------------------------------------------------------ model
     def stages(self, plans: Sequence[Any], delta0: float | None = None) -> StageBatch:
@@ -374,6 +435,30 @@ def _interp_plan(tau: np.ndarray, plan: Any) -> tuple[np.ndarray, np.ndarray, np
     delta = np.interp(tau[:-1], plan.t[:-1], plan.delta)
     s = np.interp(tau, plan.t, plan.s)
     return x, delta, s
+
+
+def _interp_plans(tau: np.ndarray, plans: Sequence[Any], x_out: np.ndarray, delta_out: np.ndarray,
+                  s_out: np.ndarray) -> None:
+    """:func:`_interp_plan` of plans on one node-time array, into rows ``j`` of the outputs.
+
+    The C kernel writes each plan's rows in place where the plans have a plan's shapes (the
+    node times checked once); :func:`_interp_plan` otherwise.
+    """
+    t = plans[0].t
+    nt = np.shape(t)[0] if np.ndim(t) == 1 else -1
+    if _ck.interp_plan is not None and nt >= 2 and tau.ndim == 1:
+        t = np.ascontiguousarray(t, dtype=float)
+        for j, plan in enumerate(plans):
+            x = np.ascontiguousarray(plan.x, dtype=float)
+            delta = np.ascontiguousarray(plan.delta, dtype=float)
+            s = np.ascontiguousarray(plan.s, dtype=float)
+            if x.shape != (nt, 4) or delta.shape != (nt - 1,) or s.shape != (nt,):
+                break
+            _ck.interp_plan(tau, t, x, delta, s, x_out[j], delta_out[j], s_out[j])
+        else:
+            return
+    for j, plan in enumerate(plans):
+        x_out[j], delta_out[j], s_out[j] = _interp_plan(tau, plan)
 
 
 def _per_trajectory(model: Any, m: int, n: int) -> Any:
