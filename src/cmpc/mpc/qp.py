@@ -253,6 +253,21 @@ class ContingencyQP(SolutionReadback):
         self._prox2 = np.repeat((2.0 * r_traj * scale)[branches][:, None], n_prox + 1 - first, axis=1)
         self._prox2[:, :1 - first] = (2.0 * w.r_prox_shared * scale)[branches][:, None]
         self._dynamic = tuple(k for k in self.ROW_KINDS if not k.fixed)
+        # What the C row writer needs of each kind beyond its numbers, worked out once: the
+        # terms' (column, code) and coefficients, and the slack's column (_write_c).
+        self._c_terms = {
+            k.name: tuple((_VAR[t], 0, a) if t in _X else (0, 1, a) if t == "delta_end" else (_VAR[t], 2, a)
+                          for t, a in k.terms.items())
+            for k in self.ROW_KINDS
+        }
+        # Relative slack prices (_relative_prices): the trajectories that take them (a slice where
+        # they are a run, what the boolean mask selects), the priority factors, the floors' price
+        # factors w_floor w (the first product of the floor, w_floor w b p, done once).
+        self._relative_at = _selector(self._relative)
+        self._price_factors = w.slack_price_factors()
+        self._floor_prices = {s: w.slack_floor * p for s, p in zip(SLACKS, (w.w_stab, w.w_env, w.w_steer))}
+        self._tw_column = None if self.trajectory_weights is None else np.asarray(self.trajectory_weights)[:, None]
+        self._slack_columns = _selector(np.isin(np.arange(NW), [_VAR[s] for s in SLACKS]))
         self.structure = self._structure()
 
     def _structure(self) -> TreeStructure:
@@ -353,9 +368,10 @@ class ContingencyQP(SolutionReadback):
 
     def _write_c(self, kind: RowKind, C, lo, hi, view: StageView, n: int, rows: tuple[int, ...]) -> None:
         """:meth:`_write` by the C kernel (the same operations in the same order, :mod:`cmpc.mpc.ckernels`)."""
-        terms = tuple((_VAR[t], 0, _coef(a, view)) if t in _X else (0, 1, _coef(a, view)) if t == "delta_end"
-                      else (_VAR[t], 2, _coef(a, view)) for t, a in kind.terms.items())
-        scale, l_val, h_val = (None if c is None else _coef(c, view) for c in (kind.scale, kind.lo, kind.hi))
+        terms = tuple((col, code, _coef(a, view)) for col, code, a in self._c_terms[kind.name])
+        scale = None if kind.scale is None else _coef(kind.scale, view)
+        l_val = None if kind.lo is None else _coef(kind.lo, view)
+        h_val = None if kind.hi is None else _coef(kind.hi, view)
         relative = kind.slack is not None and self.weights.relative_slacks and kind.slack_ref is not None
         ref = self._slack_units(kind, view) if relative else None
         _ck.write_rows(
@@ -366,9 +382,20 @@ class ContingencyQP(SolutionReadback):
     def _slack_units(self, kind: RowKind, view: StageView) -> np.ndarray:
         """The unit of a kind's slack on each trajectory, (M, N): its bound where the trajectory
         takes relative slacks, 1 where it keeps the absolute ones (``Weights.slack_priority_scope``)."""
-        ref = np.array(_coef(kind.slack_ref, view), dtype=float)
+        ref = self._slack_ref(kind, view)
         if ref.ndim == 2 and not self._relative.all():
+            ref = np.array(ref, dtype=float)  # a copy: the bound itself is read elsewhere
             ref[~self._relative] = 1.0
+        return ref
+
+    @staticmethod
+    def _slack_ref(kind: RowKind, view: StageView) -> np.ndarray:
+        """A kind's ``slack_ref`` at this update as a float array, evaluated once per view (the
+        relative prices and the rows both read it; :meth:`tree` gives each update its view)."""
+        refs = view.__dict__.setdefault("slack_refs", {})
+        ref = refs.get(kind.name)
+        if ref is None:
+            ref = refs[kind.name] = np.asarray(_coef(kind.slack_ref, view), dtype=float)
         return ref
 
     def _relative_prices(self, h: np.ndarray, view: StageView) -> np.ndarray:
@@ -380,21 +407,21 @@ class ContingencyQP(SolutionReadback):
         """
         h = h.copy()
         unit = self.weights.q_e * view.corridor**2  # (M, N)
-        if self.trajectory_weights is not None:
-            unit = unit * np.asarray(self.trajectory_weights)[:, None]
-        rel = self._relative
-        w = self.weights
+        tw = self._tw_column
+        if tw is not None:
+            unit = unit * tw
+        rel = self._relative_at
         floor = None
-        if w.slack_floor > 0:  # the absolute prices per fraction of the bound, w b
+        if self.weights.slack_floor > 0:  # the absolute prices per fraction of the bound, w b
             ref: dict[str, np.ndarray] = {}  # each slack's bound: the largest of the rows it relaxes
             for kind in self.ROW_KINDS:
                 if kind.slack is not None and kind.slack_ref is not None:
-                    b = _coef(kind.slack_ref, view)
+                    b = self._slack_ref(kind, view)
                     ref[kind.slack] = np.maximum(ref[kind.slack], b) if kind.slack in ref else b
-            price = {"s_stab": w.w_stab, "s_env": w.w_env, "s_steer": w.w_steer}
-            scale = 1.0 if self.trajectory_weights is None else np.asarray(self.trajectory_weights)[:, None]
-            floor = {s: w.slack_floor * price[s] * ref[s] * scale for s in SLACKS}
-        for s, factor in zip(SLACKS, w.slack_price_factors()):
+            # w_floor w b, times the trajectory's weight (x 1.0, which changes no number, skipped)
+            fp = self._floor_prices
+            floor = {s: fp[s] * ref[s] if tw is None else fp[s] * ref[s] * tw for s in SLACKS}
+        for s, factor in zip(SLACKS, self._price_factors):
             p = factor * unit
             if floor is not None:
                 p = np.maximum(p, floor[s])
@@ -409,7 +436,7 @@ class ContingencyQP(SolutionReadback):
         needed twice the iterations and hit its limit; a positive factor on the whole cost
         leaves the minimizer as it is (docs/design.md, "The contingency's reach").
         """
-        top = float(np.max(h[:, 1:, [_VAR[s] for s in SLACKS]]))
+        top = float(np.max(h[:, 1:, self._slack_columns]))
         return max(1.0, top / PRICE_SCALE)
 
     # ------------------------------------------------------------------ every step
