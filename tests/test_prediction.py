@@ -205,3 +205,25 @@ def test_the_controller_predicts_with_its_predictor(turn, monkeypatch):
     assert delta0[0] == 0.0 and delta0[-1] == first.delta
     ctrl.step(state, 0.04, 0.3)
     assert delta0[-1] == 0.5 * (first.delta + second.delta)
+
+
+def test_shift_arrays_is_shift_of_each_plan_to_the_bit(turn):
+    """The batched shift (one pass over the plans of a step) gives each plan's own shift; plans
+    made at different times take their own pass."""
+    ctrl = CMPCController(turn.controller_config("cmpc"), turn.road, turn.speed, turn.vehicle)
+    state = np.array([10.0, 0.1, 0.02, UX, 0.05, 0.01])
+    out = ctrl.step(state, 0.0)
+    plans = out.plans
+    pr = ctrl.predictor
+    later = np.array([10.4, 0.12, 0.03, UX, 0.06, 0.02])
+    # this step's time, past the plans' end (the whole horizon a tail), and mixed times
+    mixed = (plans[0], dataclasses.replace(plans[1], t0=-0.5, t=pr.node_times.copy()))
+    for group, t in ((plans, 0.02), (plans, 30.0), (mixed, 0.06)):
+        x, delta, s = pr.shift_arrays(group, t, later)
+        made = pr.on_nodes(group, t, x, delta, s)
+        for j, plan in enumerate(group):
+            want = pr.shift(plan, t, later)
+            assert type(made[j]) is type(plan) and made[j].t0 == t and made[j].t is pr.node_times
+            for f in ("x", "delta", "s", "slack_stab", "slack_env", "slack_steer"):
+                np.testing.assert_array_equal(getattr(made[j], f), getattr(want, f), err_msg=f)
+            assert made[j].mu == want.mu

@@ -49,7 +49,7 @@ def closed_loop_data():
     sc = reference_turn(ice=True)
     ctrl = CMPCController(sc.controller_config("cmpc"), sc.road, sc.speed, sc.vehicle)
     ops, shifts, updates = [], [], []
-    lin, shift, update = prediction.linearize, ctrl.predictor.shift, ctrl.qp.update
+    lin, shift, update = prediction.linearize, ctrl.predictor.shift_arrays, ctrl.qp.update
 
     def record_lin(op, params, **kw):
         if len(ops) % 4 == 0 or ops[-1] is None:
@@ -58,16 +58,16 @@ def closed_loop_data():
             ops.append(None)
         return lin(op, params, **kw)
 
-    def record_shift(plan, t, state):
-        shifts.append((plan, t))
-        return shift(plan, t, state)
+    def record_shift(plans, t, state):  # the controller shifts all plans of a step in one call
+        shifts.extend((plan, t) for plan in plans)
+        return shift(plans, t, state)
 
     def record_update(*args):
         updates.append(args)
         return update(*args)
 
     prediction.linearize = record_lin
-    ctrl.predictor.shift = record_shift
+    ctrl.predictor.shift_arrays = record_shift
     ctrl.qp.update = record_update
     try:
         simulate(dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, t_max=9.0, plan_every=0)), ctrl)
