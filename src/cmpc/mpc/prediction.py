@@ -110,6 +110,7 @@ class Predictor:
         # Trajectories that share an edges object get their bounds in one evaluation.
         self._edge_groups = _groups(self.edges)
         self.profile = None  # a cmpc.mpc.profile.StepProfile receives the phase times (None: off)
+        self._cache: dict = {}  # arrays that depend on the frictions or sizes only (_zeros, _stage_mu)
 
     @property
     def n_trajectories(self) -> int:
@@ -305,8 +306,8 @@ class Predictor:
             delta=d_op.reshape(m * n),
             ux=self.speed.ux_des(s_op).reshape(m * n),
             kappa=self.stage_curvature(S).reshape(m * n),
-            fx=np.zeros(m * n),
-            mu=np.repeat([p.mu for p in plans], n),
+            fx=self._zeros(m * n),
+            mu=self._stage_mu(tuple(p.mu for p in plans)),
         )
         lin = linearize(
             op,
@@ -335,6 +336,25 @@ class Predictor:
         if prof is not None:
             prof.add("discretize", time.perf_counter() - t_lin)
         return batch
+
+    def _zeros(self, size: int) -> np.ndarray:
+        """A read-only array of ``size`` zeros, made once (the stages' longitudinal force)."""
+        z = self._cache.get(("zeros", size))
+        if z is None:
+            z = self._cache[("zeros", size)] = np.zeros(size)
+            z.setflags(write=False)
+        return z
+
+    def _stage_mu(self, mus: tuple[float, ...]) -> np.ndarray:
+        """``np.repeat(mus, N)``, read-only, made once per set of frictions (they rarely change)."""
+        key = ("mu", mus)
+        mu = self._cache.get(key)
+        if mu is None:
+            if len(self._cache) > 64:  # a friction estimate moves the nominal's: keep the cache small
+                self._cache.clear()
+            mu = self._cache[key] = np.repeat(mus, self.config.horizon.n)
+            mu.setflags(write=False)
+        return mu
 
     def _lateral_bounds(self, s_nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on the CG's lateral error at ``s_nodes (M, N)``: each trajectory's edges -/+ half the width."""

@@ -149,6 +149,7 @@ class ContingencyQP(SolutionReadback):
         self.control_period = control_period
         # The trajectories whose slacks are fractions of their bounds (Weights.slack_priority_scope).
         self._relative = np.array([weights.relative_for(r is Role.CONTINGENCY) for r in roles], dtype=bool)
+        self._all_relative = bool(self._relative.all())
         self.N = horizon.n
         self._foh = horizon.foh_mask  # (N,) True on FOH stages (never the last)
         self.end_input = np.where(self._foh, np.arange(self.N) + 1, np.arange(self.N))
@@ -383,7 +384,7 @@ class ContingencyQP(SolutionReadback):
         """The unit of a kind's slack on each trajectory, (M, N): its bound where the trajectory
         takes relative slacks, 1 where it keeps the absolute ones (``Weights.slack_priority_scope``)."""
         ref = self._slack_ref(kind, view)
-        if ref.ndim == 2 and not self._relative.all():
+        if ref.ndim == 2 and not self._all_relative:
             ref = np.array(ref, dtype=float)  # a copy: the bound itself is read elsewhere
             ref[~self._relative] = 1.0
         return ref

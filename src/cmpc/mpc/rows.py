@@ -119,7 +119,7 @@ def coefficient(c, view: StageView):
     view : StageView
         The update's stage data.
     """
-    v = value_of(c, view)
+    v = c(view) if callable(c) else c  # value_of, inline: some 24 coefficients an update
     return v if isinstance(v, (float, int)) else np.asarray(v, dtype=float)
 
 
