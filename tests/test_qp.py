@@ -366,7 +366,8 @@ def test_bounds_of_inputs_and_slacks():
 @pytest.mark.parametrize(
     "weights",
     [PAPER, Weights(slack_priority=0.0, q_uy=0.3, q_r=0.7, q_e=2.0, r_slew=0.05, r_slew_contingency=0.02, prox_stages=4,
-                        r_prox_shared=3e3, w_stab_quad=7.0, w_env_quad=11.0, w_steer_quad=13.0)],
+                        r_prox_shared=3e3, w_stab_quad=7.0, w_env_quad=11.0, w_steer_quad=13.0,
+                        r_slew_contingency_tail=0.3)],
     ids=["default", "options"],
 )
 def test_objective_is_the_cost_of_5a(weights, proximal):
@@ -397,6 +398,8 @@ def test_objective_is_the_cost_of_5a(weights, proximal):
         slew = np.diff(np.concatenate(([dp], t.delta)))
         J += r * float(np.sum(slew**2))
         const += r * dp**2
+        if not nominal:  # the moves into the inputs past the proximal window
+            J += weights.r_slew_contingency_tail * float(np.sum(slew[weights.prox_stages + 1:] ** 2))
         J += weights.w_stab * t.slack_stab.sum() + weights.w_env * t.slack_env.sum()
         J += weights.w_steer * t.slack_steer.sum()
         J += weights.w_stab_quad * float(np.sum(t.slack_stab**2)) + weights.w_env_quad * float(np.sum(t.slack_env**2))

@@ -119,9 +119,19 @@ def test_cvxpy_statement_agrees_with_the_term(stage_builder):
     """The independent CVXPY statement, with and without the proximal reference, reaches the
     same shared input as cmpc's QP."""
     pytest.importorskip("cvxpy")
+    _cvxpy_agrees(stage_builder, Weights(r_prox_contingency=3000.0, prox_stages=5))
+
+
+def test_cvxpy_statement_agrees_with_the_contingency_tail_price(stage_builder):
+    """The same with a price on the contingency's moves past the proximal window."""
+    pytest.importorskip("cvxpy")
+    _cvxpy_agrees(stage_builder, Weights(r_prox_contingency=3000.0, prox_stages=5, r_slew_contingency_tail=2.0),
+                  compare=HORIZON.n)  # the price makes every input determinate: all of them agree
+
+
+def _cvxpy_agrees(stage_builder, w, compare=6):
     from cmpc.bench.cvxpy_baseline import CvxpyContingencyQP
 
-    w = Weights(r_prox_contingency=3000.0, prox_stages=5)
     qp = _qp(w)
     cq = CvxpyContingencyQP(HORIZON, qp.roles, w, PARAMS, PERIOD)
     stages = _turn(stage_builder)
@@ -135,7 +145,7 @@ def test_cvxpy_statement_agrees_with_the_term(stage_builder):
         assert theirs == pytest.approx(ours.z[0], abs=1e-6)
         contingency = qp.unpack(ours.z)["delta"][1]
         d_cvx = np.concatenate(([theirs], cq.problem.var_dict["d1"].value))
-        np.testing.assert_allclose(d_cvx[:6], contingency[:6], atol=1e-5)
+        np.testing.assert_allclose(d_cvx[:compare], contingency[:compare], atol=1e-5)
         d0[ref is None] = ours.z[0]
     assert abs(d0[True] - d0[False]) > 1e-4  # the reference made a difference to delta^0
 

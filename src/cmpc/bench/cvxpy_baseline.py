@@ -114,6 +114,9 @@ class CvxpyContingencyQP:
             r_slew = w.r_slew if role is Role.NOMINAL else w.r_slew_contingency
             if r_slew > 0:
                 cost += r_slew * (cp.sum_squares(delta[1:] - delta[:-1]) + cp.square(delta0 - self.d_prev))
+            k_tail = min(w.prox_stages + 1, N)  # a contingency's moves into inputs k > prox_stages
+            if role is not Role.NOMINAL and w.r_slew_contingency_tail > 0 and k_tail < N:
+                cost += w.r_slew_contingency_tail * cp.sum_squares(delta[k_tail:] - delta[k_tail - 1:-1])
             if relative:  # max(q_e L^2 F^rank, slack_floor w b) per node
                 cost += P["price_stab"] @ ss + P["price_env"] @ se + P["price_steer"] @ sf
             else:

@@ -174,6 +174,15 @@ class Weights:
     # any price (0.03 to 1 measured) also makes the shared command lag the nominal where the
     # contingency is indifferent (docs/design.md, "The contingency's reach"), so it is off.
     r_slew_contingency: float = 0.0
+    # Contingency steer change beyond the proximal window [1/rad^2]: r (delta^k - delta^(k-1))^2
+    # on a contingency's moves into its inputs k > prox_stages (0: none, the default). Where the
+    # contingency is indifferent its long-stage inputs are free, and the plan shift interpolates
+    # them into the proximal term's reference of the last short stage, from where the proximal
+    # term carries them to the shared input one stage per step. The price makes them determinate
+    # (no chatter left on the runs measured), but as a tie-break it picks the plan of fewest moves,
+    # and the shared command then lags the nominal where the contingency is indifferent
+    # (docs/design.md, "The contingency's tail"), so it is off.
+    r_slew_contingency_tail: float = 0.0
     # Proximal term r (delta^k - delta_lin^k)^2 on contingency inputs k = 1..prox_stages, delta_lin
     # the linearization point (cmpc's addition, 0: the paper's cost); see docs/design.md,
     # "Steering smoothness".

@@ -201,10 +201,9 @@ class ContingencyQP(SolutionReadback):
             track[j, N] = 1.0
             r = w.r_slew if role is Role.NOMINAL else w.r_slew_contingency
             if r > 0:  # r (delta^k - delta^(k-1))^2, k = 0..N-1
-                H[j, :N, _D, _D] += 2.0 * r
-                H[j, :N, _DPREV, _DPREV] += 2.0 * r
-                H[j, :N, _D, _DPREV] -= 2.0 * r
-                H[j, :N, _DPREV, _D] -= 2.0 * r
+                _add_slew(H[j, :N], r)
+            if role is not Role.NOMINAL and w.r_slew_contingency_tail > 0:  # its moves k > prox_stages
+                _add_slew(H[j, min(w.prox_stages + 1, N):N], w.r_slew_contingency_tail)
         H[:, :, np.arange(4), np.arange(4)] += track[..., None] * qd2  # tracking cost on y
         for s, quad in zip(SLACKS, (w.w_stab_quad, w.w_env_quad, w.w_steer_quad)):
             H[:, 1:, _VAR[s], _VAR[s]] += 2.0 * quad  # the slack prices' quadratic parts
@@ -571,6 +570,14 @@ class ContingencyQP(SolutionReadback):
             limit as both (move toward the limits as fast as allowed).
         """
         return self.params.steer_window(float(delta_prev), self.control_period)
+
+
+def _add_slew(H: np.ndarray, r: float) -> None:
+    """Add ``r (delta^k - delta^(k-1))^2`` to the stage Hessians ``H`` (nodes, NW, NW), in place."""
+    H[:, _D, _D] += 2.0 * r
+    H[:, _DPREV, _DPREV] += 2.0 * r
+    H[:, _D, _DPREV] -= 2.0 * r
+    H[:, _DPREV, _D] -= 2.0 * r
 
 
 def _selector(mask: np.ndarray) -> "slice | np.ndarray":
