@@ -76,10 +76,19 @@ def closed_loop():
 
 
 def _assert_close(a, b, what):
-    """Equal within 1e-12, relative to the size of the number (absolute below 1)."""
+    """Equal within 1e-12, relative to the size of each stage's numbers (absolute below 1).
+
+    The scale of an entry of a stage's matrix is the largest entry of that stage's matrix: an
+    entry formed by cancellation of terms of that size carries their rounding. numpy's SIMD
+    transcendental functions and libm's can differ in the last ulp (measured on an AVX-512
+    machine: a B entry of 0.0053 in a matrix whose largest is 30.6 differed by 2.2e-12).
+    """
     a, b = np.asarray(a), np.asarray(b)
     assert a.shape == b.shape, what
-    err = np.abs(a - b) / np.maximum(1.0, np.abs(b))
+    scale = np.abs(b)
+    if b.ndim >= 2:  # (stages, ...): the stage's largest entry
+        scale = np.maximum(scale, np.abs(b).reshape(b.shape[0], -1).max(axis=1).reshape((-1,) + (1,) * (b.ndim - 1)))
+    err = np.abs(a - b) / np.maximum(1.0, scale)
     assert np.all(err <= 1e-12), (what, float(np.max(err)))
 
 
