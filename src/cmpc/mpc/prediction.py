@@ -240,6 +240,17 @@ class Predictor:
         """Copies of ``plans`` made at ``t`` on the horizon's nodes, with row ``j`` of ``x``,
         ``delta``, ``s`` (as :meth:`shift_arrays` gives them) for plan ``j``; the rest is kept.
 
+        Parameters
+        ----------
+        plans : sequence of Plan
+            The plans the rows belong to (slacks, friction and the rest are taken from them).
+        t : float
+            The time of this step [s], the copies' ``t0``.
+        x : ndarray, shape (P, N+1, 4)
+        delta : ndarray, shape (P, N)
+        s : ndarray, shape (P, N+1)
+            States, steer and progress on this step's nodes, one row per plan.
+
         Returns
         -------
         tuple of Plan

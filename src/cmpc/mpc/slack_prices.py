@@ -1,0 +1,73 @@
+"""The contingencies' relative slack prices, a part of :class:`cmpc.mpc.qp.ContingencyQP`.
+
+With ``Weights.slack_priority > 0`` a trajectory's slacks are fractions of the bounds they relax,
+priced ``q_e L^2 F^rank`` at each node and floored at the absolute prices (docs/design.md,
+"Relative slacks priced by priority" and "The contingency's reach"). :class:`RelativeSlackPrices`
+computes those prices and each row kind's slack unit; it relies on the assembler's ``weights``,
+``ROW_KINDS`` and the constants its template works out once (``_relative``, ``_all_relative``,
+``_relative_at``, ``_tw_column``, ``_price_factors``, ``_floor_prices``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cmpc.mpc.rows import SLACKS, RowKind
+from cmpc.mpc.rows import VAR as _VAR
+from cmpc.mpc.rows import coefficient as _coef
+from cmpc.mpc.stages import StageView
+
+__all__ = ["RelativeSlackPrices"]
+
+
+class RelativeSlackPrices:
+    """Slack units and node prices of relative slacks, for an assembler of the contingency QP."""
+
+    def _slack_units(self, kind: RowKind, view: StageView) -> np.ndarray:
+        """The unit of a kind's slack on each trajectory, (M, N): its bound where the trajectory
+        takes relative slacks, 1 where it keeps the absolute ones (``Weights.slack_priority_scope``)."""
+        ref = self._slack_ref(kind, view)
+        if ref.ndim == 2 and not self._all_relative:
+            ref = np.array(ref, dtype=float)  # a copy: the bound itself is read elsewhere
+            ref[~self._relative] = 1.0
+        return ref
+
+    @staticmethod
+    def _slack_ref(kind: RowKind, view: StageView) -> np.ndarray:
+        """A kind's ``slack_ref`` at this update as a float array, evaluated once per view (the
+        relative prices and the rows both read it; :meth:`tree` gives each update its view)."""
+        refs = view.__dict__.setdefault("slack_refs", {})
+        ref = refs.get(kind.name)
+        if ref is None:
+            ref = refs[kind.name] = np.asarray(_coef(kind.slack_ref, view), dtype=float)
+        return ref
+
+    def _relative_prices(self, h: np.ndarray, view: StageView) -> np.ndarray:
+        """``h`` with each node's slack prices ``q_e L^2 F^rank`` (relative slacks).
+
+        ``L`` is the trajectory's CG corridor half-width at the node: the tracking cost of
+        standing at the road edge there, the unit of the priority ladder (docs/design.md,
+        "Relative slacks priced by priority"). A trajectory's weight scales its prices, as in the absolute form.
+        """
+        h = h.copy()
+        unit = self.weights.q_e * view.corridor**2  # (M, N)
+        tw = self._tw_column
+        if tw is not None:
+            unit = unit * tw
+        rel = self._relative_at
+        floor = None
+        if self.weights.slack_floor > 0:  # the absolute prices per fraction of the bound, w b
+            ref: dict[str, np.ndarray] = {}  # each slack's bound: the largest of the rows it relaxes
+            for kind in self.ROW_KINDS:
+                if kind.slack is not None and kind.slack_ref is not None:
+                    b = self._slack_ref(kind, view)
+                    ref[kind.slack] = np.maximum(ref[kind.slack], b) if kind.slack in ref else b
+            # w_floor w b, times the trajectory's weight (x 1.0, which changes no number, skipped)
+            fp = self._floor_prices
+            floor = {s: fp[s] * ref[s] if tw is None else fp[s] * ref[s] * tw for s in SLACKS}
+        for s, factor in zip(SLACKS, self._price_factors):
+            p = factor * unit
+            if floor is not None:
+                p = np.maximum(p, floor[s])
+            h[rel, 1:, _VAR[s]] = p[rel]
+        return h
