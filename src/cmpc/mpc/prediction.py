@@ -203,10 +203,8 @@ class Predictor:
         ----------
         plans : sequence of Plan
             At least one.
-        t : float
-            The time of this step [s].
-        state : ndarray, shape (6,)
-            Measured plant state ``[s, e, dpsi, ux, uy, r]`` (finite).
+        t, state
+            As in :meth:`shift`.
 
         Returns
         -------
