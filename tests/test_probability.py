@@ -36,7 +36,7 @@ X0_EASY = np.array([0.05, 0.02, 0.03, 0.5])  # [uy, r, dpsi, e]
 # exact there. With the default relative slacks the step's cost is divided by its largest
 # weighted slack price (ContingencyQP.cost_scale), which differs between K = 1 at P and K = 2 at
 # P/2, so their objectives and the solver's stopping points are not comparable at 1e-7.
-PAPER = Weights(slack_priority=0.0, r_slew_contingency=0.0)
+PAPER = Weights(slack_priority=0.0, r_slew_contingency=0.0, r_slew_contingency_tail=0.0, q_contingency_path=0.0)
 
 
 def make_qp(n_traj: int, weights=None) -> ContingencyQP:

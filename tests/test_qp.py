@@ -29,7 +29,7 @@ HORIZON = Horizon.two_rate()  # the paper's 10 x 20 ms ZOH + 40 x 300 ms FOH
 SMALL = Horizon.two_rate(n_short=3, n_long=4)
 PARAMS = VehicleParams()
 PERIOD = 0.02  # [s]
-PAPER = Weights(slack_priority=0.0, r_slew_contingency=0.0)  # the paper's QP: absolute slack prices, no contingency slew cost
+PAPER = Weights(slack_priority=0.0, r_slew_contingency=0.0, r_slew_contingency_tail=0.0, q_contingency_path=0.0)  # the paper's QP: absolute slack prices, no contingency slew cost
 
 
 def make_qp(n_traj: int, horizon: Horizon = HORIZON, weights: Weights = PAPER) -> ContingencyQP:
@@ -367,7 +367,7 @@ def test_bounds_of_inputs_and_slacks():
     "weights",
     [PAPER, Weights(slack_priority=0.0, q_uy=0.3, q_r=0.7, q_e=2.0, r_slew=0.05, r_slew_contingency=0.02, prox_stages=4,
                         r_prox_shared=3e3, w_stab_quad=7.0, w_env_quad=11.0, w_steer_quad=13.0,
-                        r_slew_contingency_tail=0.3)],
+                        r_slew_contingency_tail=0.3, q_contingency_path=0.05)],
     ids=["default", "options"],
 )
 def test_objective_is_the_cost_of_5a(weights, proximal):
@@ -392,8 +392,10 @@ def test_objective_is_the_cost_of_5a(weights, proximal):
     const = 0.0
     for j, t in enumerate(trajs):
         nominal = j == 0
-        nodes = t.x[1:] if nominal else t.x[-1:]  # contingency: terminal cost only
+        nodes = t.x[1:] if nominal else t.x[-1:]  # contingency: terminal cost ...
         J += float(np.sum(nodes**2 * qd))
+        if not nominal:  # ... and the path's at the fraction q_contingency_path before it
+            J += weights.q_contingency_path * float(np.sum(t.x[1:-1] ** 2 * qd))
         r = weights.r_slew if nominal else weights.r_slew_contingency
         slew = np.diff(np.concatenate(([dp], t.delta)))
         J += r * float(np.sum(slew**2))
@@ -720,8 +722,12 @@ def test_objective_with_relative_slacks_move_change_and_nominal_proximal(weights
         nominal = j == 0
         J += float(np.sum((t.x[1:] if nominal else t.x[-1:]) ** 2 * qd))
         r = weights.r_slew if nominal else weights.r_slew_contingency
-        J += r * float(np.sum(np.diff(np.concatenate(([dp], t.delta))) ** 2))
+        slew = np.diff(np.concatenate(([dp], t.delta)))
+        J += r * float(np.sum(slew**2))
         const += r * dp**2
+        if not nominal:  # the contingency's tail (the defaults): its moves past the window, its path
+            J += weights.r_slew_contingency_tail * float(np.sum(slew[weights.prox_stages + 1:] ** 2))
+            J += weights.q_contingency_path * float(np.sum(t.x[1:-1] ** 2 * qd))
         unit = weights.q_e * np.maximum(0.5 * (st.e_hi - st.e_lo), 0.1) ** 2
         J += float(np.sum(unit * (f**2 * t.slack_stab + f**3 * t.slack_env + f * t.slack_steer)))
         r_prox = weights.r_prox_nominal if nominal else weights.r_prox_contingency

@@ -111,6 +111,8 @@ class CvxpyContingencyQP:
             for i in range(4):
                 if qd[i] > 0:
                     cost += qd[i] * cp.sum_squares(X[nodes, i])
+                    if role is not Role.NOMINAL and w.q_contingency_path > 0 and N > 1:  # nodes 1..N-1
+                        cost += w.q_contingency_path * qd[i] * cp.sum_squares(X[: N - 1, i])
             r_slew = w.r_slew if role is Role.NOMINAL else w.r_slew_contingency
             if r_slew > 0:
                 cost += r_slew * (cp.sum_squares(delta[1:] - delta[:-1]) + cp.square(delta0 - self.d_prev))

@@ -157,8 +157,11 @@ class Weights:
 
     The defaults are the paper's, with cmpc's additions: the steering-envelope slack, the
     proximal terms (docs/design.md, "Steering smoothness") and the contingencies' relative
-    slacks (``slack_priority``; "The contingency's reach"). ``Weights(slack_priority=0)`` prices
-    every slack as the paper does.
+    slacks (``slack_priority``; "The contingency's reach") and the contingency's tail
+    (``r_slew_contingency_tail``, ``q_contingency_path``; "The contingency's tail").
+    ``Weights(slack_priority=0)`` prices every slack as the paper does; with
+    ``r_slew_contingency_tail=0, q_contingency_path=0`` as well the contingency's cost is the
+    paper's terminal one (plus the proximal terms).
     """
 
     q_dpsi: float = 1.0  # heading error [1/rad^2]
@@ -174,15 +177,17 @@ class Weights:
     # any price (0.03 to 1 measured) also makes the shared command lag the nominal where the
     # contingency is indifferent (docs/design.md, "The contingency's reach"), so it is off.
     r_slew_contingency: float = 0.0
-    # Contingency steer change beyond the proximal window [1/rad^2]: r (delta^k - delta^(k-1))^2
-    # on a contingency's moves into its inputs k > prox_stages (0: none, the default). Where the
-    # contingency is indifferent its long-stage inputs are free, and the plan shift interpolates
-    # them into the proximal term's reference of the last short stage, from where the proximal
-    # term carries them to the shared input one stage per step. The price makes them determinate
-    # (no chatter left on the runs measured), but as a tie-break it picks the plan of fewest moves,
-    # and the shared command then lags the nominal where the contingency is indifferent
-    # (docs/design.md, "The contingency's tail"), so it is off.
-    r_slew_contingency_tail: float = 0.0
+    # The contingency's tail (docs/design.md, "The contingency's tail"). Past the proximal window
+    # a contingency's inputs were free where it is indifferent (its cost is terminal), and the plan
+    # shift interpolates them into the proximal reference of the last short stage, from where the
+    # proximal term carries them to the shared input, one stage per step: a ripple of the command.
+    # r_slew_contingency_tail prices its moves into the inputs k > prox_stages,
+    # r (delta^k - delta^(k-1))^2 [1/rad^2] (0: none), which makes them determinate; alone it
+    # picks the plan of fewest moves, which the shared input then follows (a lag), so
+    # q_contingency_path adds the path-tracking cost at the contingency's nodes 1..N-1, this
+    # fraction of the nominal's Q (0: the paper's terminal cost only): a tie-break toward the path.
+    r_slew_contingency_tail: float = 1.0
+    q_contingency_path: float = 0.01
     # Proximal term r (delta^k - delta_lin^k)^2 on contingency inputs k = 1..prox_stages, delta_lin
     # the linearization point (cmpc's addition, 0: the paper's cost); see docs/design.md,
     # "Steering smoothness".

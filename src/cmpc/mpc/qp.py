@@ -199,7 +199,7 @@ class ContingencyQP(SolutionReadback, RelativeSlackPrices):
         track = np.zeros((M, N + 1))
         H = np.zeros((M, N + 1, NW, NW))
         for j, role in enumerate(self.roles):
-            track[j, 1:] = 1.0 if role is Role.NOMINAL else 0.0
+            track[j, 1:] = 1.0 if role is Role.NOMINAL else w.q_contingency_path  # (the tail's tie-break)
             track[j, N] = 1.0
             r = w.r_slew if role is Role.NOMINAL else w.r_slew_contingency
             if r > 0:  # r (delta^k - delta^(k-1))^2, k = 0..N-1
