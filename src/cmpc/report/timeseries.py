@@ -109,7 +109,9 @@ def timeseries_figure(
                     fontsize=8, loc="lower left", framealpha=0.9)
     ax_sl.set_ylabel("max slack")
     ax_sl.set_yscale("symlog", linthresh=1e-2)
-    ax_sl.set_ylim(bottom=0.0)
+    # At least the linear range's height: slacks at the solver's tolerance (1e-13) draw as zero
+    # instead of filling an axis scaled to them.
+    ax_sl.set_ylim(0.0, max(ax_sl.get_ylim()[1], 0.1))
     ax_sl.legend(handles=[Line2D([], [], color="k", lw=1.0, label="stability [rad, rad/s]"),
                           Line2D([], [], color="k", lw=1.0, ls="--", label="environment [m]")],
                  fontsize=8, loc="upper left", framealpha=0.9)
