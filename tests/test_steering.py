@@ -273,7 +273,7 @@ def test_linearization_point_is_the_mean_of_the_last_two_plans_shifted(average):
 def test_averaging_is_constant_on_a_period_two_alternation():
     """The mean of two alternating plans is the same at every step: the loop plan ->
     linearization -> plan of docs/design.md, "Steering smoothness", has nothing to feed on."""
-    from cmpc.mpc.controller import _mean_plan
+    from cmpc.mpc.plan import mean_plan as _mean_plan
     from cmpc.mpc.plan import Plan
 
     n = 5

@@ -53,7 +53,6 @@ import numpy as np
 from cmpc.config.controller import ControllerConfig, Stage0Steer
 from cmpc.mpc.output import ControlOutput
 from cmpc.mpc.plan import Plan
-from cmpc.mpc.plan import mean_plan as _mean_plan
 from cmpc.mpc.plan import plan_change as _plan_change
 from cmpc.mpc.prediction import Predictor
 from cmpc.mpc.prediction import mpc_state as _mpc_state

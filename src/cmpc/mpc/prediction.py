@@ -185,8 +185,7 @@ class Predictor:
         Plan
             A copy of ``plan`` (same type) with ``t0 = t`` and the shifted ``x``, ``delta``, ``s``.
         """
-        x, delta, s = self.shift_arrays((plan,), t, state)
-        return replace(plan, t0=t, t=self.node_times, x=x[0], delta=delta[0], s=s[0])
+        return self.on_nodes((plan,), t, *self.shift_arrays((plan,), t, state))[0]
 
     def shift_arrays(
         self, plans: Sequence[Any], t: float, state: np.ndarray
@@ -441,53 +440,40 @@ class Predictor:
         return s
 
 
-def _interp_plan(tau: np.ndarray, plan: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _interp_plan(tau: np.ndarray, plan: Any, out: tuple | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``np.interp`` of the plan's states, steer and progress at ``tau`` (steer at ``tau[:-1]``).
 
     One call of the C kernel (:mod:`cmpc.mpc.ckernels`; numpy's formula) where it is built and
-    the plan's arrays have the shapes of a plan, numpy's six calls otherwise.
+    the plan's arrays have the shapes of a plan, numpy's six calls otherwise. ``out``, three
+    contiguous arrays of the results' shapes, receives them in place of new arrays.
     """
+    m = np.shape(tau)[0] if np.ndim(tau) == 1 else -1
+    if out is None and m >= 1:
+        out = (np.empty((m, 4)), np.empty(m - 1), np.empty(m))
     t = plan.t
     nt = np.shape(t)[0] if np.ndim(t) == 1 else -1
-    if _ck.interp_plan is not None and nt >= 1 and tau.ndim == 1 and tau.size >= 1:
+    if _ck.interp_plan is not None and nt >= 1 and m >= 1:
         t = np.ascontiguousarray(t, dtype=float)
         x = np.ascontiguousarray(plan.x, dtype=float)
         delta = np.ascontiguousarray(plan.delta, dtype=float)
         s = np.ascontiguousarray(plan.s, dtype=float)
         if x.shape == (nt, 4) and delta.shape == (nt - 1,) and s.shape == (nt,) and nt >= 2:
-            tau = np.ascontiguousarray(tau, dtype=float)
-            m = tau.size
-            x_out, d_out, s_out = np.empty((m, 4)), np.empty(m - 1), np.empty(m)
-            _ck.interp_plan(tau, t, x, delta, s, x_out, d_out, s_out)
-            return x_out, d_out, s_out
+            _ck.interp_plan(np.ascontiguousarray(tau, dtype=float), t, x, delta, s, *out)
+            return out
     x = np.column_stack([np.interp(tau, plan.t, plan.x[:, i]) for i in range(4)])
     delta = np.interp(tau[:-1], plan.t[:-1], plan.delta)
     s = np.interp(tau, plan.t, plan.s)
-    return x, delta, s
+    if out is None:
+        return x, delta, s
+    out[0][...], out[1][...], out[2][...] = x, delta, s
+    return out
 
 
 def _interp_plans(tau: np.ndarray, plans: Sequence[Any], x_out: np.ndarray, delta_out: np.ndarray,
                   s_out: np.ndarray) -> None:
-    """:func:`_interp_plan` of plans on one node-time array, into rows ``j`` of the outputs.
-
-    The C kernel writes each plan's rows in place where the plans have a plan's shapes (the
-    node times checked once); :func:`_interp_plan` otherwise.
-    """
-    t = plans[0].t
-    nt = np.shape(t)[0] if np.ndim(t) == 1 else -1
-    if _ck.interp_plan is not None and nt >= 2 and tau.ndim == 1:
-        t = np.ascontiguousarray(t, dtype=float)
-        for j, plan in enumerate(plans):
-            x = np.ascontiguousarray(plan.x, dtype=float)
-            delta = np.ascontiguousarray(plan.delta, dtype=float)
-            s = np.ascontiguousarray(plan.s, dtype=float)
-            if x.shape != (nt, 4) or delta.shape != (nt - 1,) or s.shape != (nt,):
-                break
-            _ck.interp_plan(tau, t, x, delta, s, x_out[j], delta_out[j], s_out[j])
-        else:
-            return
+    """:func:`_interp_plan` of plans on one node-time array, into rows ``j`` of the outputs."""
     for j, plan in enumerate(plans):
-        x_out[j], delta_out[j], s_out[j] = _interp_plan(tau, plan)
+        _interp_plan(tau, plan, (x_out[j], delta_out[j], s_out[j]))
 
 
 def _per_trajectory(model: Any, m: int, n: int) -> Any:

@@ -36,7 +36,7 @@ class RelativeSlackPrices:
     def _slack_ref(kind: RowKind, view: StageView) -> np.ndarray:
         """A kind's ``slack_ref`` at this update as a float array, evaluated once per view (the
         relative prices and the rows both read it; :meth:`tree` gives each update its view)."""
-        refs = view.__dict__.setdefault("slack_refs", {})
+        refs = view.slack_refs
         ref = refs.get(kind.name)
         if ref is None:
             ref = refs[kind.name] = np.asarray(_coef(kind.slack_ref, view), dtype=float)

@@ -124,6 +124,7 @@ class StageView:
 
     def __init__(self, params: VehicleParams, horizon: Horizon, batch: StageBatch | None = None):
         self.params, self.horizon, self.batch = params, horizon, batch
+        self.slack_refs: dict[str, np.ndarray] = {}  # each row kind's slack bound this update (cmpc.mpc.slack_prices)
 
     @property
     def lin(self) -> LinearModel:
