@@ -33,5 +33,9 @@ setup(
         # plan shift (cmpc/mpc/longitudinal/kernels.py; numpy's where absent).
         Extension("cmpc.mpc.longitudinal._longstep", sources=["src/cmpc/mpc/longitudinal/_longstep.c"],
                   depends=[EXPM_CORE, INTERP, BUFFERS, FIALA], extra_compile_args=["-O3"], optional=True),
+        # The plant's RK4 step (cmpc/sim/plant_kernel.py; numpy's where absent). No contraction of
+        # products into sums (an FMA would round differently from numpy's separate operations).
+        Extension("cmpc.sim._plant", sources=["src/cmpc/sim/_plant.c"], depends=[BUFFERS, FIALA],
+                  extra_compile_args=["-O3", "-ffp-contract=off"], optional=True),
     ]
 )

@@ -144,6 +144,17 @@ def test_bench_quick_writes_the_spec_json(tmp_path):
         assert rep["baselines"]["cvxpy_clarabel"][kind]["step_ms"]["p50"] > 0
     assert set(rep["scaling"]) == {"horizon", "contingencies"}
     assert all(v > 0 for v in rep["scaling"]["horizon"].values())
+    # The closed loop's wall time and the plant's step, C beside numpy (or why not).
+    loop = rep["closed_loop"]["cmpc"]
+    assert loop["simulated_s"] > 0 and loop["wall_s"] > 0 and 0 < loop["controller_share"] < 1
+    from cmpc.sim import plant_kernel
+
+    if plant_kernel.available():
+        assert loop["plant"] == "C"
+        assert rep["plant"]["c_step_us"]["p50"] > 0 and rep["plant"]["numpy_step_us"]["p50"] > 0
+        assert rep["plant"]["steps"] > 0
+    else:
+        assert "not built" in rep["plant"]["skipped"]
     # The default backend, and PIQP beside it in the same process.
     from cmpc.solvers import DEFAULT_BACKEND
 

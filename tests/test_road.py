@@ -289,6 +289,13 @@ def test_surface_patches_and_overlap_order():
     grid = surf.mu_at(np.array([[0.0], [65.0]]), np.array([-1.0, 1.0, 10.0]))
     np.testing.assert_array_equal(grid, [[0.25, 0.25, 0.25], [0.10, 0.9, 0.9]])
     assert surf.with_patch(FrictionPatch(2.0, 0.0, 1.0)).mu_at(0.5, 0.0) == 2.0
+    # The point form the plant uses is the array form, point by point (edges, overlaps, NaN).
+    s = np.concatenate([s, [np.nan, 50.0, np.inf, -np.inf]])
+    e = np.concatenate([e, [0.0, np.nan, 0.0, 0.0]])
+    for m in (surf, swapped, SurfaceMap(0.5), surf.with_patch(FrictionPatch(0.3, -np.inf, np.inf, e_max=0.0))):
+        got = [m.mu_point(si, ei) for si, ei in zip(s, e)]
+        assert all(type(g) is float for g in got)
+        np.testing.assert_array_equal(got, m.mu_at(s, e))
 
 
 # -- road -------------------------------------------------------------------------------------

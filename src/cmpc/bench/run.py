@@ -23,6 +23,9 @@ What it measures:
   assemble, solve, unpack; :mod:`cmpc.mpc.profile`), the median of each; and the same for the
   steering-only and the longitudinal CMPC of the interleaved comparison (``cmpc_interleaved``,
   ``cmpc_longitudinal``: the longitudinal step's linearize includes its discretization).
+* The plant (:mod:`cmpc.sim.plant`): one 2 ms RK4 step from states of the CMPC run, in C and in
+  numpy, stepped in turn (``plant``), and the CMPC closed loop's wall time per simulated second
+  with its controller's share (``closed_loop``): what a sweep of many trials pays.
 * With ``peers`` (the optional extra ``peers``): HPIPM on the same recorded QPs and do-mpc's
   multi-stage NMPC in closed loop on the iced turn (:mod:`cmpc.bench.peers`).
 """
@@ -41,8 +44,10 @@ from cmpc.config.controller import Contingency, Horizon
 from cmpc.mpc.controller import CMPCController
 from cmpc.mpc.factory import make_controller
 from cmpc.scenarios.scenario import Scenario, reference_turn
+from cmpc.sim import plant as plant_module
 from cmpc.sim.loop import simulate
 from cmpc.sim.metrics import stats
+from cmpc.sim.plant import Plant
 from cmpc.solvers import DEFAULT_BACKEND, available_backends
 
 __all__ = ["BenchConfig", "run_bench", "cpu_name", "format_table"]
@@ -64,6 +69,7 @@ class BenchConfig:
     do_mpc_s_start: float = 30.0  # [m] where the do-mpc runs start (20 m before the ice)
     do_mpc_s_end: float | None = 100.0  # [m] where they end (24 m past the arc); None: the path's end
     do_mpc_steps: int | None = None  # at most this many do-mpc steps per controller
+    plant_steps: int = 2000  # plant steps timed in C and in numpy each
     do_mpc_period: float = 0.1  # [s] do-mpc's control period
 
     @classmethod
@@ -124,6 +130,34 @@ def _closed_loop(scenario: Scenario, kind: str, backend: str, t_max: float | Non
     sc = scenario if t_max is None else replace(scenario, sim=replace(scenario.sim, t_max=t_max, plan_every=0))
     result = simulate(sc, ctrl)
     return result, rec, ctrl
+
+
+def _plant_steps(scenario: Scenario, result, n: int) -> dict:
+    """One plant step from ``n`` states of a closed loop, in C and in numpy in turn (microseconds)."""
+    stride = max(1, result.t.size // max(1, n))
+    idx = np.arange(0, result.t.size - 1, stride)
+    dt = float(result.t[1] - result.t[0])
+    plants = {"c": Plant(scenario.vehicle, scenario.road, scenario.speed, result.state[0], options=scenario.plant)}
+    if plants["c"]._kernel is None:
+        return {"skipped": "the C extension cmpc.sim._plant is not built (or CMPC_PURE_NUMPY is set)"}
+    saved, plant_module._rk4_kernel = plant_module._rk4_kernel, None
+    try:
+        plants["numpy"] = Plant(scenario.vehicle, scenario.road, scenario.speed, result.state[0],
+                                options=scenario.plant)
+    finally:
+        plant_module._rk4_kernel = saved
+    times: dict = {k: [] for k in plants}
+    for i in idx:
+        for name, plant in plants.items():
+            plant.state = np.array(result.state[i])
+            t0 = time.perf_counter()
+            plant.step(float(result.delta[i]), dt)
+            times[name].append((time.perf_counter() - t0) * 1e6)
+    out = {f"{k}_step_us": stats(np.asarray(v)) for k, v in times.items()}
+    out["steps"] = int(idx.size)
+    out["dt_s"] = dt
+    out["ratio_numpy_over_c_p50"] = out["numpy_step_us"]["p50"] / out["c_step_us"]["p50"]
+    return out
 
 
 def _longitudinal_loop(scenario: Scenario, backend: str, t_max: float | None):
@@ -254,14 +288,25 @@ def _run_bench(config: BenchConfig, say) -> dict:
         "runs": {},
         "baselines": {"cvxpy_clarabel": {}},
     }
-    ctrls = {}
+    ctrls, walls = {}, {}
     for kind in ("dmpc", "cmpc"):
         say(f"closed loop {kind}")
+        t0 = time.perf_counter()
         result, rec, ctrl = _closed_loop(scenario, kind, config.backend, config.t_max, keep_every, config.profile)
+        walls[kind] = time.perf_counter() - t0  # the controller's construction is in it (milliseconds)
         report["runs"][kind] = _run_stats(result)
         ctrls[kind] = (ctrl, result, rec)
         if config.profile:
             report.setdefault("profile", {})[kind] = ctrl.profile.p50_ms()
+    cmpc_result = ctrls["cmpc"][1]
+    sim_s = float(cmpc_result.t[-1] - cmpc_result.t[0])
+    wall = walls["cmpc"]
+    report["closed_loop"] = {"cmpc": {
+        "wall_s": wall, "simulated_s": sim_s, "wall_per_simulated_s": wall / sim_s,
+        "controller_share": float(np.sum(cmpc_result.step_ms)) / 1e3 / wall,
+        "plant": "C" if plant_module._rk4_kernel is not None else "numpy"}}
+    say("plant steps, C and numpy")
+    report["plant"] = _plant_steps(scenario, cmpc_result, config.plant_steps)
     say("closed loop cmpc, longitudinal")
     report["runs"]["cmpc_longitudinal"] = _run_stats(_longitudinal_loop(scenario, config.backend, config.t_max))
     say("cmpc steering-only and longitudinal, interleaved on the cmpc run's states")
@@ -417,6 +462,16 @@ def format_table(report: dict) -> str:
     lines.append("CMPC step p50 by horizon stages: " + ", ".join(f"{k}: {v:.2f} ms" for k, v in h.items()))
     c = report["scaling"]["contingencies"]
     lines.append("CMPC step p50 by contingencies: " + ", ".join(f"{k}: {v:.2f} ms" for k, v in c.items()))
+    loop = report.get("closed_loop", {}).get("cmpc")
+    if loop:
+        lines.append(f"CMPC closed loop: {loop['wall_per_simulated_s']:.3f} s wall per simulated s "
+                     f"({loop['plant']} plant; the controller {100 * loop['controller_share']:.0f} % of it)")
+    pl = report.get("plant", {})
+    if "c_step_us" in pl:
+        lines.append(f"plant step ({1e3 * pl['dt_s']:.0f} ms, RK4) p50: C {pl['c_step_us']['p50']:.1f} us, "
+                     f"numpy {pl['numpy_step_us']['p50']:.1f} us ({pl['ratio_numpy_over_c_p50']:.1f}x)")
+    elif pl:
+        lines.append(f"plant step: {pl['skipped']}")
     lines += _format_profile(report) + _format_peers(report)
     return "\n".join(lines)
 

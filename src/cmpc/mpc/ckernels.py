@@ -27,23 +27,32 @@ from __future__ import annotations
 import importlib
 import os
 
-__all__ = ["PURE_NUMPY", "linearize", "discretize", "interp_plan", "assemble_dynamics", "write_rows",
-           "available"]
+__all__ = ["PURE_NUMPY", "load_extension", "linearize", "discretize", "interp_plan", "assemble_dynamics",
+           "write_rows", "available"]
 
 PURE_NUMPY = os.environ.get("CMPC_PURE_NUMPY", "").strip() not in ("", "0")
 
 
-def _module():
-    """The extension ``cmpc.mpc._step``, or None (not built, not loadable, or turned off)."""
+def load_extension(name: str):
+    """The optional C extension ``name``, or None: not built, not loadable, or ``CMPC_PURE_NUMPY`` set.
+
+    Every kernel module of cmpc loads its extension through this, so that one variable turns
+    them all off (the QP solver's own C is not one of them).
+
+    Parameters
+    ----------
+    name : str
+        The extension's module name, e.g. ``"cmpc.mpc._step"``.
+    """
     if PURE_NUMPY:
         return None
     try:
-        return importlib.import_module("cmpc.mpc._step")
+        return importlib.import_module(name)
     except ImportError:  # not built: numpy does the work
         return None
 
 
-_step = _module()
+_step = load_extension("cmpc.mpc._step")
 
 linearize = None if _step is None else _step.linearize
 """``linearize(x, delta, ux, kappa, mu, fx, prm, out, flags)`` (``_step.c``), or None."""

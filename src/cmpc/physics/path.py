@@ -394,6 +394,17 @@ class Path:
         i = np.searchsorted(self._knots, s, side="right")
         return self._k0[i] + self._sig[i] * (s - self._s0[i])
 
+    def curvature_pieces(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The tables behind :meth:`curvature`, for code that evaluates it elsewhere (the plant's C step).
+
+        Returns
+        -------
+        tuple of ndarray
+            ``(knots, k0, sig, s0)``, read-only: with ``i = searchsorted(knots, s, "right")``,
+            ``kappa(s) = k0[i] + sig[i] (s - s0[i])``; ``knots`` has one entry fewer than the others.
+        """
+        return self._knots, self._k0, self._sig, self._s0
+
     def heading(self, s: ArrayLike) -> FloatArray:
         """Global heading of the centerline, the exact integral of ``kappa``.
 

@@ -235,6 +235,28 @@ class SurfaceMap:
         out[np.isnan(s) | np.isnan(e)] = np.nan
         return out
 
+    def mu_point(self, s: float, e: float) -> float:
+        """:meth:`mu_at` at one point, in plain floats (the plant asks twice per step).
+
+        Parameters
+        ----------
+        s, e : float
+            Progress [m] and lateral offset [m].
+
+        Returns
+        -------
+        float
+            mu [-]; NaN where ``s`` or ``e`` is NaN.
+        """
+        s, e = float(s), float(e)
+        if s != s or e != e:
+            return math.nan
+        mu = self.mu
+        for p in self.patches:
+            if p.s_start <= s < p.s_end and p.e_min <= e <= p.e_max:
+                mu = p.mu
+        return float(mu)
+
     def with_patch(self, patch: FrictionPatch) -> SurfaceMap:
         """Return a new map with ``patch`` appended (it wins over the existing ones)."""
         return replace(self, patches=self.patches + (patch,))

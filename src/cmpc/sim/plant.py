@@ -16,6 +16,9 @@ axle, and its lateral capacity is what the circle leaves, ``sqrt((mu Fz)^2 - Fx^
 (:func:`axle_longitudinal_forces`). Without it the whole force acts with no limit and no
 derating (the paper's plant). Brakes never drive the car backwards: a braking force that would
 reverse ``ux`` within the step is cut to the one that stops it.
+
+The step runs in C where the extension ``cmpc.sim._plant`` is built (:mod:`cmpc.sim.plant_kernel`;
+docs/design.md, "The plant in C"), the same arithmetic as the numpy code here.
 """
 
 from __future__ import annotations
@@ -29,9 +32,12 @@ from numpy.typing import ArrayLike
 from cmpc.checks import check_real
 from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile, longitudinal_force
-from cmpc.physics.tire import fiala
+from cmpc.physics.tire import _MIN_CAPACITY, fiala
 from cmpc.physics.vehicle import (
     DEFAULT_OPTIONS,
+    GRAVITY,
+    KINEMATIC_MIN_DENOM,
+    SLIP_MIN_SPEED,
     STATE_NAMES,
     PlantOptions,
     VehicleParams,
@@ -40,6 +46,7 @@ from cmpc.physics.vehicle import (
     progress_rate,
     slip_angles,
 )
+from cmpc.sim.plant_kernel import rk4 as _rk4_kernel
 
 __all__ = [
     "Plant",
@@ -106,12 +113,10 @@ def surface_under_axles(road: Road, params: VehicleParams, state: np.ndarray) ->
     tuple of float
         ``(mu_front, mu_rear)``.
     """
-    s, e, dpsi = state[0], state[1], state[2]
+    s, e, dpsi = float(state[0]), float(state[1]), float(state[2])
     c, sn = math.cos(dpsi), math.sin(dpsi)
-    mu = road.surface.mu_at(
-        np.array([s + params.a * c, s - params.b * c]), np.array([e + params.a * sn, e - params.b * sn])
-    )
-    return float(mu[0]), float(mu[1])
+    surface = road.surface
+    return surface.mu_point(s + params.a * c, e + params.a * sn), surface.mu_point(s - params.b * c, e - params.b * sn)
 
 
 def axle_longitudinal_forces(
@@ -256,6 +261,7 @@ class Plant:
         self.fx_command: float | None = None
         self.fx_applied = 0.0
         self.accel_at_start = (0.0, 0.0)
+        self._kernel = None if _rk4_kernel is None else _KernelTables(params, road, options)
 
     def _forces(self, y: np.ndarray, mu_f: float, mu_r: float, dt: float | None) -> tuple[float, float]:
         """``(fx_front, fx_rear)`` at state ``y``: the command or the law, limited (module docstring)."""
@@ -335,6 +341,19 @@ class Plant:
         y0 = self.state
         mu_f, mu_r = self.axle_friction(y0)
         forces = self._forces(y0, mu_f, mu_r, dt)
+        if self._kernel is not None:
+            y1, k1 = self._kernel.step(y0, delta, forces, mu_f, mu_r, dt)
+        else:
+            y1, k1 = self._step_numpy(y0, delta, forces, mu_f, mu_r, dt)
+        if forces[0] + forces[1] < 0.0 and y1[3] < 0.0:  # braked to a stop within the step
+            y1[3] = 0.0
+        self.state = y1
+        self.fx_applied = forces[0] + forces[1]
+        self.accel_at_start = (float(k1[3] - y0[5] * y0[4]), float(k1[4] + y0[5] * y0[3]))
+        return mu_f, mu_r
+
+    def _step_numpy(self, y0, delta, forces, mu_f, mu_r, dt):
+        """The RK4 step in numpy: ``(state after dt, first stage's derivative)``."""
         path = self.road.path
 
         def f(y):
@@ -344,10 +363,28 @@ class Plant:
         k2 = f(y0 + 0.5 * dt * k1)
         k3 = f(y0 + 0.5 * dt * k2)
         k4 = f(y0 + dt * k3)
-        y1 = y0 + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        if forces[0] + forces[1] < 0.0 and y1[3] < 0.0:  # braked to a stop within the step
-            y1[3] = 0.0
-        self.state = y1
-        self.fx_applied = forces[0] + forces[1]
-        self.accel_at_start = (float(k1[3] - y0[5] * y0[4]), float(k1[4] + y0[5] * y0[3]))
-        return mu_f, mu_r
+        return y0 + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4), k1
+
+
+class _KernelTables:
+    """What the C step (:func:`cmpc.sim.plant_kernel.rk4`) reads besides the state: the vehicle's
+    parameters, the options' flags and the path's curvature tables, packed once per plant."""
+
+    def __init__(self, params: VehicleParams, road: Road, options: PlantOptions):
+        m, a, b, L = params.mass, params.a, params.b, params.wheelbase
+        # The static loads as normal_loads computes them, m g b / L and m g a / L.
+        self.prm = np.array([a, b, m, params.yaw_inertia, params.cf, params.cr, m * GRAVITY * b / L,
+                             m * GRAVITY * a / L, params.h_cg, L, params.drag_coeff, params.rolling_resistance,
+                             options.sliding_ratio, SLIP_MIN_SPEED, KINEMATIC_MIN_DENOM, _MIN_CAPACITY])
+        self.flags = (1 if options.friction_circle else 0) | (2 if options.small_angle_kinematics else 0) | (
+            4 if options.weight_transfer else 0)
+        self.tables = tuple(np.ascontiguousarray(t, dtype=float) for t in road.path.curvature_pieces())
+        self.u = np.empty(6)
+
+    def step(self, y0, delta, forces, mu_f, mu_r, dt):
+        """``(state after dt, first stage's derivative)``, as :meth:`Plant._step_numpy` returns them."""
+        u = self.u
+        u[0], u[1], u[2], u[3], u[4], u[5] = delta, forces[0], forces[1], mu_f, mu_r, dt
+        out = np.empty(12)
+        _rk4_kernel(np.ascontiguousarray(y0, dtype=float), u, self.prm, *self.tables, out, self.flags)
+        return out[:6], out[6:]

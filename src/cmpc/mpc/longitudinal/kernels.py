@@ -20,11 +20,9 @@ and :func:`shift_plan_numpy`, against which tests/test_long_step_kernels.py hold
 
 from __future__ import annotations
 
-import importlib
-
 import numpy as np
 
-from cmpc.mpc.ckernels import PURE_NUMPY
+from cmpc.mpc.ckernels import load_extension
 from cmpc.mpc.expm import _NONFINITE, _OVERFLOW
 from cmpc.mpc.longitudinal.model import (
     _ROLL_SPEED,
@@ -40,17 +38,7 @@ from cmpc.physics.vehicle import GRAVITY, KINEMATIC_MIN_DENOM, SLIP_MIN_SPEED, V
 __all__ = ["available", "assembler", "stage_models", "stage_models_numpy", "shift_plan", "shift_plan_numpy"]
 
 
-def _module():
-    """The extension, or None (not built, not loadable, or turned off by ``CMPC_PURE_NUMPY``)."""
-    if PURE_NUMPY:
-        return None
-    try:
-        return importlib.import_module("cmpc.mpc.longitudinal._longstep")
-    except ImportError:  # not built: numpy does the work
-        return None
-
-
-_ext = _module()
+_ext = load_extension("cmpc.mpc.longitudinal._longstep")
 _OUT_PER_STAGE = 116  # doubles per stage of the C kernel's output (_longstep.c, stages)
 # Where each array starts in that output, per stage: A, B, c, alpha_f0, ja_f, band, r_peak,
 # band_slope, Phi, G, cd.
