@@ -491,9 +491,12 @@ class CMPCController:
         command = self._limit(command, delta_prev)
         self._delta_prev2 = self._delta_prev
         self._delta_prev = command
+        # The CPU clock is read inside the wall interval at both ends, so that a step's CPU time
+        # never exceeds its wall time by the clocks' own cost.
+        cpu_time = time.thread_time() - cpu_start if self.profile is not None else 0.0
         step_time = time.perf_counter() - t_start
         if self.profile is not None:
-            self.profile.end_step(step_time, time.thread_time() - cpu_start)
+            self.profile.end_step(step_time, cpu_time)
         return ControlOutput(
             delta=command,
             status=res.status if res is not None else SolveStatus.FAILED,

@@ -232,9 +232,10 @@ class LongitudinalController(CMPCController):
         fx = self._limit_fx(fx, fx_prev)
         self._delta_prev2, self._delta_prev = self._delta_prev, command
         self._fx_prev = fx
+        cpu_time = time.thread_time() - cpu_start if self.profile is not None else 0.0  # inside the wall interval
         step_time = time.perf_counter() - t_start
         if self.profile is not None:
-            self.profile.end_step(step_time, time.thread_time() - cpu_start)
+            self.profile.end_step(step_time, cpu_time)
         return ControlOutput(
             delta=command, status=res.status if res is not None else SolveStatus.FAILED, plans=self._plans or (),
             fallback=fallback, iterations=iters, solve_time=timings["solve"], step_time=step_time,
