@@ -704,7 +704,8 @@ def test_slack_takes_the_violation_the_dynamics_cannot_avoid(stage_builder, solv
 ], ids=["all-options", "priority-4"])
 def test_objective_with_relative_slacks_move_change_and_nominal_proximal(weights):
     """The cost (5a) with the smoothness and slack options written out: relative slacks
-    priced ``q_e L^2 F^rank`` per node (L the corridor half-width), ``r_move_change
+    priced ``q_e L^2 F^rank`` per node (L the corridor half-width; the stability slack ``w_stab b``
+    up to ``stab_priority_start``), ``r_move_change
     (delta^0 - delta^-1 - last_move)^2`` and the nominal's proximal term."""
     rng = np.random.default_rng(5)
     n_traj = 2
@@ -729,7 +730,11 @@ def test_objective_with_relative_slacks_move_change_and_nominal_proximal(weights
             J += weights.r_slew_contingency_tail * float(np.sum(slew[weights.prox_stages + 1:] ** 2))
             J += weights.q_contingency_path * float(np.sum(t.x[1:-1] ** 2 * qd))
         unit = weights.q_e * np.maximum(0.5 * (st.e_hi - st.e_lo), 0.1) ** 2
-        J += float(np.sum(unit * (f**2 * t.slack_stab + f**3 * t.slack_env + f * t.slack_steer)))
+        # The stability slack at the nodes up to stab_priority_start: the paper's price, w_stab b.
+        early = np.cumsum(HORIZON.dts) <= weights.stab_priority_start + 1e-9
+        b_stab = np.maximum(st.mu * GRAVITY / st.ux, st.lin.alpha_r_peak)
+        price_stab = np.where(early, weights.w_stab * b_stab, f**2 * unit)
+        J += float(np.sum(price_stab * t.slack_stab + unit * (f**3 * t.slack_env + f * t.slack_steer)))
         r_prox = weights.r_prox_nominal if nominal else weights.r_prox_contingency
         kp = slice(1, weights.prox_stages + 1)
         J += r_prox * float(np.sum((t.delta[kp] - prox_ref[j, kp]) ** 2))
@@ -808,6 +813,36 @@ def test_the_slack_floor_keeps_the_relative_prices_at_least_the_absolute_ones():
             np.testing.assert_allclose(tree.h[j, 1:, col[s]], expected, rtol=1e-13)
             raised += int(np.sum(price * b > bare.h[j, 1:, col[s]]))
     assert raised > 0  # the floor binds somewhere in this draw
+
+
+@pytest.mark.parametrize("start, paper_nodes", [(0.2, 10), (0.0, 0), (0.5, 11), (0.19, 9)])
+def test_the_stability_slack_keeps_the_paper_price_up_to_stab_priority_start(start, paper_nodes):
+    """On the paper's horizon (nodes at 0.02, ..., 0.2, 0.5, ... s) a contingency's stability slack
+    is priced ``w_stab b`` per fraction at the nodes up to ``stab_priority_start`` and
+    ``max(q_e L^2 F^2, w_stab b)`` after it; its other slacks and the nominal's prices do not move."""
+    rng = np.random.default_rng(23)
+    stages = [_random_stage(rng, HORIZON) for _ in range(2)]
+    x0 = rng.normal(size=4)
+    w = Weights(stab_priority_start=start)
+    qp = make_qp(2, HORIZON, w)
+    tree = qp.update(x0, 0.0, stages).tree
+    scale = qp.cost_scale
+    late = make_qp(2, HORIZON, Weights(stab_priority_start=0.0))
+    ref = late.update(x0, 0.0, stages).tree
+    assert late.cost_scale == scale
+    col = {s: STAGE_VARIABLES.index(s) for s in ("s_stab", "s_env", "s_steer")}
+    st = stages[1]
+    b = np.maximum(st.mu * GRAVITY / st.ux, st.lin.alpha_r_peak)
+    unit = w.q_e * np.maximum(0.5 * (st.e_hi - st.e_lo), 0.1) ** 2
+    priority = np.maximum(w.slack_priority**2 * unit, w.slack_floor * w.w_stab * b)
+    k = paper_nodes
+    np.testing.assert_allclose(tree.h[1, 1:k + 1, col["s_stab"]] * scale, w.w_stab * b[:k], rtol=1e-13)
+    np.testing.assert_allclose(tree.h[1, k + 1:, col["s_stab"]] * scale, priority[k:], rtol=1e-13)
+    assert k == 0 or np.any(w.w_stab * b[:k] < priority[:k])  # the rule lowers some in this draw
+    np.testing.assert_array_equal(tree.h[1, :, [col["s_env"], col["s_steer"]]], ref.h[1, :, [col["s_env"], col["s_steer"]]])
+    np.testing.assert_array_equal(tree.h[0], ref.h[0])  # the nominal keeps the paper's prices
+    for a in ("C", "H", "lo", "hi"):
+        np.testing.assert_array_equal(getattr(tree, a), getattr(ref, a), err_msg=a)
 
 
 def test_weights_reject_an_unknown_slack_priority_scope():

@@ -42,6 +42,8 @@ class CvxpyContingencyQP:
         self.control_period = control_period
         w = weights
         end_input = np.where(horizon.foh_mask, np.arange(N) + 1, np.arange(N))
+        # Nodes 1..N at or before Weights.stab_priority_start: the stability slack's price is the paper's there.
+        self._stab_paper = np.cumsum(horizon.dts) <= weights.stab_priority_start + 1e-9
         foh = horizon.foh_mask
         dt = horizon.dt
         v = params.delta_rate_max
@@ -199,7 +201,8 @@ class CvxpyContingencyQP:
                 floor = self.weights.slack_floor
                 w = self.weights
                 b_stab = np.maximum(P["rmax"].value, P["ar_peak"].value)
-                P["price_stab"].value = np.maximum(f_stab * unit, floor * w.w_stab * b_stab)
+                P["price_stab"].value = np.where(self._stab_paper, w.w_stab * b_stab,
+                                                 np.maximum(f_stab * unit, floor * w.w_stab * b_stab))
                 P["price_env"].value = np.maximum(f_env * unit, floor * w.w_env * corridor)
                 P["price_steer"].value = np.maximum(f_steer * unit, floor * w.w_steer * P["band"].value)
 

@@ -159,7 +159,8 @@ class Weights:
     proximal terms (docs/design.md, "Steering smoothness") and the contingencies' relative
     slacks (``slack_priority``; "The contingency's reach") and the contingency's tail
     (``r_slew_contingency_tail``, ``q_contingency_path``; "The contingency's tail").
-    ``Weights(slack_priority=0)`` prices every slack as the paper does; with
+    ``Weights(slack_priority=0)`` prices every slack as the paper does (and ``stab_priority_start``,
+    which only moves where relative prices start, then changes nothing); with
     ``r_slew_contingency_tail=0, q_contingency_path=0`` as well the contingency's cost is the
     paper's terminal one (plus the proximal terms).
     """
@@ -216,6 +217,13 @@ class Weights:
     # the bound b (w_stab, w_env, w_steer): the relative prices raise the paper's where the turn's
     # scale has made them cheap against the tracking, and never lower them (0: no floor).
     slack_floor: float = 1.0
+    # Where a trajectory's relative stability slack takes its priority price: at the nodes after
+    # this time [s]. At the nodes up to it the price is the paper's, w_stab b per fraction of the
+    # bound b: those states follow from the measured one and a steer that moves 0.4 deg a stage,
+    # and a priority price on their envelope made delta^0 a deadbeat feedback on the measured yaw
+    # rate, which chattered at the slew limit (docs/design.md, "The contingency's first stages").
+    # 0.2 s: the paper's 10 stages of 20 ms. 0: the priority price at every node.
+    stab_priority_start: float = 0.2
     # Cost r ((delta^0 - delta^-1) - (delta^-1 - delta^-2))^2 on the change of the shared move
     # from the last one (0: none); see docs/design.md, "Steering smoothness".
     r_move_change: float = 0.0  # [1/rad^2]

@@ -267,6 +267,10 @@ class ContingencyQP(SolutionReadback, RelativeSlackPrices):
         self._relative_at = _selector(self._relative)
         self._price_factors = w.slack_price_factors()
         self._floor_prices = {s: w.slack_floor * p for s, p in zip(SLACKS, (w.w_stab, w.w_env, w.w_steer))}
+        # The nodes 1..K up to Weights.stab_priority_start, where the stability slack keeps the
+        # paper's price (K = 0: none); node k is at the end of stage k-1.
+        t_node = np.cumsum(self.horizon.dts)
+        self._stab_paper_nodes = int(np.count_nonzero(t_node <= w.stab_priority_start + 1e-9))
         self._tw_column = None if self.trajectory_weights is None else np.asarray(self.trajectory_weights)[:, None]
         self._slack_columns = _selector(np.isin(np.arange(NW), [_VAR[s] for s in SLACKS]))
         self.structure = self._structure()

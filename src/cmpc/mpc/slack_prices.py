@@ -2,10 +2,11 @@
 
 With ``Weights.slack_priority > 0`` a trajectory's slacks are fractions of the bounds they relax,
 priced ``q_e L^2 F^rank`` at each node and floored at the absolute prices (docs/design.md,
-"Relative slacks priced by priority" and "The contingency's reach"). :class:`RelativeSlackPrices`
+"Relative slacks priced by priority" and "The contingency's reach"); the stability slack keeps
+the absolute price before ``Weights.stab_priority_start`` ("The contingency's first stages"). :class:`RelativeSlackPrices`
 computes those prices and each row kind's slack unit; it relies on the assembler's ``weights``,
 ``ROW_KINDS`` and the constants its template works out once (``_relative``, ``_all_relative``,
-``_relative_at``, ``_tw_column``, ``_price_factors``, ``_floor_prices``).
+``_relative_at``, ``_tw_column``, ``_price_factors``, ``_floor_prices``, ``_stab_paper_nodes``).
 """
 
 from __future__ import annotations
@@ -57,17 +58,29 @@ class RelativeSlackPrices:
         rel = self._relative_at
         floor = None
         if self.weights.slack_floor > 0:  # the absolute prices per fraction of the bound, w b
-            ref: dict[str, np.ndarray] = {}  # each slack's bound: the largest of the rows it relaxes
-            for kind in self.ROW_KINDS:
-                if kind.slack is not None and kind.slack_ref is not None:
-                    b = self._slack_ref(kind, view)
-                    ref[kind.slack] = np.maximum(ref[kind.slack], b) if kind.slack in ref else b
             # w_floor w b, times the trajectory's weight (x 1.0, which changes no number, skipped)
             fp = self._floor_prices
-            floor = {s: fp[s] * ref[s] if tw is None else fp[s] * ref[s] * tw for s in SLACKS}
+            floor = {}
+            for s in SLACKS:
+                b = self._slack_bound(s, view)
+                floor[s] = fp[s] * b if tw is None else fp[s] * b * tw
         for s, factor in zip(SLACKS, self._price_factors):
             p = factor * unit
             if floor is not None:
                 p = np.maximum(p, floor[s])
             h[rel, 1:, _VAR[s]] = p[rel]
+        k = self._stab_paper_nodes
+        if k:  # before Weights.stab_priority_start: the paper's price w_stab b (times the weight)
+            b = np.broadcast_to(self._slack_bound("s_stab", view), unit.shape)[:, :k]
+            p = self.weights.w_stab * b if tw is None else self.weights.w_stab * b * tw
+            h[rel, 1:k + 1, _VAR["s_stab"]] = p[rel]
         return h
+
+    def _slack_bound(self, slack: str, view: StageView) -> np.ndarray:
+        """The bound a slack relaxes at each node: the largest of its rows' units (their ``slack_ref``)."""
+        b = None
+        for kind in self.ROW_KINDS:
+            if kind.slack == slack and kind.slack_ref is not None:
+                r = self._slack_ref(kind, view)
+                b = r if b is None else np.maximum(b, r)
+        return b
