@@ -57,30 +57,24 @@ class RelativeSlackPrices:
             unit = unit * tw
         rel = self._relative_at
         floor = None
+        k = self._stab_paper_nodes
+        if self.weights.slack_floor > 0 or k:  # each slack's bound b: the largest of the rows it relaxes
+            bound: dict[str, np.ndarray] = {}
+            for kind in self.ROW_KINDS:
+                if kind.slack is not None and kind.slack_ref is not None:
+                    b = self._slack_ref(kind, view)
+                    bound[kind.slack] = np.maximum(bound[kind.slack], b) if kind.slack in bound else b
         if self.weights.slack_floor > 0:  # the absolute prices per fraction of the bound, w b
             # w_floor w b, times the trajectory's weight (x 1.0, which changes no number, skipped)
             fp = self._floor_prices
-            floor = {}
-            for s in SLACKS:
-                b = self._slack_bound(s, view)
-                floor[s] = fp[s] * b if tw is None else fp[s] * b * tw
+            floor = {s: fp[s] * bound[s] if tw is None else fp[s] * bound[s] * tw for s in SLACKS}
         for s, factor in zip(SLACKS, self._price_factors):
             p = factor * unit
             if floor is not None:
                 p = np.maximum(p, floor[s])
             h[rel, 1:, _VAR[s]] = p[rel]
-        k = self._stab_paper_nodes
-        if k:  # before Weights.stab_priority_start: the paper's price w_stab b (times the weight)
-            b = np.broadcast_to(self._slack_bound("s_stab", view), unit.shape)[:, :k]
+        if k:  # up to Weights.stab_priority_start: the paper's price w_stab b (times the weight)
+            b = np.broadcast_to(bound["s_stab"], unit.shape)[:, :k]
             p = self.weights.w_stab * b if tw is None else self.weights.w_stab * b * tw
             h[rel, 1:k + 1, _VAR["s_stab"]] = p[rel]
         return h
-
-    def _slack_bound(self, slack: str, view: StageView) -> np.ndarray:
-        """The bound a slack relaxes at each node: the largest of its rows' units (their ``slack_ref``)."""
-        b = None
-        for kind in self.ROW_KINDS:
-            if kind.slack == slack and kind.slack_ref is not None:
-                r = self._slack_ref(kind, view)
-                b = r if b is None else np.maximum(b, r)
-        return b
