@@ -431,7 +431,7 @@ seed = 5
 [random]
 samples = 2
 "simulation.e0" = {{normal = [0.0, 0.05]}}
-""".format(short=SHORT.format(t_max=1.5))
+""".format(short=SHORT.format(t_max=6.0))  # a few tenths of a second a trial: room to kill between them
 
 
 def _live_processes(pgid: int) -> list[int]:
@@ -508,6 +508,9 @@ def test_a_killed_sweep_resumes_without_losing_or_repeating_trials(tmp_path, cap
 # a Dask cluster on loopback that loses a worker, or the sweep's client
 
 
+# Trials long enough (about a second each, 20 s simulated) that a poll every 0.05 s catches a
+# worker between two of them: at 1.5 s simulated, once the plant's step ran in C, a trial took
+# under 0.1 s and the sweep could end before the test saw a worker finish one and start another.
 LOSS_SPEC = """
 base = "ice_turn"
 controllers = ["dmpc", "cmpc"]
@@ -515,7 +518,7 @@ seed = 7
 [set]
 "controller.horizon.n_short" = 3
 "controller.horizon.n_long" = 10
-"simulation.t_max" = 1.5
+"simulation.t_max" = 20.0
 "simulation.dt_plant" = 0.01
 [grid]
 "speed.ux" = [4.75, 5.0, 5.25]
