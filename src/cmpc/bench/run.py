@@ -44,7 +44,7 @@ from cmpc.config.controller import Contingency, Horizon
 from cmpc.mpc.controller import CMPCController
 from cmpc.mpc.factory import make_controller
 from cmpc.scenarios.scenario import Scenario, reference_turn
-from cmpc.sim import plant as plant_module
+from cmpc.sim import plant_kernel
 from cmpc.sim.loop import simulate
 from cmpc.sim.metrics import stats
 from cmpc.sim.plant import Plant
@@ -137,15 +137,11 @@ def _plant_steps(scenario: Scenario, result, n: int) -> dict:
     stride = max(1, result.t.size // max(1, n))
     idx = np.arange(0, result.t.size - 1, stride)
     dt = float(result.t[1] - result.t[0])
-    plants = {"c": Plant(scenario.vehicle, scenario.road, scenario.speed, result.state[0], options=scenario.plant)}
+    plants = {k: Plant(scenario.vehicle, scenario.road, scenario.speed, result.state[0], options=scenario.plant)
+              for k in ("c", "numpy")}
     if plants["c"]._kernel is None:
         return {"skipped": "the C extension cmpc.sim._plant is not built (or CMPC_PURE_NUMPY is set)"}
-    saved, plant_module._rk4_kernel = plant_module._rk4_kernel, None
-    try:
-        plants["numpy"] = Plant(scenario.vehicle, scenario.road, scenario.speed, result.state[0],
-                                options=scenario.plant)
-    finally:
-        plant_module._rk4_kernel = saved
+    plants["numpy"]._kernel = None  # this one steps in numpy
     times: dict = {k: [] for k in plants}
     for i in idx:
         for name, plant in plants.items():
@@ -304,7 +300,7 @@ def _run_bench(config: BenchConfig, say) -> dict:
     report["closed_loop"] = {"cmpc": {
         "wall_s": wall, "simulated_s": sim_s, "wall_per_simulated_s": wall / sim_s,
         "controller_share": float(np.sum(cmpc_result.step_ms)) / 1e3 / wall,
-        "plant": "C" if plant_module._rk4_kernel is not None else "numpy"}}
+        "plant": "C" if plant_kernel.available() else "numpy"}}
     say("plant steps, C and numpy")
     report["plant"] = _plant_steps(scenario, cmpc_result, config.plant_steps)
     say("closed loop cmpc, longitudinal")

@@ -35,7 +35,6 @@ from cmpc.physics.speed import SpeedProfile, longitudinal_force
 from cmpc.physics.tire import _MIN_CAPACITY, fiala
 from cmpc.physics.vehicle import (
     DEFAULT_OPTIONS,
-    GRAVITY,
     KINEMATIC_MIN_DENOM,
     SLIP_MIN_SPEED,
     STATE_NAMES,
@@ -371,11 +370,11 @@ class _KernelTables:
     parameters, the options' flags and the path's curvature tables, packed once per plant."""
 
     def __init__(self, params: VehicleParams, road: Road, options: PlantOptions):
-        m, a, b, L = params.mass, params.a, params.b, params.wheelbase
-        # The static loads as normal_loads computes them, m g b / L and m g a / L.
-        self.prm = np.array([a, b, m, params.yaw_inertia, params.cf, params.cr, m * GRAVITY * b / L,
-                             m * GRAVITY * a / L, params.h_cg, L, params.drag_coeff, params.rolling_resistance,
-                             options.sliding_ratio, SLIP_MIN_SPEED, KINEMATIC_MIN_DENOM, _MIN_CAPACITY])
+        fzf, fzr = normal_loads(params)  # the static loads; the C step adds the transfer
+        self.prm = np.array([params.a, params.b, params.mass, params.yaw_inertia, params.cf, params.cr,
+                             float(fzf), float(fzr), params.h_cg, params.wheelbase, params.drag_coeff,
+                             params.rolling_resistance, options.sliding_ratio, SLIP_MIN_SPEED, KINEMATIC_MIN_DENOM,
+                             _MIN_CAPACITY])
         self.flags = (1 if options.friction_circle else 0) | (2 if options.small_angle_kinematics else 0) | (
             4 if options.weight_transfer else 0)
         self.tables = tuple(np.ascontiguousarray(t, dtype=float) for t in road.path.curvature_pieces())
