@@ -182,9 +182,10 @@ class RiccatiBackend:
     settings : BackendSettings
     warm_start : bool
         Start the interior point from the primal point the controller passes (its previous plan,
-        shifted in time) instead of zero (see ``_T_MIN_WARM``). Off by default: it saves two
-        iterations at the median but moves the closed loop where the QP is flat in the later
-        contingency inputs (docs/design.md, "Peers and the step profile", warm start).
+        shifted in time) instead of zero (see ``_T_MIN_WARM``). On by default: it saves about two
+        iterations a step, and since the contingency's tail is priced the closed loops it drives
+        are those of the cold start to within the tolerances (docs/design.md, "Peers and the step
+        profile", warm start). ``False`` gives the cold start.
     fallback : str or None
         Backend that solves the flat QP when the tree solver does not converge (None: report
         the failure). Measured: 34 of 15472 QPs of the four reference runs and the eight at radius
@@ -198,7 +199,7 @@ class RiccatiBackend:
     structured = True  # solves QPs in tree form only (see the module docstring)
 
     def __init__(
-        self, settings: BackendSettings = BackendSettings(), fallback: str | None = "piqp", warm_start: bool = False
+        self, settings: BackendSettings = BackendSettings(), fallback: str | None = "piqp", warm_start: bool = True
     ):
         self.settings = settings
         self.warm_start = bool(warm_start)
