@@ -244,6 +244,61 @@ def test_solver_workspace_reuse_gives_the_same_solutions():
         np.testing.assert_array_equal(solve_tree_arrays(*p, workspace=ws).w, ref)
 
 
+@pytest.mark.parametrize("M, N, nx, nu, nc", [(2, 4, 3, 2, 4), (3, 6, 5, 4, 13), (1, 5, 2, 1, 2)])
+def test_a_multiplier_start_gives_the_optimum_in_fewer_iterations(M, N, nx, nu, nc, ref_settings):
+    """Warm starts with the multipliers (docs/design.md, warm start): a QP started from the
+    solution of a nearby one (its bounds and linear cost moved), primal and multipliers, reaches
+    the same optimum as from the cold start (Clarabel's), and in fewer iterations than from the
+    primal point alone; its own solution as the start converges at once."""
+    from cmpc.solvers.riccati_backend import solve_tree_arrays
+
+    rng = np.random.default_rng(11 * M + N)
+    ref = make_backend(REFERENCE_BACKEND, settings=ref_settings)
+    tol = (1e-10, 1e-10, 1e-12)
+    fewer = 0
+    for _ in range(4):
+        A, B, c, H, h, C, lo, hi, x0 = _random_tree(rng, M, N, nx, nu, nc)
+        first = solve_tree_arrays(A, B, c, H, h, C, lo, hi, x0, tol=tol)
+        assert first.status in (0, 4), first.status
+        start = dict(w0=first.w.copy(), duals0=(first.pi.copy(), first.ll.copy(), first.lu.copy()))
+        again = solve_tree_arrays(A, B, c, H, h, C, lo, hi, x0, tol=tol, t_min=1e-2, **start)
+        assert again.status in (0, 4) and again.iterations < first.iterations, (again.iterations, first.iterations)
+        same = _flatten(A, B, c, H, h, C, lo, hi, x0)
+        objective = lambda sol: same.objective(np.concatenate([sol.w[0, 0, nx:], sol.w[:, 1:].reshape(-1)]))
+        np.testing.assert_allclose(again.w[0, 0, nx:], first.w[0, 0, nx:], atol=1e-6)
+        assert objective(again) == pytest.approx(objective(first), rel=1e-8, abs=1e-9)
+        shift = rng.uniform(-0.05, 0.05, size=lo.shape)
+        moved = (A, B, c, H, h + rng.normal(scale=0.05, size=h.shape), C, lo + shift, hi + shift, x0)
+        flat = _flatten(*moved)
+        ref.setup(flat)
+        r = ref.solve()
+        assert_optimal(flat, r)
+        primal = solve_tree_arrays(*moved, tol=tol, t_min=1e-2, w0=start["w0"])
+        dual = solve_tree_arrays(*moved, tol=tol, t_min=1e-2, **start)
+        assert dual.status in (0, 4), dual.status
+        np.testing.assert_allclose(dual.w[0, 0, nx:], r.z[:nu], atol=1e-6)
+        z = np.concatenate([dual.w[0, 0, nx:], dual.w[:, 1:].reshape(-1)])
+        assert flat.objective(z) == pytest.approx(r.objective, rel=1e-7, abs=1e-8)
+        assert flat_violation(flat, z) < 1e-8
+        fewer += dual.iterations < primal.iterations
+    assert fewer >= 3, fewer
+
+
+def test_a_multiplier_start_is_checked():
+    from cmpc.solvers.riccati_backend import solve_tree_arrays
+
+    arrays = _random_tree(np.random.default_rng(1), 2, 3, 2, 1, 2)
+    sol = solve_tree_arrays(*arrays)
+    pi, ll, lu = sol.pi.copy(), sol.ll.copy(), sol.lu.copy()
+    with pytest.raises(ValueError, match=r"multiplier start ll has shape \(2, 4\), expected \(2, 4, 2\)"):
+        solve_tree_arrays(*arrays, duals0=(pi, ll[..., 0], lu))
+    ll[0, 1, 0] = np.nan
+    with pytest.raises(ValueError, match="multiplier start is not finite"):
+        solve_tree_arrays(*arrays, duals0=(pi, ll, lu))
+    with pytest.raises(ValueError, match="dual_floor > 0"):
+        solve_tree_arrays(*arrays, duals0=(pi, sol.ll, lu), dual_floor=0.0)
+
+
 # ---------------------------------------------------------------------------- the backend
 def _reference(qp: ContingencyQP, x0, dprev, stages, ref_settings):
     """The reference solution, certified optimal (KKT) so that the comparison is to the optimum."""

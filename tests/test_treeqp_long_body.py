@@ -105,6 +105,28 @@ def test_the_longitudinal_body_gives_the_generic_bodys_bits_and_the_optimum(M, N
         assert flat.objective(z) == pytest.approx(r.objective, rel=1e-7, abs=1e-8)
 
 
+def test_the_longitudinal_body_takes_a_multiplier_start_of_every_row():
+    """The body that leaves out the rows absent everywhere reads a multiplier start in the full
+    row layout: started from the generic body's solution it stays there, like the generic body."""
+    from cmpc.solvers.riccati_backend import solve_tree_arrays
+
+    rng = np.random.default_rng(5)
+    arrays = _long_shaped_tree(rng, 2, 5)
+    tol = (1e-10, 1e-10, 1e-12)
+    cold = solve_tree_arrays(*arrays, tol=tol)
+    assert cold.status == 0
+    start = dict(w0=cold.w.copy(), duals0=(cold.pi.copy(), cold.ll.copy(), cold.lu.copy()), t_min=1e-2)
+    long_ = solve_tree_arrays(*arrays, tol=tol, **start)
+    wide = _one_more_absent_row(arrays)
+    pad = lambda a: np.pad(a, [(0, 0), (0, 0), (0, 1)])
+    generic = solve_tree_arrays(*wide, tol=tol, w0=start["w0"], duals0=(cold.pi.copy(), pad(cold.ll), pad(cold.lu)),
+                                t_min=1e-2)
+    assert long_.status == generic.status == 0
+    assert long_.iterations == generic.iterations < cold.iterations
+    np.testing.assert_array_equal(long_.w, generic.w)
+    np.testing.assert_allclose(long_.w, cold.w, atol=1e-6)
+
+
 def test_data_of_the_longitudinal_sizes_without_its_shape_is_solved_too(ref_settings):
     """A coupling the shaped body would drop (A acting on state 6, a slack column of B) sends the
     QP to the full body of those sizes: still the optimum."""

@@ -307,6 +307,7 @@ typedef struct {
     double t_min, mu0; /* start: slacks at least t_min, multipliers mu0 / slack */
     double tau_max, acc;
     double refine_mu; /* refine the direction once mu is below this */
+    double dual_floor; /* > 0: the multipliers start from those given, each at least dual_floor / slack */
 } Settings;
 
 #define IDX_NODE(d, p, k) ((long)(p) * (d)->nn + (k))
@@ -832,11 +833,26 @@ KERNEL void scatter_rows(const Dims *d, double *dst, const v2 *src, int nc_in, c
         }
 }
 
+/* dst (P, nn, nc) <- src (M, nn, nc_in): the rows kept, the inverse of scatter_rows. */
+KERNEL void gather_rows(const Dims *d, v2 *dst, const double *src, int nc_in, const unsigned char *keep)
+{
+    int nc = d->nc;
+    for (int j = 0; j < d->P; j++)
+        for (int k = 0; k < d->nn; k++) {
+            const double *s0 = src + ((long)(2 * j) * d->nn + k) * nc_in;
+            const double *s1 = 2 * j + 1 < d->M ? s0 + (long)d->nn * nc_in : s0;
+            v2 *o = dst + ((long)j * d->nn + k) * nc;
+            for (int i = 0; i < nc; i++) o[i] = (v2){s0[keep[i]], s1[keep[i]]};
+        }
+}
+
 /*
  * Solve. w (M, nn, nw) is the start on entry (xi_0 and the root input are made consistent)
  * and the primal solution on exit; pi (M, N, nx); tl, tu, ll, lu (M, nn, nc) the slacks and
  * multipliers of the lower and upper sides. settings: tol_p, tol_d, tol_mu, reg, tau_min,
- * max_iter, t_min, mu0, tau_max, acc, refine_mu. info (out): iterations, res_p, res_d, mu.
+ * max_iter, t_min, mu0, tau_max, acc, refine_mu, dual_floor. With dual_floor > 0, pi, ll and lu
+ * are also a start on entry (the multipliers of the rows' finite sides; the others are not
+ * read). info (out): iterations, res_p, res_d, mu.
  */
 KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, int na, int nbs, int hsp, const double *A,
                       const double *B, const double *c, const double *H, const double *h, const double *C,
@@ -859,21 +875,34 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, int na, int nbs, int
     }
     Dims d = {M, (M + 1) / 2, N, nx, nu, nc, nx + nu, N + 1, na, nbs, hsp};
     Settings S = {settings[0], settings[1], settings[2], settings[3], settings[4], (int)settings[5],
-                  settings[6], settings[7], settings[8], settings[9], settings[10]};
+                  settings[6], settings[7], settings[8], settings[9], settings[10], settings[11]};
     Work W;
     work_map(&d, work, &W);
     int P = d.P, nn = d.nn, nw = d.nw;
     long nrow = (long)P * nn * nc, nwt = (long)P * nn * nw, npi = (long)P * N * nx;
     long m = load(&d, &W, A, B, c, H, h, C, lo, hi, nc_in, hsp ? keep : NULL); /* number of finite row sides */
     v2 *w = W.w, *pi = W.pi, *tl = W.tl, *tu = W.tu, *ll = W.ll, *lu = W.lu;
-    /* start: xi_0 = x0, one root input, every slack at least t_min, multipliers mu0 / slack */
+    /* start: xi_0 = x0, one root input, every slack at least t_min, multipliers mu0 / slack or
+     * (dual start) the multipliers given, each at least dual_floor / slack */
     gather(&d, w, w_out, (long)nn * nw);
     for (int j = 0; j < P; j++) {
         v2 *w0 = w + IDX_NODE(&d, j, 0) * nw;
         for (int a = 0; a < nx; a++) w0[a] = splat(x0[a]);
         for (int a = 0; a < nu; a++) w0[nx + a] = splat(w_out[nx + a]);
     }
-    for (long q = 0; q < npi; q++) pi[q] = splat(0.0);
+    int dual = S.dual_floor > 0.0;
+    if (dual) {
+        if (hsp) {
+            gather_rows(&d, ll, ll_out, nc_in, keep);
+            gather_rows(&d, lu, lu_out, nc_in, keep);
+        } else {
+            gather(&d, ll, ll_out, (long)nn * nc);
+            gather(&d, lu, lu_out, (long)nn * nc);
+        }
+        gather(&d, pi, pi_out, (long)N * nx);
+    } else {
+        for (long q = 0; q < npi; q++) pi[q] = splat(0.0);
+    }
     for (long r = 0; r < nrow; r++) {
         const v2 *cv = W.cval + C_ROW(&d, &W, r), *wk = w + (r / nc) * nw;
         const unsigned char *cx = W.cidx + C_ROW(&d, &W, r);
@@ -882,8 +911,13 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, int na, int nbs, int
         v2 ml = W.ml[r], mh = W.mh[r];
         tl[r] = ml * vmax(v - W.lof[r], splat(S.t_min));
         tu[r] = mh * vmax(W.hif[r] - v, splat(S.t_min));
-        ll[r] = ml * S.mu0 / (tl[r] + (1.0 - ml));
-        lu[r] = mh * S.mu0 / (tu[r] + (1.0 - mh));
+        if (dual) { /* vmax also replaces a NaN given (SSE2's maxpd returns its second operand) */
+            ll[r] = ml * vmax(ll[r], S.dual_floor / (tl[r] + (1.0 - ml)));
+            lu[r] = mh * vmax(lu[r], S.dual_floor / (tu[r] + (1.0 - mh)));
+        } else {
+            ll[r] = ml * S.mu0 / (tl[r] + (1.0 - ml));
+            lu[r] = mh * S.mu0 / (tu[r] + (1.0 - mh));
+        }
     }
     for (long r = 0; r < 8 * nrow; r++) W.dtl[r] = splat(0.0); /* all eight direction arrays */
     double res_p = 0, res_d = 0, mu = 0;
@@ -1162,7 +1196,7 @@ static PyObject *py_solve(PyObject *self, PyObject *const *args, Py_ssize_t narg
     const Py_ssize_t want[SOLVE_ARRAYS] = {
         M * N * nx * nx, M * N * nx * nu, M * N * nx, M * nn * nw * nw, M * nn * nw, M * nn * nc * nw,
         M * nn * nc, M * nn * nc, nx, M * nn * nw, M * N * nx, M * nn * nc, M * nn * nc, M * nn * nc,
-        M * nn * nc, 11, 4, treeqp_work_size((int)M, (int)N, (int)nx, (int)nu, (int)nc)};
+        M * nn * nc, 12, 4, treeqp_work_size((int)M, (int)N, (int)nx, (int)nu, (int)nc)};
     Py_buffer view[SOLVE_ARRAYS];
     int got = 0;
     PyObject *result = NULL;

@@ -63,6 +63,15 @@ _MU0 = 100.0
 # start's t_min = 0.1 the start is no better than cold (p50 15), and a smaller mu0 (10, 1) starts
 # too far from the central path (p50 14-36, failures at mu0 = 1).
 _T_MIN_WARM = 0.01
+# With the warm start the multipliers start from the last solution's (the same tree, the same
+# nodes: a shift by one node of the ten 20 ms stages changed the mean iterations by < 0.01), each
+# at least _DUAL_FLOOR / slack, so that no complementarity product starts below _DUAL_FLOOR.
+# Measured on the four reference runs (iterations a step on average, primal warm start alone ->
+# with the multipliers): CMPC ice 10.99 -> 8.99, snow 10.79 -> 8.96, DMPC ice 8.86 -> 6.39, snow
+# 7.28 -> 5.04, every outcome metric the same to 1e-4; floors 0.03 / 0.1 / 0.3 gave 9.38 / 8.99 /
+# 9.13 on CMPC ice, and 1 and 10 gave 9.37 and 10.17 (slack floors 1e-3 and 0.1 were worse than
+# _T_MIN_WARM at every multiplier floor).
+_DUAL_FLOOR = 0.1
 # Mean complementarity tolerance as a fraction of eps_abs. Measured at eps_abs 1e-8 on the QPs
 # of the first 12 s of ice_turn/cmpc (every 10th) against Clarabel at 1e-10: 0.01 left u0 off by
 # up to 3.1e-5 rad (PIQP at the same settings: 5.2e-6); 0.001 by 2.5e-9 (PIQP 7.1e-9), both
@@ -109,7 +118,7 @@ class TreeSolution:
 def solve_tree_arrays(
     A, B, c, H, h, C, lo, hi, x0, *, w0=None, tol=(1e-9, 1e-9, 1e-10), max_iter=200,
     reg=_REG, tau_min=_TAU_MIN, tau_max=_TAU_MAX, t_min=_T_MIN, mu0=_MU0, acceptable=_ACCEPTABLE, refine_mu=None,
-    workspace: dict | None = None,
+    workspace: dict | None = None, duals0=None, dual_floor=_DUAL_FLOOR,
 ) -> TreeSolution:
     """Solve a tree QP given as arrays (shapes as in :class:`cmpc.solvers.forms.TreeQP`, any sizes).
 
@@ -117,6 +126,8 @@ def solve_tree_arrays(
     infinity norms. ``w0``: primal start (M, N+1, nx+nu); zeros if None. ``workspace``: a dict
     the caller keeps between calls, where the solver's buffers are kept per problem size; the
     arrays of the returned solution are then among them, and the next call overwrites them.
+    ``duals0`` = (pi, ll, lu): a start for the multipliers too (the entries of a row's absent
+    side are not read), each row's raised to at least ``dual_floor`` / its slack.
 
     Parameters
     ----------
@@ -133,6 +144,10 @@ def solve_tree_arrays(
         default was chosen.
     workspace : dict, optional
         Buffers kept between calls.
+    duals0 : tuple of 3 ndarray, optional
+        Multiplier start: pi (M, N, nx), ll and lu (M, N+1, nc); finite (a NaN is an error).
+    dual_floor : float
+        Least complementarity product of the multiplier start (> 0).
 
     Returns
     -------
@@ -153,7 +168,7 @@ def solve_tree_arrays(
     if bufs is None:
         bufs = (
             np.empty(lib.work_size(M, N, nx, nu, nc)), np.empty((M, N + 1, nx + nu)), np.empty((M, N, nx)),
-            *(np.empty((M, N + 1, nc)) for _ in range(4)), np.empty(11), np.empty(4),
+            *(np.empty((M, N + 1, nc)) for _ in range(4)), np.empty(12), np.empty(4),
         )
         if workspace is not None:
             workspace[key] = bufs
@@ -164,8 +179,19 @@ def solve_tree_arrays(
         raise ValueError(f"tree QP start w0 has shape {np.shape(w0)}, expected {w.shape}")
     else:
         w[...] = w0
+    if duals0 is not None:
+        if len(duals0) != 3 or not dual_floor > 0:
+            raise ValueError("duals0 must be (pi, ll, lu) and dual_floor > 0")
+        for buf, given, name in zip((pi, ll, lu), duals0, ("pi", "ll", "lu")):
+            if np.shape(given) != buf.shape:
+                raise ValueError(f"tree QP multiplier start {name} has shape {np.shape(given)}, expected {buf.shape}")
+            if given is not buf:  # the last solution's own buffers need no copy
+                buf[...] = given
+        if not (np.all(np.isfinite(pi)) and np.all(np.isfinite(ll)) and np.all(np.isfinite(lu))):
+            raise ValueError("tree QP multiplier start is not finite")
     settings[:] = (tol[0], tol[1], tol[2], reg, tau_min, float(max_iter), t_min, mu0, tau_max, acceptable,
-                   _REFINE * tol[2] if refine_mu is None else refine_mu)
+                   _REFINE * tol[2] if refine_mu is None else refine_mu,
+                   dual_floor if duals0 is not None else 0.0)
     status = lib.solve(M, N, nx, nu, nc, *arrs, w, pi, tl, tu, ll, lu, settings, info, work)
     return TreeSolution(status, w, pi, tl, tu, ll, lu, info)
 
@@ -182,8 +208,8 @@ class RiccatiBackend:
     settings : BackendSettings
     warm_start : bool
         Start the interior point from the primal point the controller passes (its previous plan,
-        shifted in time) instead of zero (see ``_T_MIN_WARM``). On by default: it saves about two
-        iterations a step, and since the contingency's tail is priced the closed loops it drives
+        shifted in time) instead of zero, and its multipliers from the last solve's (see
+        ``_T_MIN_WARM``, ``_DUAL_FLOOR``). On by default: it saves about four iterations a step, and since the contingency's tail is priced the closed loops it drives
         are those of the cold start to within the tolerances (docs/design.md, "Peers and the step
         profile", warm start). ``False`` gives the cold start.
     fallback : str or None
@@ -212,6 +238,7 @@ class RiccatiBackend:
         self._h_max: tuple = (None, 0.0)  # (h, max |h|) of the last QP
         self._var: tuple = (None, None)  # (structure, its variables as float64) for the objective
         self.fallbacks = 0  # QPs the fallback solved
+        self._duals = None  # (pi, ll, lu) of the last solve that converged: the warm start's multipliers
         _library()  # fail at construction, not at the first solve, if the extension is missing
 
     @property
@@ -255,8 +282,9 @@ class RiccatiBackend:
         ----------
         warm_start : ndarray, shape (n,), optional
             A flat primal start (the controller's shifted plan); used when the backend was made
-            with ``warm_start=True``, else ignored. Its slacks are moved inside the bounds and
-            the multipliers set from them by the solver.
+            with ``warm_start=True``, else ignored. Its slacks are moved inside the bounds; the
+            multipliers start from the last converged solve's of the same tree sizes (each
+            product with its slack at least ``_DUAL_FLOOR``), else from the slacks.
 
         Returns
         -------
@@ -279,6 +307,10 @@ class RiccatiBackend:
             w0 = qp.to_tree(warm_start)
             if np.all(np.isfinite(w0)):  # else the cold start
                 start = {"w0": w0, "t_min": _T_MIN_WARM}
+                d = self._duals
+                if d is not None and d[0].shape == qp.c.shape and d[1].shape == qp.lo.shape:
+                    start["duals0"] = d
+        self._duals = None
         sol = solve_tree_arrays(
             qp.A, qp.B, qp.c, qp.H, qp.h, qp.C, qp.lo, qp.hi, qp.x0,
             tol=(s.eps_abs, tol_d, _MU_FRACTION * s.eps_abs), max_iter=s.max_iter, workspace=self._workspace, **start,
@@ -293,6 +325,8 @@ class RiccatiBackend:
                 message=f"residuals: primal {sol.res_p:.2e}, dual {sol.res_d:.2e}, mu {sol.mu:.2e}",
             )
             return self._solve_fallback(failed)
+        if sol.status == _SOLVED:  # the next warm start's multipliers (buffers the next solve reuses)
+            self._duals = (sol.pi, sol.ll, sol.lu)
         z = qp.to_flat(sol.w)
         objective = self._objective(qp, sol.w)
         note = ""
