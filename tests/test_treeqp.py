@@ -293,10 +293,20 @@ def test_a_multiplier_start_is_checked():
     with pytest.raises(ValueError, match=r"multiplier start ll has shape \(2, 4\), expected \(2, 4, 2\)"):
         solve_tree_arrays(*arrays, duals0=(pi, ll[..., 0], lu))
     ll[0, 1, 0] = np.nan
-    with pytest.raises(ValueError, match="multiplier start is not finite"):
+    with pytest.raises(ValueError, match="multiplier start ll is not finite"):
         solve_tree_arrays(*arrays, duals0=(pi, ll, lu))
     with pytest.raises(ValueError, match="dual_floor > 0"):
         solve_tree_arrays(*arrays, duals0=(pi, sol.ll, lu), dual_floor=0.0)
+    # the solver's own buffers are not checked (the backend passes them every step): a NaN
+    # multiplier of a row is raised to the floor, a NaN of the dynamics is a typed failure
+    ws: dict = {}
+    own = solve_tree_arrays(*arrays, workspace=ws)
+    own.ll[0, 1, 0] = np.nan
+    again = solve_tree_arrays(*arrays, workspace=ws, w0=own.w.copy(), duals0=(own.pi, own.ll, own.lu), t_min=1e-2)
+    assert again.status == 0 and np.all(np.isfinite(again.ll))
+    again.pi[0, 1, 0] = np.nan
+    broken = solve_tree_arrays(*arrays, workspace=ws, w0=again.w.copy(), duals0=(again.pi, again.ll, again.lu))
+    assert broken.status == 2  # TREEQP_NUMERICS: the backend's NUMERICAL_ERROR, then its fallback
 
 
 # ---------------------------------------------------------------------------- the backend

@@ -183,12 +183,13 @@ def solve_tree_arrays(
         if len(duals0) != 3 or not dual_floor > 0:
             raise ValueError("duals0 must be (pi, ll, lu) and dual_floor > 0")
         for buf, given, name in zip((pi, ll, lu), duals0, ("pi", "ll", "lu")):
+            if given is buf:  # the last solution's own, not checked: a NaN left by a failed solve
+                continue  # is raised to the floor (ll, lu) or ends in the NUMERICAL_ERROR status (pi)
             if np.shape(given) != buf.shape:
                 raise ValueError(f"tree QP multiplier start {name} has shape {np.shape(given)}, expected {buf.shape}")
-            if given is not buf:  # the last solution's own buffers need no copy
-                buf[...] = given
-        if not (np.all(np.isfinite(pi)) and np.all(np.isfinite(ll)) and np.all(np.isfinite(lu))):
-            raise ValueError("tree QP multiplier start is not finite")
+            if not np.all(np.isfinite(given)):
+                raise ValueError(f"tree QP multiplier start {name} is not finite")
+            buf[...] = given
     settings[:] = (tol[0], tol[1], tol[2], reg, tau_min, float(max_iter), t_min, mu0, tau_max, acceptable,
                    _REFINE * tol[2] if refine_mu is None else refine_mu,
                    dual_floor if duals0 is not None else 0.0)
