@@ -820,10 +820,14 @@ KERNEL long load(const Dims *d, Work *W, const double *A, const double *B, const
 }
 
 /* dst (M, nn, nc_in) <- src (P, nn, nc): the rows kept (keep[i] is row i's index in dst), 0 in the
- * others. */
+ * others; keep NULL: every row (nc_in = nc). */
 KERNEL void scatter_rows(const Dims *d, double *dst, const v2 *src, int nc_in, const unsigned char *keep)
 {
     int nc = d->nc;
+    if (!keep) {
+        scatter(d, dst, src, (long)d->nn * nc);
+        return;
+    }
     memset(dst, 0, sizeof(double) * (size_t)d->M * d->nn * nc_in);
     for (int j = 0; j < d->M; j++)
         for (int k = 0; k < d->nn; k++) {
@@ -837,6 +841,10 @@ KERNEL void scatter_rows(const Dims *d, double *dst, const v2 *src, int nc_in, c
 KERNEL void gather_rows(const Dims *d, v2 *dst, const double *src, int nc_in, const unsigned char *keep)
 {
     int nc = d->nc;
+    if (!keep) {
+        gather(d, dst, src, (long)d->nn * nc);
+        return;
+    }
     for (int j = 0; j < d->P; j++)
         for (int k = 0; k < d->nn; k++) {
             const double *s0 = src + ((long)(2 * j) * d->nn + k) * nc_in;
@@ -880,7 +888,8 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, int na, int nbs, int
     work_map(&d, work, &W);
     int P = d.P, nn = d.nn, nw = d.nw;
     long nrow = (long)P * nn * nc, nwt = (long)P * nn * nw, npi = (long)P * N * nx;
-    long m = load(&d, &W, A, B, c, H, h, C, lo, hi, nc_in, hsp ? keep : NULL); /* number of finite row sides */
+    const unsigned char *kept = hsp ? keep : NULL; /* the rows of the caller's arrays this body keeps */
+    long m = load(&d, &W, A, B, c, H, h, C, lo, hi, nc_in, kept); /* number of finite row sides */
     v2 *w = W.w, *pi = W.pi, *tl = W.tl, *tu = W.tu, *ll = W.ll, *lu = W.lu;
     /* start: xi_0 = x0, one root input, every slack at least t_min, multipliers mu0 / slack or
      * (dual start) the multipliers given, each at least dual_floor / slack */
@@ -892,13 +901,8 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, int na, int nbs, int
     }
     int dual = S.dual_floor > 0.0;
     if (dual) {
-        if (hsp) {
-            gather_rows(&d, ll, ll_out, nc_in, keep);
-            gather_rows(&d, lu, lu_out, nc_in, keep);
-        } else {
-            gather(&d, ll, ll_out, (long)nn * nc);
-            gather(&d, lu, lu_out, (long)nn * nc);
-        }
+        gather_rows(&d, ll, ll_out, nc_in, kept);
+        gather_rows(&d, lu, lu_out, nc_in, kept);
         gather(&d, pi, pi_out, (long)N * nx);
     } else {
         for (long q = 0; q < npi; q++) pi[q] = splat(0.0);
@@ -1045,17 +1049,10 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, int na, int nbs, int
     }
     scatter(&d, w_out, w, (long)nn * nw);
     scatter(&d, pi_out, pi, (long)N * nx);
-    if (hsp) {
-        scatter_rows(&d, tl_out, tl, nc_in, keep);
-        scatter_rows(&d, tu_out, tu, nc_in, keep);
-        scatter_rows(&d, ll_out, ll, nc_in, keep);
-        scatter_rows(&d, lu_out, lu, nc_in, keep);
-    } else {
-        scatter(&d, tl_out, tl, (long)nn * nc);
-        scatter(&d, tu_out, tu, (long)nn * nc);
-        scatter(&d, ll_out, ll, (long)nn * nc);
-        scatter(&d, lu_out, lu, (long)nn * nc);
-    }
+    scatter_rows(&d, tl_out, tl, nc_in, kept);
+    scatter_rows(&d, tu_out, tu, nc_in, kept);
+    scatter_rows(&d, ll_out, ll, nc_in, kept);
+    scatter_rows(&d, lu_out, lu, nc_in, kept);
     info[0] = it; info[1] = res_p; info[2] = res_d; info[3] = mu;
     return status;
 }
