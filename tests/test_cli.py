@@ -142,6 +142,13 @@ def test_bench_quick_writes_the_spec_json(tmp_path):
             assert r[k]["p50"] > 0
         assert r["steps"] > 0
         assert rep["baselines"]["cvxpy_clarabel"][kind]["step_ms"]["p50"] > 0
+    # the ratio against the CMPC loops that bracket CVXPY's replay, and the host's drift over it
+    br = rep["baselines"]["cvxpy_clarabel"]["bracket"]
+    assert br["cmpc_step_p50_before"] > 0 and br["cmpc_step_p50_after"] > 0
+    base = rep["baselines"]["cvxpy_clarabel"]["cmpc"]["step_ms"]["p50"]
+    mean = 0.5 * (br["cmpc_step_p50_before"] + br["cmpc_step_p50_after"])
+    assert rep["speedup_vs_cvxpy_cmpc_p50_bracketed"] == pytest.approx(base / mean)
+    assert rep["cmpc_step_p50_drift_over_baseline"] == pytest.approx(br["cmpc_step_p50_after"] / br["cmpc_step_p50_before"])
     assert set(rep["scaling"]) == {"horizon", "contingencies"}
     assert all(v > 0 for v in rep["scaling"]["horizon"].values())
     # The closed loop's wall time and the plant's step, C beside numpy (or why not).

@@ -14,7 +14,9 @@ What it measures:
   same closed loop, and the ratios of its step and solve times to the steering-only CMPC's.
 * A CVXPY + Clarabel baseline: the same QPs (recorded in the CMPC/DMPC runs), written with CVXPY
   parameters (:mod:`cmpc.bench.cvxpy_baseline`) and solved in the same process; its step time is our model
-  time of that step plus the parameter update and the CVXPY solve.
+  time of that step plus the parameter update and the CVXPY solve. The CMPC loop runs again just
+  before and just after the replay, so that the ratio can also be taken against loops timed
+  beside it, with the host's drift over it (``bracket``).
 * Scaling of the CMPC step with the number of horizon stages (same 12.2 s look-ahead, finer
   long stages) and with the number of contingencies.
 * The same closed-loop runs with the alternative backends (PIQP's sparse solver by default), so
@@ -130,6 +132,12 @@ def _closed_loop(scenario: Scenario, kind: str, backend: str, t_max: float | Non
     sc = scenario if t_max is None else replace(scenario, sim=replace(scenario.sim, t_max=t_max, plan_every=0))
     result = simulate(sc, ctrl)
     return result, rec, ctrl
+
+
+def _step_p50(scenario: Scenario, config: "BenchConfig", keep_every: int) -> float:
+    """The CMPC step's median [ms] in one more closed loop of ``scenario``."""
+    result, _, _ = _closed_loop(scenario, "cmpc", config.backend, config.t_max, keep_every)
+    return float(np.median(result.step_ms))
 
 
 def _plant_steps(scenario: Scenario, result, n: int) -> dict:
@@ -328,12 +336,24 @@ def _run_bench(config: BenchConfig, say) -> dict:
     except ImportError:
         report["baselines"]["cvxpy_clarabel"] = {"skipped": "cvxpy is not installed (pip install cmpc[bench])"}
     else:
+        bracket = {}
         for kind in ("dmpc", "cmpc"):
-            say(f"CVXPY + Clarabel baseline {kind}")
             ctrl, result, rec = ctrls[kind]
+            if kind == "cmpc":  # our CMPC loop again, just before and just after CVXPY's replay
+                say("closed loop cmpc, before the CVXPY + Clarabel baseline")
+                bracket["cmpc_step_p50_before"] = _step_p50(scenario, config, keep_every)
+            say(f"CVXPY + Clarabel baseline {kind}")
             report["baselines"]["cvxpy_clarabel"][kind] = _cvxpy_baseline(ctrl, result, rec, config.baseline_steps)
+        say("closed loop cmpc, after the CVXPY + Clarabel baseline")
+        bracket["cmpc_step_p50_after"] = _step_p50(scenario, config, keep_every)
         base = report["baselines"]["cvxpy_clarabel"]["cmpc"]["step_ms"]["p50"]
         report["speedup_vs_cvxpy_cmpc_p50"] = base / c["step_ms"]["p50"]
+        # The host's speed can change within a run: the ratio to the mean of the two loops that
+        # bracket the replay, and the drift between them (after / before; 1 on a steady host).
+        report["baselines"]["cvxpy_clarabel"]["bracket"] = bracket
+        around = 0.5 * (bracket["cmpc_step_p50_before"] + bracket["cmpc_step_p50_after"])
+        report["speedup_vs_cvxpy_cmpc_p50_bracketed"] = base / around
+        report["cmpc_step_p50_drift_over_baseline"] = bracket["cmpc_step_p50_after"] / bracket["cmpc_step_p50_before"]
     report["alternatives"] = {}
     for name in config.alternatives:
         if name == config.backend:
@@ -454,6 +474,11 @@ def format_table(report: dict) -> str:
                         if "ratio_longitudinal_cmpc_step_cpu_p50" in report else ""))
     if "speedup_vs_cvxpy_cmpc_p50" in report:
         lines.append(f"speed-up vs CVXPY+Clarabel (CMPC step p50): {report['speedup_vs_cvxpy_cmpc_p50']:.1f}x")
+        if "speedup_vs_cvxpy_cmpc_p50_bracketed" in report:
+            br = report["baselines"]["cvxpy_clarabel"]["bracket"]
+            lines.append(f"  against the CMPC loops just before and after its replay ({br['cmpc_step_p50_before']:.2f} and "
+                         f"{br['cmpc_step_p50_after']:.2f} ms): {report['speedup_vs_cvxpy_cmpc_p50_bracketed']:.1f}x "
+                         f"(the host's drift over it, after/before: {report['cmpc_step_p50_drift_over_baseline']:.2f})")
     h = report["scaling"]["horizon"]
     lines.append("CMPC step p50 by horizon stages: " + ", ".join(f"{k}: {v:.2f} ms" for k, v in h.items()))
     c = report["scaling"]["contingencies"]
