@@ -145,7 +145,8 @@ def solve_tree_arrays(
     workspace : dict, optional
         Buffers kept between calls.
     duals0 : tuple of 3 ndarray, optional
-        Multiplier start: pi (M, N, nx), ll and lu (M, N+1, nc); finite (a NaN is an error).
+        Multiplier start: pi (M, N, nx), ll and lu (M, N+1, nc), finite (a ``ValueError``
+        otherwise); the arrays of the last solution of this workspace are used unchecked.
     dual_floor : float
         Least complementarity product of the multiplier start (> 0).
 
@@ -210,9 +211,10 @@ class RiccatiBackend:
     warm_start : bool
         Start the interior point from the primal point the controller passes (its previous plan,
         shifted in time) instead of zero, and its multipliers from the last solve's (see
-        ``_T_MIN_WARM``, ``_DUAL_FLOOR``). On by default: it saves about four iterations a step, and since the contingency's tail is priced the closed loops it drives
-        are those of the cold start to within the tolerances (docs/design.md, "Peers and the step
-        profile", warm start). ``False`` gives the cold start.
+        ``_T_MIN_WARM``, ``_DUAL_FLOOR``). On by default: it saves about four iterations a step,
+        and since the contingency's tail is priced the closed loops it drives are those of the
+        cold start to within the tolerances (docs/design.md, "Peers and the step profile", warm
+        start). ``False`` gives the cold start.
     fallback : str or None
         Backend that solves the flat QP when the tree solver does not converge (None: report
         the failure). Measured: 34 of 15472 QPs of the four reference runs and the eight at radius
