@@ -66,4 +66,16 @@ static PyObject *size_error(Buffers *b, const char *fname, const char *what, Py_
     return NULL;
 }
 
+/* 0 if buffer i has want[i] entries for every i < count; else -1 with the ValueError of the first
+ * that has not (the buffers released). */
+static int check_sizes(Buffers *b, const char *fname, const char *const *names, const Py_ssize_t *want, int count)
+{
+    for (int i = 0; i < count; i++)
+        if (items(b, i) != want[i]) {
+            size_error(b, fname, names[i], items(b, i), want[i]);
+            return -1;
+        }
+    return 0;
+}
+
 #endif

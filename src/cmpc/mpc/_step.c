@@ -205,8 +205,7 @@ static PyObject *py_linearize(PyObject *self, PyObject *const *args, Py_ssize_t 
     Py_ssize_t n = items(&b, 1);
     static const char *names[] = {"x", "delta", "ux", "kappa", "mu", "fx", "prm", "out"};
     const Py_ssize_t want[] = {4 * n, n, n, n, n, n, P_COUNT, 29 * n};
-    for (int i = 0; i < 8; i++)
-        if (items(&b, i) != want[i]) return size_error(&b, "linearize", names[i], items(&b, i), want[i]);
+    if (check_sizes(&b, "linearize", names, want, 8) < 0) return NULL;
     linearize(n, dbl(&b, 0), dbl(&b, 1), dbl(&b, 2), dbl(&b, 3), dbl(&b, 4), dbl(&b, 5), dbl(&b, 6), flags,
               dbl(&b, 7));
     release(&b);
@@ -226,8 +225,7 @@ static PyObject *py_interp_plan(PyObject *self, PyObject *const *args, Py_ssize_
     if (m < 1 || nt < 2) return size_error(&b, "interp_plan", m < 1 ? "tau" : "t", m < 1 ? m : nt, 2);
     static const char *names[] = {"tau", "t", "x", "delta", "s", "x_out", "delta_out", "s_out"};
     const Py_ssize_t want[] = {m, nt, 4 * nt, nt - 1, nt, 4 * m, m - 1, m};
-    for (int i = 2; i < 8; i++)
-        if (items(&b, i) != want[i]) return size_error(&b, "interp_plan", names[i], items(&b, i), want[i]);
+    if (check_sizes(&b, "interp_plan", names, want, 8) < 0) return NULL; /* tau and t hold by construction */
     interp_plan(m, dbl(&b, 0), nt, dbl(&b, 1), dbl(&b, 2), dbl(&b, 3), dbl(&b, 4), dbl(&b, 5), dbl(&b, 6),
                 dbl(&b, 7));
     release(&b);
@@ -247,8 +245,7 @@ static PyObject *py_discretize(PyObject *self, PyObject *const *args, Py_ssize_t
     if (N < 1 || n % N) return size_error(&b, "discretize", "B / 4 (stages)", n, N);
     static const char *names[] = {"A", "B", "c", "dt", "foh", "out"};
     const Py_ssize_t want[] = {16 * n, 4 * n, 4 * n, N, N, 28 * n};
-    for (int i = 0; i < 6; i++)
-        if (items(&b, i) != want[i]) return size_error(&b, "discretize", names[i], items(&b, i), want[i]);
+    if (check_sizes(&b, "discretize", names, want, 6) < 0) return NULL;
     int code = cmpc_discretize(n, N, dbl(&b, 0), dbl(&b, 1), dbl(&b, 2), dbl(&b, 3),
                                (const unsigned char *)b.view[4].buf, dbl(&b, 5));
     release(&b);
@@ -277,8 +274,7 @@ static PyObject *py_assemble_dynamics(PyObject *self, PyObject *const *args, Py_
     static const char *names[] = {"Phi", "Bu", "Bn", "cd", "track", "qd2", "A", "B", "c", "H", "Bn_prev"};
     const Py_ssize_t want[] = {16 * mn, 4 * mn, 4 * mn, 4 * mn, mn1, 4, nx * nx * mn, nx * nu * mn, nx * mn,
                                (nx + nu) * (nx + nu) * mn1, 4 * mn1};
-    for (int i = 0; i < 11; i++)
-        if (items(&b, i) != want[i]) return size_error(&b, "assemble_dynamics", names[i], items(&b, i), want[i]);
+    if (check_sizes(&b, "assemble_dynamics", names, want, 11) < 0) return NULL;
     if (nu < 1 || d < 4 || d >= nx + nu) {
         release(&b);
         PyErr_Format(PyExc_ValueError, "assemble_dynamics: steer column %ld outside the stage (nx %zd, nu %zd)", d, nx, nu);

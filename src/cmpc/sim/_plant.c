@@ -146,8 +146,7 @@ static PyObject *py_rk4(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     if (nk < 1) return size_error(&b, "rk4", "knots", nk, 1);
     static const char *names[] = {"y0", "u", "prm", "knots", "k0", "sig", "s0", "out"};
     const Py_ssize_t want[] = {6, U_COUNT, Q_COUNT, nk, nk + 1, nk + 1, nk + 1, 12};
-    for (int i = 0; i < 8; i++)
-        if (items(&b, i) != want[i]) return size_error(&b, "rk4", names[i], items(&b, i), want[i]);
+    if (check_sizes(&b, "rk4", names, want, 8) < 0) return NULL;
     Model md = {dbl(&b, 2), dbl(&b, 1), dbl(&b, 3), dbl(&b, 4), dbl(&b, 5), dbl(&b, 6), nk, flags};
     rk4(&md, dbl(&b, 0), dbl(&b, 7));
     release(&b);

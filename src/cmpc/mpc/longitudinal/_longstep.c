@@ -405,8 +405,7 @@ static PyObject *py_stages(PyObject *self, PyObject *const *args, Py_ssize_t nar
     Py_ssize_t n = items(&b, 1);
     static const char *names[] = {"x", "delta", "fx", "kappa", "kslope", "mu", "fxs_lo", "fxs_hi", "dt", "prm", "out"};
     const Py_ssize_t want[] = {6 * n, n, n, n, n, n, n, n, n, P_COUNT, OUT_PER_STAGE * n};
-    for (int i = 0; i < 11; i++)
-        if (items(&b, i) != want[i]) return size_error(&b, "stages", names[i], items(&b, i), want[i]);
+    if (check_sizes(&b, "stages", names, want, 11) < 0) return NULL;
     int code = stages(n, dbl(&b, 0), dbl(&b, 1), dbl(&b, 2), dbl(&b, 3), dbl(&b, 4), dbl(&b, 5), dbl(&b, 6),
                       dbl(&b, 7), dbl(&b, 8), dbl(&b, 9), flags, dbl(&b, 10));
     release(&b);
@@ -431,8 +430,7 @@ static PyObject *py_shift(PyObject *self, PyObject *const *args, Py_ssize_t narg
     static const char *names[] = {"tau", "t", "x", "ux", "s", "delta", "fx", "state", "x_out", "ux_out", "s_out",
                                   "delta_out", "fx_out"};
     const Py_ssize_t want[] = {n, nt, 4 * nt, nt, nt, nt - 1, nt - 1, 6, 4 * n, n, n, n - 1, n - 1};
-    for (int i = 0; i < 13; i++)
-        if (items(&b, i) != want[i]) return size_error(&b, "shift", names[i], items(&b, i), want[i]);
+    if (check_sizes(&b, "shift", names, want, 13) < 0) return NULL;
     shift(n, dbl(&b, 0), nt, dbl(&b, 1), dbl(&b, 2), dbl(&b, 3), dbl(&b, 4), dbl(&b, 5), dbl(&b, 6), dbl(&b, 7),
           dbl(&b, 8), dbl(&b, 9), dbl(&b, 10), dbl(&b, 11), dbl(&b, 12));
     release(&b);
@@ -461,8 +459,7 @@ static PyObject *py_assemble(PyObject *self, PyObject *const *args, Py_ssize_t n
                                mn, mn, mn, mn, mn, mn * 3, mn * 2, mn * NREG, mn * NREG, mn * NREG, M, N, Q_COUNT,
                                NC * 4, mn * NX * NX, mn * NX * NU, mn * NX, mnn * NC * NW, mnn * NC, mnn * NC,
                                mnn * NW * NW, mnn * NW};
-    for (int i = 0; i < 32; i++)
-        if (items(&b, i) != want[i]) return size_error(&b, "assemble", names[i], items(&b, i), want[i]);
+    if (check_sizes(&b, "assemble", names, want, 32) < 0) return NULL;
     double *d[32];
     for (int i = 0; i < 32; i++) d[i] = dbl(&b, i);
     assemble(M, N, d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7], d[8], d[9], d[10], d[11], d[12], d[13], d[14], d[15],
