@@ -67,6 +67,50 @@ def test_a_rate_limited_line_tends_to_the_single_arc_as_the_steer_rate_grows():
     assert rate_limited_cg_limit(VehicleParams(), 5.0, 0.10, g.radius, 0.9 * g.rho) < widths[1]
 
 
+@pytest.mark.parametrize("angle", [45.0, 60.0, 110.0, 135.0, 160.0])
+def test_other_angles_keep_the_radius_and_the_widest_lines_margin(angle):
+    ref = turn_geometry(5.0, 0.10)
+    g = turn_geometry(5.0, 0.10, angle_deg=angle)
+    assert g.angle_deg == angle and g.radius == ref.radius  # DMPC's problem is the same
+    assert g.rho == pytest.approx(_rho(g.radius, g.cg_limit, angle))
+    assert g.margin == pytest.approx(ref.margin)  # the same 12.8 % margin
+    assert (g.cg_limit > ref.cg_limit) == (angle > 90.0)  # larger turns need a wider road
+
+
+@pytest.mark.parametrize("angle", [60.0, 135.0])
+def test_a_rate_limited_line_of_another_angle_tends_to_its_single_arc(angle):
+    g = turn_geometry(5.0, 0.10, angle_deg=angle)
+    fast = replace(VehicleParams(), delta_rate_max=1e4)
+    assert rate_limited_cg_limit(fast, 5.0, 0.10, g.radius, g.rho, angle) == pytest.approx(g.cg_limit, rel=1e-3)
+    slow = replace(VehicleParams(), delta_rate_max=math.radians(10.0))
+    assert rate_limited_cg_limit(slow, 5.0, 0.10, g.radius, g.rho, angle) > g.cg_limit
+
+
+def test_a_case_of_another_angle_turns_that_much_with_room_for_its_line():
+    right = generalization_case("default", 5.0, "snow_ice", "left")
+    doc = generalization_case("default", 5.0, "snow_ice", "left", angle_deg=135.0)
+    assert generalization_case("default", 5.0, "snow_ice", "left", angle_deg=90.0) == right
+    assert doc["name"] == right["name"] + "-135deg" and "135 deg turn" in doc["description"]
+    straight, arc, exit_ = doc["road"]["segments"]
+    g = turn_geometry(5.0, 0.10, angle_deg=135.0)
+    assert arc == {"arc_radius": pytest.approx(16.5), "angle_deg": 135.0}
+    # the widest line leaves the outer edge (rho - R - w) tan(theta / 2) before the arc: the
+    # straights grow by what that exceeds the 90 deg turn's lead (28.74 - 18.6 = 10.14 m)
+    lead = (g.rho - g.radius - g.cg_limit) * math.tan(math.radians(135.0) / 2)
+    assert straight["straight"] == pytest.approx(50.0 + lead - 10.14, abs=0.01)
+    assert exit_["straight"] == pytest.approx(straight["straight"])
+    patch = doc["surface"]["patches"][0]
+    assert patch["s_end"] == pytest.approx(straight["straight"] + 16.5 * math.radians(135.0))
+    sc = from_dict(doc)
+    assert sc.road.path.length == pytest.approx(2 * straight["straight"] + 16.5 * math.radians(135.0))
+
+
+@pytest.mark.parametrize("angle", [0.0, 180.0, -30.0, 200.0, float("nan"), True, "90"])
+def test_angles_outside_a_single_turn_are_rejected(angle):
+    with pytest.raises(ValueError, match="angle_deg must be"):
+        generalization_case("default", 5.0, "snow_ice", "left", angle_deg=angle)
+
+
 def test_only_cases_whose_rate_limited_line_lacks_the_margin_are_widened():
     widened = []
     for case in suite_cases():
@@ -188,6 +232,23 @@ direction = ["right"]
     trials = expand(loads_spec(text, source=str(tmp_path / "g.toml")))
     assert [t.doc["speed"]["ux"] for t in trials] == [5.0, 10.0]
     assert all(t.doc["simulation"]["t_max"] == 3.0 for t in trials)
+
+
+def test_generator_sweep_may_list_the_optional_angle(tmp_path):
+    text = """generator = "generalization"
+controllers = ["cmpc"]
+[grid]
+vehicle = ["default"]
+speed = [5.0]
+pair = ["snow_ice"]
+direction = ["left"]
+angle_deg = [60.0, 90.0, 135.0]
+"""
+    trials = expand(loads_spec(text, source=str(tmp_path / "a.toml")))
+    assert [t.doc["road"]["segments"][1]["angle_deg"] for t in trials] == [60.0, 90.0, 135.0]
+    assert trials[1].doc == generalization_case("default", 5.0, "snow_ice", "left")
+    with pytest.raises(SweepSpecError, match="angle_deg must be in"):
+        expand(loads_spec(text.replace("135.0]", "190.0]"), source=str(tmp_path / "b.toml")))
 
 
 @pytest.mark.parametrize("text, message", [

@@ -110,7 +110,7 @@ REFERENCE_CG_LIMIT = 2.1  # [m]
 REFERENCE_SPEED = 5.0  # [m/s]
 REFERENCE_NEED = REFERENCE_SPEED**2 / (0.10 * GRAVITY)  # [m] ice at 5 m/s: 25.48 m
 MIN_MARGIN = 1.1  # a prepared line with at least 10 % margin: the suite's requirement
-_ANGLE_DEG = 90.0
+_ANGLE_DEG = 90.0  # the suite's turn; generalization_case(angle_deg=...) builds others
 _APPROACH = 50.0  # [m] straight before (at least) and after the arc, as in the reference turn
 _PATCH_LEAD = 2.0  # [m] the patch starts this far before the arc and reaches this far past the edges
 
@@ -118,6 +118,22 @@ _PATCH_LEAD = 2.0  # [m] the patch starts this far before the arc and reaches th
 def _wide_arc_factor(angle_deg: float) -> float:
     c = math.cos(math.radians(angle_deg) / 2.0)
     return (1.0 + c) / (1.0 - c)
+
+
+def _angle(angle_deg: object) -> float:
+    """A turn angle [deg] in (0, 180), as a float (the rule's single arc needs both)."""
+    a = _positive("angle_deg", angle_deg)
+    if not a < 180.0:
+        raise ValueError(f"angle_deg must be in (0, 180) (a single turn), got {a:g}")
+    return a
+
+
+def _single_arc_lead(radius: float, cg_limit: float, rho: float, angle_deg: float) -> float:
+    """How far before the centerline's arc the widest single arc leaves the approach's outer
+    edge (and, by symmetry, after the arc's end it meets the exit's): ``(rho - R - w) tan(theta / 2)``
+    [m]. Its centre is on the turn's bisector, ``(rho - R - w) / cos(theta / 2)`` beyond the
+    centerline's centre."""
+    return (rho - radius - cg_limit) * math.tan(math.radians(angle_deg) / 2.0)
 
 
 @dataclass(frozen=True)
@@ -137,10 +153,13 @@ class TurnGeometry:
     cg_limit : float
         ``w``, the CG's limit either side of the centerline [m].
     rho : float
-        The radius of the widest single arc, ``R + 5.83 w`` [m].
+        The radius of the widest single arc, ``R + w (1 + cos(theta/2)) / (1 - cos(theta/2))``
+        (``R + 5.83 w`` at 90 deg) [m].
     rate_widened : bool
         ``w`` was widened beyond the scaled reference's so that a steer-rate-limited line has
         the rule's margin (only with a vehicle given).
+    angle_deg : float
+        The turn's angle ``theta`` [deg].
     """
 
     speed: float
@@ -150,6 +169,7 @@ class TurnGeometry:
     cg_limit: float
     rho: float
     rate_widened: bool = False
+    angle_deg: float = _ANGLE_DEG
 
     @property
     def margin(self) -> float:
@@ -165,8 +185,8 @@ def _positive(name: str, value: object) -> float:
 
 
 def turn_geometry(speed: float, mu_contingency: float,
-                  vehicle: VehicleParams | None = None) -> TurnGeometry:
-    """The centerline radius and CG limit of the suite's 90 deg turn for ``V`` and ``mu_c``.
+                  vehicle: VehicleParams | None = None, angle_deg: float = _ANGLE_DEG) -> TurnGeometry:
+    """The centerline radius and CG limit of the suite's turn for ``V`` and ``mu_c``.
 
     The reference turn scaled by ``need / 25.48 m`` with ``need = V^2 / (mu_c g)``:
     ``R = 16.5 m need / 25.48 m`` (DMPC's need exceeds ``R`` by 54 %) and
@@ -174,6 +194,10 @@ def turn_geometry(speed: float, mu_contingency: float,
     (a prepared line with 12.8 % margin, at least the 10 % asked for). With a vehicle, where
     its steer rate leaves a rate-limited line less than the 10 % (:data:`MIN_MARGIN`), ``w`` is
     widened until that line has the rule's 12.8 % (:func:`rate_limited_cg_limit`).
+
+    A turn of another angle ``theta`` keeps ``R`` and the widest line's ``rho = 1.128 need``:
+    its ``w`` is the 90 deg one times ``5.83 / f(theta)``, ``f(theta) = (1 + cos(theta/2)) /
+    (1 - cos(theta/2))`` (wider roads for larger angles, narrower for smaller).
 
     Parameters
     ----------
@@ -184,38 +208,44 @@ def turn_geometry(speed: float, mu_contingency: float,
     vehicle : VehicleParams, optional
         The car whose steer rate the line must respect (None: a point mass's line only).
 
+    angle_deg : float
+        The turn's angle ``theta`` [deg], in (0, 180); the suite's is 90.
+
     Raises
     ------
     ValueError
-        For a speed or friction that is not a positive finite number, a friction above 2, or a
-        turn in which no rate-limited line fits inside the radius.
+        For a speed or friction that is not a positive finite number, a friction above 2, an
+        angle outside (0, 180), or a turn in which no rate-limited line fits inside the radius.
     """
     v = _positive("speed", speed)
     mu = _positive("mu_contingency", mu_contingency)
+    angle = _angle(angle_deg)
     if mu > 2.0:
         raise ValueError(f"mu_contingency must be in (0, 2], got {mu}")
     need = v * v / (mu * GRAVITY)
     scale = need / REFERENCE_NEED
-    radius, w = REFERENCE_RADIUS * scale, REFERENCE_CG_LIMIT * scale
-    factor = _wide_arc_factor(_ANGLE_DEG)
+    factor = _wide_arc_factor(angle)
+    # rho - R = f(theta) w is the reference's f(90) w_ref, scaled (x 1.0 exactly at 90 deg)
+    radius, w = REFERENCE_RADIUS * scale, REFERENCE_CG_LIMIT * scale * (_wide_arc_factor(_ANGLE_DEG) / factor)
     widened = False
-    if vehicle is not None and rate_limited_cg_limit(vehicle, v, mu, radius, need * MIN_MARGIN) > w:
+    if vehicle is not None and rate_limited_cg_limit(vehicle, v, mu, radius, need * MIN_MARGIN, angle) > w:
         # the rate-limited line has less than the 10 % margin: widen to the rule's margin
-        w = rate_limited_cg_limit(vehicle, v, mu, radius, radius + factor * w)
+        w = rate_limited_cg_limit(vehicle, v, mu, radius, radius + factor * w, angle)
         widened = True
         if w + 0.5 * vehicle.width >= radius:
             raise ValueError(f"no steer-rate-limited line fits a turn of radius {radius:.2f} m at {v:g} m/s "
                              f"on mu {mu:g}: its road would need a CG limit of {w:.2f} m, past the inner "
                              f"edge's centre")
     return TurnGeometry(speed=v, mu_contingency=mu, need=need, radius=radius, cg_limit=w,
-                        rho=radius + factor * w, rate_widened=widened)
+                        rho=radius + factor * w, rate_widened=widened, angle_deg=angle)
 
 
-def _ramp_arc_ramp(kappa: float, ramp: float, n: int = 2000) -> tuple[np.ndarray, np.ndarray]:
-    """Points of a left 90 deg line from the origin (heading +x): curvature ramps up linearly
-    over ``ramp`` metres to ``kappa``, holds, and ramps down (no arc where the ramps alone turn
-    90 deg: then the curvature peaks lower, at ``sqrt(kappa / ramp * pi / 2)``)."""
-    theta = math.radians(_ANGLE_DEG)
+def _ramp_arc_ramp(kappa: float, ramp: float, angle_deg: float = _ANGLE_DEG,
+                   n: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+    """Points of a left line turning ``angle_deg`` from the origin (heading +x): curvature ramps
+    up linearly over ``ramp`` metres to ``kappa``, holds, and ramps down (no arc where the ramps
+    alone turn the angle: then the curvature peaks lower, at ``sqrt(kappa / ramp * theta)``)."""
+    theta = math.radians(angle_deg)
     sharpness = kappa / ramp  # [1/m^2]
     peak = min(kappa, math.sqrt(sharpness * theta))
     ramp = peak / sharpness
@@ -231,9 +261,9 @@ def _ramp_arc_ramp(kappa: float, ramp: float, n: int = 2000) -> tuple[np.ndarray
 
 
 def rate_limited_cg_limit(vehicle: VehicleParams, speed: float, mu_contingency: float,
-                          radius: float, line_radius: float) -> float:
+                          radius: float, line_radius: float, angle_deg: float = _ANGLE_DEG) -> float:
     """The smallest CG limit ``w`` in which a steer-rate-limited line of peak radius
-    ``line_radius`` fits the 90 deg turn of centerline radius ``radius`` [m].
+    ``line_radius`` fits the turn of centerline radius ``radius`` [m] and angle ``angle_deg``.
 
     The line (module docstring): curvature ramp, arc of radius ``line_radius``, ramp, from the
     outer edge of the approach over the inner edge's apex to the outer edge of the exit; each
@@ -255,24 +285,38 @@ def rate_limited_cg_limit(vehicle: VehicleParams, speed: float, mu_contingency: 
         The centerline radius ``R`` [m].
     line_radius : float
         The peak radius of the line [m] (``margin x need``).
+    angle_deg : float
+        The turn's angle [deg], in (0, 180) (the suite's: 90).
 
     Raises
     ------
     ValueError
-        If no ``w < radius`` fits the line.
+        If no ``w < radius`` fits the line, or the angle is outside (0, 180).
     """
+    angle = _angle(angle_deg)
     fz_front = float(normal_loads(vehicle)[0])
     slide = float(saturation_slip(mu_contingency, fz_front, vehicle.cf))  # the front's full-slide slip
     steer = math.atan(vehicle.wheelbase / line_radius) + slide
-    x, y = _ramp_arc_ramp(1.0 / line_radius, speed * steer / vehicle.delta_rate_max)
-    # Outer edges y = 0 (approach) and x = x[-1] (exit); the inner edge is the line y = 2 w
-    # up to the arc, the arc of radius R - w about the centerline's centre (R + w inside both
-    # outer edges), and the line x = x[-1] - 2 w after it. The line fits when none of its
-    # points is inside the inner edge.
+    x, y = _ramp_arc_ramp(1.0 / line_radius, speed * steer / vehicle.delta_rate_max, angle)
+    # The line starts on the approach's outer edge (y = 0, heading +x) and ends on the exit's,
+    # the line through its end point (xe, ye) at heading theta; n = (-sin, cos) points inward
+    # from it. The centerline's centre is R + w inside both outer edges; the inner edge is the
+    # line y = 2 w up to the arc, the arc of radius R - w about that centre over the turn's
+    # sector, and the line 2 w inside the exit's outer edge after it. The line fits when none
+    # of its points is inside the inner edge.
+    c, s = _cos_sin(angle)
+    xe, ye = x[-1], y[-1]
+    # Written so that at 90 deg (c = 0, s = 1) every test is the plain one (x < xe - 2 w, ...)
+    # to the bit.
+    exit_shift = s * xe + c * (y - ye)  # s x below this - 2 w: more than 2 w inside the exit's edge
+
     def fits(w: float) -> bool:
-        cx, cy = x[-1] - radius - w, radius + w
-        inside = (y > 2.0 * w) & (x < x[-1] - 2.0 * w)
-        corner = (x > cx) & (y < cy) & (np.hypot(x - cx, y - cy) > radius - w)
+        cy = radius + w
+        cx = xe - radius / s - w / s + c * (cy - ye) / s
+        inside = (y > 2.0 * w) & (s * x < exit_shift - 2.0 * w)
+        # the turn's sector about the centre: past its first radius (x > cx), short of its last
+        sector = (x > cx) & (-c * (x - cx) - s * (y - cy) > 0.0)
+        corner = sector & (np.hypot(x - cx, y - cy) > radius - w)
         return not np.any(inside & ~corner)
 
     lo, hi = 0.0, radius
@@ -285,6 +329,13 @@ def rate_limited_cg_limit(vehicle: VehicleParams, speed: float, mu_contingency: 
         mid = 0.5 * (lo + hi)
         lo, hi = (lo, mid) if fits(mid) else (mid, hi)
     return hi
+
+
+def _cos_sin(angle_deg: float) -> tuple[float, float]:
+    """``cos`` and ``sin`` of an angle in degrees, with the round-off of a zero (90 deg) set to 0."""
+    a = math.radians(angle_deg)
+    c, s = math.cos(a), math.sin(a)
+    return (0.0 if abs(c) < 1e-15 else c), (0.0 if abs(s) < 1e-15 else s)
 
 
 def _pair(pair: str | tuple[float, float] | list[float]) -> tuple[str, float, float]:
@@ -303,11 +354,14 @@ def _pair(pair: str | tuple[float, float] | list[float]) -> tuple[str, float, fl
 
 
 def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, float],
-                        direction: str) -> dict:
+                        direction: str, angle_deg: float = _ANGLE_DEG) -> dict:
     """The scenario document of one case of the suite (what :func:`cmpc.scenarios.from_dict` reads).
 
     A straight of ``50 m max(1, need / 25.48 m)``, a 90 deg arc of the rule's radius
-    (:func:`turn_geometry`), a 50 m straight;
+    (:func:`turn_geometry`), a 50 m straight; a turn of another angle lengthens both straights
+    by as much as its widest line's lead onto the arc exceeds the 90 deg one's (the tangent
+    distance ``(rho - R - w) tan(theta / 2)``), so that the line has the same room before and
+    after it;
     the surface at ``mu_nominal`` with a patch at ``mu_contingency`` over the whole width and 2 m
     beyond both edges, from 2 m before the arc to its end; DMPC models ``mu_nominal``, CMPC's
     contingency ``mu_contingency`` (neither is told where the patch is).
@@ -323,12 +377,16 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
         ``mu_contingency < mu_nominal``.
     direction : str
         ``"left"`` or ``"right"``.
+    angle_deg : float
+        The turn's angle [deg], in (0, 180); the suite's turns are 90 deg (the default). The
+        case's name ends in ``-<angle>deg`` where it is not 90.
 
     Raises
     ------
     ValueError
-        For an unknown vehicle, pair or direction, a speed or friction :func:`turn_geometry`
-        rejects, or a turn whose widest line needs more steer than the vehicle has.
+        For an unknown vehicle, pair or direction, a speed, friction or angle
+        :func:`turn_geometry` rejects, or a turn whose widest line needs more steer than the
+        vehicle has.
     """
     if vehicle not in VEHICLES:
         raise ValueError(f"unknown vehicle {vehicle!r}; known: {', '.join(VEHICLES)}")
@@ -337,30 +395,38 @@ def generalization_case(vehicle: str, speed: float, pair: str | tuple[float, flo
     pair_name, mu_n, mu_c = _pair(pair)
     vehicle_table = dict(VEHICLES[vehicle])
     params = vehicle_params(vehicle)
-    scaled = turn_geometry(speed, mu_c)
+    angle = _angle(angle_deg)
+    scaled = turn_geometry(speed, mu_c, angle_deg=angle)
     wheelbase = params.wheelbase
     if math.atan(wheelbase / scaled.rho) >= params.delta_max:
         raise ValueError(
             f"{vehicle} at {scaled.speed:g} m/s on mu {mu_c:g}: the widest line (radius {scaled.rho:.2f} m) "
             f"needs {math.degrees(math.atan(wheelbase / scaled.rho)):.1f} deg of steer, more than the "
             f"vehicle's {math.degrees(params.delta_max):.1f} deg")
-    geo = turn_geometry(speed, mu_c, params)
+    geo = turn_geometry(speed, mu_c, params, angle)
     half_body = 0.5 * params.width
     edge = geo.cg_limit + half_body
-    arc_length = geo.radius * math.radians(_ANGLE_DEG)
+    arc_length = geo.radius * math.radians(angle)
     approach = _APPROACH * max(1.0, geo.need / REFERENCE_NEED)
+    exit_length = _APPROACH
+    if angle != _ANGLE_DEG:  # the widest line's extra lead onto the arc, before it and after it
+        right = turn_geometry(speed, mu_c)
+        extra = max(0.0, _single_arc_lead(scaled.radius, scaled.cg_limit, scaled.rho, angle)
+                    - _single_arc_lead(right.radius, right.cg_limit, right.rho, _ANGLE_DEG))
+        approach += extra
+        exit_length += extra
     sign = 1.0 if direction == "left" else -1.0
-    name = f"{vehicle}-{geo.speed:g}mps-{pair_name}-{direction}"
+    name = f"{vehicle}-{geo.speed:g}mps-{pair_name}-{direction}" + ("" if angle == _ANGLE_DEG else f"-{angle:g}deg")
     doc: dict = {
         "name": name,
-        "description": (f"{vehicle}, {geo.speed:g} m/s, {direction} 90 deg turn of radius "
+        "description": (f"{vehicle}, {geo.speed:g} m/s, {direction} {angle:g} deg turn of radius "
                         f"{geo.radius:.1f} m on mu {mu_n:g} with a mu {mu_c:g} patch; the patch "
                         f"needs a line of {geo.need:.1f} m, the widest is {geo.rho:.1f} m"
                         + ("; widened for the steer rate" if geo.rate_widened else "")),
         "road": {
             "segments": [{"straight": approach},
-                         {"arc_radius": sign * geo.radius, "angle_deg": _ANGLE_DEG},
-                         {"straight": _APPROACH}],
+                         {"arc_radius": sign * geo.radius, "angle_deg": angle},
+                         {"straight": exit_length}],
             "left_edge": edge,
             "right_edge": -edge,
         },
@@ -429,8 +495,8 @@ def ci_subset() -> list[dict]:
     ]
 
 
-# Scenario generators a sweep file may name (``generator = "..."``): the function and its
-# argument names, which the sweep's [grid] lists.
+# Scenario generators a sweep file may name (``generator = "..."``): the function, the argument
+# names the sweep's [grid] must list, and those it may list (else their defaults).
 GENERATORS = {
-    "generalization": (generalization_case, ("vehicle", "speed", "pair", "direction")),
+    "generalization": (generalization_case, ("vehicle", "speed", "pair", "direction"), ("angle_deg",)),
 }

@@ -8,7 +8,8 @@ The sweep file::
                                        # or an inline [base] table holding a scenario document
     generator = "generalization"       # instead of base: a scenario generator of
                                        # cmpc.scenarios.generalization.GENERATORS; [grid] then
-                                       # names its arguments (all of them), not key paths
+                                       # names its arguments (all required ones, any optional
+                                       # ones such as angle_deg), not key paths
     controllers = ["dmpc", "cmpc"]     # optional (default both)
     seed = 1                           # optional (default 0): seeds [random]
     success_edge_excess_m = 0.3        # optional: the success threshold of the summary [m]
@@ -429,17 +430,18 @@ def _check_keys(spec: SpecDoc, base: dict, fixed: dict[str, Any], grid: dict, ra
 def _generated_base(spec: SpecDoc, generator: object, grid: dict[str, tuple]) -> tuple[dict, str]:
     """A generator sweep's first document (the base that [set] and [random] are checked on).
 
-    The grid must name every argument of the generator and nothing else; each point's own
-    document is built (and checked) when the sweep is expanded.
+    The grid must name every required argument of the generator, may name its optional ones
+    and nothing else; each point's own document is built (and checked) when the sweep is
+    expanded.
     """
     if not isinstance(generator, str) or generator not in GENERATORS:
         hint = did_you_mean(generator, list(GENERATORS)) if isinstance(generator, str) else ""
         spec.fail("generator", f"must be one of {', '.join(GENERATORS)}, got {show(generator)}{hint}")
-    build, args = GENERATORS[generator]
+    build, args, optional = GENERATORS[generator]
     for key in grid:
-        if key not in args:
+        if key not in args and key not in optional:
             spec.fail(f"grid.{format_key(key)}", f"is not an argument of the generator {generator} "
-                                                 f"(its arguments: {', '.join(args)})")
+                                                 f"(its arguments: {', '.join(args + optional)})")
     missing = [a for a in args if a not in grid]
     if missing:
         spec.fail("grid", f"the generator {generator} needs a value list for each argument; "
