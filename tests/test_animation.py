@@ -219,7 +219,11 @@ def test_report_rejects_bad_animations(short_run, tmp_path, tmp_path_factory):
     (["run", "ice_turn", "--animate", "--fps", "0"], "--fps must be in"),
     (["run", "ice_turn", "--animate", "--fps", "80"], "--fps must be in"),
     (["reproduce", "--playback-speed", "2"], "--playback-speed sets the animation"),
-    (["reproduce", "--animate", "--playback-speed", "-1"], "--playback-speed must be > 0"),
+    (["reproduce", "--animate", "--playback-speed", "-1"], "--playback-speed must be a finite number > 0"),
+    (["run", "ice_turn", "--animate", "--playback-speed", "inf"], "--playback-speed must be a finite number > 0"),
+    (["run", "ice_turn", "--animate", "--fps", "0.01"], "--fps must be in [0.1, 50]"),
+    (["run", "ice_turn", "--animate", "--playback-speed", "1e-6"], "frames, more than 20000"),
+    (["reproduce", "--animate", "--playback-speed", "1e-6"], "frames, more than 20000"),
 ])
 def test_cli_rejects_bad_animation_flags(argv, match, tmp_path, capsys):
     assert main(argv + ["--out", str(tmp_path / "out")]) == 2

@@ -121,6 +121,27 @@ def test_run_writes_results_and_refuses_to_overwrite(tmp_path):
     assert leftovers == []
 
 
+def test_outputs_that_cannot_be_written_are_refused_before_the_run(tmp_path, monkeypatch, capsys):
+    scen = tmp_path / "tiny.toml"
+    scen.write_text(TINY)
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "adir").mkdir()
+    cases = [
+        (["run", str(scen), "--out", str(tmp_path / "afile" / "sub")], "is a file: cannot make"),
+        (["run", str(scen), "--out", ".", "--force"], "is the current folder or holds it"),
+        (["run", str(scen), "--out", "..", "--force"], "is the current folder or holds it"),
+        (["run", str(scen), "--out", str(tmp_path / "o"), "--commonroad-solution", str(tmp_path / "adir"),
+          "--force"], "--commonroad-solution " + str(tmp_path / "adir") + " is a folder; name a file"),
+        (["bench", "--quick", "--out", str(tmp_path / "adir"), "--force"], "is a folder; name a file"),
+    ]
+    monkeypatch.chdir(tmp_path / "adir")
+    for argv, match in cases:
+        assert main(argv) == 2, argv
+        assert match in capsys.readouterr().err, argv
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile", "tiny.toml"]  # nothing written
+    assert list((tmp_path / "adir").iterdir()) == []
+
+
 def test_cmpc_on_a_scenario_without_contingency_is_bad_input(tmp_path):
     scen = tmp_path / "nocont.toml"
     scen.write_text(TINY.replace("contingency_mu = [0.10]", "contingency_mu = []"))

@@ -402,6 +402,20 @@ def test_controller_holds_on_a_non_finite_measurement(bad):
     _INJECTED.update({"unit-level": 1})
 
 
+def test_a_finite_but_absurd_measurement_is_a_failed_solve_not_an_exception():
+    # 1e300 in every component overflows the linearization (inf, then NaN in the exponential):
+    # the step falls back on the plans it has and the next sane measurement is solved again
+    ctrl = _controller()
+    state = _cornering_state()
+    first = ctrl.step(state, 0.0)
+    out = ctrl.step(np.full(6, 1e300), 0.02, delta_applied=first.delta)
+    assert out.status is SolveStatus.NUMERICAL_ERROR and out.fallback and math.isfinite(out.delta)
+    assert abs(out.delta - first.delta) <= ctrl.params.delta_rate_max * 0.02 + 1e-12
+    again = ctrl.step(state + [0.1, 0, 0, 0, 0, 0], 0.04, delta_applied=out.delta)
+    assert again.status is SolveStatus.SOLVED
+    _INJECTED.update({"unit-level": 1})
+
+
 def test_controller_nan_on_the_very_first_step():
     ctrl = _controller()
     out = ctrl.step(np.full(6, np.nan), 0.0, delta_applied=math.nan)

@@ -418,7 +418,7 @@ BAD = [
     ("backend-unknown", append('backend = "piqpp"'),
      "my.toml: controller.backend: unknown or not installed QP backend \"piqpp\" (did you mean 'piqp'?); available:"),
     ("controller-typo", append("nominal_muu = 0.2"), "my.toml: controller.nominal_muu: unknown key; did you mean 'nominal_mu'?"),
-    ("band-fraction", append("band_fraction = 1.5"), "my.toml: controller.band_fraction: must be in (0, 1), got 1.5"),
+    ("band-fraction", append("band_fraction = 1.5"), "my.toml: controller.band_fraction: must be in [0.5, 1), got 1.5"),
     ("linearization", append('linearization = "ned"'),
      "my.toml: controller.linearization: must be one of 'end', 'mid', 'start', got \"ned\"; did you mean 'end'?"),
     ("init-iterations-float", append("init_iterations = 2.0"),
@@ -434,7 +434,33 @@ BAD = [
     ("horizon-negative-count", append("[controller.horizon]\nn_long = -1"), "my.toml: controller.horizon.n_long: must be >= 0"),
     ("horizon-zero-dt", append("[controller.horizon]\ndt_long = 0.0"), "my.toml: controller.horizon.dt_long: must be > 0 [s]"),
     ("horizon-no-stages", append("[controller.horizon]\nn_short = 0\nn_long = 0"),
-     "my.toml: controller.horizon: needs at least one stage"),
+     "my.toml: controller.horizon: needs at least two stages"),
+    ("horizon-one-stage", append("[controller.horizon]\nn_short = 1\nn_long = 0"),
+     "my.toml: controller.horizon: needs at least two stages (n_short + n_long >= 2; the QP shares the first), got 1"),
+    ("horizon-tiny-dt", append("[controller.horizon]\ndt_short = 1e-9"),
+     "my.toml: controller.horizon.dt_short: must be in [0.001, 10] s, got 1e-09"),
+    ("horizon-huge-dt", append("[controller.horizon]\ndt_long = 1e6"),
+     "my.toml: controller.horizon.dt_long: must be in [0.001, 10] s"),
+    ("horizon-rule-too-long", edit("contingency_mu = [0.10]", "contingency_mu = [0.0001]"),
+     "my.toml: the horizon rule (preview_multiple 2) at 5 m/s and mu 0.0001 needs 33989 stages"),
+    ("run-too-long", append("[simulation]\nt_max = 1e9"), "my.toml: a run of up to 1e+09 s at a plant step of 0.002 s is 5e+11 plant steps, more than 2,000,000"),
+    ("run-too-fine", append("[simulation]\ndt_plant = 1e-9"), "my.toml: a run of up to 42.7754 s at a plant step of 1e-09 s"),
+    ("period-below-plant-step", append("control_period = 0.0001"),
+     "my.toml: controller.control_period (0.0001 s) must be at least one plant step"),
+    ("speed-too-high", edit("ux = 5.0", "ux = 1e6"), "my.toml: speed.ux: must be at most 100 m/s"),
+    ("init-iterations-huge", append("init_iterations = 1000000"),
+     "my.toml: controller.init_iterations: must be at most 100, got 1000000"),
+    ("slack-priority-huge", append("[controller.weights]\nslack_priority = 1e200"),
+     "my.toml: controller.weights.slack_priority: must be at most 1000"),
+    ("q-e-zero-with-relative-prices", append("[controller.weights]\nq_e = 0.0"),
+     "my.toml: controller.weights.q_e: must be > 0 with slack_priority > 0"),
+    ("heading-huge", edit("right_edge = -3.0", "right_edge = -3.0\nheading0 = 1e17"),
+     "my.toml: road.heading0: must be within +-2 pi [rad], got 1e+17"),
+    ("heading-deg-huge", edit("right_edge = -3.0", "right_edge = -3.0\nheading0_deg = 720.0"),
+     "my.toml: road.heading0_deg: must be within +-360 [deg]"),
+    ("name-dots", edit('name = "test_turn"', 'name = ".."'), 'my.toml: name: must not be ".." (it names files)'),
+    ("name-long", edit('name = "test_turn"', 'name = "' + "x" * 101 + '"'),
+     "my.toml: name: must be at most 100 characters, got 101"),
     ("horizon-huge", append("[controller.horizon]\nn_long = 1000000000"),
      "my.toml: controller.horizon: n_short + n_long must be at most"),
     ("horizon-hold", append('[controller.horizon]\nlong_hold = "linear"'),
@@ -498,7 +524,7 @@ def test_core_errors_are_reraised_with_the_key_path():
     # ControllerConfig's own check of the control period.
     with pytest.raises(ValueError):
         ControllerConfig(control_period=-1.0)
-    bad(append("control_period = -1.0"), "my.toml: controller.control_period: must be > 0 s")
+    bad(append("control_period = -1.0"), "my.toml: controller.control_period: must be in (0, 1] s")
 
 
 def test_default_source_name():

@@ -348,9 +348,8 @@ def test_flatten_metrics():
 # the same table on the local pool and on a Dask cluster
 
 
-# Two horizons: the second (1 stage) passes the file checks but the QP needs two stages, so
-# every one of its trials raises inside the simulation: error rows, not a crashed sweep. The
-# horizon rule is off (preview_multiple = 0): it would append stages to the short horizons.
+# Two horizons, the second the shortest the file checks accept (2 stages). The horizon rule is
+# off (preview_multiple = 0): it would append stages to the short horizons.
 POOL_SPEC = """
 base = "ice_turn"
 controllers = ["dmpc", "cmpc"]
@@ -359,7 +358,7 @@ seed = 11
 "simulation.t_max" = 1.0
 "controller.preview_multiple" = 0.0
 [grid]
-"controller.horizon" = [{n_short = 3, n_long = 10}, {n_short = 1, n_long = 0}]
+"controller.horizon" = [{n_short = 3, n_long = 10}, {n_short = 2, n_long = 0}]
 "speed.ux" = [4.75, 5.25]
 [random]
 samples = 1
@@ -377,9 +376,8 @@ def test_local_pool_and_dask_cluster_give_the_same_table(tmp_path):
     spec = load_spec(write(tmp_path, POOL_SPEC))
     doc = copy.deepcopy(spec.base)
     doc["controller"]["horizon"] = {"n_short": 1, "n_long": 0}
-    doc["controller"]["preview_multiple"] = 0.0
-    from_dict(doc)  # premise: the file checks accept a 1-stage horizon ...
-    assert run_trial(doc, "dmpc")["status"] == "error"  # ... and the simulation raises
+    bad = run_trial(doc, "dmpc")  # a trial's own problem is its row, never a crashed sweep
+    assert bad["status"] == "error" and "needs at least two stages" in bad["error"]
 
     pool = run_sweep(spec, tmp_path / "pool", workers=2)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
@@ -396,21 +394,17 @@ def test_local_pool_and_dask_cluster_give_the_same_table(tmp_path):
     assert len(set(b.column("worker").to_pylist())) >= 1
 
     rows = a.to_pylist()
-    errors = [r for r in rows if r["status"] == "error"]
-    ok = [r for r in rows if r["status"] == "ok"]
-    assert len(errors) == len(ok) == 4
-    assert all("needs a horizon of at least 2 stages" in r["error"] for r in errors)
-    assert all(r["max_edge_excess_m"] is None for r in errors)
-    assert all(r["error"] is None and r["steps"] in (50, 51) and r["max_edge_excess_m"] is not None for r in ok)
+    assert all(r["status"] == "ok" for r in rows)
+    assert all(r["error"] is None and r["steps"] in (50, 51) and r["max_edge_excess_m"] is not None for r in rows)
     assert {json.loads(r["controller.horizon"])["n_long"] for r in rows} == {0, 10}  # a table cell: JSON
     for name in ("completed", "max_edge_excess_m", "max_abs_e_m", "rms_e_m", "min_e_m", "max_abs_beta_rad",
                  "max_abs_r_radps", "solver_failures", "solve_ms_p50", "step_ms_p95", "steps"):
         assert name in a.column_names
 
-    assert pool.errors == dask.errors == 4 and pool.lost == dask.lost == 0
+    assert pool.errors == dask.errors == 0 and pool.lost == dask.lost == 0
     s = json.loads((tmp_path / "pool" / "summary.json").read_text())
-    assert s["trials"] == s["done"] == 8 and s["errors"] == 4
-    assert s["controllers"]["cmpc"]["errors"] == 2 and s["controllers"]["cmpc"]["success_rate"] == 0.0
+    assert s["trials"] == s["done"] == 8 and s["errors"] == 0
+    assert s["controllers"]["cmpc"]["errors"] == 0
     for key in ("edge_excess_map.png", "success_rates.png", "edge_excess_cdf.png"):
         assert (tmp_path / "pool" / key).read_bytes().startswith(PNG_SIGNATURE)
     manifest = json.loads((tmp_path / "dask" / "sweep.json").read_text())

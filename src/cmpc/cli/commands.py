@@ -12,6 +12,7 @@ from cmpc.cli.common import (
     EXIT_OK,
     UsageError,
     _check_animate_args,
+    _check_output_file_free,
     _check_output_free,
     _commonroad_metrics,
     _load_scenario,
@@ -102,10 +103,7 @@ def cmd_run(args) -> int:
         else _load_scenario(args.scenario)
     solution = Path(args.commonroad_solution) if args.commonroad_solution else None
     if solution is not None:
-        if solution.exists() and not args.force:
-            raise UsageError(f"{solution} already exists; pass --force to replace it")
-        if not solution.parent.is_dir():
-            raise UsageError(f"{solution.parent} is not a folder (for --commonroad-solution)")
+        _check_output_file_free(solution, args.force, "--commonroad-solution")
         try:
             import commonroad  # noqa: F401
         except ImportError:
@@ -121,6 +119,8 @@ def cmd_run(args) -> int:
             raise UsageError(str(exc)) from None
     out = Path(args.out)
     _check_output_free(out, args.force)
+    if args.animate:
+        _check_frames(scenario.t_max, args)
     length = scenario.road.path.length
     bar = _progress(round(length, 1), f"{scenario.name}/{args.controller}", unit="m")
     bar.bar_format = "{l_bar}{bar}| {n:.0f}/{total:.0f} m [{elapsed}<{remaining}]"
@@ -187,10 +187,7 @@ def cmd_convert(args) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".toml":
         raise UsageError(f"--out must name a .toml file, got {out}")
-    if out.exists() and not args.force:
-        raise UsageError(f"{out} already exists; pass --force to replace it")
-    if not out.parent.is_dir():
-        raise UsageError(f"{out.parent} is not a folder")
+    _check_output_file_free(out, args.force)
     for mu in [args.mu, *args.contingency_mu]:
         if not 0 < mu <= 2:
             raise UsageError(f"friction coefficients must be in (0, 2], got {mu:g}")
@@ -230,6 +227,8 @@ def cmd_reproduce(args) -> int:
     _check_output_free(out, args.force)
     names = list(dict.fromkeys(s for s, _ in REPRODUCE_RUNS))  # snow first, as in the paper
     scenarios = {n: _load_scenario(n) for n in names}
+    if args.animate:
+        _check_frames(max(sc.t_max for sc in scenarios.values()), args)
     jobs = [(scenarios[s], k) for s, k in REPRODUCE_RUNS]
     t0 = time.perf_counter()
     bar = _progress(len(jobs), "closed-loop runs")
@@ -294,10 +293,7 @@ def cmd_bench(args) -> int:
     if backend not in available_backends():
         raise UsageError(f"unknown or unavailable backend {backend!r}; available: {available_backends()}")
     out = Path(args.out)
-    if out.exists() and not args.force:
-        raise UsageError(f"{out} already exists; pass --force to replace it")
-    if not out.parent.exists():
-        raise UsageError(f"folder {out.parent} does not exist")
+    _check_output_file_free(out, args.force)
     if args.peers:
         from cmpc.bench.peers import require_peers
 
@@ -402,3 +398,13 @@ def cmd_sweep(args) -> int:
               file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
+
+
+def _check_frames(t_max: float, args) -> None:
+    """Fail before any run if the longest run (``t_max``) would need too many animation frames."""
+    from cmpc.report.animation import check_frame_count
+
+    try:
+        check_frame_count(t_max, args.fps, args.playback_speed)
+    except ValueError as err:
+        raise UsageError(f"--animate: {err} (a run's time limit: {t_max:g} s)") from None

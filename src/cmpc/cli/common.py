@@ -4,6 +4,7 @@ scenario loading, the metrics table, animations and the run figures."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -144,11 +145,46 @@ def _open_output(out: Path, force: bool):
 
 
 def _check_output_free(out: Path, force: bool) -> None:
-    """Fail before any work if the output folder exists and --force is not given."""
+    """Fail before any work if the output folder exists and --force is not given, if it is the
+    current folder or holds it (--force would replace it), or if it cannot be made."""
     if out.exists() and not out.is_dir():
         raise UsageError(f"{out} exists and is not a folder")
+    here = Path.cwd().resolve()
+    if out.resolve() == here or out.resolve() in here.parents:
+        raise UsageError(f"--out {out} is the current folder or holds it; name a folder of its own")
     if out.exists() and any(out.iterdir()) and not force:
         raise UsageError(f"{out} already exists; pass --force to replace it")
+    _check_parent_writable(out)
+
+
+def _check_parent_writable(out: Path) -> None:
+    """Fail unless the nearest existing folder above ``out`` is a writable folder (so that the
+    output can be made there once the work is done)."""
+    import os
+
+    parent = out.resolve().parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(f"{parent} is a file: cannot make {out} below it")
+    import tempfile
+
+    try:  # what the output's writing does there (a temporary sibling), tried before the work
+        os.rmdir(tempfile.mkdtemp(prefix=".cmpc-check-", dir=parent))
+    except OSError as err:
+        raise UsageError(f"cannot write in {parent} (for {out}): {err.strerror or err}") from None
+
+
+def _check_output_file_free(out: Path, force: bool, what: str = "--out") -> None:
+    """Fail before any work if the output file exists (without --force), is a folder, or its
+    folder does not exist or cannot be written."""
+    if out.is_dir():
+        raise UsageError(f"{what} {out} is a folder; name a file")
+    if out.exists() and not force:
+        raise UsageError(f"{out} already exists; pass --force to replace it")
+    if not out.parent.is_dir():
+        raise UsageError(f"{out.parent} is not a folder (for {what})")
+    _check_parent_writable(out)
 
 
 def _metrics_table(runs: dict) -> str:
@@ -169,16 +205,16 @@ def _check_animate_args(args) -> None:
             if value is not None:
                 raise UsageError(f"{flag} sets the animation; add --animate")
         return
-    from cmpc.report.animation import DEFAULT_FPS, MAX_GIF_FPS
+    from cmpc.report.animation import DEFAULT_FPS, MAX_GIF_FPS, MIN_FPS
 
     if args.fps is None:
         args.fps = DEFAULT_FPS
     if args.playback_speed is None:
         args.playback_speed = 1.0
-    if not 0 < args.fps <= MAX_GIF_FPS:
-        raise UsageError(f"--fps must be in (0, {MAX_GIF_FPS:g}] frames/s, got {args.fps:g}")
-    if not args.playback_speed > 0:
-        raise UsageError(f"--playback-speed must be > 0, got {args.playback_speed:g}")
+    if not MIN_FPS <= args.fps <= MAX_GIF_FPS:
+        raise UsageError(f"--fps must be in [{MIN_FPS:g}, {MAX_GIF_FPS:g}] frames/s, got {args.fps:g}")
+    if not (math.isfinite(args.playback_speed) and args.playback_speed > 0):
+        raise UsageError(f"--playback-speed must be a finite number > 0, got {args.playback_speed:g}")
 
 
 def _write_animations(out: Path, runs: list, args, final: Path) -> dict[str, dict]:

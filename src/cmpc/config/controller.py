@@ -35,6 +35,14 @@ DEFAULT_PREVIEW_MULTIPLE = 2.0
 # The horizon rule's multiple is at most this (ten times the smallest radius the friction holds:
 # far beyond any measured use; it bounds the stages a file can ask for).
 _MAX_PREVIEW_MULTIPLE = 10.0
+# Stages the horizon rule may append a horizon up to (600 s of 0.3 s stages, far past any use; a
+# file may still give up to MAX_STAGES of cmpc.scenarios.sections itself): beyond it a speed or
+# friction asks for a QP no control step solves in time.
+MAX_RULE_STAGES = 2_000
+# The slack priority ladder's factor F is at most this: the road edge's relative price is F^3.
+MAX_SLACK_PRIORITY = 1000.0
+# Successive linearizations a step can ask for (first step and sequential linearization).
+MAX_ITERATIONS = 100
 
 
 class Hold(Enum):
@@ -253,8 +261,12 @@ class Weights:
             raise ValueError(f"Weights.r_slew must be > 0 (it makes delta^0 unique), got {self.r_slew}")
         if self.slack_priority != 0 and not self.slack_priority > 1:
             raise ValueError(f"Weights.slack_priority must be 0 (absolute slack prices) or > 1, got {self.slack_priority}")
+        if self.slack_priority > MAX_SLACK_PRIORITY:
+            raise ValueError(f"Weights.slack_priority must be at most {MAX_SLACK_PRIORITY:g} (the road edge's "
+                             f"price is its cube), got {self.slack_priority:g}")
         if self.slack_priority > 0 and self.q_e <= 0:
-            raise ValueError("Weights.slack_priority > 0 prices slacks by the lateral-error weight: q_e must be > 0")
+            raise ValueError("Weights.q_e must be > 0 with slack_priority > 0 (the relative slack prices are "
+                             "in units of q_e); set slack_priority = 0 for absolute prices")
         if not isinstance(self.prox_stages, int):
             raise ValueError(f"Weights.prox_stages must be an integer >= 0, got {self.prox_stages!r}")
 
@@ -420,10 +432,14 @@ class ControllerConfig:
         for c in self.contingencies:
             if not isinstance(c, Contingency):
                 raise ValueError(f"ControllerConfig.contingencies must hold Contingency objects, got {c!r}")
-        check_real(own, "control_period", self.control_period, gt=0, unit="s")
-        check_real(own, "band_fraction", self.band_fraction, gt=0, lt=1)
+        check_real(own, "control_period", self.control_period, gt=0, le=1.0, unit="s")
+        # the useful band reaches at least half the tire's peak force (below it the plans cannot turn)
+        check_real(own, "band_fraction", self.band_fraction, ge=0.5, lt=1)
         for name in ("init_iterations", "max_consecutive_failures", "sqp_iterations"):
             check_int(own, name, getattr(self, name), ge=1)
+        for name in ("init_iterations", "sqp_iterations"):
+            if getattr(self, name) > MAX_ITERATIONS:
+                raise ValueError(f"ControllerConfig.{name} must be at most {MAX_ITERATIONS}, got {getattr(self, name)}")
         for name, unit, lower in (("sqp_tolerance_deg", "deg", {"ge": 0}), ("sqp_tolerance_m", "m", {"ge": 0}),
                                   ("sqp_budget", "s", {"gt": 0})):
             object.__setattr__(self, name, check_real(own, name, getattr(self, name), unit=unit, **lower))
@@ -500,7 +516,8 @@ class ControllerConfig:
         Raises
         ------
         ValueError
-            If ``speed`` is not a finite number > 0.
+            If ``speed`` is not a finite number > 0, or the rule would make the horizon longer than
+            :data:`MAX_RULE_STAGES` stages.
         """
         v = check_real("ControllerConfig.with_preview", "speed", speed, gt=0, unit="m/s")
         k = self.horizon_rule_multiple
@@ -512,6 +529,11 @@ class ControllerConfig:
         extra = max(0, math.ceil(missing / h.dts[-1] - 1e-9))
         if extra == 0:
             return self
+        if len(h.dts) + extra > MAX_RULE_STAGES:
+            raise ValueError(
+                f"the horizon rule (preview_multiple {k:g}) at {v:g} m/s and mu {mu:g} needs "
+                f"{len(h.dts) + extra} stages of {h.dts[-1]:g} s, more than {MAX_RULE_STAGES}: lower the "
+                f"speed or preview_multiple, or raise the lowest friction")
         return replace(self, horizon=Horizon(h.dts + (h.dts[-1],) * extra, h.holds + (h.holds[-1],) * extra))
 
     @property

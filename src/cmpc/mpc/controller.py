@@ -262,13 +262,21 @@ class CMPCController:
         term's reference is ``anchor``'s steer (default ``plans``', the linearization's)."""
         timings = {}
         t0 = time.perf_counter()
-        stages = self.predictor.stages(plans, self._stage0_steer(delta_prev))
-        t1 = time.perf_counter()
-        prox_ref = np.stack([p.delta for p in (plans if anchor is None else anchor)])
-        last_move = None
-        if self._delta_prev is not None and self._delta_prev2 is not None:
-            last_move = self._delta_prev - self._delta_prev2
-        qp = self.qp.update(_mpc_state(state), delta_prev, stages, prox_ref, last_move)
+        try:
+            stages = self.predictor.stages(plans, self._stage0_steer(delta_prev))
+            t1 = time.perf_counter()
+            prox_ref = np.stack([p.delta for p in (plans if anchor is None else anchor)])
+            last_move = None
+            if self._delta_prev is not None and self._delta_prev2 is not None:
+                last_move = self._delta_prev - self._delta_prev2
+            qp = self.qp.update(_mpc_state(state), delta_prev, stages, prox_ref, last_move)
+        except (ValueError, ArithmeticError) as exc:
+            # A finite measurement far outside anything physical (1e300 m/s) overflows the model:
+            # the step's QP cannot be built, which is a failed solve (the caller falls back).
+            t1 = t2 = time.perf_counter()
+            res = SolveResult(SolveStatus.NUMERICAL_ERROR, None, float("nan"), 0, 0.0,
+                              message=f"the model at this state could not be built: {exc}")
+            return res, {"model": t1 - t0, "assemble": 0.0, "solve": 0.0}
         res, t2 = self._backend_solve(qp, lambda: self.qp.warm_vector(plans, qp))
         t3 = time.perf_counter()
         if self.profile is not None:

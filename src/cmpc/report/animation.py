@@ -54,11 +54,16 @@ __all__ = [
     "animate_run",
     "ffmpeg_path",
     "frame_times",
+    "check_frame_count",
+    "MIN_FPS",
+    "MAX_FRAMES",
 ]
 
 ANIMATION_FORMATS = ("gif", "mp4")
 DEFAULT_FPS = 20.0  # [frames/s] of playback
 MAX_GIF_FPS = 50.0  # [frames/s]: GIF delays are whole 1/100 s; browsers slow delays < 2/100 s down
+MIN_FPS = 0.1  # [frames/s]: a GIF delay is at most 655.35 s; 10 s a frame is slow enough for any use
+MAX_FRAMES = 20_000  # frames of one run's animation (1000 s of playback at 20 frames/s)
 FRAME_SIZE = (9.6, 5.4)  # [in]; at FRAME_DPI 960 x 540 pixels (even, as H.264 in yuv420p needs)
 FRAME_DPI = 100
 CLOSE_UP_HALF_WIDTH = 9.0  # [m]: the close-up shows 18 m x 18 m around the car
@@ -166,25 +171,51 @@ def frame_times(result: SimResult, fps: float = DEFAULT_FPS, playback_speed: flo
     result : SimResult
         The run (its plant time ``t``).
     fps : float
-        Playback frame rate [frames/s], in ``(0, 50]``.
+        Playback frame rate [frames/s], in ``[0.1, 50]`` (:data:`MIN_FPS`, :data:`MAX_GIF_FPS`).
     playback_speed : float
         Simulated seconds per second of playback (1: real time), > 0.
 
     Returns
     -------
     ndarray, shape (F,)
-        Increasing times from the first to the last sample, ``F >= 2``.
+        Increasing times from the first to the last sample, ``2 <= F <= MAX_FRAMES + 1``.
+
+    Raises
+    ------
+    ValueError
+        For a rate or speed out of range, or a run that would need more than :data:`MAX_FRAMES`
+        frames at them.
     """
-    check_real("frame_times", "fps", fps, gt=0, le=MAX_GIF_FPS, unit="frames/s")
+    check_real("frame_times", "fps", fps, ge=MIN_FPS, le=MAX_GIF_FPS, unit="frames/s")
     check_real("frame_times", "playback_speed", playback_speed, gt=0)
     t0, t1 = float(result.t[0]), float(result.t[-1])
     dt = playback_speed / fps
+    check_frame_count(t1 - t0, fps, playback_speed)
     n = max(2, int(math.floor((t1 - t0) / dt + 1e-9)) + 1)
     times = t0 + dt * np.arange(n)
     times = times[times <= t1 + 1e-9]
     if times[-1] < t1 - 1e-9 or times.size < 2:
         times = np.append(times, t1)
     return times
+
+
+def check_frame_count(duration: float, fps: float, playback_speed: float) -> int:
+    """The frames an animation of ``duration`` simulated seconds takes, or a ValueError where it
+    is more than :data:`MAX_FRAMES` (a frame is a rendered 960 x 540 image).
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time to animate [s].
+    fps, playback_speed : float
+        As in :func:`frame_times`.
+    """
+    n = math.floor(duration * fps / playback_speed + 1e-9) + 1
+    if n > MAX_FRAMES:
+        raise ValueError(
+            f"an animation of {duration:g} s at {fps:g} frames/s and {playback_speed:g} x real time needs "
+            f"{n} frames, more than {MAX_FRAMES}: raise the playback speed or lower the frame rate")
+    return n
 
 
 def _box(x: float, y: float, psi: float, ahead: float, behind: float, half_width: float) -> np.ndarray:

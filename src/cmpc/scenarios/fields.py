@@ -164,6 +164,10 @@ def check_fields(
 ) -> None:
     """Validate each field on its own, so that a core error names the key it comes from.
 
+    A section whose fields are valid together passes, even where one of them alone, with the
+    others at their defaults, would not (``q_e = 0`` with ``slack_priority = 0``); an error that
+    only the combination makes is the whole section's, reported when it is built.
+
     Parameters
     ----------
     doc : Doc
@@ -177,6 +181,11 @@ def check_fields(
     key_of : dict
         Field name -> the key in the file it was read from.
     """
+    try:
+        cls(**values)
+        return
+    except (TypeError, ValueError):
+        pass
     for name, value in values.items():
         try:
             cls(**{name: value})

@@ -58,8 +58,11 @@ Schema (the paper's reference scenario, Section IV, plus optional extras; ``[...
 
 Angles: a key named after a field is in SI units (rad); the same key with ``_deg`` is in degrees
 (give one form, not both). Sizes are bounded (``MAX_PATH_LENGTH``, ``MAX_PATH_TURN``,
-``MIN_SEGMENT_LENGTH``, ``MAX_START_OFFSET``, ``MAX_STAGES``) so that no file can make the
-loader allocate without limit.
+``MIN_SEGMENT_LENGTH``, ``MAX_START_OFFSET``, ``MAX_STAGES``, ``MIN_STAGE_DT`` and
+``MAX_STAGE_DT``, ``MAX_SPEED``, ``MAX_NAME_LENGTH``; a run's plant steps
+``cmpc.scenarios.scenario.MAX_PLANT_STEPS`` and the horizon rule's stages
+``cmpc.config.controller.MAX_RULE_STAGES``) so that no file can make the loader or a run
+allocate or compute without limit.
 """
 
 from __future__ import annotations

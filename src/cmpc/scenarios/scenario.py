@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
+import numpy as np
+
 from cmpc.config.actors import LeadVehicle, Pedestrian
 from cmpc.config.controller import Contingency, ControllerConfig
 from cmpc.config.faults import FaultConfig, delay_steps
@@ -16,9 +18,13 @@ from cmpc.config.sim import CONTROLLER_KINDS, SimConfig
 from cmpc.physics.path import Arc, Path, Straight
 from cmpc.physics.road import FrictionPatch, Road, RoadEdges, SurfaceMap
 from cmpc.physics.speed import ConstantSpeed, SpeedProfile
-from cmpc.physics.vehicle import PlantOptions, VehicleParams
+from cmpc.physics.vehicle import SLIP_MIN_SPEED, PlantOptions, VehicleParams
 
-__all__ = ["CommonRoadOrigin", "Scenario", "reference_turn"]
+__all__ = ["CommonRoadOrigin", "Scenario", "reference_turn", "MAX_PLANT_STEPS"]
+
+# Plant steps one run may take: its log keeps about 100 bytes a step (200 MB here), and at the
+# default 2 ms step it is 4000 s of driving, far past any scenario's need.
+MAX_PLANT_STEPS = 2_000_000
 
 
 def _ids(owner: str, name: str, value) -> tuple[int, ...]:
@@ -117,6 +123,29 @@ class Scenario:
         if self.commonroad is not None and not isinstance(self.commonroad, CommonRoadOrigin):
             raise ValueError(f"Scenario.commonroad must be a CommonRoadOrigin or None, got {self.commonroad!r}")
         delay_steps(self.faults.actuator_delay, self.controller.control_period)  # whole periods
+        self._check_run_size()
+
+    def _check_run_size(self) -> None:
+        """A run this scenario asks for fits in memory and time: at most :data:`MAX_PLANT_STEPS`
+        plant steps, a control period of at least one plant step, and a horizon rule that stays
+        within :data:`cmpc.config.controller.MAX_RULE_STAGES` (ValueError otherwise)."""
+        period, dt = self.controller.control_period, self.sim.dt_plant
+        if period < dt * (1.0 - 1e-9):
+            raise ValueError(f"controller.control_period ({period:g} s) must be at least one plant step "
+                             f"(simulation.dt_plant {dt:g} s)")
+        substeps = max(1, int(round(period / dt)))
+        t_max = self.t_max
+        if not math.isfinite(t_max):
+            raise ValueError(f"the run's time limit must be finite, got {t_max!r}")
+        steps = math.ceil(t_max / period) * substeps
+        if steps > MAX_PLANT_STEPS:
+            raise ValueError(
+                f"a run of up to {t_max:.6g} s at a plant step of {period / substeps:g} s is {steps:.3g} plant "
+                f"steps, more than {MAX_PLANT_STEPS:,}: set a shorter simulation.t_max, a larger "
+                f"simulation.dt_plant, or a higher speed")
+        if self.controller.horizon_rule_multiple > 0:
+            top = float(np.max(self.speed.ux_des(np.linspace(0.0, self.road.path.length, 1001))))
+            self.controller.with_preview(max(top, SLIP_MIN_SPEED))  # raises where the rule is too long
 
     def controller_config(self, kind: str) -> ControllerConfig:
         """The controller of this scenario as ``"cmpc"`` (with its contingencies) or ``"dmpc"``."""

@@ -56,6 +56,10 @@ __all__ = [
     "MIN_SEGMENT_LENGTH",
     "MAX_START_OFFSET",
     "MAX_STAGES",
+    "MIN_STAGE_DT",
+    "MAX_STAGE_DT",
+    "MAX_SPEED",
+    "MAX_NAME_LENGTH",
     "OVERRIDE_KEYS",
     "CONTROLLER_FIELDS",
     "WEIGHTS_FIELDS",
@@ -74,6 +78,9 @@ MAX_PATH_TURN = 200.0 * math.pi  # [rad] total turning, 100 full turns (seed gri
 MIN_SEGMENT_LENGTH = 1e-3  # [m]
 MAX_START_OFFSET = 1e7  # [m] |x0|, |y0| of the path start (beyond it positions lose their metres)
 MAX_STAGES = 10_000  # horizon stages n_short + n_long
+MIN_STAGE_DT, MAX_STAGE_DT = 1e-3, 10.0  # [s] a horizon stage's length
+MAX_SPEED = 100.0  # [m/s] the speed profile's target (360 km/h)
+MAX_NAME_LENGTH = 100  # characters of a scenario's name (it becomes part of file names)
 
 # --------------------------------------------------------------------------------------------
 # road
@@ -174,8 +181,13 @@ def _read_road(doc: Doc, top: Table) -> tuple[Table, Path, RoadEdges]:
     if "heading0" in road and "heading0_deg" in road:
         doc.fail(road.at("heading0_deg"), "give heading0 [rad] or heading0_deg, not both")
     heading0 = road.number("heading0", default=0.0)
+    if abs(heading0) > 2.0 * math.pi:
+        doc.fail(road.at("heading0"), f"must be within +-2 pi [rad], got {show_value(heading0)}")
     if "heading0_deg" in road:
-        heading0 = math.radians(road.number("heading0_deg"))
+        heading0_deg = road.number("heading0_deg")
+        if abs(heading0_deg) > 360.0:
+            doc.fail(road.at("heading0_deg"), f"must be within +-360 [deg], got {show_value(heading0_deg)}")
+        heading0 = math.radians(heading0_deg)
     path = doc.make(road.at("segments"), Path, segments, x0, y0, heading0)
 
     left = road.number("left_edge", required=True)
@@ -218,6 +230,8 @@ def _read_speed(doc: Doc, top: Table) -> ConstantSpeed:
     ux = speed.number("ux", required=True)
     if ux <= 0.0:
         doc.fail(speed.at("ux"), f"must be > 0 [m/s], got {show_value(ux)}")
+    if ux > MAX_SPEED:
+        doc.fail(speed.at("ux"), f"must be at most {MAX_SPEED:g} m/s, got {show_value(ux)}")
     return doc.make(speed.at("ux"), ConstantSpeed, ux)
 
 
@@ -264,14 +278,16 @@ def _read_horizon(doc: Doc, ctrl: Table) -> Horizon:
         if dt is not None:
             if dt <= 0.0:
                 doc.fail(t.at(key), f"must be > 0 [s], got {show_value(dt)}")
+            if not MIN_STAGE_DT <= dt <= MAX_STAGE_DT:
+                doc.fail(t.at(key), f"must be in [{MIN_STAGE_DT:g}, {MAX_STAGE_DT:g}] s, got {show_value(dt)}")
             kwargs[key] = dt
     if "long_hold" in t:
         kwargs["long_hold"] = Hold(read_choice(doc, t.at("long_hold"), t.data["long_hold"],
                                            [h.value for h in Hold]))
     n_total = kwargs.get("n_short", _HORIZON_DEFAULTS["n_short"]) + kwargs.get(
         "n_long", _HORIZON_DEFAULTS["n_long"])
-    if n_total < 1:
-        doc.fail(t.path, "needs at least one stage (n_short + n_long >= 1), got 0")
+    if n_total < 2:
+        doc.fail(t.path, f"needs at least two stages (n_short + n_long >= 2; the QP shares the first), got {n_total}")
     if n_total > MAX_STAGES:
         doc.fail(t.path, f"n_short + n_long must be at most {MAX_STAGES}, got {n_total}")
     return doc.make(t.path, Horizon.two_rate, **kwargs)
@@ -390,6 +406,10 @@ def _read_name(doc: Doc, top: Table) -> str:
     name = top.string("name", required=True)
     if not name.strip():
         doc.fail(top.at("name"), f"must be a non-empty string, got {show_value(name)}")
+    if len(name) > MAX_NAME_LENGTH:
+        doc.fail(top.at("name"), f"must be at most {MAX_NAME_LENGTH} characters, got {len(name)}")
+    if name in (".", ".."):
+        doc.fail(top.at("name"), f"must not be {show_value(name)} (it names files)")
     if name != name.strip() or any(c in name for c in "/\\") or LINE_BREAKS.search(name):
         doc.fail(top.at("name"), "must not contain path separators, control characters or "
                                  f"leading/trailing spaces, got {show_value(name)}")
