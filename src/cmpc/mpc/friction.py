@@ -188,7 +188,8 @@ class FrictionEstimator:
         f_thr = fiala_force(t, mu_thr, fz, c)
         theta = c * t / (3.0 * mu_thr * fz)
         slope = c * (1.0 - theta) ** 2 if theta < 1.0 else 0.0
-        sd = math.sqrt(self._var_f[axle] + slope**2 * slip_var)
+        # floored at 1e-9 of the load: noise-free measurements (every noise 0) give a sharp test, not 0 / 0
+        sd = max(math.sqrt(self._var_f[axle] + slope**2 * slip_var), 1e-9 * fz)
         z = (f_thr - force) / sd
         mu_eff = invert_fiala(t, force, fz, c)
         mu_hi = invert_fiala(t, force + sd, fz, c)

@@ -123,6 +123,14 @@ class Scenario:
         if self.commonroad is not None and not isinstance(self.commonroad, CommonRoadOrigin):
             raise ValueError(f"Scenario.commonroad must be a CommonRoadOrigin or None, got {self.commonroad!r}")
         delay_steps(self.faults.actuator_delay, self.controller.control_period)  # whole periods
+        edges = self.road.edges
+        if not edges.left - edges.right > self.vehicle.width:
+            raise ValueError(f"the road (edges {edges.right:g} to {edges.left:g} m) must be wider than the vehicle "
+                             f"({self.vehicle.width:g} m)")
+        lo, hi = float(edges.right_at(0.0)), float(edges.left_at(0.0))
+        if not lo < self.sim.e0 < hi:
+            raise ValueError(f"simulation.e0 ({self.sim.e0:g} m) must start the car between the road's edges "
+                             f"({lo:g} to {hi:g} m at s = 0)")
         self._check_run_size()
 
     def _check_run_size(self) -> None:
