@@ -917,3 +917,13 @@ def test_the_atomic_writer_keeps_the_old_file_when_writing_fails(tmp_path):
         write_atomic(target, broken)
     assert json.loads(target.read_text()) == {"a": None, "b": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["summary.json"]  # no temporary file left
+
+
+@pytest.mark.parametrize("address", ["bogus", "tcp://host", "127.0.0.1", "tcp://127.0.0.1:port"])
+def test_a_malformed_scheduler_address_is_refused_at_once(address):
+    pytest.importorskip("distributed")
+    from cmpc.campaigns.sweep.executors import DaskCluster
+
+    # refused before a Client is made (a Client of a bad address waits 60 s to close when collected)
+    with pytest.raises(ConnectionError, match=r"an address is \[scheme://\]host:port"):
+        DaskCluster(address)

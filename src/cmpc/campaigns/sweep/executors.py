@@ -7,6 +7,8 @@
 
 from __future__ import annotations
 
+import re
+
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Protocol
 
@@ -62,6 +64,10 @@ class Executor(Protocol):
         """
 
 
+# A scheduler address: an optional scheme (tcp, tls, ws, wss, ucx), a host and a port.
+_ADDRESS = re.compile(r"^((tcp|tls|ws|wss|ucx)://)?(\[[0-9a-fA-F:.]+\]|[^:/\s\[\]]+):[0-9]{1,5}$")
+
+
 class DaskCluster:
     """Trials on a Dask distributed cluster (``distributed.Client(address)``).
 
@@ -74,6 +80,9 @@ class DaskCluster:
             from distributed import Client
         except ImportError as err:
             raise ImportError("a Dask scheduler needs dask[distributed] (pip install 'cmpc[sweep]')") from err
+        if not _ADDRESS.match(address):  # a Client made of a bad address takes 60 s to give up when collected
+            raise ConnectionError(f"cannot connect to the Dask scheduler at {address!r}: an address is "
+                                  f"[scheme://]host:port, e.g. tcp://10.0.0.5:8786")
         try:
             self._client = Client(address, set_as_default=False, timeout=timeout)
         except Exception as err:  # noqa: BLE001 - OSError, TimeoutError, ValueError for a bad address, ...
