@@ -75,3 +75,29 @@ def test_the_widened_hairpin_has_a_line_cmpc_takes_and_dmpc_misses():
     assert cmpc["max_edge_excess_m"] <= EDGE_BOUND_M, cmpc["max_edge_excess_m"]
     for m in (dmpc, cmpc):
         assert m["steer_reversals_per_100m"] <= REVERSAL_BOUND, m["steer_reversals_per_100m"]
+
+
+# Turns of other angles by the same rule (docs/design.md, "Turns of other angles"): CMPC holds
+# 60 and 110 deg on snow/ice; at 135 deg it leaves the road (a strict xfail with the measured
+# number: it fails the day the controller holds the turn).
+ANGLE_CASES = {
+    "60deg": (("default", 5.0, "snow_ice", "left", 60.0), None),
+    "110deg": (("audi_tts", 5.0, "snow_ice", "right", 110.0), None),
+    "135deg": (("default", 10.0, "snow_ice", "left", 135.0), "1.64 m past the edge on 2026-12-25"),
+}
+
+
+@pytest.fixture(scope="module")
+def angle_runs():
+    jobs = [(from_dict(generalization_case(*args)), k) for args, _ in ANGLE_CASES.values() for k in ("dmpc", "cmpc")]
+    results = run_many(jobs, workers=2)
+    keys = [(name, k) for name in ANGLE_CASES for k in ("dmpc", "cmpc")]
+    return {key: r.metrics for key, r in zip(keys, results)}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_mark(fail)) for n, (_, fail) in ANGLE_CASES.items()])
+def test_turns_of_other_angles_dmpc_leaves_and_cmpc_holds(angle_runs, name):
+    dmpc, cmpc = angle_runs[(name, "dmpc")], angle_runs[(name, "cmpc")]
+    assert dmpc["completed"] and dmpc["max_edge_excess_m"] > EDGE_BOUND_M, dmpc["max_edge_excess_m"]
+    assert cmpc["completed"] and cmpc["solver_failures"] == 0
+    assert cmpc["max_edge_excess_m"] <= EDGE_BOUND_M, cmpc["max_edge_excess_m"]
