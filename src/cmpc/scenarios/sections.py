@@ -60,6 +60,7 @@ __all__ = [
     "MAX_STAGE_DT",
     "MAX_SPEED",
     "MAX_NAME_LENGTH",
+    "VEHICLE_RANGES",
     "OVERRIDE_KEYS",
     "CONTROLLER_FIELDS",
     "WEIGHTS_FIELDS",
@@ -415,6 +416,31 @@ def _read_name(doc: Doc, top: Table) -> str:
                                  f"leading/trailing spaces, got {show_value(name)}")
     return name
 
+# What a scenario file's [vehicle] may say: the ranges of road vehicles, from a small car to a
+# heavy truck, wide enough for any published set (the default 1868 kg, 120 / 200 kN/rad) and
+# narrow enough that a typo (1e-6 kg, 1e12 kg) is an error, not a run whose plant blows up.
+# (field, low, high, unit as the file writes it, scale from the file's unit to SI)
+VEHICLE_RANGES = (
+    ("mass", 50.0, 1e5, "kg", 1.0),
+    ("yaw_inertia", 5.0, 1e6, "kg m^2", 1.0),
+    ("a", 0.1, 10.0, "m", 1.0),
+    ("b", 0.1, 10.0, "m", 1.0),
+    ("cf", 1e3, 1e7, "N/rad", 1.0),
+    ("cr", 1e3, 1e7, "N/rad", 1.0),
+    ("width", 0.3, 5.0, "m", 1.0),
+    ("delta_rate_max", 0.5, 2000.0, "deg/s", math.pi / 180.0),
+    ("h_cg", 0.05, 5.0, "m", 1.0),
+)
+
+
+def _check_vehicle_plausible(doc: Doc, vehicle: VehicleParams) -> None:
+    for name, lo, hi, unit, scale in VEHICLE_RANGES:
+        v = getattr(vehicle, name) / scale
+        if not lo <= v <= hi:
+            key = "delta_rate_max_deg_s" if name == "delta_rate_max" else name
+            doc.fail(f"vehicle.{key}", f"must be in [{lo:g}, {hi:g}] {unit} (a road vehicle), got {v:g}")
+
+
 def build(doc: Doc, data: dict[str, Any]) -> Scenario:
     """Check a parsed document key by key and build the scenario from it.
 
@@ -439,6 +465,7 @@ def build(doc: Doc, data: dict[str, Any]) -> Scenario:
     speed = _read_speed(doc, top)
     controller = _read_controller(doc, top, road)
     vehicle = dataclass_section(doc, top, "vehicle", VehicleParams, VEHICLE_FIELDS)
+    _check_vehicle_plausible(doc, vehicle)
     plant = dataclass_section(doc, top, "plant", PlantOptions, PLANT_FIELDS)
     sim = dataclass_section(doc, top, "simulation", SimConfig, SIM_FIELDS)
     faults = _read_faults(doc, top)
