@@ -465,7 +465,7 @@ BAD = [
     ("vehicle-mass-typo", append("[vehicle]\nmass = 1e-6"),
      "my.toml: vehicle.mass: must be in [50, 100000] kg (a road vehicle), got 1e-06"),
     ("vehicle-steer-rate-typo", append("[vehicle]\ndelta_rate_max_deg_s = 1e-6"),
-     "my.toml: vehicle.delta_rate_max_deg_s: must be in [0.5, 2000] deg/s (a road vehicle)"),
+     "my.toml: vehicle.delta_rate_max_deg_s: must be in [0.5, 2000] deg/s (a road vehicle), got 1e-06"),
     ("name-dots", edit('name = "test_turn"', 'name = ".."'), 'my.toml: name: must not be ".." (it names files)'),
     ("name-long", edit('name = "test_turn"', 'name = "' + "x" * 101 + '"'),
      "my.toml: name: must be at most 100 characters, got 101"),

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -149,8 +151,8 @@ def _check_output_free(out: Path, force: bool) -> None:
     current folder or holds it (--force would replace it), or if it cannot be made."""
     if out.exists() and not out.is_dir():
         raise UsageError(f"{out} exists and is not a folder")
-    here = Path.cwd().resolve()
-    if out.resolve() == here or out.resolve() in here.parents:
+    here, target = Path.cwd().resolve(), out.resolve()
+    if target == here or target in here.parents:
         raise UsageError(f"--out {out} is the current folder or holds it; name a folder of its own")
     if out.exists() and any(out.iterdir()) and not force:
         raise UsageError(f"{out} already exists; pass --force to replace it")
@@ -160,15 +162,11 @@ def _check_output_free(out: Path, force: bool) -> None:
 def _check_parent_writable(out: Path) -> None:
     """Fail unless the nearest existing folder above ``out`` is a writable folder (so that the
     output can be made there once the work is done)."""
-    import os
-
     parent = out.resolve().parent
     while not parent.exists() and parent != parent.parent:
         parent = parent.parent
     if not parent.is_dir():
         raise UsageError(f"{parent} is a file: cannot make {out} below it")
-    import tempfile
-
     try:  # what the output's writing does there (a temporary sibling), tried before the work
         os.rmdir(tempfile.mkdtemp(prefix=".cmpc-check-", dir=parent))
     except OSError as err:

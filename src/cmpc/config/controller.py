@@ -13,7 +13,7 @@ from cmpc.checks import check_int, check_real
 from cmpc.config.estimation import EstimatorConfig
 from cmpc.config.longitudinal import LeadBraking, LongitudinalConfig, PopOut
 from cmpc.physics.road import RoadEdges
-from cmpc.physics.vehicle import GRAVITY
+from cmpc.physics.vehicle import GRAVITY, SLIP_MIN_SPEED
 from cmpc.solvers.registry import DEFAULT_BACKEND
 from cmpc.solvers.settings import BackendSettings
 
@@ -535,6 +535,28 @@ class ControllerConfig:
                 f"{len(h.dts) + extra} stages of {h.dts[-1]:g} s, more than {MAX_RULE_STAGES}: lower the "
                 f"speed or preview_multiple, or raise the lowest friction")
         return replace(self, horizon=Horizon(h.dts + (h.dts[-1],) * extra, h.holds + (h.holds[-1],) * extra))
+
+    def with_preview_along(self, speed, length: float) -> "ControllerConfig":
+        """:meth:`with_preview` at the top speed of a speed profile over a path of ``length``
+        metres (sampled at 1001 points, floored at ``SLIP_MIN_SPEED``); ``self`` where the rule
+        is off.
+
+        Parameters
+        ----------
+        speed : SpeedProfile
+            Its ``ux_des(s)`` [m/s].
+        length : float
+            The path's length [m].
+
+        Raises
+        ------
+        ValueError
+            As :meth:`with_preview`.
+        """
+        if self.horizon_rule_multiple == 0.0:
+            return self
+        top = float(np.max(speed.ux_des(np.linspace(0.0, length, 1001))))
+        return self.with_preview(max(top, SLIP_MIN_SPEED))
 
     @property
     def horizon_rule_multiple(self) -> float:

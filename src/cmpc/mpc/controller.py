@@ -60,7 +60,7 @@ from cmpc.mpc.profile import StepProfile
 from cmpc.mpc.qp import ContingencyQP, Role
 from cmpc.physics.road import Road
 from cmpc.physics.speed import SpeedProfile
-from cmpc.physics.vehicle import SLIP_MIN_SPEED, VehicleParams
+from cmpc.physics.vehicle import VehicleParams
 from cmpc.solvers import QPBackend, SolveResult, SolveStatus, make_backend
 
 __all__ = [
@@ -121,9 +121,7 @@ class CMPCController:
         *,
         backend_wrapper: Callable[[QPBackend], QPBackend] | None = None,
     ):
-        if config.horizon_rule_multiple > 0:  # the horizon rule at the profile's top speed
-            top = float(np.max(speed.ux_des(np.linspace(0.0, road.path.length, 1001))))
-            config = config.with_preview(max(top, SLIP_MIN_SPEED))
+        config = config.with_preview_along(speed, road.path.length)  # the horizon rule at the top speed
         self.config = config
         self.backend_wrapper = backend_wrapper
         self.road = road

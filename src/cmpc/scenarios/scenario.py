@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-import numpy as np
 
 from cmpc.config.actors import LeadVehicle, Pedestrian
 from cmpc.config.controller import Contingency, ControllerConfig
@@ -18,7 +17,7 @@ from cmpc.config.sim import CONTROLLER_KINDS, SimConfig
 from cmpc.physics.path import Arc, Path, Straight
 from cmpc.physics.road import FrictionPatch, Road, RoadEdges, SurfaceMap
 from cmpc.physics.speed import ConstantSpeed, SpeedProfile
-from cmpc.physics.vehicle import SLIP_MIN_SPEED, PlantOptions, VehicleParams
+from cmpc.physics.vehicle import PlantOptions, VehicleParams
 
 __all__ = ["CommonRoadOrigin", "Scenario", "reference_turn", "MAX_PLANT_STEPS"]
 
@@ -151,9 +150,7 @@ class Scenario:
                 f"a run of up to {t_max:.6g} s at a plant step of {period / substeps:g} s is {steps:.3g} plant "
                 f"steps, more than {MAX_PLANT_STEPS:,}: set a shorter simulation.t_max, a larger "
                 f"simulation.dt_plant, or a higher speed")
-        if self.controller.horizon_rule_multiple > 0:
-            top = float(np.max(self.speed.ux_des(np.linspace(0.0, self.road.path.length, 1001))))
-            self.controller.with_preview(max(top, SLIP_MIN_SPEED))  # raises where the rule is too long
+        self.controller.with_preview_along(self.speed, self.road.path.length)  # raises where the rule is too long
 
     def controller_config(self, kind: str) -> ControllerConfig:
         """The controller of this scenario as ``"cmpc"`` (with its contingencies) or ``"dmpc"``."""

@@ -419,26 +419,32 @@ def _read_name(doc: Doc, top: Table) -> str:
 # What a scenario file's [vehicle] may say: the ranges of road vehicles, from a small car to a
 # heavy truck, wide enough for any published set (the default 1868 kg, 120 / 200 kN/rad) and
 # narrow enough that a typo (1e-6 kg, 1e12 kg) is an error, not a run whose plant blows up.
-# (field, low, high, unit as the file writes it, scale from the file's unit to SI)
+# (field, low, high, unit) in SI units; a field with a degree key (VEHICLE_FIELDS) is reported in
+# that key's degrees.
 VEHICLE_RANGES = (
-    ("mass", 50.0, 1e5, "kg", 1.0),
-    ("yaw_inertia", 5.0, 1e6, "kg m^2", 1.0),
-    ("a", 0.1, 10.0, "m", 1.0),
-    ("b", 0.1, 10.0, "m", 1.0),
-    ("cf", 1e3, 1e7, "N/rad", 1.0),
-    ("cr", 1e3, 1e7, "N/rad", 1.0),
-    ("width", 0.3, 5.0, "m", 1.0),
-    ("delta_rate_max", 0.5, 2000.0, "deg/s", math.pi / 180.0),
-    ("h_cg", 0.05, 5.0, "m", 1.0),
+    ("mass", 50.0, 1e5, "kg"),
+    ("yaw_inertia", 5.0, 1e6, "kg m^2"),
+    ("a", 0.1, 10.0, "m"),
+    ("b", 0.1, 10.0, "m"),
+    ("cf", 1e3, 1e7, "N/rad"),
+    ("cr", 1e3, 1e7, "N/rad"),
+    ("width", 0.3, 5.0, "m"),
+    ("delta_rate_max", math.radians(0.5), math.radians(2000.0), "rad/s"),
+    ("h_cg", 0.05, 5.0, "m"),
 )
 
 
-def _check_vehicle_plausible(doc: Doc, vehicle: VehicleParams) -> None:
-    for name, lo, hi, unit, scale in VEHICLE_RANGES:
-        v = getattr(vehicle, name) / scale
+def _check_vehicle_plausible(doc: Doc, vehicle: VehicleParams, given: dict) -> None:
+    """Each field of ``VEHICLE_RANGES`` in its range, reported in the key the file gave (``given``)."""
+    degree_key = {f.field: f for f in VEHICLE_FIELDS if f.scale != 1.0}  # e.g. delta_rate_max_deg_s
+    for name, lo, hi, unit in VEHICLE_RANGES:
+        v = getattr(vehicle, name)
         if not lo <= v <= hi:
-            key = "delta_rate_max_deg_s" if name == "delta_rate_max" else name
-            doc.fail(f"vehicle.{key}", f"must be in [{lo:g}, {hi:g}] {unit} (a road vehicle), got {v:g}")
+            f = degree_key.get(name)
+            in_degrees = f is not None and f.key in given
+            key, scale, unit = (f.key, f.scale, unit.replace("rad", "deg")) if in_degrees else (name, 1.0, unit)
+            doc.fail(f"vehicle.{key}", f"must be in [{lo / scale:.6g}, {hi / scale:.6g}] {unit} (a road vehicle), "
+                                       f"got {v / scale:.6g}")
 
 
 def build(doc: Doc, data: dict[str, Any]) -> Scenario:
@@ -465,7 +471,7 @@ def build(doc: Doc, data: dict[str, Any]) -> Scenario:
     speed = _read_speed(doc, top)
     controller = _read_controller(doc, top, road)
     vehicle = dataclass_section(doc, top, "vehicle", VehicleParams, VEHICLE_FIELDS)
-    _check_vehicle_plausible(doc, vehicle)
+    _check_vehicle_plausible(doc, vehicle, top.data.get("vehicle") or {})
     plant = dataclass_section(doc, top, "plant", PlantOptions, PLANT_FIELDS)
     sim = dataclass_section(doc, top, "simulation", SimConfig, SIM_FIELDS)
     faults = _read_faults(doc, top)

@@ -8,7 +8,6 @@
 from __future__ import annotations
 
 import re
-
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Protocol
 
