@@ -83,7 +83,7 @@ def test_the_widened_hairpin_has_a_line_cmpc_takes_and_dmpc_misses():
 ANGLE_CASES = {
     "60deg": (("default", 5.0, "snow_ice", "left", 60.0), None),
     "110deg": (("audi_tts", 5.0, "snow_ice", "right", 110.0), None),
-    "135deg": (("default", 10.0, "snow_ice", "left", 135.0), "1.64 m past the edge on 2026-12-25"),
+    "135deg": (("default", 10.0, "snow_ice", "left", 135.0), "2.08 m past the edge on 2026-12-25 (1.64 m with r_prox_shared 1e5)"),
 }
 
 

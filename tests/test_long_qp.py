@@ -84,8 +84,8 @@ def random_stages(rng, M, horizon=HORIZON, *, ux=8.0, lead=True, region=True) ->
     )
 
 
-def make_qp(M, weights=Weights()):
-    return LongitudinalQP(HORIZON, M, weights, SP, P, PERIOD)
+def make_qp(M, weights=Weights(), sp=None):
+    return LongitudinalQP(HORIZON, M, weights, SP if sp is None else sp, P, PERIOD)
 
 
 def _references(data):
@@ -403,21 +403,22 @@ def test_regression_a_stop_that_overshoots_stays_a_stop():
 
 @needs_riccati
 def test_the_shared_steers_proximal_term_pulls_delta0_toward_each_contingencys_reference():
-    """``Weights.r_prox_shared`` in the longitudinal QP as in the steering one: ``r (delta^0 -
-    delta_lin_j^0)^2`` on every contingency j (docs/design.md, "Steering smoothness"); the
-    nominal carries none, and with r = 0 the QP is the one without it."""
+    """``LongitudinalConfig.r_prox_shared`` in the longitudinal QP as ``Weights.r_prox_shared`` in
+    the steering one: ``r (delta^0 - delta_lin_j^0)^2`` on every contingency j (docs/design.md,
+    "Steering smoothness"); the nominal carries none, with r = 0 the QP is the one without it,
+    and the steering QP's ``Weights.r_prox_shared`` does not enter."""
     rng = np.random.default_rng(11)
     stages = random_stages(rng, 2, lead=False, region=False)
     x0 = np.array([0.0, 0.0, 0.0, 0.5, 8.0, 0.0])
     r = 1e5
     ref = np.zeros((2, HORIZON.n))
-    off = make_qp(2, Weights(r_prox_shared=0.0)).tree(x0, 0.0, 0.0, stages, ref)
+    off = make_qp(2, Weights(r_prox_shared=7e5), dataclasses.replace(SP, r_prox_shared=0.0)).tree(x0, 0.0, 0.0, stages, ref)
     solved = {}
     for target in (-0.004, 0.004):
         ref = np.zeros((2, HORIZON.n))
         ref[0, 0] = -target  # the nominal's reference: no term, so no pull
         ref[1, 0] = target
-        qp = make_qp(2, Weights(r_prox_shared=r))
+        qp = make_qp(2, Weights(r_prox_shared=0.0), dataclasses.replace(SP, r_prox_shared=r))
         tree = qp.tree(x0, 0.0, 0.0, stages, ref)
         dH = tree.H - off.H
         assert dH[1, 0, V["delta"], V["delta"]] == pytest.approx(2 * r)

@@ -57,10 +57,15 @@ def _ref(seed: int) -> np.ndarray:
 ])
 @pytest.mark.parametrize("x0", [X0, SPINNING])
 def test_tree_and_flat_forms_reach_the_same_optimum(stage_builder, weights, x0):
-    """The riccati backend (tree form) and PIQP (the flat form derived from it) agree."""
+    """The riccati backend (tree form) and the flat form derived from it agree. The flat form is
+    solved by PIQP and Clarabel and the one with the lower objective is the reference: with the
+    default shared proximal term (1e6 /rad^2) PIQP stops 3e-6 above the optimum Riccati and
+    Clarabel reach on one of these QPs, 1.3e-4 away in three slack entries."""
     qp = _qp(weights)
     tree = _solve("riccati", qp.update(x0, DPREV, _turn(stage_builder), _ref(3)))
-    flat = _solve("piqp", qp.update(x0, DPREV, _turn(stage_builder), _ref(3)))
+    flats = [_solve(be, qp.update(x0, DPREV, _turn(stage_builder), _ref(3)))
+             for be in ("piqp", "clarabel") if be in available_backends()]
+    flat = min(flats, key=lambda r: r.objective)
     assert abs(tree.z[0] - flat.z[0]) < 1e-6
     assert tree.objective == pytest.approx(flat.objective, rel=1e-6, abs=1e-6)
     np.testing.assert_allclose(tree.z, flat.z, atol=1e-4)

@@ -206,8 +206,9 @@ class Weights:
     # The proximal term on the shared delta^0, r (delta^0 - delta_lin_j^0)^2 for each trajectory j
     # with a proximal term (0: none) [1/rad^2]; it keeps delta^0 off the vertices of its slew
     # window where linearly priced slacks leave the cost nearly linear in it (docs/design.md,
-    # "Steering smoothness").
-    r_prox_shared: float = 100000.0
+    # "Steering smoothness"; its size, 1e6, in "The shared input's proximal term"). The
+    # longitudinal QP has its own, LongitudinalConfig.r_prox_shared.
+    r_prox_shared: float = 1000000.0
     # Relative slacks priced by priority (docs/design.md, "Relative slacks priced by priority"
     # and "The contingency's reach"): 0 keeps the absolute slacks priced w_stab, w_env, w_steer;
     # F > 1 measures a slack as a fraction of the bound it relaxes and prices it q_e L^2 F^rank

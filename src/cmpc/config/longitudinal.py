@@ -51,6 +51,11 @@ class LongitudinalConfig:
         Proximal term on the contingencies' first ``Weights.prox_stages`` forces,
         ``r (fxs - fxs_lin)^2`` with ``fxs = fx / (m g)`` and ``fxs_lin`` the force the stages
         were linearized about (>= 0; 0: none). See docs/design.md, "Speed and braking".
+    r_prox_shared : float
+        The shared steer's proximal term in this QP, ``r (delta^0 - delta_lin^0)^2`` on each
+        contingency as ``Weights.r_prox_shared`` in the steering-only QP [1/rad^2] (>= 0; 0:
+        none). It keeps the value the speed-planning runs were measured with (1e5) where the
+        steering-only QP's is 1e6; see docs/design.md, "Steering smoothness".
     q_progress : float
         Price per metre of progress a contingency gives up: ``-q_progress s^N`` in every
         contingency's cost [1/m] (>= 0; 0, the default: none, a contingency is indifferent to
@@ -76,6 +81,7 @@ class LongitudinalConfig:
     obstacle_clearance: float = 0.5
     w_obstacle: float = 5000.0
     r_prox_force: float = 0.0
+    r_prox_shared: float = 100000.0
     q_progress: float = 0.0
     standstill_rows_off: bool = True
     friction_coupling: bool = True
@@ -91,6 +97,7 @@ class LongitudinalConfig:
         check_real(own, "obstacle_clearance", self.obstacle_clearance, ge=0, le=10.0, unit="m")
         check_real(own, "w_obstacle", self.w_obstacle, gt=0)
         check_real(own, "r_prox_force", self.r_prox_force, ge=0)
+        check_real(own, "r_prox_shared", self.r_prox_shared, ge=0)
         check_real(own, "q_progress", self.q_progress, ge=0)
         for name in _FLAGS:
             if not isinstance(getattr(self, name), bool):

@@ -198,14 +198,14 @@ class LongitudinalQP:
         h *= self._scale[:, None, None]
         H[:, N, V["delta"], V["delta"]] += 1.0  # not variables at the last node
         H[:, N, V["fxs"], V["fxs"]] += 1.0
-        # Proximal term on the contingencies' steers 1..prox_stages, and (Weights.r_prox_shared) on
-        # the shared delta^0 toward each one's own linearization steer, as in the steering QP
-        # (docs/design.md, "Steering smoothness").
+        # Proximal term on the contingencies' steers 1..prox_stages, and (LongitudinalConfig.
+        # r_prox_shared, this QP's own) on the shared delta^0 toward each one's own linearization
+        # steer, as in the steering QP (docs/design.md, "Steering smoothness").
         has_prox = M > 1 and w.r_prox_contingency > 0
         n_prox = min(w.prox_stages, N - 1) if has_prox else 0
         self._n_prox = n_prox
         self._prox2 = 2.0 * w.r_prox_contingency * self._scale[1:]
-        self._prox_shared2 = 2.0 * w.r_prox_shared * self._scale[1:] if has_prox else np.zeros(0)
+        self._prox_shared2 = 2.0 * sp.r_prox_shared * self._scale[1:] if has_prox else np.zeros(0)
         self._n_prox_fx = min(w.prox_stages, N - 1) if (M > 1 and sp.r_prox_force > 0) else 0
         self._prox2_fx = 2.0 * sp.r_prox_force * self._scale[1:]
         self._H, self._h = H, h
