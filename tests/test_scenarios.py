@@ -13,6 +13,8 @@ from cmpc.physics.path import Arc, Clothoid, Straight
 from cmpc.scenarios.scenario import Scenario, reference_turn
 from cmpc.config.sim import SimConfig
 from cmpc.scenarios import ScenarioError
+from cmpc.solvers import BackendSettings, available_backends
+from cmpc.solvers.settings import default_settings
 from cmpc.physics.vehicle import PlantOptions, VehicleParams
 
 ARC_END = 50.0 + 16.5 * math.pi / 2  # [m] end of the reference arc
@@ -295,6 +297,31 @@ def test_dumps_round_trip(text):
 def test_dumps_round_trip_of_builtins_and_variants():
     for sc in (reference_turn(ice=True), reference_turn(ice=False, radius=15.0, speed=5.25)):
         assert_same_scenario(scenarios.loads(scenarios.dumps(sc)), sc)
+
+
+def _with_backend(backend: str, settings: str = "") -> str:
+    text = BASE.replace("[controller]\n", f'[controller]\nbackend = "{backend}"\n', 1)
+    return text + (f"\n[controller.backend_settings]\n{settings}\n" if settings else "")
+
+
+@pytest.mark.skipif("osqp" not in available_backends(), reason="OSQP is not installed")
+def test_a_backend_brings_its_own_settings_and_a_file_replaces_only_the_keys_it_gives():
+    """OSQP's 20000 iterations at 1e-7 where the interior-point backends take 200 (with 200 every
+    OSQP solve of the closed loop failed); a key in [controller.backend_settings] replaces that
+    one, the others stay the backend's; the written file reads back the same settings, also a
+    value equal to another backend's default."""
+    assert ControllerConfig(backend="osqp").backend_settings == default_settings("osqp")
+    assert default_settings("osqp").max_iter == 20000 and default_settings("osqp").eps_abs == 1e-7
+    assert ControllerConfig().backend_settings == BackendSettings()
+    sc = scenarios.loads(_with_backend("osqp"))
+    assert sc.controller.backend_settings == default_settings("osqp")
+    sc = scenarios.loads(_with_backend("osqp", "max_iter = 200"))
+    assert sc.controller.backend_settings == BackendSettings(eps_abs=1e-7, eps_rel=1e-7, max_iter=200)
+    for text in (_with_backend("osqp"), _with_backend("osqp", "max_iter = 200"), _with_backend("piqp", "max_iter = 50")):
+        sc = scenarios.loads(text)
+        assert scenarios.loads(scenarios.dumps(sc)).controller.backend_settings == sc.controller.backend_settings
+    with pytest.raises(ValueError, match="backend_settings must be a BackendSettings or None"):
+        ControllerConfig(backend_settings={"max_iter": 5})
 
 
 # --------------------------------------------------------------------------------------------

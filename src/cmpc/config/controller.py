@@ -15,7 +15,7 @@ from cmpc.config.longitudinal import LeadBraking, LongitudinalConfig, PopOut
 from cmpc.physics.road import RoadEdges
 from cmpc.physics.vehicle import GRAVITY, SLIP_MIN_SPEED
 from cmpc.solvers.registry import DEFAULT_BACKEND
-from cmpc.solvers.settings import BackendSettings
+from cmpc.solvers.settings import BackendSettings, default_settings
 
 __all__ = [
     "Hold", "Horizon", "Weights", "Linearization", "Stage0Steer", "Contingency", "ControllerConfig",
@@ -389,7 +389,8 @@ class ControllerConfig:
     weights: Weights = field(default_factory=Weights)
     control_period: float = 0.02  # [s]
     backend: str = DEFAULT_BACKEND
-    backend_settings: BackendSettings = field(default_factory=BackendSettings)
+    # None: the backend's own defaults (cmpc.solvers.settings.default_settings)
+    backend_settings: BackendSettings | None = None
     band_fraction: float = 0.95  # front slip kept where Fiala reaches this share of its peak
     linearization: Linearization = Linearization.MID
     init_iterations: int = 5  # successive linearizations on the first step
@@ -421,6 +422,11 @@ class ControllerConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "contingencies", tuple(self.contingencies))
+        if self.backend_settings is None:
+            object.__setattr__(self, "backend_settings", default_settings(self.backend))
+        elif not isinstance(self.backend_settings, BackendSettings):
+            raise ValueError(f"ControllerConfig.backend_settings must be a BackendSettings or None, "
+                             f"got {type(self.backend_settings).__name__}")
         self._check_probability()
         object.__setattr__(self, "linearization", Linearization(self.linearization))
         try:

@@ -135,6 +135,7 @@ def dataclass_section(
     key: str,
     cls: type[_T],
     fields: Sequence[Field],
+    default: _T | None = None,
 ) -> _T:
     """Read the optional table ``parent.key`` into ``cls`` (defaults for what is missing).
 
@@ -150,13 +151,17 @@ def dataclass_section(
         The dataclass to build.
     fields : sequence of Field
         The section's keys (:func:`fields_of`).
+    default : cls, optional
+        What a missing table or key takes (None: ``cls()``).
     """
+    base = cls() if default is None else default
     table = parent.table(key, [f.key for f in fields])
     if table is None:
-        return cls()
+        return base
     values, key_of = read_fields(table, fields)
     check_fields(doc, table.path, cls, values, key_of)
-    return doc.make(table.path, cls, **values)
+    given = {f.name: getattr(base, f.name) for f in dataclasses.fields(cls) if f.init}
+    return doc.make(table.path, cls, **{**given, **values})
 
 
 def check_fields(

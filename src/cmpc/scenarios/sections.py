@@ -17,7 +17,7 @@ from cmpc.config.controller import ControllerConfig, Hold, Horizon, Longitudinal
 from cmpc.config.estimation import EstimatorConfig
 from cmpc.config.faults import FaultConfig
 from cmpc.config.sim import SimConfig
-from cmpc.solvers.settings import BackendSettings
+from cmpc.solvers.settings import BackendSettings, default_settings
 from cmpc.physics.road import FrictionPatch, Road, RoadEdges, SurfaceMap
 from cmpc.physics.path import Arc, Clothoid, Path, Segment, Straight
 from cmpc.scenarios.contingencies import (
@@ -315,7 +315,8 @@ def _read_controller(doc: Doc, top: Table, road: Road) -> ControllerConfig:
     probability = read_probability(doc, ctrl, len(contingencies))
     backend = _read_backend(doc, ctrl)
     weights = dataclass_section(doc, ctrl, "weights", Weights, WEIGHTS_FIELDS)
-    settings = dataclass_section(doc, ctrl, "backend_settings", BackendSettings, SETTINGS_FIELDS)
+    settings = dataclass_section(doc, ctrl, "backend_settings", BackendSettings, SETTINGS_FIELDS,
+                                 default=default_settings(backend))
     estimator = dataclass_section(doc, ctrl, "estimator", EstimatorConfig, ESTIMATOR_FIELDS)
     speed_planning = dataclass_section(doc, ctrl, "speed_planning", LongitudinalConfig, SPEED_PLANNING_FIELDS)
     horizon = _read_horizon(doc, ctrl)

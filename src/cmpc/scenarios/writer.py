@@ -31,6 +31,7 @@ from cmpc.scenarios.sections import (
     VEHICLE_FIELDS,
     WEIGHTS_FIELDS,
 )
+from cmpc.solvers.settings import default_settings
 from cmpc.scenarios.road_users import lead_entries, pedestrian_entries
 from cmpc.solvers.registry import DEFAULT_BACKEND
 
@@ -43,12 +44,14 @@ def _angle_entry(key: str, rad: float) -> tuple[str, float]:
     return (f"{key}_deg", deg) if math.radians(deg) == rad else (key, rad)
 
 
-def _changed(obj: Any, fields: Sequence[Field]) -> dict[str, Any]:
-    """File entries for the fields of ``obj`` that differ from the dataclass defaults.
+def _changed(obj: Any, fields: Sequence[Field], default: Any = None) -> dict[str, Any]:
+    """File entries for the fields of ``obj`` that differ from ``default`` (None: the dataclass
+    defaults, ``type(obj)()``).
 
     A field with a degree alias is written in degrees when that reads back exactly.
     """
-    default = type(obj)()
+    if default is None:
+        default = type(obj)()
     aliases = {f.field: f for f in fields if f.scale != 1.0}
     out: dict[str, Any] = {}
     for f in fields:
@@ -173,7 +176,8 @@ def dumps(scenario: Scenario) -> str:
     table("controller", entries, always=True)
     table("controller.weights", _changed(ctrl.weights, WEIGHTS_FIELDS))
     table("controller.horizon", _horizon_entries(ctrl.horizon))
-    table("controller.backend_settings", _changed(ctrl.backend_settings, SETTINGS_FIELDS))
+    # relative to the backend's own defaults, which the reader starts from
+    table("controller.backend_settings", _changed(ctrl.backend_settings, SETTINGS_FIELDS, default_settings(ctrl.backend)))
     table("controller.estimator", _changed(ctrl.estimator, ESTIMATOR_FIELDS))
     table("controller.speed_planning", _changed(ctrl.speed_planning, SPEED_PLANNING_FIELDS))
     base = road.edges

@@ -9,7 +9,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from cmpc.solvers.settings import BackendSettings
+from cmpc.solvers.settings import BackendSettings, default_settings
 from cmpc.solvers.forms import QPData
 from cmpc.solvers.base import SolveResult, SolveStatus, finite_data
 
@@ -34,7 +34,7 @@ class OsqpBackend:
     name = "osqp"
     supports_warm_start = True  # ADMM starts from a given primal point
 
-    def __init__(self, settings: BackendSettings = BackendSettings(eps_abs=1e-7, eps_rel=1e-7, max_iter=20000)):
+    def __init__(self, settings: BackendSettings = default_settings("osqp")):
         self.settings = settings
         self._solver = None
         self._qp: QPData | None = None
