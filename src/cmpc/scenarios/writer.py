@@ -31,9 +31,9 @@ from cmpc.scenarios.sections import (
     VEHICLE_FIELDS,
     WEIGHTS_FIELDS,
 )
-from cmpc.solvers.settings import default_settings
 from cmpc.scenarios.road_users import lead_entries, pedestrian_entries
 from cmpc.solvers.registry import DEFAULT_BACKEND
+from cmpc.solvers.settings import default_settings
 
 __all__ = ["dumps"]
 
