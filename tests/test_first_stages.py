@@ -15,23 +15,17 @@ case the second has 1 where DMPC has none).
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
 import pytest
 
 from cmpc.scenarios import from_dict
 from cmpc.scenarios.generalization import generalization_case
 from cmpc.sim.loop import simulate
-from cmpc.sim.metrics import steer_reversals
+
+from chatter_proof import assert_case_holds, small_reversals
 
 pytestmark = pytest.mark.slow
 
 CASES = [("default", 10.41, (0.49, 0.17), "left"), ("audi_tts", 7.5, (0.7, 0.3), "right")]  # found off the grid
-
-
-def _small_reversals(result) -> int:
-    return int(steer_reversals(np.asarray(result.delta_cmd), math.radians(0.05)))
 
 
 @pytest.fixture(scope="module")
@@ -46,15 +40,10 @@ def runs():
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c[0]}-{c[1]}-{c[3]}")
 def test_the_contingency_does_not_chatter_where_its_envelope_is_already_violated(runs, case):
-    cmpc, dmpc = runs[case]
-    m = cmpc.metrics
-    assert m["completed"] and m["solver_failures"] == 0
-    assert m["max_edge_excess_m"] <= 0.3, m["max_edge_excess_m"]
-    assert dmpc.metrics["max_edge_excess_m"] > 0.3  # the case still tests preparation
-    assert m["steer_reversals_per_100m"] <= 2.0, m["steer_reversals_per_100m"]
+    assert_case_holds(*runs[case])
 
 
 def test_small_reversals_at_most_twice_dmpcs_over_the_cases(runs):
-    ours = sum(_small_reversals(c) for c, _ in runs.values())
-    theirs = sum(_small_reversals(d) for _, d in runs.values())
+    ours = sum(small_reversals(c) for c, _ in runs.values())
+    theirs = sum(small_reversals(d) for _, d in runs.values())
     assert ours <= 2 * theirs, (ours, theirs)

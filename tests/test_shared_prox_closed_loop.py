@@ -10,24 +10,18 @@ most 2 reversals per 100 m, and its reversals above 0.05 deg no more than twice 
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
 import pytest
 
 from cmpc.campaigns.reproduce import run_many
 from cmpc.config.controller import Weights
 from cmpc.scenarios import from_dict
 from cmpc.scenarios.generalization import generalization_case
-from cmpc.sim.metrics import steer_reversals
+
+from chatter_proof import assert_case_holds, small_reversals
 
 pytestmark = pytest.mark.slow
 
 CASES = [("audi_tts", 10.0, "snow_ice", "left"), ("default", 15.0, "snow_ice", "right")]
-
-
-def _small_reversals(result) -> int:
-    return int(steer_reversals(np.asarray(result.delta_cmd), math.radians(0.05)))
 
 
 @pytest.fixture(scope="module")
@@ -44,9 +38,5 @@ def runs():
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c[0]}-{c[1]:g}-{c[3]}")
 def test_no_single_step_dips_where_a_contingency_slack_switches(runs, case):
     cmpc, dmpc = runs[case]
-    m = cmpc.metrics
-    assert m["completed"] and m["solver_failures"] == 0
-    assert m["max_edge_excess_m"] <= 0.3, m["max_edge_excess_m"]
-    assert dmpc.metrics["max_edge_excess_m"] > 0.3  # the case still tests preparation
-    assert m["steer_reversals_per_100m"] <= 2.0, m["steer_reversals_per_100m"]
-    assert _small_reversals(cmpc) <= 2 * _small_reversals(dmpc), (_small_reversals(cmpc), _small_reversals(dmpc))
+    assert_case_holds(cmpc, dmpc)
+    assert small_reversals(cmpc) <= 2 * small_reversals(dmpc), (small_reversals(cmpc), small_reversals(dmpc))
