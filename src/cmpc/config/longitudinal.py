@@ -18,6 +18,9 @@ __all__ = ["LongitudinalConfig", "PopOut", "LeadBraking"]
 
 
 _FLAGS = ("standstill_rows_off", "friction_coupling")
+# [m] the largest clearance kept from an obstacle or a pop-out region: one wider than any road
+# makes every region a wall
+MAX_CLEARANCE = 10.0
 
 
 @dataclass(frozen=True)
@@ -94,7 +97,7 @@ class LongitudinalConfig:
         check_real(own, "brake_front_fraction", self.brake_front_fraction, ge=0, le=1)
         check_real(own, "q_ux", self.q_ux, ge=0)
         check_real(own, "r_jerk", self.r_jerk, gt=0)
-        check_real(own, "obstacle_clearance", self.obstacle_clearance, ge=0, le=10.0, unit="m")
+        check_real(own, "obstacle_clearance", self.obstacle_clearance, ge=0, le=MAX_CLEARANCE, unit="m")
         check_real(own, "w_obstacle", self.w_obstacle, gt=0)
         check_real(own, "r_prox_force", self.r_prox_force, ge=0)
         check_real(own, "r_prox_shared", self.r_prox_shared, ge=0)
@@ -156,8 +159,8 @@ class PopOut:
         if not self.e_min < self.e_max:
             raise ValueError(f"PopOut needs e_min < e_max, got {self.e_min:g} and {self.e_max:g}")
         object.__setattr__(self, "t_active", check_real(own, "t_active", self.t_active, ge=0, unit="s"))
-        # at most 10 m: a clearance wider than any road makes every region a wall
-        object.__setattr__(self, "clearance", check_real(own, "clearance", self.clearance, ge=0, le=10.0, unit="m"))
+        object.__setattr__(self, "clearance", check_real(own, "clearance", self.clearance, ge=0, le=MAX_CLEARANCE,
+                                                         unit="m"))
         if self.speed is not None:
             object.__setattr__(self, "speed", check_real(own, "speed", self.speed, gt=0, unit="m/s"))
         if self.from_side not in ("right", "left"):

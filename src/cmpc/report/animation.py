@@ -190,8 +190,7 @@ def frame_times(result: SimResult, fps: float = DEFAULT_FPS, playback_speed: flo
     check_real("frame_times", "playback_speed", playback_speed, gt=0)
     t0, t1 = float(result.t[0]), float(result.t[-1])
     dt = playback_speed / fps
-    check_frame_count(t1 - t0, fps, playback_speed)
-    n = max(2, int(math.floor((t1 - t0) / dt + 1e-9)) + 1)
+    n = max(2, check_frame_count(t1 - t0, fps, playback_speed))
     times = t0 + dt * np.arange(n)
     times = times[times <= t1 + 1e-9]
     if times[-1] < t1 - 1e-9 or times.size < 2:
@@ -210,7 +209,7 @@ def check_frame_count(duration: float, fps: float, playback_speed: float) -> int
     fps, playback_speed : float
         As in :func:`frame_times`.
     """
-    n = math.floor(duration * fps / playback_speed + 1e-9) + 1
+    n = int(math.floor(duration / (playback_speed / fps) + 1e-9)) + 1  # a frame every playback_speed / fps s
     if n > MAX_FRAMES:
         raise ValueError(
             f"an animation of {duration:g} s at {fps:g} frames/s and {playback_speed:g} x real time needs "

@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-
 from cmpc.config.actors import LeadVehicle, Pedestrian
 from cmpc.config.controller import Contingency, ControllerConfig
 from cmpc.config.faults import FaultConfig, delay_steps

@@ -417,6 +417,7 @@ def _read_name(doc: Doc, top: Table) -> str:
                                  f"leading/trailing spaces, got {show_value(name)}")
     return name
 
+
 # What a scenario file's [vehicle] may say: the ranges of road vehicles, from a small car to a
 # heavy truck, wide enough for any published set (the default 1868 kg, 120 / 200 kN/rad) and
 # narrow enough that a typo (1e-6 kg, 1e12 kg) is an error, not a run whose plant blows up.
