@@ -1057,8 +1057,24 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, int na, int nbs, int
     return status;
 }
 
-/* One solver body for the steering-only contingency QP's sizes (cmpc.mpc.qp: nx 5, nu 4, nc 13), one
- * for the longitudinal QP's, one for any. */
+/* Solver bodies for the steering-only contingency QP's sizes (cmpc.mpc.qp: nx 5, nu 4, nc 13), for
+ * the longitudinal QP's, and one for any. Each QP's sizes have a shaped body for the stages as its
+ * assembler states them (checked by stage_shape) and a full body for any other data of those
+ * sizes. The steering stage: A acts on the first 4 states only (the previous steer is a copy of
+ * the input), only the steer enters B (the 3 slacks do not), H sparse. */
+#define STEER_NA 4
+#define STEER_NBS 1
+static __attribute__((noinline)) int solve_5_4_13_shaped(int M, int N, const double *A, const double *B,
+                                                          const double *c, const double *H, const double *h,
+                                                          const double *C, const double *lo, const double *hi,
+                                                          const double *x0, double *w, double *pi, double *tl,
+                                                          double *tu, double *ll, double *lu,
+                                                          const double *settings, double *info, double *work)
+{
+    return solve_impl(M, N, 5, 4, 13, STEER_NA, STEER_NBS, 1, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu,
+                      settings, info, work);
+}
+
 static __attribute__((noinline)) int solve_5_4_13(int M, int N, const double *A, const double *B, const double *c,
                                                    const double *H, const double *h, const double *C,
                                                    const double *lo, const double *hi, const double *x0, double *w,
@@ -1125,6 +1141,20 @@ static __attribute__((noinline)) int solve_any(int M, int N, int nx, int nu, int
                       work);
 }
 
+/* Which body solves data of these sizes: a shaped one, the sizes' full one, or the generic one. */
+enum { BODY_ANY = 0, BODY_STEER_SHAPED, BODY_STEER, BODY_LONG_SHAPED, BODY_LONG };
+static const char *const BODY_NAMES[] = {"generic", "steering shaped", "steering full", "longitudinal shaped",
+                                         "longitudinal full"};
+
+static int pick_body(int M, int N, int nx, int nu, int nc, const double *A, const double *B)
+{
+    if (nx == 5 && nu == 4 && nc == 13)
+        return stage_shape(A, B, (long)M * N, nx, nu, STEER_NA, STEER_NBS) ? BODY_STEER_SHAPED : BODY_STEER;
+    if (nx == 8 && nu == 6 && nc == 24)
+        return stage_shape(A, B, (long)M * N, nx, nu, LONG_NA, LONG_NBS) ? BODY_LONG_SHAPED : BODY_LONG;
+    return BODY_ANY;
+}
+
 int treeqp_solve(int M, int N, int nx, int nu, int nc, const double *A, const double *B, const double *c,
                  const double *H, const double *h, const double *C, const double *lo, const double *hi,
                  const double *x0, double *w, double *pi, double *tl, double *tu, double *ll, double *lu,
@@ -1138,13 +1168,18 @@ int treeqp_solve(int M, int N, int nx, int nu, int nc, const double *A, const do
         return TREEQP_BAD_DATA;
     for (long r = 0; r < (long)M * nn * nc; r++)
         if (isnan(lo[r]) || isnan(hi[r])) return TREEQP_BAD_DATA;
-    if (nx == 5 && nu == 4 && nc == 13)
+    switch (pick_body(M, N, nx, nu, nc, A, B)) {
+    case BODY_STEER_SHAPED:
+        return solve_5_4_13_shaped(M, N, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
+    case BODY_STEER:
         return solve_5_4_13(M, N, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
-    if (nx == 8 && nu == 6 && nc == 24 && stage_shape(A, B, (long)M * N, nx, nu, LONG_NA, LONG_NBS))
+    case BODY_LONG_SHAPED:
         return solve_8_6_24_shaped(M, N, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
-    if (nx == 8 && nu == 6 && nc == 24)
+    case BODY_LONG:
         return solve_8_6_24(M, N, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
-    return solve_any(M, N, nx, nu, nc, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
+    default:
+        return solve_any(M, N, nx, nu, nc, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info, work);
+    }
 }
 
 /* ------------------------------------------------------------------ Python interface */
@@ -1302,7 +1337,49 @@ done:
     return result;
 }
 
+/* body(M, N, nx, nu, nc, A, B) -> the name of the solver body that solve would run for this A and B
+ * ("generic", "steering shaped", ...; for tests and diagnostics). */
+static PyObject *py_body(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "body(M, N, nx, nu, nc, A, B)");
+        return NULL;
+    }
+    long dim[5];
+    for (int i = 0; i < 5; i++) {
+        dim[i] = PyLong_AsLong(args[i]);
+        if (dim[i] == -1 && PyErr_Occurred()) return NULL;
+    }
+    long M = dim[0], N = dim[1], nx = dim[2], nu = dim[3], nc = dim[4];
+    if (M < 1 || N < 1 || nx < 1 || nu < 1 || nc < 0 || nx + nu > 255 || M > 100000 || N > 100000) {
+        PyErr_SetString(PyExc_ValueError, "treeqp body: bad dimensions");
+        return NULL;
+    }
+    const Py_ssize_t want[2] = {M * N * nx * nx, M * N * nx * nu};
+    Py_buffer view[2];
+    int got = 0;
+    PyObject *result = NULL;
+    for (; got < 2; got++) {
+        if (PyObject_GetBuffer(args[5 + got], &view[got], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) goto done;
+        const char *f = view[got].format ? view[got].format : "B";
+        if (*f == '<' || *f == '=' || *f == '@') f++;
+        if (view[got].itemsize != 8 || f[0] != 'd' || f[1] != 0 || view[got].len / 8 != want[got]) {
+            PyErr_Format(PyExc_ValueError, "treeqp body: %s must be a contiguous float64 array of %zd entries",
+                         got ? "B" : "A", want[got]);
+            got++;
+            goto done;
+        }
+    }
+    result = PyUnicode_FromString(
+        BODY_NAMES[pick_body((int)M, (int)N, (int)nx, (int)nu, (int)nc, view[0].buf, view[1].buf)]);
+done:
+    for (int i = 0; i < got; i++) PyBuffer_Release(&view[i]);
+    return result;
+}
+
 static PyMethodDef treeqp_methods[] = {
+    {"body", (PyCFunction)(void (*)(void))py_body, METH_FASTCALL,
+     "body(M, N, nx, nu, nc, A, B) -> the name of the solver body solve runs for this A and B."},
     {"work_size", (PyCFunction)(void (*)(void))py_work_size, METH_FASTCALL,
      "work_size(M, N, nx, nu, nc) -> doubles of workspace (-1: bad dimensions)."},
     {"solve", (PyCFunction)(void (*)(void))py_solve, METH_FASTCALL,
