@@ -263,7 +263,7 @@ class CMPCController:
         try:
             stages = self.predictor.stages(plans, self._stage0_steer(delta_prev))
             t1 = time.perf_counter()
-            prox_ref = np.stack([p.delta for p in (plans if anchor is None else anchor)])
+            prox_ref = np.array([p.delta for p in (plans if anchor is None else anchor)], dtype=float)  # np.stack, faster
             last_move = None
             if self._delta_prev is not None and self._delta_prev2 is not None:
                 last_move = self._delta_prev - self._delta_prev2
@@ -316,7 +316,7 @@ class CMPCController:
             self._backend_ready = False  # set it up afresh next time
             t_ready = time.perf_counter()
             res = SolveResult(SolveStatus.FAILED, None, float("nan"), 0, 0.0, message=f"backend raised: {exc!r}")
-        if res.status.ok and (res.z is None or not np.all(np.isfinite(res.z))):
+        if res.status.ok and (res.z is None or not np.isfinite(res.z).all()):
             res = replace(res, status=SolveStatus.NUMERICAL_ERROR, z=None, message="non-finite solution")
         return res, t_ready
 
@@ -478,7 +478,7 @@ class CMPCController:
             delta_applied = self._delta_prev if self._delta_prev is not None else 0.0
         delta_prev = _clip(float(delta_applied), -p.delta_max, p.delta_max)
 
-        if not np.all(np.isfinite(state)):
+        if not np.isfinite(state).all():
             return self._hold(delta_prev, t_start)
 
         # Shift the plans to this time (or guess afresh), predict and solve, or fall back.

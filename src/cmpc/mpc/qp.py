@@ -265,6 +265,7 @@ class ContingencyQP(SolutionReadback, RelativeSlackPrices):
         # they are a run, what the boolean mask selects), the priority factors, the floors' price
         # factors w_floor w (the first product of the floor, w_floor w b p, done once).
         self._relative_at = _selector(self._relative)
+        self._absolute_at = _selector(~self._relative)  # the trajectories that keep absolute slacks
         self._price_factors = w.slack_price_factors()
         self._floor_prices = {s: w.slack_floor * p for s, p in zip(SLACKS, (w.w_stab, w.w_env, w.w_steer))}
         # The nodes 1..K up to Weights.stab_priority_start, where the stability slack keeps the
@@ -392,7 +393,7 @@ class ContingencyQP(SolutionReadback, RelativeSlackPrices):
         needed twice the iterations and hit its limit; a positive factor on the whole cost
         leaves the minimizer as it is (docs/design.md, "The contingency's reach").
         """
-        top = float(np.max(h[:, 1:, self._slack_columns]))
+        top = float(h[:, 1:, self._slack_columns].max())
         return max(1.0, top / PRICE_SCALE)
 
     # ------------------------------------------------------------------ every step

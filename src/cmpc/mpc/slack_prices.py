@@ -5,8 +5,8 @@ priced ``q_e L^2 F^rank`` at each node and floored at the absolute prices (docs/
 "Relative slacks priced by priority" and "The contingency's reach"); the stability slack keeps
 the absolute price before ``Weights.stab_priority_start`` ("The contingency's first stages"). :class:`RelativeSlackPrices`
 computes those prices and each row kind's slack unit; it relies on the assembler's ``weights``,
-``ROW_KINDS`` and the constants its template works out once (``_relative``, ``_all_relative``,
-``_relative_at``, ``_tw_column``, ``_price_factors``, ``_floor_prices``, ``_stab_paper_nodes``).
+``ROW_KINDS`` and the constants its template works out once (``_all_relative``,
+``_relative_at``, ``_absolute_at``, ``_tw_column``, ``_price_factors``, ``_floor_prices``, ``_stab_paper_nodes``).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ class RelativeSlackPrices:
         ref = self._slack_ref(kind, view)
         if ref.ndim == 2 and not self._all_relative:
             ref = np.array(ref, dtype=float)  # a copy: the bound itself is read elsewhere
-            ref[~self._relative] = 1.0
+            ref[self._absolute_at] = 1.0
         return ref
 
     @staticmethod
@@ -74,7 +74,8 @@ class RelativeSlackPrices:
                 p = np.maximum(p, floor[s])
             h[rel, 1:, _VAR[s]] = p[rel]
         if k:  # up to Weights.stab_priority_start: the paper's price w_stab b (times the weight)
-            b = np.broadcast_to(bound["s_stab"], unit.shape)[:, :k]
+            b = bound["s_stab"]
+            b = (b if b.shape == unit.shape else np.broadcast_to(b, unit.shape))[:, :k]
             p = self.weights.w_stab * b if tw is None else self.weights.w_stab * b * tw
             h[rel, 1:k + 1, _VAR["s_stab"]] = p[rel]
         return h

@@ -308,7 +308,7 @@ class RiccatiBackend:
         start = {}
         if self.warm_start and warm_start is not None and np.shape(warm_start) == (qp.structure.n,):
             w0 = qp.to_tree(warm_start)
-            if np.all(np.isfinite(w0)):  # else the cold start
+            if np.isfinite(w0).all():  # else the cold start
                 start = {"w0": w0, "t_min": _T_MIN_WARM}
                 d = self._duals
                 if d is not None and d[0].shape == qp.c.shape and d[1].shape == qp.lo.shape:
