@@ -39,7 +39,7 @@ def _rel_err(a, b) -> float:
 
 
 def _no_kernels(monkeypatch):
-    for name in ("linearize", "discretize", "interp_plan", "assemble_dynamics", "write_rows"):
+    for name in ("linearize", "discretize", "interp_plan", "assemble_dynamics", "write_rows", "slack_prices"):
         monkeypatch.setattr(ckernels, name, None)
 
 
@@ -157,6 +157,7 @@ def test_qp_kernels_are_numpys_to_the_bit(closed_loop_data, monkeypatch):
     with_c = [ctrl.qp.tree(*args) for args in updates]
     monkeypatch.setattr(ckernels, "assemble_dynamics", None)
     monkeypatch.setattr(ckernels, "write_rows", None)
+    monkeypatch.setattr(ckernels, "slack_prices", None)
     for args, tree in zip(updates, with_c):
         ref = ctrl.qp.tree(*args)
         for f in ("A", "B", "c", "H", "h", "C", "lo", "hi", "x0"):
@@ -191,6 +192,47 @@ def test_row_writer_matches_numpy_on_every_kind_of_row(closed_loop_data, monkeyp
         for f in ("C", "lo", "hi", "h"):
             np.testing.assert_array_equal(getattr(tree, f), getattr(ref, f), err_msg=f)
     assert np.isfinite(ref.lo).sum() > 0 and (ref.C != 0).sum() > (ctrl.qp.tree(*updates[0]).C != 0).sum()
+
+
+@needs_c
+@pytest.mark.parametrize(
+    "weights, roles, trajectory_weights",
+    [
+        ({}, "NCC", (1.0, 0.7, 0.3)),  # trajectory weights: every price times its trajectory's
+        ({"slack_floor": 0.0}, "NC", None),  # no floor
+        ({"stab_priority_start": 0.0}, "NCC", None),  # no node at the paper's price
+        ({"slack_floor": 0.0, "stab_priority_start": 0.0}, "NC", None),  # no bound read at all
+        ({"slack_priority_scope": "all"}, "NC", (2.0, 0.5)),  # the nominal's relative too
+    ],
+)
+def test_slack_price_kernel_is_numpys_to_the_bit(closed_loop_data, monkeypatch, weights, roles, trajectory_weights):
+    """The relative slack prices (cmpc.mpc.slack_prices) in C and in numpy, on the closed loop's
+    stage data, with and without trajectory weights, floors and the paper's first-stage price."""
+    from cmpc.config.controller import Weights
+    from cmpc.mpc.qp import ContingencyQP, Role
+    from cmpc.mpc.stages import StageBatch
+
+    sc, ctrl, _, _, updates = closed_loop_data
+    cfg = ctrl.config
+    role_of = {"N": Role.NOMINAL, "C": Role.CONTINGENCY}
+    qp = ContingencyQP(cfg.horizon, tuple(role_of[r] for r in roles), Weights(**weights), sc.vehicle,
+                       cfg.control_period, trajectory_weights=trajectory_weights)
+    M = len(roles)
+
+    def widen(args):  # the closed loop's two trajectories, the contingency's repeated to M
+        x0, delta_prev, stages, prox_ref, last_move = args
+        batch = StageBatch.of(stages)
+        pick = [0] + [1] * (M - 1)
+        take = lambda model: type(model)(*(getattr(model, f)[pick] for f in model.__dataclass_fields__))
+        wide = StageBatch(take(batch.disc), take(batch.lin), *(a[pick] for a in (batch.ux, batch.mu, batch.e_lo,
+                                                                                batch.e_hi)))
+        return x0, delta_prev, wide, None if prox_ref is None else prox_ref[pick], last_move
+
+    cases = [widen(a) for a in updates[::7]]
+    with_c = [qp.tree(*a).h.copy() for a in cases]
+    monkeypatch.setattr(ckernels, "slack_prices", None)
+    for a, h in zip(cases, with_c):
+        np.testing.assert_array_equal(h, qp.tree(*a).h)
 
 
 @needs_c
@@ -247,6 +289,18 @@ def test_kernels_check_their_arguments():
         _step.write_rows(C, lo, hi, bn, foh, 5, 4, N, 0, 1, [(1, 0, 1.0)], None, -1.0, 1.0, 6, None)
     with pytest.raises(ValueError, match="out of range"):
         _step.write_rows(C, lo, hi, bn, foh, 5, 4, N, 0, 1, ((7, 0, 1.0),), None, -1.0, 1.0, 6, None)
+    h, mn, ones, rel = np.zeros((M, N + 1, 9)), np.ones((M, N)), np.ones(M), np.ones(M, dtype=bool)
+    prm = np.array([1.0, 100.0, 1000.0, 10.0, 1.0, 1.0, 1.0, 1.0, 50.0, 1.0, 0.0, 6.0, 7.0, 8.0])
+    _step.slack_prices(h, mn, mn, mn, mn, ones, rel, prm)
+    assert h[1, 1, 6] == 50.0 and h[1, 2, 6] == 100.0 and h[0, 3, 7] == 1000.0 and not h[:, 0].any()
+    with pytest.raises(ValueError, match="slack_prices: a slack bound has 3 entries"):
+        _step.slack_prices(h, mn, mn, mn[0].copy(), mn, ones, rel, prm)
+    with pytest.raises(TypeError, match="bool or uint8"):
+        _step.slack_prices(h, mn, mn, mn, mn, ones, ones, prm)
+    bad = prm.copy()
+    bad[12] = 9.0
+    with pytest.raises(ValueError, match="slack column out of range"):
+        _step.slack_prices(h, mn, mn, mn, mn, ones, rel, bad)
 
 
 def test_the_numpy_path_is_what_runs_without_the_kernels(monkeypatch):
@@ -268,7 +322,7 @@ def test_pure_numpy_environment_variable_turns_the_kernels_off():
     env = dict(os.environ, CMPC_PURE_NUMPY="1")
     code = "from cmpc.mpc import ckernels; print(sorted(ckernels.available().values()))"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[False, False, False, False, False]"
+    assert out.stdout.strip() == "[False, False, False, False, False, False]"
 
 
 @needs_c

@@ -484,6 +484,83 @@ done:
     return result;
 }
 
+/* np.maximum of two doubles: NaN if either is NaN, else the larger (the first if equal). */
+static inline double np_max(double a, double b) { return (a >= b || a != a) ? a : b; }
+
+/* slack_prices(h, corridor, b_stab, b_env, b_steer, tw, rel, prm): the relative slack prices of
+ * cmpc.mpc.slack_prices.RelativeSlackPrices._relative_prices written into h (M, N+1, nw) in place,
+ * the same operations in the same order: at node k+1 of each trajectory m with rel[m],
+ *   unit = q_e corridor^2 (x tw[m]),  price_s = max(f_s unit, fp_s b_s (x tw[m]))  (the floor: if on),
+ * and at the first k_paper nodes the stability slack's w_stab b_stab (x tw[m]). corridor and the
+ * b_s (M, N); tw (M) (read if has_tw); rel (M) bool; prm: q_e, f_stab, f_env, f_steer, floor_on,
+ * fp_stab, fp_env, fp_steer, w_stab, k_paper, has_tw, and the three slack columns of h. */
+static PyObject *py_slack_prices(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buffers b;
+    if (nargs != 8) {
+        PyErr_SetString(PyExc_TypeError, "slack_prices(h, corridor, b_stab, b_env, b_steer, tw, rel, prm)");
+        return NULL;
+    }
+    /* h (written), corridor, the three bounds, tw, rel (bool), prm */
+    if (acquire(&b, args, nargs, "Ddddddbd", "slack_prices") < 0) return NULL;
+    Py_ssize_t M = items(&b, 5);
+    Py_ssize_t N = M > 0 ? items(&b, 1) / M : 0;
+    if (items(&b, 7) != 14) return size_error(&b, "slack_prices", "prm", items(&b, 7), 14);
+    if (M < 1 || N < 1 || items(&b, 1) != M * N) return size_error(&b, "slack_prices", "corridor", items(&b, 1), M * N);
+    if (items(&b, 0) % (M * (N + 1)) || items(&b, 0) == 0)
+        return size_error(&b, "slack_prices", "h (a multiple of M (N+1))", items(&b, 0), M * (N + 1));
+    for (int i = 2; i <= 4; i++)
+        if (items(&b, i) != M * N) return size_error(&b, "slack_prices", "a slack bound", items(&b, i), M * N);
+    if (items(&b, 6) != M) return size_error(&b, "slack_prices", "rel", items(&b, 6), M);
+    Py_ssize_t nw = items(&b, 0) / (M * (N + 1));
+    const double *prm = dbl(&b, 7);
+    const double q_e = prm[0], f[3] = {prm[1], prm[2], prm[3]}, fp[3] = {prm[5], prm[6], prm[7]}, w_stab = prm[8];
+    const int floor_on = prm[4] != 0.0, has_tw = prm[10] != 0.0;
+    const double kp = prm[9];
+    long col[3];
+    int bad = !(kp >= 0.0 && kp <= (double)N);
+    for (int s = 0; s < 3; s++) {
+        double cv = prm[11 + s];
+        bad |= !(cv >= 0.0 && cv < (double)nw);
+        col[s] = bad ? 0 : (long)cv;
+    }
+    if (bad) {
+        release(&b);
+        PyErr_SetString(PyExc_ValueError, "slack_prices: k_paper or a slack column out of range");
+        return NULL;
+    }
+    const long k_paper = (long)kp;
+    double *h = dbl(&b, 0);
+    const double *corr = dbl(&b, 1), *bs[3] = {dbl(&b, 2), dbl(&b, 3), dbl(&b, 4)}, *tw = dbl(&b, 5);
+    const unsigned char *rel = (const unsigned char *)b.view[6].buf;
+    for (Py_ssize_t m = 0; m < M; m++) {
+        if (!rel[m]) continue;
+        for (Py_ssize_t k = 0; k < N; k++) {
+            const Py_ssize_t e = m * N + k;
+            const double c = corr[e];
+            double unit = q_e * (c * c);
+            if (has_tw) unit = unit * tw[m];
+            double *hk = h + (m * (N + 1) + k + 1) * nw;
+            for (int s = 0; s < 3; s++) {
+                double p = f[s] * unit;
+                if (floor_on) {
+                    double fl = fp[s] * bs[s][e];
+                    if (has_tw) fl = fl * tw[m];
+                    p = np_max(p, fl);
+                }
+                hk[col[s]] = p;
+            }
+            if (k < k_paper) {
+                double p = w_stab * bs[0][e];
+                if (has_tw) p = p * tw[m];
+                hk[col[0]] = p;
+            }
+        }
+    }
+    release(&b);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef step_methods[] = {
     {"linearize", (PyCFunction)(void (*)(void))py_linearize, METH_FASTCALL,
      "linearize(x, delta, ux, kappa, mu, fx, prm, out, flags): the stage linearization into out (29 n)."},
@@ -493,6 +570,8 @@ static PyMethodDef step_methods[] = {
      "discretize(A, B, c, dt, foh, out) -> code: the ZOH/FOH discretization into out (28 n)."},
     {"write_rows", (PyCFunction)(void (*)(void))py_write_rows, METH_FASTCALL,
      "write_rows(C, lo, hi, Bn_prev, foh, d, dprev, n, r0, r1, terms, scale, lo_val, hi_val, slack, ref): one row kind."},
+    {"slack_prices", (PyCFunction)(void (*)(void))py_slack_prices, METH_FASTCALL,
+     "slack_prices(h, corridor, b_stab, b_env, b_steer, tw, rel, prm): the relative slack prices into h."},
     {"assemble_dynamics", (PyCFunction)(void (*)(void))py_assemble_dynamics, METH_FASTCALL,
      "assemble_dynamics(Phi, Bu, Bn, cd, track, qd2, A, B, c, H, Bn_prev, d): the tree QP's dynamics and costs."},
     {NULL, NULL, 0, NULL},

@@ -7,9 +7,10 @@ the overhead of some hundred array calls, not arithmetic. The optional C extensi
 
 - the stage linearization of :func:`cmpc.mpc.ltv.linearize`,
 - the plan interpolation of :meth:`cmpc.mpc.prediction.Predictor.shift`,
-- the dynamics and cost blocks of :meth:`cmpc.mpc.qp.ContingencyQP.tree` and the rows of each
+- the dynamics and cost blocks of :meth:`cmpc.mpc.qp.ContingencyQP.tree`, the rows of each
   :class:`cmpc.mpc.rows.RowKind` (its coefficient functions still run in Python; the writes,
-  the FOH substitution and the lower sides in C) (all in ``_step.c``),
+  the FOH substitution and the lower sides in C) and the relative slack prices of
+  :mod:`cmpc.mpc.slack_prices` (all in ``_step.c``),
 - the whole discretization of :func:`cmpc.mpc.ltv.discretize` on the batched exponential
   (``_expm.c``, linked into the same extension).
 
@@ -28,7 +29,7 @@ import importlib
 import os
 
 __all__ = ["PURE_NUMPY", "load_extension", "linearize", "discretize", "interp_plan", "assemble_dynamics",
-           "write_rows", "available"]
+           "write_rows", "slack_prices", "available"]
 
 PURE_NUMPY = os.environ.get("CMPC_PURE_NUMPY", "").strip() not in ("", "0")
 
@@ -64,6 +65,8 @@ write_rows = None if _step is None else _step.write_rows
 """``write_rows(C, lo, hi, Bn_prev, foh, d, dprev, n, r0, r1, terms, scale, lo, hi, slack, ref)``, or None."""
 assemble_dynamics = None if _step is None else _step.assemble_dynamics
 """``assemble_dynamics(Phi, Bu, Bn, cd, track, qd2, A, B, c, H, Bn_prev, d)`` (``_step.c``), or None."""
+slack_prices = None if _step is None or not hasattr(_step, "slack_prices") else _step.slack_prices
+"""``slack_prices(h, corridor, b_stab, b_env, b_steer, tw, rel, prm)`` (``_step.c``), or None."""
 
 
 def available() -> dict[str, bool]:
@@ -72,8 +75,9 @@ def available() -> dict[str, bool]:
     Returns
     -------
     dict of str to bool
-        ``"linearize"``, ``"discretize"``, ``"interp_plan"``, ``"assemble_dynamics"``, ``"write_rows"``.
+        ``"linearize"``, ``"discretize"``, ``"interp_plan"``, ``"assemble_dynamics"``, ``"write_rows"``,
+        ``"slack_prices"``.
     """
     return {"linearize": linearize is not None, "discretize": discretize is not None,
             "interp_plan": interp_plan is not None, "assemble_dynamics": assemble_dynamics is not None,
-            "write_rows": write_rows is not None}
+            "write_rows": write_rows is not None, "slack_prices": slack_prices is not None}

@@ -273,6 +273,10 @@ class ContingencyQP(SolutionReadback, RelativeSlackPrices):
         t_node = np.cumsum(self.horizon.dts)
         self._stab_paper_nodes = int(np.count_nonzero(t_node <= w.stab_priority_start + 1e-9))
         self._tw_column = None if self.trajectory_weights is None else np.asarray(self.trajectory_weights)[:, None]
+        # the same for the C kernel of the prices (cmpc.mpc.slack_prices): flat, and its numbers once
+        self._tw_flat = None if self._tw_column is None else np.ascontiguousarray(self._tw_column[:, 0], dtype=float)
+        self._ones_m = np.ones(len(self._relative))
+        self._c_price_prm = None
         self._slack_columns = _selector(np.isin(np.arange(NW), [_VAR[s] for s in SLACKS]))
         self.structure = self._structure()
 

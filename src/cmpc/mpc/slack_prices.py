@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cmpc.mpc import ckernels as _ck
 from cmpc.mpc.rows import SLACKS, RowKind
 from cmpc.mpc.rows import VAR as _VAR
 from cmpc.mpc.rows import coefficient as _coef
@@ -51,19 +52,21 @@ class RelativeSlackPrices:
         "Relative slacks priced by priority"). A trajectory's weight scales its prices, as in the absolute form.
         """
         h = h.copy()
+        k = self._stab_paper_nodes
+        bound: dict[str, np.ndarray] = {}
+        if self.weights.slack_floor > 0 or k:  # each slack's bound b: the largest of the rows it relaxes
+            for kind in self.ROW_KINDS:
+                if kind.slack is not None and kind.slack_ref is not None:
+                    b = self._slack_ref(kind, view)
+                    bound[kind.slack] = np.maximum(bound[kind.slack], b) if kind.slack in bound else b
+        if _ck.slack_prices is not None and self._prices_in_c(h, view, bound):
+            return h
         unit = self.weights.q_e * view.corridor**2  # (M, N)
         tw = self._tw_column
         if tw is not None:
             unit = unit * tw
         rel = self._relative_at
         floor = None
-        k = self._stab_paper_nodes
-        if self.weights.slack_floor > 0 or k:  # each slack's bound b: the largest of the rows it relaxes
-            bound: dict[str, np.ndarray] = {}
-            for kind in self.ROW_KINDS:
-                if kind.slack is not None and kind.slack_ref is not None:
-                    b = self._slack_ref(kind, view)
-                    bound[kind.slack] = np.maximum(bound[kind.slack], b) if kind.slack in bound else b
         if self.weights.slack_floor > 0:  # the absolute prices per fraction of the bound, w b
             # w_floor w b, times the trajectory's weight (x 1.0, which changes no number, skipped)
             fp = self._floor_prices
@@ -79,3 +82,30 @@ class RelativeSlackPrices:
             p = self.weights.w_stab * b if tw is None else self.weights.w_stab * b * tw
             h[rel, 1:k + 1, _VAR["s_stab"]] = p[rel]
         return h
+
+    def _prices_in_c(self, h: np.ndarray, view: StageView, bound: dict[str, np.ndarray]) -> bool:
+        """:meth:`_relative_prices`' writes into ``h`` by the C kernel (the same operations in the
+        same order, :mod:`cmpc.mpc.ckernels`); False, nothing written, where its arrays do not have
+        the shapes it takes (then numpy does it)."""
+        corridor = view.corridor
+        M, N = h.shape[0], h.shape[1] - 1
+        if corridor.shape != (M, N) or corridor.dtype != np.float64 or not h.flags.c_contiguous:
+            return False
+        if bound:
+            bs = tuple(bound.get(s) for s in SLACKS)
+            if any(b is None or b.shape != (M, N) or b.dtype != np.float64 for b in bs):
+                return False
+            bs = tuple(np.ascontiguousarray(b) for b in bs)
+        else:  # neither floors nor the paper's first stages: no bound is read
+            bs = (corridor,) * 3
+        w = self.weights
+        tw = self._tw_flat
+        prm = self._c_price_prm
+        if prm is None:  # the numbers fixed at construction (the trajectory weights' flag among them)
+            fp = self._floor_prices
+            prm = self._c_price_prm = np.array(
+                [w.q_e, *self._price_factors, 1.0 if w.slack_floor > 0 else 0.0, fp["s_stab"], fp["s_env"],
+                 fp["s_steer"], w.w_stab, float(self._stab_paper_nodes), 0.0 if tw is None else 1.0,
+                 *(float(_VAR[s]) for s in SLACKS)])
+        _ck.slack_prices(h, np.ascontiguousarray(corridor), *bs, self._ones_m if tw is None else tw, self._relative, prm)
+        return True
