@@ -16,7 +16,7 @@ setup(
         Extension(
             "cmpc.solvers._treeqp",
             sources=["src/cmpc/solvers/_treeqp.c"],
-            extra_compile_args=["-O3", "-fno-math-errno", "-funroll-loops"],
+            extra_compile_args=["-O3", "-fno-math-errno"],
             optional=True,
         ),
         # The batched matrix exponential and the discretization (cmpc/mpc/expm.py and ltv.py have
