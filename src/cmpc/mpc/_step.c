@@ -484,9 +484,6 @@ done:
     return result;
 }
 
-/* np.maximum of two doubles: NaN if either is NaN, else the larger (the first if equal). */
-static inline double np_max(double a, double b) { return (a >= b || a != a) ? a : b; }
-
 /* slack_prices(h, corridor, b_stab, b_env, b_steer, tw, rel, prm): the relative slack prices of
  * cmpc.mpc.slack_prices.RelativeSlackPrices._relative_prices written into h (M, N+1, nw) in place,
  * the same operations in the same order: at node k+1 of each trajectory m with rel[m],
@@ -546,7 +543,7 @@ static PyObject *py_slack_prices(PyObject *self, PyObject *const *args, Py_ssize
                 if (floor_on) {
                     double fl = fp[s] * bs[s][e];
                     if (has_tw) fl = fl * tw[m];
-                    p = np_max(p, fl);
+                    p = npmax(p, fl); /* np.maximum (_fiala.h) */
                 }
                 hk[col[s]] = p;
             }
