@@ -395,13 +395,15 @@ class Predictor:
             Curvature per stage [1/m].
         """
         path = self.road.path
+        s = np.asarray(s, dtype=float)
         psi = path.heading(s)
-        ds = np.diff(s)
+        ds = s[..., 1:] - s[..., :-1]  # np.diff's subtraction, without its Python layer
+        dpsi = psi[..., 1:] - psi[..., :-1]
         tiny = np.abs(ds) < 1e-6
         if not tiny.any():  # the usual case: the car moves along every stage
-            return np.diff(psi) / ds
+            return dpsi / ds
         mid = path.curvature(0.5 * (s[..., 1:] + s[..., :-1]))
-        return np.where(tiny, mid, np.diff(psi) / np.where(tiny, 1.0, ds))
+        return np.where(tiny, mid, dpsi / np.where(tiny, 1.0, ds))
 
     def integrate_progress(
         self,
