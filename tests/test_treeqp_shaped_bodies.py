@@ -91,6 +91,17 @@ def _shaped_tree(rng, M, N, dims=LONG, *, absent_rows=None, shaped=True, coupled
     return A, B, c, H, h, C, lo, hi, x0
 
 
+def _assert_the_optimum(arrays, w, ref, nx, nu):
+    """The tree solution ``w`` of ``arrays`` is the reference solver's optimum of the same QP, flat."""
+    flat = _flatten(*arrays)
+    ref.setup(flat)
+    r = ref.solve()
+    assert_optimal(flat, r)
+    np.testing.assert_allclose(w[0, 0, nx:], r.z[:nu], atol=1e-6)
+    z = np.concatenate([w[0, 0, nx:], w[:, 1:].reshape(-1)])
+    assert flat.objective(z) == pytest.approx(r.objective, rel=1e-7, abs=1e-8)
+
+
 def _one_more_absent_row(arrays):
     """The same QP with one more row, absent everywhere: the generic body solves it."""
     A, B, c, H, h, C, lo, hi, x0 = arrays
@@ -124,13 +135,7 @@ def test_the_shaped_body_gives_the_generic_bodys_bits_and_the_optimum(M, N, dims
             assert not np.any(b[..., NC])  # the absent row: no slack, no multiplier
         for row in absent:  # the rows left out: 0 in the outputs
             assert not np.any(long_.tl[..., row]) and not np.any(long_.ll[..., row])
-        flat = _flatten(*arrays)
-        ref.setup(flat)
-        r = ref.solve()
-        assert_optimal(flat, r)
-        np.testing.assert_allclose(long_.w[0, 0, NX:], r.z[:NU], atol=1e-6)
-        z = np.concatenate([long_.w[0, 0, NX:], long_.w[:, 1:].reshape(-1)])
-        assert flat.objective(z) == pytest.approx(r.objective, rel=1e-7, abs=1e-8)
+        _assert_the_optimum(arrays, long_.w, ref, NX, NU)
 
 
 @SHAPES
@@ -170,13 +175,7 @@ def test_data_of_the_shaped_sizes_without_their_shape_is_solved_too(dims, ref_se
         assert _body(arrays) == f"{NAMES[dims]} full"
         sol = solve_tree_arrays(*arrays, tol=(1e-10, 1e-10, 1e-12))
         assert sol.status in (0, 4)
-        flat = _flatten(*arrays)
-        ref.setup(flat)
-        r = ref.solve()
-        assert_optimal(flat, r)
-        np.testing.assert_allclose(sol.w[0, 0, NX:], r.z[:NU], atol=1e-6)
-        z = np.concatenate([sol.w[0, 0, NX:], sol.w[:, 1:].reshape(-1)])
-        assert flat.objective(z) == pytest.approx(r.objective, rel=1e-7, abs=1e-8)
+        _assert_the_optimum(arrays, sol.w, ref, NX, NU)
 
 
 @pytest.mark.parametrize("kind", ["dmpc", "cmpc"])

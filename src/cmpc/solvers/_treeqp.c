@@ -1057,60 +1057,36 @@ KERNEL int solve_impl(int M, int N, int nx, int nu, int nc, int na, int nbs, int
     return status;
 }
 
-/* Solver bodies for the steering-only contingency QP's sizes (cmpc.mpc.qp: nx 5, nu 4, nc 13), for
- * the longitudinal QP's, and one for any. Each QP's sizes have a shaped body for the stages as its
- * assembler states them (checked by stage_shape) and a full body for any other data of those
- * sizes. The steering stage: A acts on the first 4 states only (the previous steer is a copy of
- * the input), only the steer enters B (the 3 slacks do not), H sparse. */
+/* One solver body per set of sizes and shape, each solve_impl inlined with its constants:
+ * BODY(name, nx, nu, nc, na, nbs, hsp). */
+#define BODY(name, NX, NU, NC, NA, NBS, HSP)                                                                  \
+    static __attribute__((noinline)) int name(int M, int N, const double *A, const double *B, const double *c, \
+                                              const double *H, const double *h, const double *C,              \
+                                              const double *lo, const double *hi, const double *x0, double *w, \
+                                              double *pi, double *tl, double *tu, double *ll, double *lu,     \
+                                              const double *settings, double *info, double *work)             \
+    {                                                                                                         \
+        return solve_impl(M, N, NX, NU, NC, NA, NBS, HSP, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu,  \
+                          settings, info, work);                                                              \
+    }
+
+/* The steering-only contingency QP's sizes (cmpc.mpc.qp: nx 5, nu 4, nc 13): a body for the stages
+ * as its assembler states them (A acts on the first 4 states only: the previous steer is a copy of
+ * the input; only the steer enters B, the 3 slacks do not; H sparse), checked by stage_shape, and
+ * one for any other data of those sizes. */
 #define STEER_NA 4
 #define STEER_NBS 1
-static __attribute__((noinline)) int solve_5_4_13_shaped(int M, int N, const double *A, const double *B,
-                                                          const double *c, const double *H, const double *h,
-                                                          const double *C, const double *lo, const double *hi,
-                                                          const double *x0, double *w, double *pi, double *tl,
-                                                          double *tu, double *ll, double *lu,
-                                                          const double *settings, double *info, double *work)
-{
-    return solve_impl(M, N, 5, 4, 13, STEER_NA, STEER_NBS, 1, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu,
-                      settings, info, work);
-}
+BODY(solve_5_4_13_shaped, 5, 4, 13, STEER_NA, STEER_NBS, 1)
+BODY(solve_5_4_13, 5, 4, 13, 5, 0, 0)
 
-static __attribute__((noinline)) int solve_5_4_13(int M, int N, const double *A, const double *B, const double *c,
-                                                   const double *H, const double *h, const double *C,
-                                                   const double *lo, const double *hi, const double *x0, double *w,
-                                                   double *pi, double *tl, double *tu, double *ll, double *lu,
-                                                   const double *settings, double *info, double *work)
-{
-    return solve_impl(M, N, 5, 4, 13, 5, 0, 0, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info,
-                      work);
-}
-
-/* The longitudinal contingency QP's sizes (cmpc.mpc.longitudinal.qp: nx 8, nu 6, nc 24): one body for
- * the stages as that QP states them (A acts on the first 6 states only: the previous steer and
- * force are copies of the inputs; only the steer and the force enter B, the 4 slacks do not; H
- * sparse), checked by stage_shape, and one for any other data of those sizes. */
+/* The longitudinal contingency QP's sizes (cmpc.mpc.longitudinal.qp: nx 8, nu 6, nc 24): the same
+ * pair (A acts on the first 6 states only: the previous steer and force are copies of the inputs;
+ * only the steer and the force enter B, the 4 slacks do not; H sparse). */
 #define LONG_NA 6
 #define LONG_NBS 2
-static __attribute__((noinline)) int solve_8_6_24_shaped(int M, int N, const double *A, const double *B,
-                                                          const double *c, const double *H, const double *h,
-                                                          const double *C, const double *lo, const double *hi,
-                                                          const double *x0, double *w, double *pi, double *tl,
-                                                          double *tu, double *ll, double *lu,
-                                                          const double *settings, double *info, double *work)
-{
-    return solve_impl(M, N, 8, 6, 24, LONG_NA, LONG_NBS, 1, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu,
-                      settings, info, work);
-}
-
-static __attribute__((noinline)) int solve_8_6_24(int M, int N, const double *A, const double *B, const double *c,
-                                                   const double *H, const double *h, const double *C,
-                                                   const double *lo, const double *hi, const double *x0, double *w,
-                                                   double *pi, double *tl, double *tu, double *ll, double *lu,
-                                                   const double *settings, double *info, double *work)
-{
-    return solve_impl(M, N, 8, 6, 24, 8, 0, 0, A, B, c, H, h, C, lo, hi, x0, w, pi, tl, tu, ll, lu, settings, info,
-                      work);
-}
+BODY(solve_8_6_24_shaped, 8, 6, 24, LONG_NA, LONG_NBS, 1)
+BODY(solve_8_6_24, 8, 6, 24, 8, 0, 0)
+#undef BODY
 
 /* 1 if every stage's A is zero outside its leading na x na block and B zero outside its leading
  * nbs columns, with each of those columns nonzero somewhere in every stage. */
@@ -1187,6 +1163,38 @@ int treeqp_solve(int M, int N, int nx, int nu, int nc, const double *A, const do
 /* The module's functions take the numpy arrays themselves (C-contiguous float64 buffers) and
  * check their sizes: through ctypes, converting the 18 arrays' addresses cost some 25 us a solve. */
 
+/* The first count arguments as longs: 0, or -1 with the exception set. */
+static int read_longs(PyObject *const *args, int count, long *out)
+{
+    for (int i = 0; i < count; i++) {
+        out[i] = PyLong_AsLong(args[i]);
+        if (out[i] == -1 && PyErr_Occurred()) return -1;
+    }
+    return 0;
+}
+
+/* obj's buffer as a C-contiguous float64 array (writable if write) of want entries (at least want
+ * if at_least): 0, or -1 with a TypeError or ValueError naming the function and the argument (no
+ * view held then). */
+static int get_doubles(PyObject *obj, Py_buffer *view, int write, Py_ssize_t want, int at_least, const char *fname,
+                       const char *name)
+{
+    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (write ? PyBUF_WRITABLE : 0)) < 0) return -1;
+    const char *f = view->format ? view->format : "B";
+    if (*f == '<' || *f == '=' || *f == '@') f++;
+    if (view->itemsize != 8 || f[0] != 'd' || f[1] != 0) {
+        PyErr_Format(PyExc_TypeError, "treeqp %s: %s must be a contiguous float64 array, got format '%s'", fname, name, f);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    if (view->len / 8 < want || (!at_least && view->len / 8 != want)) {
+        PyErr_Format(PyExc_ValueError, "treeqp %s: %s has %zd entries, expected %zd", fname, name, view->len / 8, want);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
 /* work_size(M, N, nx, nu, nc) -> doubles the workspace needs (-1: bad dimensions) */
 static PyObject *py_work_size(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -1195,11 +1203,9 @@ static PyObject *py_work_size(PyObject *self, PyObject *const *args, Py_ssize_t 
         PyErr_SetString(PyExc_TypeError, "work_size(M, N, nx, nu, nc)");
         return NULL;
     }
-    for (int i = 0; i < 5; i++) {
-        v[i] = PyLong_AsLong(args[i]);
-        if (v[i] == -1 && PyErr_Occurred()) return NULL;
+    if (read_longs(args, 5, v) < 0) return NULL;
+    for (int i = 0; i < 5; i++)
         if (v[i] < -1 || v[i] > 1000000) return PyLong_FromLong(-1);
-    }
     return PyLong_FromLong(treeqp_work_size((int)v[0], (int)v[1], (int)v[2], (int)v[3], (int)v[4]));
 }
 
@@ -1217,10 +1223,7 @@ static PyObject *py_solve(PyObject *self, PyObject *const *args, Py_ssize_t narg
         return NULL;
     }
     long dim[5];
-    for (int i = 0; i < 5; i++) {
-        dim[i] = PyLong_AsLong(args[i]);
-        if (dim[i] == -1 && PyErr_Occurred()) return NULL;
-    }
+    if (read_longs(args, 5, dim) < 0) return NULL;
     long M = dim[0], N = dim[1], nx = dim[2], nu = dim[3], nc = dim[4];
     if (M < 1 || N < 1 || nx < 1 || nu < 1 || nc < 0 || nx + nu > 255 || M > 100000 || N > 100000 || nc > 100000)
         return PyLong_FromLong(TREEQP_BAD_DIMS);
@@ -1234,22 +1237,7 @@ static PyObject *py_solve(PyObject *self, PyObject *const *args, Py_ssize_t narg
     PyObject *result = NULL;
     for (; got < SOLVE_ARRAYS; got++) {
         int write = got >= 9 && got != 15; /* the data and the settings are read, the rest written */
-        if (PyObject_GetBuffer(args[5 + got], &view[got], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (write ? PyBUF_WRITABLE : 0)) < 0)
-            goto done;
-        const char *f = view[got].format ? view[got].format : "B";
-        if (*f == '<' || *f == '=' || *f == '@') f++;
-        if (view[got].itemsize != 8 || f[0] != 'd' || f[1] != 0) {
-            PyErr_Format(PyExc_TypeError, "treeqp solve: %s must be a contiguous float64 array, got format '%s'",
-                         names[got], f);
-            got++;
-            goto done;
-        }
-        if (view[got].len / 8 < want[got] || (got < 17 && view[got].len / 8 != want[got])) {
-            PyErr_Format(PyExc_ValueError, "treeqp solve: %s has %zd entries, expected %zd", names[got],
-                         view[got].len / 8, want[got]);
-            got++;
-            goto done;
-        }
+        if (get_doubles(args[5 + got], &view[got], write, want[got], got == 17, "solve", names[got]) < 0) goto done;
     }
     {
         double *p[SOLVE_ARRAYS];
@@ -1277,10 +1265,7 @@ static PyObject *py_objective(PyObject *self, PyObject *const *args, Py_ssize_t 
         return NULL;
     }
     long dim[4];
-    for (int i = 0; i < 4; i++) {
-        dim[i] = PyLong_AsLong(args[i]);
-        if (dim[i] == -1 && PyErr_Occurred()) return NULL;
-    }
+    if (read_longs(args, 4, dim) < 0) return NULL;
     long M = dim[0], N = dim[1], nx = dim[2], nu = dim[3];
     if (M < 1 || N < 1 || nx < 1 || nu < 1 || nx + nu > 255 || M > 100000 || N > 100000) {
         PyErr_SetString(PyExc_ValueError, "treeqp objective: bad dimensions");
@@ -1291,23 +1276,8 @@ static PyObject *py_objective(PyObject *self, PyObject *const *args, Py_ssize_t 
     Py_buffer view[5];
     int got = 0;
     PyObject *result = NULL;
-    for (; got < 5; got++) {
-        if (PyObject_GetBuffer(args[4 + got], &view[got], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) goto done;
-        const char *f = view[got].format ? view[got].format : "B";
-        if (*f == '<' || *f == '=' || *f == '@') f++;
-        if (view[got].itemsize != 8 || f[0] != 'd' || f[1] != 0) {
-            PyErr_Format(PyExc_TypeError, "treeqp objective: %s must be a contiguous float64 array, got format '%s'",
-                         names[got], f);
-            got++;
-            goto done;
-        }
-        if (view[got].len / 8 != want[got]) {
-            PyErr_Format(PyExc_ValueError, "treeqp objective: %s has %zd entries, expected %zd", names[got],
-                         view[got].len / 8, want[got]);
-            got++;
-            goto done;
-        }
-    }
+    for (; got < 5; got++)
+        if (get_doubles(args[4 + got], &view[got], 0, want[got], 0, "objective", names[got]) < 0) goto done;
     {
         const double *H = view[0].buf, *h = view[1].buf, *w = view[2].buf, *var = view[3].buf, *x0 = view[4].buf;
         double wk[255];
@@ -1346,10 +1316,7 @@ static PyObject *py_body(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         return NULL;
     }
     long dim[5];
-    for (int i = 0; i < 5; i++) {
-        dim[i] = PyLong_AsLong(args[i]);
-        if (dim[i] == -1 && PyErr_Occurred()) return NULL;
-    }
+    if (read_longs(args, 5, dim) < 0) return NULL;
     long M = dim[0], N = dim[1], nx = dim[2], nu = dim[3], nc = dim[4];
     if (M < 1 || N < 1 || nx < 1 || nu < 1 || nc < 0 || nx + nu > 255 || M > 100000 || N > 100000) {
         PyErr_SetString(PyExc_ValueError, "treeqp body: bad dimensions");
@@ -1359,17 +1326,8 @@ static PyObject *py_body(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     Py_buffer view[2];
     int got = 0;
     PyObject *result = NULL;
-    for (; got < 2; got++) {
-        if (PyObject_GetBuffer(args[5 + got], &view[got], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) goto done;
-        const char *f = view[got].format ? view[got].format : "B";
-        if (*f == '<' || *f == '=' || *f == '@') f++;
-        if (view[got].itemsize != 8 || f[0] != 'd' || f[1] != 0 || view[got].len / 8 != want[got]) {
-            PyErr_Format(PyExc_ValueError, "treeqp body: %s must be a contiguous float64 array of %zd entries",
-                         got ? "B" : "A", want[got]);
-            got++;
-            goto done;
-        }
-    }
+    for (; got < 2; got++)
+        if (get_doubles(args[5 + got], &view[got], 0, want[got], 0, "body", got ? "B" : "A") < 0) goto done;
     result = PyUnicode_FromString(
         BODY_NAMES[pick_body((int)M, (int)N, (int)nx, (int)nu, (int)nc, view[0].buf, view[1].buf)]);
 done:
