@@ -170,6 +170,12 @@ def test_bench_quick_writes_the_spec_json(tmp_path):
     mean = 0.5 * (br["cmpc_step_p50_before"] + br["cmpc_step_p50_after"])
     assert rep["speedup_vs_cvxpy_cmpc_p50_bracketed"] == pytest.approx(base / mean)
     assert rep["cmpc_step_p50_drift_over_baseline"] == pytest.approx(br["cmpc_step_p50_after"] / br["cmpc_step_p50_before"])
+    # and in one closed loop, CVXPY solving each recorded step's QP right after it
+    it = rep["baselines"]["cvxpy_clarabel"]["interleaved"]
+    assert it["steps"] >= 2 and it["cvxpy_solve_ms"]["p50"] > 0
+    assert it["cvxpy_step_ms"]["p50"] > it["cvxpy_solve_ms"]["p50"]  # plus our model time
+    assert rep["speedup_vs_cvxpy_cmpc_p50_interleaved"] == pytest.approx(
+        it["cvxpy_step_ms"]["p50"] / it["cmpc_step_ms"]["p50"])
     assert set(rep["scaling"]) == {"horizon", "contingencies"}
     assert all(v > 0 for v in rep["scaling"]["horizon"].values())
     # The closed loop's wall time and the plant's step, C beside numpy (or why not).

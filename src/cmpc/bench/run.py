@@ -226,12 +226,66 @@ def _run_stats(result) -> dict:
     }
 
 
-def _cvxpy_baseline(ctrl: CMPCController, result, rec: _Recorder, n: int) -> dict:
+def _cvxpy_problem(ctrl: CMPCController):
+    """The CVXPY statement of ``ctrl``'s contingency QP (:mod:`cmpc.bench.cvxpy_baseline`)."""
     from cmpc.bench.cvxpy_baseline import CvxpyContingencyQP
 
-    cq = CvxpyContingencyQP(
+    return CvxpyContingencyQP(
         ctrl.config.horizon, ctrl.qp.roles, ctrl.config.weights, ctrl.params, ctrl.config.control_period
     )
+
+
+def _cvxpy_interleaved(scenario: Scenario, config: "BenchConfig", keep_every: int, cq) -> dict:
+    """One more CMPC closed loop in which CVXPY + Clarabel solves every ``keep_every``-th step's QP
+    right after that step (outside its timing), with ``cq`` already canonicalized.
+
+    Our steps and the baseline's are then sampled over the same minutes, so a change of the host's
+    speed during the run moves both; the ratio of their medians is the one to read on a host
+    whose speed drifts (the replay after the loop and the bracket around it are kept too).
+    """
+    cfg = replace(scenario.controller_config("cmpc"), backend=config.backend)
+    ctrl = CMPCController(cfg, scenario.road, scenario.speed, scenario.vehicle)
+    rec = _Recorder(ctrl, keep_every)
+    solves: list[float] = []
+    follows: list[bool] = []  # per step: it comes right after a baseline solve (the caches are CVXPY's)
+    pending = [False]  # the step just taken was followed by a baseline solve
+    step = ctrl.step
+
+    def step_then_baseline(*args, **kwargs):
+        out = step(*args, **kwargs)
+        follows.append(pending[0])
+        pending[0] = False
+        if rec.records:  # this step's numbers were recorded: its last QP
+            x0, dprev, stages, prox_ref = rec.records[-1]
+            rec.records.clear()  # the stage data are not kept
+            t0 = time.perf_counter()
+            cq.set(x0, dprev, stages, prox_ref)
+            cq.solve()
+            solves.append((time.perf_counter() - t0) * 1e3)
+            pending[0] = True
+        return out
+
+    ctrl.step = step_then_baseline  # type: ignore[method-assign]
+    sc = scenario if config.t_max is None else replace(scenario, sim=replace(scenario.sim, t_max=config.t_max,
+                                                                              plan_every=0))
+    result = simulate(sc, ctrl)
+    clean = ~np.asarray(follows, dtype=bool)  # our steps that do not follow a baseline solve
+    if clean.size != np.size(result.step_ms) or not clean.any():
+        clean = np.ones(np.size(result.step_ms), dtype=bool)
+    ours = np.asarray(result.step_ms)[clean]
+    model = float(np.median(ours - np.asarray(result.solve_ms)[clean]))
+    return {
+        "cmpc_step_ms": stats(ours),
+        "cvxpy_step_ms": stats(np.asarray(solves) + model),
+        "cvxpy_solve_ms": stats(np.asarray(solves)),
+        "steps": len(solves),
+        "note": "one closed loop; ours: the steps that do not follow a baseline solve; the baseline's step = "
+                "their median model time + parameter update + solve",
+    }
+
+
+def _cvxpy_baseline(ctrl: CMPCController, result, rec: _Recorder, n: int, cq=None) -> dict:
+    cq = _cvxpy_problem(ctrl) if cq is None else cq
     records = rec.records[:n]
     model_ms = np.asarray(result.step_ms) - np.asarray(result.solve_ms)  # our non-solve part
     steps, solves = [], []
@@ -343,9 +397,14 @@ def _run_bench(config: BenchConfig, say) -> dict:
                 say("closed loop cmpc, before the CVXPY + Clarabel baseline")
                 bracket["cmpc_step_p50_before"] = _step_p50(scenario, config, keep_every)
             say(f"CVXPY + Clarabel baseline {kind}")
-            report["baselines"]["cvxpy_clarabel"][kind] = _cvxpy_baseline(ctrl, result, rec, config.baseline_steps)
+            cq = _cvxpy_problem(ctrl)
+            report["baselines"]["cvxpy_clarabel"][kind] = _cvxpy_baseline(ctrl, result, rec, config.baseline_steps, cq)
         say("closed loop cmpc, after the CVXPY + Clarabel baseline")
         bracket["cmpc_step_p50_after"] = _step_p50(scenario, config, keep_every)
+        say("closed loop cmpc with the CVXPY + Clarabel baseline interleaved")
+        inter = _cvxpy_interleaved(scenario, config, keep_every, cq)  # cq: the CMPC problem, canonicalized
+        report["baselines"]["cvxpy_clarabel"]["interleaved"] = inter
+        report["speedup_vs_cvxpy_cmpc_p50_interleaved"] = inter["cvxpy_step_ms"]["p50"] / inter["cmpc_step_ms"]["p50"]
         base = report["baselines"]["cvxpy_clarabel"]["cmpc"]["step_ms"]["p50"]
         report["speedup_vs_cvxpy_cmpc_p50"] = base / c["step_ms"]["p50"]
         # The host's speed can change within a run: the ratio to the mean of the two loops that
@@ -479,6 +538,11 @@ def format_table(report: dict) -> str:
             lines.append(f"  against the CMPC loops just before and after its replay ({br['cmpc_step_p50_before']:.2f} and "
                          f"{br['cmpc_step_p50_after']:.2f} ms): {report['speedup_vs_cvxpy_cmpc_p50_bracketed']:.1f}x "
                          f"(the host's drift over it, after/before: {report['cmpc_step_p50_drift_over_baseline']:.2f})")
+        if "speedup_vs_cvxpy_cmpc_p50_interleaved" in report:
+            it = report["baselines"]["cvxpy_clarabel"]["interleaved"]
+            lines.append(f"  interleaved in one closed loop (ours {it['cmpc_step_ms']['p50']:.2f} ms, CVXPY "
+                         f"{it['cvxpy_step_ms']['p50']:.2f} ms, {it['steps']} steps): "
+                         f"{report['speedup_vs_cvxpy_cmpc_p50_interleaved']:.1f}x")
     h = report["scaling"]["horizon"]
     lines.append("CMPC step p50 by horizon stages: " + ", ".join(f"{k}: {v:.2f} ms" for k, v in h.items()))
     c = report["scaling"]["contingencies"]
