@@ -123,12 +123,15 @@ class _Recorder:
 
 
 def _closed_loop(scenario: Scenario, kind: str, backend: str, t_max: float | None, keep_every: int,
-                 profile: bool = False):
+                 profile: bool = False, prepare: Callable[[CMPCController, _Recorder], None] | None = None):
+    """One closed loop of ``scenario``; ``prepare(ctrl, rec)`` runs before it (e.g. to wrap the step)."""
     cfg = replace(scenario.controller_config(kind), backend=backend)
     ctrl = CMPCController(cfg, scenario.road, scenario.speed, scenario.vehicle)
     if profile:
         ctrl.enable_profile()
     rec = _Recorder(ctrl, keep_every)
+    if prepare is not None:
+        prepare(ctrl, rec)
     sc = scenario if t_max is None else replace(scenario, sim=replace(scenario.sim, t_max=t_max, plan_every=0))
     result = simulate(sc, ctrl)
     return result, rec, ctrl
@@ -243,35 +246,32 @@ def _cvxpy_interleaved(scenario: Scenario, config: "BenchConfig", keep_every: in
     speed during the run moves both; the ratio of their medians is the one to read on a host
     whose speed drifts (the replay after the loop and the bracket around it are kept too).
     """
-    cfg = replace(scenario.controller_config("cmpc"), backend=config.backend)
-    ctrl = CMPCController(cfg, scenario.road, scenario.speed, scenario.vehicle)
-    rec = _Recorder(ctrl, keep_every)
-    solves: list[float] = []
-    follows: list[bool] = []  # per step: it comes right after a baseline solve (the caches are CVXPY's)
-    pending = [False]  # the step just taken was followed by a baseline solve
-    step = ctrl.step
+    solves: list[float] = []  # the baseline's solves [ms]
+    solved: list[bool] = []  # per step: a baseline solve came right after it
 
-    def step_then_baseline(*args, **kwargs):
-        out = step(*args, **kwargs)
-        follows.append(pending[0])
-        pending[0] = False
-        if rec.records:  # this step's numbers were recorded: its last QP
-            x0, dprev, stages, prox_ref = rec.records[-1]
-            rec.records.clear()  # the stage data are not kept
-            t0 = time.perf_counter()
-            cq.set(x0, dprev, stages, prox_ref)
-            cq.solve()
-            solves.append((time.perf_counter() - t0) * 1e3)
-            pending[0] = True
-        return out
+    def prepare(ctrl: CMPCController, rec: _Recorder) -> None:
+        step = ctrl.step
 
-    ctrl.step = step_then_baseline  # type: ignore[method-assign]
-    sc = scenario if config.t_max is None else replace(scenario, sim=replace(scenario.sim, t_max=config.t_max,
-                                                                              plan_every=0))
-    result = simulate(sc, ctrl)
-    clean = ~np.asarray(follows, dtype=bool)  # our steps that do not follow a baseline solve
-    if clean.size != np.size(result.step_ms) or not clean.any():
-        clean = np.ones(np.size(result.step_ms), dtype=bool)
+        def step_then_baseline(*args, **kwargs):
+            out = step(*args, **kwargs)
+            solved.append(bool(rec.records))
+            if rec.records:  # this step's numbers were recorded: its QP
+                x0, dprev, stages, prox_ref = rec.records[-1]
+                rec.records.clear()  # the stage data are not kept
+                t0 = time.perf_counter()
+                cq.set(x0, dprev, stages, prox_ref)
+                cq.solve()
+                solves.append((time.perf_counter() - t0) * 1e3)
+            return out
+
+        ctrl.step = step_then_baseline  # type: ignore[method-assign]
+
+    result, _, _ = _closed_loop(scenario, "cmpc", config.backend, config.t_max, keep_every, prepare=prepare)
+    # our steps that do not come right after a baseline solve (their caches are CVXPY's); all of
+    # them where every step is followed by one
+    clean = ~np.concatenate(([False], solved[:-1]))
+    if not clean.any():
+        clean[:] = True
     ours = np.asarray(result.step_ms)[clean]
     model = float(np.median(ours - np.asarray(result.solve_ms)[clean]))
     return {

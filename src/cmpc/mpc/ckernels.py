@@ -65,7 +65,7 @@ write_rows = None if _step is None else _step.write_rows
 """``write_rows(C, lo, hi, Bn_prev, foh, d, dprev, n, r0, r1, terms, scale, lo, hi, slack, ref)``, or None."""
 assemble_dynamics = None if _step is None else _step.assemble_dynamics
 """``assemble_dynamics(Phi, Bu, Bn, cd, track, qd2, A, B, c, H, Bn_prev, d)`` (``_step.c``), or None."""
-slack_prices = None if _step is None or not hasattr(_step, "slack_prices") else _step.slack_prices
+slack_prices = None if _step is None else _step.slack_prices
 """``slack_prices(h, corridor, b_stab, b_env, b_steer, tw, rel, prm)`` (``_step.c``), or None."""
 
 

@@ -273,10 +273,14 @@ class ContingencyQP(SolutionReadback, RelativeSlackPrices):
         t_node = np.cumsum(self.horizon.dts)
         self._stab_paper_nodes = int(np.count_nonzero(t_node <= w.stab_priority_start + 1e-9))
         self._tw_column = None if self.trajectory_weights is None else np.asarray(self.trajectory_weights)[:, None]
-        # the same for the C kernel of the prices (cmpc.mpc.slack_prices): flat, and its numbers once
-        self._tw_flat = None if self._tw_column is None else np.ascontiguousarray(self._tw_column[:, 0], dtype=float)
-        self._ones_m = np.ones(len(self._relative))
-        self._c_price_prm = None
+        # The C kernel's (cmpc.mpc.slack_prices): the trajectory weights, flat (ones, not read, without
+        # them), and its numbers in the order _step.c's slack_prices reads them.
+        tw = None if self._tw_column is None else np.ascontiguousarray(self._tw_column[:, 0], dtype=float)
+        self._c_price_tw = np.ones(len(self._relative)) if tw is None else tw
+        fp = self._floor_prices
+        self._c_price_prm = np.array(
+            [w.q_e, *self._price_factors, 1.0 if w.slack_floor > 0 else 0.0, fp["s_stab"], fp["s_env"], fp["s_steer"],
+             w.w_stab, float(self._stab_paper_nodes), 0.0 if tw is None else 1.0, *(float(_VAR[s]) for s in SLACKS)])
         self._slack_columns = _selector(np.isin(np.arange(NW), [_VAR[s] for s in SLACKS]))
         self.structure = self._structure()
 

@@ -6,7 +6,8 @@ priced ``q_e L^2 F^rank`` at each node and floored at the absolute prices (docs/
 the absolute price before ``Weights.stab_priority_start`` ("The contingency's first stages"). :class:`RelativeSlackPrices`
 computes those prices and each row kind's slack unit; it relies on the assembler's ``weights``,
 ``ROW_KINDS`` and the constants its template works out once (``_all_relative``,
-``_relative_at``, ``_absolute_at``, ``_tw_column``, ``_price_factors``, ``_floor_prices``, ``_stab_paper_nodes``).
+``_relative_at``, ``_absolute_at``, ``_tw_column``, ``_price_factors``, ``_floor_prices``, ``_stab_paper_nodes``,
+and for the C kernel ``_relative``, ``_c_price_tw``, ``_c_price_prm``).
 """
 
 from __future__ import annotations
@@ -98,14 +99,5 @@ class RelativeSlackPrices:
             bs = tuple(np.ascontiguousarray(b) for b in bs)
         else:  # neither floors nor the paper's first stages: no bound is read
             bs = (corridor,) * 3
-        w = self.weights
-        tw = self._tw_flat
-        prm = self._c_price_prm
-        if prm is None:  # the numbers fixed at construction (the trajectory weights' flag among them)
-            fp = self._floor_prices
-            prm = self._c_price_prm = np.array(
-                [w.q_e, *self._price_factors, 1.0 if w.slack_floor > 0 else 0.0, fp["s_stab"], fp["s_env"],
-                 fp["s_steer"], w.w_stab, float(self._stab_paper_nodes), 0.0 if tw is None else 1.0,
-                 *(float(_VAR[s]) for s in SLACKS)])
-        _ck.slack_prices(h, np.ascontiguousarray(corridor), *bs, self._ones_m if tw is None else tw, self._relative, prm)
+        _ck.slack_prices(h, np.ascontiguousarray(corridor), *bs, self._c_price_tw, self._relative, self._c_price_prm)
         return True
